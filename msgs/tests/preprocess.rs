@@ -1,0 +1,74 @@
+//! Crop and resize to the network input.
+
+use densepcr_msgs::preprocess::{Crop, INPUT_LEN, INPUT_SIDE, PreprocessError, crop_and_resize, square_region, to_network_input};
+use densepcr_msgs::sensor_msgs::RegionOfInterest;
+use image::{Rgb, RgbImage};
+
+#[test]
+fn centre_square_of_landscape_and_portrait() {
+    assert_eq!(square_region(640, 480, Crop::CentreSquare), Ok((80, 0, 480)));
+    assert_eq!(square_region(480, 640, Crop::CentreSquare), Ok((0, 80, 480)));
+    assert_eq!(square_region(128, 128, Crop::CentreSquare), Ok((0, 0, 128)));
+}
+
+#[test]
+fn all_zero_roi_is_whole_image() {
+    assert_eq!(square_region(640, 480, Crop::Roi(RegionOfInterest::default())), Ok((80, 0, 480)));
+}
+
+#[test]
+fn roi_square_is_centred_on_region() {
+    let roi = RegionOfInterest { x_offset: 100, y_offset: 50, width: 200, height: 100, do_rectify: false };
+    assert_eq!(square_region(640, 480, Crop::Roi(roi)), Ok((100, 0, 200)));
+}
+
+#[test]
+fn roi_outside_image_is_an_error() {
+    let roi = RegionOfInterest { x_offset: 700, y_offset: 0, width: 10, height: 10, do_rectify: false };
+    assert!(matches!(square_region(640, 480, Crop::Roi(roi)), Err(PreprocessError::RoiOutside { .. })));
+    let zero_w = RegionOfInterest { x_offset: 5, y_offset: 5, width: 0, height: 10, do_rectify: false };
+    assert!(matches!(square_region(640, 480, Crop::Roi(zero_w)), Err(PreprocessError::RoiOutside { .. })));
+}
+
+#[test]
+fn zero_size_image() {
+    assert_eq!(square_region(0, 10, Crop::CentreSquare), Err(PreprocessError::ZeroSize(0, 10)));
+}
+
+#[test]
+fn crop_takes_the_centre_and_resizes() {
+    // Left and right quarters red, centre blue: the centre crop of 256×128 is all blue.
+    let img = RgbImage::from_fn(256, 128, |x, _| if (64..192).contains(&x) { Rgb([0, 0, 255]) } else { Rgb([255, 0, 0]) });
+    let out = crop_and_resize(&img, Crop::CentreSquare).expect("crop");
+    assert_eq!(out.dimensions(), (INPUT_SIDE, INPUT_SIDE));
+    assert!(out.pixels().all(|p| *p == Rgb([0, 0, 255])));
+}
+
+#[test]
+fn downscale_averages() {
+    // A 256×256 checkerboard of single pixels averages to mid grey at 128×128.
+    let img = RgbImage::from_fn(256, 256, |x, y| if (x + y) % 2 == 0 { Rgb([0, 0, 0]) } else { Rgb([254, 254, 254]) });
+    let out = crop_and_resize(&img, Crop::CentreSquare).expect("crop");
+    let inner: Vec<u8> = out.enumerate_pixels().filter(|(x, y, _)| (4..124).contains(x) && (4..124).contains(y)).map(|(_, _, p)| p.0[0]).collect();
+    assert!(inner.iter().all(|&v| (100..=154).contains(&v)), "not averaged: {:?}", &inner[..8]);
+}
+
+#[test]
+fn roi_reaching_outside_pads_white() {
+    let img = RgbImage::from_pixel(100, 100, Rgb([0, 0, 0]));
+    let roi = RegionOfInterest { x_offset: 0, y_offset: 0, width: 100, height: 50, do_rectify: false };
+    // Square of side 100 centred on y = 25 spans y -25..75: its top quarter is padding.
+    let out = crop_and_resize(&img, Crop::Roi(roi)).expect("crop");
+    assert_eq!(*out.get_pixel(64, 5), Rgb([255, 255, 255]));
+    assert_eq!(*out.get_pixel(64, 100), Rgb([0, 0, 0]));
+}
+
+#[test]
+fn network_input_is_hwc_raw_0_255() {
+    let img = RgbImage::from_fn(128, 128, |x, y| Rgb([x as u8, y as u8, 255]));
+    let input = to_network_input(&img, Crop::CentreSquare).expect("input");
+    assert_eq!(input.len(), INPUT_LEN);
+    // HWC: pixel (x=5, y=7) is at (7·128 + 5)·3.
+    let at = (7 * 128 + 5) * 3;
+    assert_eq!(&input[at..at + 3], &[5.0, 7.0, 255.0]);
+}
