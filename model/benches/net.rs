@@ -1,0 +1,191 @@
+//! Network speed on the CPU, in the layout of `torch_ref/densepcr_ref.py --bench` and
+//! `train_step_bench.py`, so the two can be put side by side (BENCHMARKS.md).
+//!
+//! `cargo bench -p densepcr-model --bench net -- [encoder|pyramid|train|all] [--reps N]`
+//! Each figure is the median of N runs after 2 warm-ups; peak RSS is the process high-water
+//! mark over that part (reset through /proc/self/clear_refs).
+
+use std::time::Instant;
+
+use candle_core::{DType, Device, Module, Tensor};
+use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use densepcr_model::net::{Config, DensePcr, losses};
+
+fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
+    for _ in 0..2 {
+        f();
+    }
+    let mut t: Vec<f64> = (0..reps)
+        .map(|_| {
+            let s = Instant::now();
+            f();
+            s.elapsed().as_secs_f64() * 1e3
+        })
+        .collect();
+    t.sort_by(|a, b| a.total_cmp(b));
+    t[t.len() / 2]
+}
+
+fn reset_peak() {
+    std::fs::write("/proc/self/clear_refs", "5").ok();
+}
+
+fn peak_mib() -> f64 {
+    let status = std::fs::read_to_string("/proc/self/status").unwrap_or_default();
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<f64>().ok())
+        .map_or(f64::NAN, |kb| kb / 1024.0)
+}
+
+fn image(b: usize) -> Tensor {
+    Tensor::rand(0f32, 255.0, (b, 128, 128, 3), &Device::Cpu).expect("image")
+}
+
+/// A sphere shell of radius 0.45, as torch_ref times its dense stages (≈13 neighbours per ball
+/// at 4096 points), so ball queries see a trained model's density, not a collapsed cluster.
+fn shell(b: usize, n: usize) -> Tensor {
+    let golden = std::f32::consts::PI * (3.0 - 5f32.sqrt());
+    let mut v = Vec::with_capacity(b * n * 3);
+    for _ in 0..b {
+        for i in 0..n {
+            let y = 1.0 - 2.0 * (i as f32 + 0.5) / n as f32;
+            let r = (1.0 - y * y).sqrt();
+            let t = golden * i as f32;
+            v.extend_from_slice(&[0.45 * r * t.cos(), 0.45 * y, 0.45 * r * t.sin()]);
+        }
+    }
+    Tensor::from_vec(v, (b, n, 3), &Device::Cpu).expect("shell")
+}
+
+fn model(cfg: &Config) -> (DensePcr, VarMap) {
+    let vm = VarMap::new();
+    let m = DensePcr::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+    (m, vm)
+}
+
+fn inference(reps: usize) {
+    let (m, _vm) = model(&Config::paper());
+    let (psgn, _pv) = model(&Config::psgn_fc());
+    println!("threads: {}", candle_core::utils::get_num_threads());
+    println!("| part | B=1 ms | B=8 ms/image |");
+    println!("|---|---:|---:|");
+    for (name, f) in [
+        ("encoder (16 conv + FC512)", &(|b: usize| { m.encode(&image(b)).expect("encode"); }) as &dyn Fn(usize)),
+        ("decoder FC → 1024", &|b: usize| {
+            let z = Tensor::rand(0f32, 1.0, (b, 512), &Device::Cpu).expect("z");
+            m.coarse(&z).expect("coarse");
+        }),
+        ("dense 1024→4096 (shell)", &|b: usize| { m.densify(0, &shell(b, 1024)).expect("d0"); }),
+        ("dense 4096→16384 (shell)", &|b: usize| { m.densify(1, &shell(b, 4096)).expect("d1"); }),
+        ("PSGN-FC 16384, full", &|b: usize| { psgn.forward(&image(b)).expect("psgn"); }),
+    ] {
+        let one = median_ms(reps, || f(1));
+        let eight = median_ms(reps.div_ceil(3).max(3), || f(8)) / 8.0;
+        println!("| {name} | {one:.2} | {eight:.2} |");
+    }
+    // Whole pyramid on a real image path (random weights: clouds are degenerate clusters).
+    let img = image(1);
+    let full = median_ms(reps, || {
+        m.forward_levels(&img).expect("forward");
+    });
+    println!("| DensePCR full forward, random weights | {full:.1} | |");
+    reset_peak();
+    m.forward_levels(&img).expect("forward");
+    println!("peak RSS over a batch-1 inference: {:.0} MiB", peak_mib());
+}
+
+fn train(reps: usize) {
+    let cfg = Config::paper();
+    let (m, vm) = model(&cfg);
+    let mut opt = AdamW::new(vm.all_vars(), ParamsAdamW { lr: 5e-5, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 })
+        .expect("adam");
+    let img = image(32);
+    let gt = shell(32, 1024);
+    let mut parts = Vec::new();
+    reset_peak();
+    let step = median_ms(reps, || {
+        let t0 = Instant::now();
+        let pts = m.coarse(&m.encode(&img).expect("enc")).expect("coarse");
+        let t1 = Instant::now();
+        let loss = losses::chamfer_squared(&pts, &gt).and_then(|l| l.mean(0)).expect("loss");
+        let t2 = Instant::now();
+        let grads = loss.backward().expect("backward");
+        let t3 = Instant::now();
+        opt.step(&grads).expect("step");
+        let t4 = Instant::now();
+        parts.push([t1 - t0, t2 - t1, t3 - t2, t4 - t3].map(|d| d.as_secs_f64()));
+    });
+    let n = parts.len();
+    let mean = |i: usize| parts.iter().map(|p| p[i]).sum::<f64>() / n as f64;
+    println!("| train step, stage 1, batch 32 (Chamfer 1024) | {:.2} s | fwd {:.2} s | loss {:.3} s | bwd {:.2} s | adam {:.3} s | {:.1} img/s | peak RSS {:.0} MiB |",
+        step / 1e3, mean(0), mean(1), mean(2), mean(3), 32.0 / (step / 1e3), peak_mib());
+}
+
+/// Per conv layer at batch 1: im2col alone, the GEMM alone, and the whole layer.
+fn layers(reps: usize) {
+    use densepcr_model::net::conv::{ConvGeom, im2col};
+    let cfg = Config::paper();
+    let (m, _vm) = model(&cfg);
+    let convs = m.encoder().convs().to_vec();
+    let mut xs = image(1);
+    println!("| layer | out | im2col ms | gemm ms | layer ms | GFLOP/s (layer) |");
+    println!("|---|---|---:|---:|---:|---:|");
+    for (i, conv) in convs.iter().enumerate() {
+        let (b, h, w, c) = xs.dims4().expect("dims");
+        let spec = cfg.convs[i];
+        let g = ConvGeom::same(b, h, w, c, spec.kernel, spec.stride);
+        let data: Vec<f32> = xs.flatten_all().and_then(|t| t.to_vec1()).expect("data");
+        let t_col = median_ms(reps, || {
+            std::hint::black_box(im2col(&g, &data));
+        });
+        let col = Tensor::from_vec(im2col(&g, &data), (g.rows(), g.cols()), &Device::Cpu).expect("col");
+        let w2 = conv.weight().reshape((g.cols(), spec.out_channels)).expect("w");
+        let t_mm = median_ms(reps, || {
+            std::hint::black_box(col.matmul(&w2).expect("mm"));
+        });
+        let t_layer = median_ms(reps, || {
+            std::hint::black_box(conv.forward(&xs).expect("conv"));
+        });
+        let flops = 2.0 * g.rows() as f64 * g.cols() as f64 * spec.out_channels as f64;
+        println!("| conv{:02} | {}×{}×{} | {t_col:.2} | {t_mm:.2} | {t_layer:.2} | {:.0} |", i + 1, g.out_h, g.out_w, spec.out_channels, flops / t_layer / 1e6);
+        xs = conv.forward(&xs).expect("conv");
+    }
+}
+
+/// candle's GEMM alone: a 2048³ product and the encoder's own shapes.
+fn gemm(reps: usize) {
+    for (m, k, n) in [(2048, 2048, 2048), (16384, 288, 32), (4096, 576, 64), (1024, 1152, 128), (256, 2304, 256), (64, 4608, 512), (16, 12800, 512)] {
+        let a = Tensor::rand(0f32, 1.0, (m, k), &Device::Cpu).expect("a");
+        let b = Tensor::rand(0f32, 1.0, (k, n), &Device::Cpu).expect("b");
+        let t = median_ms(reps, || {
+            std::hint::black_box(a.matmul(&b).expect("mm"));
+        });
+        println!("gemm {m}×{k}×{n}: {t:.3} ms, {:.0} GFLOP/s", 2.0 * (m * k * n) as f64 / t / 1e6);
+        // The same product computed transposed, (Bᵀ·Aᵀ)ᵀ, with strided operands.
+        let (at, bt) = (a.t().expect("t"), b.t().expect("t"));
+        let t2 = median_ms(reps, || {
+            std::hint::black_box(bt.matmul(&at).and_then(|c| c.t()).and_then(|c| c.contiguous()).expect("mm"));
+        });
+        println!("  transposed: {t2:.3} ms, {:.0} GFLOP/s", 2.0 * (m * k * n) as f64 / t2 / 1e6);
+    }
+}
+
+fn main() {
+    let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
+    let reps = args.iter().position(|a| a == "--reps").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(10);
+    let what = args.iter().find(|a| ["encoder", "pyramid", "train", "layers", "gemm", "all"].contains(&a.as_str())).map_or("all", String::as_str);
+    if matches!(what, "encoder" | "pyramid" | "all") {
+        inference(reps);
+    }
+    if what == "gemm" {
+        gemm(reps);
+    }
+    if what == "layers" {
+        layers(reps);
+    }
+    if matches!(what, "train" | "all") {
+        train(reps.min(5));
+    }
+}

@@ -1,0 +1,1 @@
+//! Training data: meshes → canonical point clouds and rendered views, cached on disk.

@@ -1,0 +1,20 @@
+//! DensePCR model crate: point-cloud ops, losses and metrics.
+//!
+//! The point ops (`ops`), losses (`loss`) and metrics (`metrics`) are plain Rust on `&[[f32; 3]]`
+//! slices, one cloud per call (batching is the caller's business). They are **hand-written**:
+//! no crate provides PointNet++'s CUDA ball-query / FPS semantics, Fan et al.'s approxmatch
+//! schedule, or a bounded-memory certified EMD, with these exact semantics (see MODEL.md §2, §5, §6
+//! and `shared/torch_ref/densepcr_ref.py`, the semantics reference).
+#![forbid(unsafe_code)]
+
+pub mod data;
+pub mod error;
+pub mod loss;
+pub mod metrics;
+pub mod net;
+pub mod ops;
+
+pub use error::PointError;
+
+/// One 3-D point, `[x, y, z]`, float32 as the CUDA ops use.
+pub type Point = [f32; 3];

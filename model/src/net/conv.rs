@@ -1,0 +1,289 @@
+//! The encoder's convolution: NHWC, TF `SAME` padding, as im2col + GEMM.
+//!
+//! candle's CPU `conv2d` runs this encoder ≈4× slower than PyTorch, and its backward goes
+//! through a direct `conv_transpose2d` loop with no GEMM (torch_ref/README.md). Here the conv
+//! is `im2col` (a custom op, hand-written: candle has no NHWC im2col with TF's asymmetric
+//! padding) followed by candle's GEMM `matmul`, so autograd gives dW = colᵀ·dY and
+//! dcol = dY·Wᵀ as GEMMs, and the only hand-written backward is `col2im`, a scatter-add.
+
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Module, Result, Shape, Tensor};
+use candle_nn::{Init, VarBuilder};
+
+/// TF `SAME` padding for one axis: (before, after) so that out = ceil(size / stride).
+pub fn same_padding(size: usize, kernel: usize, stride: usize) -> (usize, usize) {
+    let out = size.div_ceil(stride);
+    let total = ((out - 1) * stride + kernel).saturating_sub(size);
+    (total / 2, total - total / 2)
+}
+
+/// Geometry of one conv on an NHWC map.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct ConvGeom {
+    pub batch: usize,
+    pub height: usize,
+    pub width: usize,
+    pub channels: usize,
+    pub kernel: usize,
+    pub stride: usize,
+    pub pad_top: usize,
+    pub pad_left: usize,
+    pub out_h: usize,
+    pub out_w: usize,
+}
+
+impl ConvGeom {
+    pub fn same(batch: usize, height: usize, width: usize, channels: usize, kernel: usize, stride: usize) -> Self {
+        let (pad_top, _) = same_padding(height, kernel, stride);
+        let (pad_left, _) = same_padding(width, kernel, stride);
+        Self {
+            batch,
+            height,
+            width,
+            channels,
+            kernel,
+            stride,
+            pad_top,
+            pad_left,
+            out_h: height.div_ceil(stride),
+            out_w: width.div_ceil(stride),
+        }
+    }
+
+    /// Columns of the im2col matrix: kernel² × channels, in (ky, kx, c) order (HWIO rows).
+    pub fn cols(&self) -> usize {
+        self.kernel * self.kernel * self.channels
+    }
+
+    /// Rows of the im2col matrix: one per output pixel.
+    pub fn rows(&self) -> usize {
+        self.batch * self.out_h * self.out_w
+    }
+
+    /// Input pixel (y, x) read by output (oy, ox) at tap (ky, kx), if inside the image.
+    #[inline]
+    fn source(&self, oy: usize, ox: usize, ky: usize, kx: usize) -> Option<(usize, usize)> {
+        let y = (oy * self.stride + ky).checked_sub(self.pad_top)?;
+        let x = (ox * self.stride + kx).checked_sub(self.pad_left)?;
+        (y < self.height && x < self.width).then_some((y, x))
+    }
+}
+
+/// Fills `col` rows `first..first + col.len() / cols` from the NHWC input.
+fn im2col_rows(g: &ConvGeom, input: &[f32], col: &mut [f32], first: usize) {
+    let (c, cols) = (g.channels, g.cols());
+    for (r, row) in col.chunks_exact_mut(cols).enumerate() {
+        let idx = first + r;
+        let b = idx / (g.out_h * g.out_w);
+        let oy = (idx / g.out_w) % g.out_h;
+        let ox = idx % g.out_w;
+        let image = &input[b * g.height * g.width * c..(b + 1) * g.height * g.width * c];
+        for ky in 0..g.kernel {
+            for kx in 0..g.kernel {
+                let dst = &mut row[(ky * g.kernel + kx) * c..(ky * g.kernel + kx + 1) * c];
+                match g.source(oy, ox, ky, kx) {
+                    Some((y, x)) => dst.copy_from_slice(&image[(y * g.width + x) * c..(y * g.width + x + 1) * c]),
+                    None => dst.fill(0.0),
+                }
+            }
+        }
+    }
+}
+
+/// Rows per parallel task: about 256 K values, so small layers stay on one thread.
+fn rows_per_task(cols: usize) -> usize {
+    ((1usize << 18) / cols.max(1)).max(1)
+}
+
+/// NHWC `[B, H, W, C]` → `[B·Ho·Wo, k·k·C]`.
+pub fn im2col(g: &ConvGeom, input: &[f32]) -> Vec<f32> {
+    use rayon::prelude::*;
+    let cols = g.cols();
+    // Every element is written below, so the zero fill is only the allocation's (calloc).
+    let mut col = vec![0f32; g.rows() * cols];
+    let per = rows_per_task(cols);
+    col.par_chunks_mut(per * cols).enumerate().for_each(|(i, chunk)| im2col_rows(g, input, chunk, i * per));
+    col
+}
+
+/// The adjoint of [`im2col`]: scatter-adds `[B·Ho·Wo, k·k·C]` back onto NHWC `[B, H, W, C]`.
+pub fn col2im(g: &ConvGeom, col: &[f32]) -> Vec<f32> {
+    use rayon::prelude::*;
+    let c = g.channels;
+    let image_len = g.height * g.width * c;
+    let mut out = vec![0f32; g.batch * image_len];
+    let rows_per_image = g.out_h * g.out_w;
+    // One task per image: images never overlap, rows of one image do.
+    out.par_chunks_mut(image_len).enumerate().for_each(|(b, image)| {
+        let rows = &col[b * rows_per_image * g.cols()..(b + 1) * rows_per_image * g.cols()];
+        for (r, row) in rows.chunks_exact(g.cols()).enumerate() {
+            let (oy, ox) = (r / g.out_w, r % g.out_w);
+            for ky in 0..g.kernel {
+                for kx in 0..g.kernel {
+                    if let Some((y, x)) = g.source(oy, ox, ky, kx) {
+                        let src = &row[(ky * g.kernel + kx) * c..(ky * g.kernel + kx + 1) * c];
+                        let dst = &mut image[(y * g.width + x) * c..(y * g.width + x + 1) * c];
+                        dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
+                    }
+                }
+            }
+        }
+    });
+    out
+}
+
+fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &'static str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(data) = storage else {
+        return Err(candle_core::Error::Msg(format!("{op}: only f32 is supported")));
+    };
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg(format!("{op}: input must be contiguous")))?;
+    Ok(&data[start..end])
+}
+
+/// `im2col` as a candle op whose backward is `col2im`.
+struct Im2Col(ConvGeom);
+
+impl CustomOp1 for Im2Col {
+    fn name(&self) -> &'static str {
+        "im2col-nhwc-same"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let input = contiguous_f32(storage, layout, self.name())?;
+        let g = &self.0;
+        if input.len() != g.batch * g.height * g.width * g.channels {
+            return Err(candle_core::Error::Msg(format!("im2col: input shape {:?} does not match {g:?}", layout.dims())));
+        }
+        Ok((CpuStorage::F32(im2col(g, input)), Shape::from((g.rows(), g.cols()))))
+    }
+
+    fn bwd(&self, _arg: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<Option<Tensor>> {
+        Ok(Some(grad_res.contiguous()?.apply_op1_no_bwd(&Col2Im(self.0))?))
+    }
+}
+
+/// `col2im` as a candle op (only used as the backward of [`Im2Col`]).
+struct Col2Im(ConvGeom);
+
+impl CustomOp1 for Col2Im {
+    fn name(&self) -> &'static str {
+        "col2im-nhwc-same"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        let col = contiguous_f32(storage, layout, self.name())?;
+        let g = &self.0;
+        if col.len() != g.rows() * g.cols() {
+            return Err(candle_core::Error::Msg(format!("col2im: shape {:?} does not match {g:?}", layout.dims())));
+        }
+        Ok((CpuStorage::F32(col2im(g, col)), Shape::from((g.batch, g.height, g.width, g.channels))))
+    }
+}
+
+/// `y = act(x + bias)` over the rows of a contiguous `[M, N]`, in one pass (candle's
+/// broadcast add and ReLU are two generic passes that cost more than the GEMM on wide maps).
+struct BiasAct {
+    relu: bool,
+}
+
+impl CustomOp2 for BiasAct {
+    fn name(&self) -> &'static str {
+        if self.relu { "bias-relu" } else { "bias" }
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        use rayon::prelude::*;
+        let x = contiguous_f32(s1, l1, self.name())?;
+        let bias = contiguous_f32(s2, l2, self.name())?;
+        let n = bias.len();
+        if n == 0 || x.len() % n != 0 {
+            return Err(candle_core::Error::Msg(format!("{}: {:?} vs bias {n}", self.name(), l1.dims())));
+        }
+        let mut y = x.to_vec();
+        let rows = rows_per_task(n);
+        y.par_chunks_mut(rows * n).for_each(|chunk| {
+            for row in chunk.chunks_exact_mut(n) {
+                for (v, b) in row.iter_mut().zip(bias) {
+                    let s = *v + b;
+                    *v = if self.relu { s.max(0.0) } else { s };
+                }
+            }
+        });
+        Ok((CpuStorage::F32(y), l1.shape().clone()))
+    }
+
+    fn bwd(&self, _x: &Tensor, _bias: &Tensor, res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let dx = if self.relu { grad.contiguous()?.apply_op2_no_bwd(&res.contiguous()?, &ReluMask)? } else { grad.clone() };
+        let db = dx.sum(0)?;
+        Ok((Some(dx), Some(db)))
+    }
+}
+
+/// `grad ⊙ (y > 0)`: the ReLU backward from the forward's output.
+struct ReluMask;
+
+impl CustomOp2 for ReluMask {
+    fn name(&self) -> &'static str {
+        "relu-mask"
+    }
+
+    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+        use rayon::prelude::*;
+        let g = contiguous_f32(s1, l1, self.name())?;
+        let y = contiguous_f32(s2, l2, self.name())?;
+        let mut out = g.to_vec();
+        out.par_chunks_mut(1 << 16).zip(y.par_chunks(1 << 16)).for_each(|(o, y)| {
+            o.iter_mut().zip(y).for_each(|(o, y)| {
+                if *y <= 0.0 {
+                    *o = 0.0;
+                }
+            })
+        });
+        Ok((CpuStorage::F32(out), l1.shape().clone()))
+    }
+}
+
+/// Conv 2-D, NHWC, TF `SAME` padding, bias, optional ReLU.
+///
+/// Weight `[k, k, C_in, C_out]` (TF's HWIO, so TF checkpoints convert by name only), bias `[C_out]`.
+#[derive(Debug, Clone)]
+pub struct Conv2dSame {
+    weight: Tensor,
+    bias: Tensor,
+    kernel: usize,
+    stride: usize,
+    relu: bool,
+}
+
+impl Conv2dSame {
+    pub fn new(c_in: usize, c_out: usize, kernel: usize, stride: usize, relu: bool, vb: VarBuilder) -> Result<Self> {
+        // He-uniform over the fan-in, as candle's Linear uses, suited to the ReLUs that follow.
+        let fan_in = (kernel * kernel * c_in) as f64;
+        let bound = (6.0 / fan_in).sqrt();
+        let weight = vb.get_with_hints((kernel, kernel, c_in, c_out), "weight", Init::Uniform { lo: -bound, up: bound })?;
+        let bias = vb.get_with_hints(c_out, "bias", Init::Const(0.0))?;
+        Ok(Self { weight, bias, kernel, stride, relu })
+    }
+
+    pub fn weight(&self) -> &Tensor {
+        &self.weight
+    }
+}
+
+impl Module for Conv2dSame {
+    /// `[B, H, W, C_in]` → `[B, ceil(H/s), ceil(W/s), C_out]`.
+    fn forward(&self, xs: &Tensor) -> Result<Tensor> {
+        let (b, h, w, c) = xs.dims4()?;
+        let (k, _, c_in, c_out) = self.weight.dims4()?;
+        if c != c_in {
+            return Err(candle_core::Error::Msg(format!("conv: input has {c} channels, weight expects {c_in}")));
+        }
+        let g = ConvGeom::same(b, h, w, c, self.kernel.max(k), self.stride);
+        let col = xs.contiguous()?.apply_op1(Im2Col(g))?; // [B·Ho·Wo, k·k·C]
+        let w2 = self.weight.reshape((k * k * c_in, c_out))?;
+        let ys = col.matmul(&w2)?; // [B·Ho·Wo, C_out]
+        let ys = ys.apply_op2(&self.bias, BiasAct { relu: self.relu })?;
+        ys.reshape((b, g.out_h, g.out_w, c_out))
+    }
+}

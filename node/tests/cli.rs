@@ -1,0 +1,75 @@
+//! The `densepcr` binary's contract: help, version, `info`, clear errors and exit codes.
+
+use std::process::{Command, Output};
+
+fn densepcr(args: &[&str]) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_densepcr")).args(args).output().expect("run densepcr")
+}
+
+fn text(o: &Output) -> (String, String) {
+    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+}
+
+#[test]
+fn help_lists_every_subcommand() {
+    let o = densepcr(&["--help"]);
+    assert!(o.status.success());
+    let (out, _) = text(&o);
+    for cmd in ["demo", "node", "infer", "replay", "bag", "data", "train", "eval", "info", "shm-echo"] {
+        assert!(out.contains(cmd), "--help lacks {cmd}:\n{out}");
+    }
+    let o = densepcr(&["bag", "--help"]);
+    let (out, _) = text(&o);
+    for cmd in ["info", "play", "record", "recover", "check"] {
+        assert!(out.contains(cmd), "bag --help lacks {cmd}");
+    }
+}
+
+#[test]
+fn version() {
+    let o = densepcr(&["--version"]);
+    assert!(o.status.success());
+    assert_eq!(text(&o).0.trim(), format!("densepcr {}", env!("CARGO_PKG_VERSION")));
+}
+
+#[test]
+fn info_prints_the_exact_parameter_counts() {
+    let o = densepcr(&["info"]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    let (out, _) = text(&o);
+    for n in ["16,760,544", "4,194,816", "986,624", "43,491", "22,028,966", "5,268,422"] {
+        assert!(out.contains(n), "info lacks {n}:\n{out}");
+    }
+    let o = densepcr(&["info", "--config", "psgn-fc", "--json"]);
+    assert!(o.status.success());
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v["params"]["total"], 33_784_544);
+    assert_eq!(v["levels"], serde_json::json!([16384]));
+}
+
+#[test]
+fn info_errors_are_clear() {
+    let o = densepcr(&["info", "--config", "bogus"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).1.contains("unknown config \"bogus\""), "{:?}", text(&o));
+
+    let o = densepcr(&["info", "--checkpoint", "/nonexistent/m.safetensors"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).1.contains("/nonexistent/m.safetensors"));
+
+    let junk = std::env::temp_dir().join(format!("densepcr-junk-{}.safetensors", std::process::id()));
+    std::fs::write(&junk, b"this is not a checkpoint").expect("write");
+    let o = densepcr(&["info", "--checkpoint", junk.to_str().expect("utf8")]);
+    std::fs::remove_file(&junk).ok();
+    assert_eq!(o.status.code(), Some(1));
+    let err = text(&o).1;
+    assert!(err.contains("not a valid safetensors"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+}
+
+#[test]
+fn unbuilt_commands_say_so() {
+    let o = densepcr(&["demo"]);
+    assert_eq!(o.status.code(), Some(2));
+    assert!(text(&o).1.contains("not yet built"));
+}
