@@ -13,6 +13,7 @@ pub mod loss;
 pub mod metrics;
 pub mod net;
 pub mod ops;
+pub mod train;
 
 pub use error::PointError;
 

@@ -91,6 +91,21 @@ fn ball_all_within_radius() {
 }
 
 /// Points whose f32 distance to the centre is exactly `r`, one ulp below, one ulp above.
+/// Neighbourhoods above 512 candidates take the per-centre early-stopping path: exercise it with
+/// partial hits, large k, and centres inside and outside the cloud.
+#[test]
+fn ball_dense_neighbourhoods() {
+    let mut rng = Rng::new(10);
+    let xyz = cube(&mut rng, 5000, 0.5);
+    let centres = cube(&mut rng, 300, 0.7);
+    for &r in &[0.2f32, 0.35, 0.6] {
+        for &k in &[1usize, 8, 64, 700] {
+            check_ball(&xyz, &xyz[..400], r, k);
+            check_ball(&xyz, &centres, r, k);
+        }
+    }
+}
+
 #[test]
 fn ball_points_exactly_at_radius() {
     let mut rng = Rng::new(5);

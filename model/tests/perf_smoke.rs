@@ -60,5 +60,8 @@ fn perf_smoke() {
     time("approxmatch 1024", 5, || approxmatch_emd(&a1, &b1).unwrap());
     time("approxmatch+grad 1024", 5, || approxmatch_emd_with_grad(&a1, &b1).unwrap());
     let one = ApproxOptions { threads: 1, ..ApproxOptions::default() };
+    let mut rng = Rng::new(99);
+    let b1n: Vec<Point> = b1.iter().map(|p| p.map(|x| x + 0.005 * rng.normal() as f32)).collect();
+    time("approxmatch+grad 1024 (noisy b)", 5, || approxmatch_emd_with_grad(&a1, &b1n).unwrap());
     time("approxmatch+grad 1024 (1 thread)", 5, || approxmatch_emd_with_grad_with(&a1, &b1, &one).unwrap());
 }

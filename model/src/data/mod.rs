@@ -1,1 +1,38 @@
 //! Training data: meshes → canonical point clouds and rendered views, cached on disk.
+//!
+//! - Sources ([`source::MeshSource`]): Sweet Home 3D `.sh3f` libraries ([`sh3d`], the main set),
+//!   any folder of OBJ meshes ([`folder`]), and a seeded procedural set ([`procedural`]).
+//! - Split ([`split`]): test iff `sha256(id)[0] % 5 == 0`, fixed for the project.
+//! - Per model ([`cache::process_mesh`]): canonical frame (y up, front +z), bbox centred, longest
+//!   side 1; area-weighted surface samples ([`sample`]) reduced by exact FPS, so the first 1024 /
+//!   4096 of the 16384 stored points are nested FPS levels; views by a software rasteriser
+//!   ([`render`]) from random cameras ([`camera`]).
+//! - Cache ([`cache::build_cache`]), resumable and parallel; reader ([`dataset::Dataset`]) whose
+//!   types keep test models out of training.
+
+pub mod cache;
+pub mod camera;
+pub mod dataset;
+pub mod error;
+pub mod folder;
+pub mod mesh;
+pub mod obj;
+pub mod procedural;
+pub mod properties;
+pub mod render;
+pub mod rng;
+pub mod sample;
+pub mod sh3d;
+pub mod source;
+pub mod split;
+
+pub use cache::{BuildEvent, BuildOptions, BuildParams, BuildReport, Manifest, ModelOutcome, build_cache, process_mesh};
+pub use camera::{Camera, ViewSampling};
+pub use dataset::{Dataset, EvalSet, Item, Part, TrainSet};
+pub use error::DataError;
+pub use folder::FolderSource;
+pub use mesh::{Face, Material, Texture, TriMesh};
+pub use procedural::ProceduralSource;
+pub use sh3d::Sh3dSource;
+pub use source::{LoadedModel, MeshSource, ModelInfo};
+pub use split::{Split, split_of};

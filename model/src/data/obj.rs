@@ -156,6 +156,52 @@ fn texture_file(spec: &str) -> &str {
     spec.rsplit([' ', '\t']).next().unwrap_or(spec)
 }
 
+fn keyword(line: &str) -> &str {
+    line.split_whitespace().next().unwrap_or("")
+}
+
+/// The OBJ with every `v`/`vt`/`vn` line moved before everything else (order kept), or `None`
+/// when a face uses negative (relative) indices, whose meaning that would change.
+pub fn hoist_vertex_data(text: &str) -> Option<String> {
+    let mut data = String::with_capacity(text.len());
+    let mut rest = String::with_capacity(text.len());
+    for line in text.lines() {
+        match keyword(line) {
+            "v" | "vt" | "vn" => {
+                data.push_str(line);
+                data.push('\n');
+            }
+            kw => {
+                if matches!(kw, "f" | "l" | "p") && line.split_whitespace().skip(1).any(|t| t.contains('-')) {
+                    return None;
+                }
+                rest.push_str(line);
+                rest.push('\n');
+            }
+        }
+    }
+    data.push_str(&rest);
+    Some(data)
+}
+
+/// The OBJ with face corners reduced to their vertex index (`a/b/c` → `a`).
+pub fn strip_face_attributes(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    for line in text.lines() {
+        if keyword(line) == "f" {
+            out.push('f');
+            for t in line.split_whitespace().skip(1) {
+                out.push(' ');
+                out.push_str(t.split('/').next().unwrap_or(t));
+            }
+        } else {
+            out.push_str(line);
+        }
+        out.push('\n');
+    }
+    out
+}
+
 fn decode_texture(bytes: &[u8], path: &str) -> Result<Texture, DataError> {
     let img = image::load_from_memory(bytes).map_err(|source| DataError::Image { path: path.to_owned(), source })?;
     let rgb = img.to_rgb8();
@@ -198,6 +244,8 @@ pub fn load_obj(reader: &mut dyn FileReader, obj_path: &str, warnings: &mut Vec<
         };
         mtl_results.insert(lib, result);
     }
+    // Spelled out, with `..Default::default()` for the fields tobj's optional features add.
+    #[allow(clippy::needless_update)]
     let opts = tobj::LoadOptions {
         single_index: false,
         triangulate: true,
@@ -212,8 +260,38 @@ pub fn load_obj(reader: &mut dyn FileReader, obj_path: &str, warnings: &mut Vec<
             _ => Err(tobj::LoadError::OpenFileFailed),
         }
     };
-    let (models, materials) = tobj::load_obj_buf(&mut Cursor::new(obj_text.as_bytes()), &opts, loader)
-        .map_err(|source| DataError::Obj { path: obj_path.clone(), source })?;
+    let parse = |text: &str| tobj::load_obj_buf(&mut Cursor::new(text.as_bytes()), &opts, loader);
+    let index_error = |e: &tobj::LoadError| {
+        matches!(
+            e,
+            tobj::LoadError::FaceVertexOutOfBounds | tobj::LoadError::FaceTexCoordOutOfBounds | tobj::LoadError::FaceNormalOutOfBounds
+        )
+    };
+    let (models, materials) = match parse(&obj_text) {
+        Ok(r) => r,
+        Err(e) if index_error(&e) => {
+            // Some exporters write an object's `vt`/`v` after faces that use them (Scopia's truck);
+            // tobj checks indices per object. Retry with all vertex data first (same numbering,
+            // valid without negative indices), then without texture coordinates and normals.
+            let retried = match hoist_vertex_data(&obj_text) {
+                Some(hoisted) => parse(&hoisted).map(|r| {
+                    warnings.push("faces refer to vertex data defined later in the file; read with it moved first".into());
+                    r
+                }),
+                None => Err(e),
+            };
+            match retried {
+                Ok(r) => r,
+                Err(_) => {
+                    let stripped = strip_face_attributes(&obj_text);
+                    let r = parse(&stripped).map_err(|source| DataError::Obj { path: obj_path.clone(), source })?;
+                    warnings.push(format!("{e}: read without texture coordinates and normals"));
+                    r
+                }
+            }
+        }
+        Err(source) => return Err(DataError::Obj { path: obj_path.clone(), source }),
+    };
     let tmats = materials.unwrap_or_default();
 
     let mut textures: HashMap<String, Option<Arc<Texture>>> = HashMap::new();

@@ -228,6 +228,7 @@ struct WorkerOut {
     gb: Vec<f64>,
 }
 
+#[allow(clippy::needless_range_loop)]
 /// One worker: owns rows `rows` (their E cache and match rows) and columns `cols` (pass 2's final
 /// step); runs all 10 levels, meeting the others at two barriers per level.
 #[allow(clippy::too_many_arguments)]
@@ -351,8 +352,11 @@ fn worker(
             rem_l[r] = (rem_l[r] - suml).max(0.0);
         }
     }
-    if job.dense && job.sink != Sink::Match {
-        if let Some(mr) = mrows.as_deref() {
+    if job.dense
+        && job.sink != Sink::Match
+        && let Some(mr) = mrows.as_deref()
+    {
+        {
             for r in 0..nr {
                 let k = s + r;
                 let row = &mr[r * m..(r + 1) * m];
@@ -433,6 +437,7 @@ struct Output {
     matching: Vec<f32>,
 }
 
+#[allow(clippy::needless_range_loop)]
 fn run(a: &[Point], b: &[Point], opts: &ApproxOptions, sink: Sink) -> Result<Output, PointError> {
     check_cloud(a, "approxmatch a")?;
     check_cloud(b, "approxmatch b")?;

@@ -6,12 +6,16 @@
 //! hit, so a short ball repeats its first hit; `count = min(hits, nsample)`. A centre with no hit
 //! gets all-zero indices and count 0 (the TF op leaves zeros there too).
 //!
-//! The fast path buckets the points on a uniform grid with cells a hair larger than `radius`, so a
-//! ball only touches the 3×3×3 cells around its centre. Every candidate is tested with the very
-//! same f32 expression as the brute force ([`cuda_ball_hit`]), and the cells keep their points in
-//! index order, so the k smallest hit indices come out exactly as the brute force gives them.
-//! Cost: O(N + M·(candidates scanned)), and a cell's scan stops at the current k-th smallest hit,
-//! so a dense ball (all points within `radius`) costs O(k) per centre, not O(N).
+//! The fast path buckets the points on a uniform grid with cells a hair larger than `radius`
+//! (counting sort, so each cell lists its points in index order), so a ball only touches the
+//! 3×3×3 cells around its centre. Centres are visited cell by cell; the centres of one cell share
+//! one gathered candidate list, test every candidate with the very same f32 expression as the
+//! brute force ([`cuda_ball_hit`], vectorised), and keep the k smallest hit indices, in order: the
+//! result is exactly the brute force's. When a neighbourhood holds more than 512 candidates (dense
+//! clouds, huge radii), each centre instead scans the cells in index order and stops at the current
+//! k-th smallest hit, so a dense ball (all points within `radius`) costs O(k) per centre, not O(N).
+//! Centres outside the grid (not points of the cloud) are handled one by one the same way.
+//! Cost: O(N + M·candidates), no N×M work.
 
 use crate::Point;
 use crate::error::{PointError, check_finite, check_u32_len};
@@ -334,8 +338,7 @@ pub fn ball_query(xyz: &[Point], centres: &[Point], radius: f32, nsample: usize)
     let grid = Grid::new(xyz, radius);
     let mut best = vec![0u32; nsample];
     // Centres inside the grid, grouped by cell: the centres of one cell share one candidate list
-    // (the points of the 27 cells around it, merged into index order), which each centre scans in
-    // blocks until it has `nsample` hits. Centres outside the grid go one by one.
+    // (the points of the 27 cells around it). Centres outside the grid go one by one.
     let order = grid.visit_order(centres);
     let mut cand: Vec<u32> = Vec::new();
     let (mut cx, mut cy, mut cz): (Vec<f32>, Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new(), Vec::new());

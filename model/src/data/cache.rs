@@ -1,0 +1,621 @@
+//! Building the on-disk cache: per model, canonical points and rendered views.
+//!
+//! Layout of `<out>/` (default `~/.cache/densepcr/data/<source-name>/`):
+//! ```text
+//! manifest.json                  every model of the last build (id, folder, split, attribution)
+//! <16 hex of sha256(id)>/
+//!     points.safetensors         `points` [N, 3] f32, FPS order: the first 1024 / 4096 are nested FPS subsets
+//!     views/00.png …             RGB renders
+//!     cameras.json               per view: camera (azimuth, elevation, distance, fov, 4×4 world→camera,
+//!                                intrinsics, coverage), light, background
+//!     meta.json                  id, name, category, creator, licence, source, split, build parameters, timings
+//! ```
+//! A model is written to `<out>/.tmp-<folder>-<pid>/` and renamed into place once complete
+//! (`meta.json` last), so a folder with a `meta.json` whose build parameters match is complete
+//! and is skipped on the next build. Models run in parallel on rayon's pool; a model that fails
+//! (or panics) is reported and left out, never aborting the build.
+
+use std::collections::{BTreeMap, HashMap};
+use std::panic::AssertUnwindSafe;
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+
+use rayon::prelude::*;
+use serde::{Deserialize, Serialize};
+
+use crate::Point;
+
+use super::camera::{Camera, ViewSampling, random_camera};
+use super::error::DataError;
+use super::mesh::{Normalization, TriMesh};
+use super::render::{Background, Light, RenderOptions, random_background, random_light, render_mesh};
+use super::rng::{Rng, derive_seed};
+use super::sample::{fps_order, sample_surface, write_points};
+use super::source::{MeshSource, ModelInfo};
+use super::split::{Split, model_dir_name, split_of};
+
+/// Version of the cache layout and of the pipeline's semantics; a change rebuilds every model.
+pub const FORMAT_VERSION: u32 = 1;
+/// The manifest file name.
+pub const MANIFEST_FILE: &str = "manifest.json";
+/// The per-model metadata file name (written last: its presence marks a complete model).
+pub const META_FILE: &str = "meta.json";
+/// The per-model points file.
+pub const POINTS_FILE: &str = "points.safetensors";
+/// The per-model cameras file.
+pub const CAMERAS_FILE: &str = "cameras.json";
+
+/// Everything that decides a model's cached content. Equal parameters ⇒ identical files.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct BuildParams {
+    /// [`FORMAT_VERSION`].
+    pub format: u32,
+    /// Views per model.
+    pub views: usize,
+    /// Points stored per model (FPS order).
+    pub points: usize,
+    /// Area-weighted surface samples the FPS runs on.
+    pub surface_samples: usize,
+    /// Global seed (per-model seeds derive from it and the id).
+    pub seed: u64,
+    /// Image side in pixels.
+    pub image_size: u32,
+    /// Supersampling factor per axis.
+    pub supersample: u32,
+    /// Random backgrounds instead of white.
+    pub random_background: bool,
+    /// Camera ranges.
+    pub view_sampling: ViewSampling,
+}
+
+impl Default for BuildParams {
+    fn default() -> Self {
+        BuildParams {
+            format: FORMAT_VERSION,
+            views: 24,
+            points: 16384,
+            surface_samples: 100_000,
+            seed: 0,
+            image_size: 128,
+            supersample: 4,
+            random_background: false,
+            view_sampling: ViewSampling::default(),
+        }
+    }
+}
+
+impl BuildParams {
+    /// Checks the parameters.
+    pub fn validate(&self) -> Result<(), DataError> {
+        let bad = |name: &'static str, reason: &str| Err(DataError::InvalidOption { name, reason: reason.into() });
+        if self.views == 0 || self.views > 1000 {
+            return bad("views", "must be 1..=1000");
+        }
+        if self.points == 0 {
+            return bad("points", "must be positive");
+        }
+        if self.surface_samples < self.points {
+            return bad("surface-samples", "must be at least --points");
+        }
+        if self.image_size < 8 || self.image_size > 4096 {
+            return bad("image size", "must be 8..=4096");
+        }
+        if self.supersample == 0 || self.supersample > 8 {
+            return bad("supersample", "must be 1..=8");
+        }
+        self.view_sampling.validate()
+    }
+
+    /// The file name of view `i` (`00.png`; wider when there are over 100 views).
+    pub fn view_file(&self, i: usize) -> String {
+        let width = self.views.saturating_sub(1).to_string().len().max(2);
+        format!("views/{i:0width$}.png")
+    }
+}
+
+/// What the builder is asked to do.
+#[derive(Debug, Clone)]
+pub struct BuildOptions {
+    /// Cache folder of this source.
+    pub out_dir: PathBuf,
+    /// Content parameters.
+    pub params: BuildParams,
+    /// Only the first `limit` models of the listing.
+    pub limit: Option<usize>,
+}
+
+/// One view's record in `cameras.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ViewRecord {
+    /// View index.
+    pub index: usize,
+    /// Image path relative to the model folder.
+    pub file: String,
+    /// The camera.
+    pub camera: Camera,
+    /// The light.
+    pub light: Light,
+    /// The background.
+    pub background: Background,
+}
+
+/// `cameras.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct CamerasFile {
+    /// The conventions, in words.
+    pub conventions: String,
+    /// One record per view.
+    pub views: Vec<ViewRecord>,
+}
+
+/// The conventions written into `cameras.json`.
+pub const CAMERA_CONVENTIONS: &str = "world: model frame, y up, front +z, bbox centred at the origin, longest side 1; \
+azimuth about +y from +z towards +x, elevation above the xz plane, camera looks at the origin; camera frame x right, \
+y down, z forward (OpenCV); world_to_camera 4x4 row-major [R|t], X_cam = R X_world + t; intrinsics row-major \
+[[fx,0,cx],[0,fy,cy],[0,0,1]], u = fx X/Z + cx, v = fy Y/Z + cy, pixel (i,j) covers [i,i+1)x[j,j+1); fov_deg full \
+vertical field of view; coverage = larger side of the projected vertex bbox / image size";
+
+/// Seconds spent on one model.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timings {
+    /// Reading and parsing the mesh.
+    pub load_s: f64,
+    /// Surface sampling + FPS.
+    pub points_s: f64,
+    /// Cameras + rendering + PNG encoding.
+    pub views_s: f64,
+    /// Writing files.
+    pub write_s: f64,
+}
+
+impl Timings {
+    /// Sum of the parts.
+    pub fn total(&self) -> f64 {
+        self.load_s + self.points_s + self.views_s + self.write_s
+    }
+}
+
+/// `meta.json` of one model.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ModelMeta {
+    /// Identity and attribution.
+    #[serde(flatten)]
+    pub info: ModelInfo,
+    /// The fixed split.
+    pub split: Split,
+    /// Parameters it was built with.
+    pub build: BuildParams,
+    /// Vertices of the mesh.
+    pub num_vertices: usize,
+    /// Triangles of the mesh.
+    pub num_faces: usize,
+    /// The normalisation applied to the canonical mesh: `(p - center) * scale`.
+    pub normalization_center: [f32; 3],
+    /// See `normalization_center`.
+    pub normalization_scale: f32,
+    /// Non-fatal problems met while loading.
+    pub warnings: Vec<String>,
+    /// Seconds per stage.
+    pub timings: Timings,
+}
+
+/// One line of the manifest.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ManifestEntry {
+    /// Catalog id.
+    pub id: String,
+    /// Folder name under the cache root.
+    pub dir: String,
+    /// Name.
+    pub name: String,
+    /// Category.
+    pub category: String,
+    /// Split (as recorded; readers re-derive it from the id and refuse a mismatch).
+    pub split: Split,
+    /// Creator.
+    pub creator: String,
+    /// Licence.
+    pub license: String,
+    /// Views stored.
+    pub views: usize,
+    /// Points stored.
+    pub points: usize,
+}
+
+/// A model the build could not make.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct FailedModel {
+    /// Catalog id.
+    pub id: String,
+    /// The error.
+    pub error: String,
+}
+
+/// `manifest.json`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct Manifest {
+    /// [`FORMAT_VERSION`].
+    pub format: u32,
+    /// Source name.
+    pub source: String,
+    /// Build parameters.
+    pub build: BuildParams,
+    /// The complete models, in listing order.
+    pub models: Vec<ManifestEntry>,
+    /// Models that failed in the last build.
+    pub failed: Vec<FailedModel>,
+}
+
+/// What happened to one model.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ModelOutcome {
+    /// Built now.
+    Built {
+        /// Seconds per stage.
+        timings: Timings,
+        /// Non-fatal problems.
+        warnings: Vec<String>,
+    },
+    /// Already complete in the cache.
+    Skipped,
+    /// Failed; left out.
+    Failed {
+        /// The error.
+        error: String,
+    },
+}
+
+/// Progress of a build, reported from worker threads.
+#[derive(Debug)]
+pub enum BuildEvent<'a> {
+    /// Before the first model.
+    Started {
+        /// Models to go through.
+        total: usize,
+        /// Problems met while listing the source.
+        listing_warnings: &'a [String],
+    },
+    /// A model is done (in completion order).
+    Finished {
+        /// Position in the listing.
+        index: usize,
+        /// Its id.
+        id: &'a str,
+        /// What happened.
+        outcome: &'a ModelOutcome,
+    },
+}
+
+/// The result of a build.
+#[derive(Debug, Clone)]
+pub struct BuildReport {
+    /// Source name.
+    pub source: String,
+    /// The cache folder.
+    pub out_dir: PathBuf,
+    /// Models gone through.
+    pub total: usize,
+    /// Built now, with their timings.
+    pub built: Vec<(String, Timings)>,
+    /// Already complete.
+    pub skipped: usize,
+    /// Failed.
+    pub failed: Vec<FailedModel>,
+    /// Listing problems.
+    pub listing_warnings: Vec<String>,
+    /// The manifest written.
+    pub manifest: Manifest,
+    /// Wall-clock seconds.
+    pub elapsed_s: f64,
+}
+
+/// Counts per (split, category).
+pub fn split_category_counts(models: &[ManifestEntry]) -> BTreeMap<(Split, String), usize> {
+    let mut m = BTreeMap::new();
+    for e in models {
+        *m.entry((e.split, e.category.clone())).or_insert(0) += 1;
+    }
+    m
+}
+
+/// A text table of counts per split and category, with totals.
+pub fn format_counts(models: &[ManifestEntry]) -> String {
+    let counts = split_category_counts(models);
+    let mut cats: Vec<&str> = counts.keys().map(|(_, c)| c.as_str()).collect();
+    cats.sort();
+    cats.dedup();
+    let width = cats.iter().map(|c| c.chars().count()).max().unwrap_or(8).max(8);
+    let mut s = format!("{:<width$}  {:>6}  {:>6}  {:>6}\n", "category", "train", "test", "total");
+    let (mut tt, mut te) = (0, 0);
+    for c in cats {
+        let tr = counts.get(&(Split::Train, c.to_owned())).copied().unwrap_or(0);
+        let ts = counts.get(&(Split::Test, c.to_owned())).copied().unwrap_or(0);
+        tt += tr;
+        te += ts;
+        let name = if c.is_empty() { "(none)" } else { c };
+        s.push_str(&format!("{name:<width$}  {tr:>6}  {ts:>6}  {:>6}\n", tr + ts));
+    }
+    s.push_str(&format!("{:<width$}  {tt:>6}  {te:>6}  {:>6}\n", "all", tt + te));
+    s
+}
+
+/// Worker threads a build uses (rayon's global pool; `RAYON_NUM_THREADS` sets it).
+pub fn worker_threads() -> usize {
+    rayon::current_num_threads()
+}
+
+/// `~/.cache/densepcr/data`.
+pub fn default_cache_root() -> Result<PathBuf, DataError> {
+    let home = std::env::var_os("HOME").ok_or(DataError::InvalidOption {
+        name: "out",
+        reason: "HOME is not set: pass an output folder".into(),
+    })?;
+    Ok(PathBuf::from(home).join(".cache/densepcr/data"))
+}
+
+/// The points and views of one model, in memory.
+#[derive(Debug, Clone)]
+pub struct ModelOutput {
+    /// Canonical points, FPS order.
+    pub points: Vec<Point>,
+    /// Rendered views.
+    pub views: Vec<image::RgbImage>,
+    /// Their records.
+    pub records: Vec<ViewRecord>,
+    /// The normalisation applied.
+    pub normalization: Normalization,
+    /// Points and views seconds (load and write left at 0).
+    pub timings: Timings,
+    /// The normalised mesh.
+    pub mesh: TriMesh,
+}
+
+fn seed_for(params: &BuildParams, purpose: &[u8], id: &str, extra: u64) -> u64 {
+    derive_seed(&[purpose, &params.seed.to_le_bytes(), id.as_bytes(), &extra.to_le_bytes()])
+}
+
+/// Normalises a canonical mesh and makes its points and views (no files). Deterministic in
+/// `(params, id, mesh)`.
+pub fn process_mesh(id: &str, mut mesh: TriMesh, params: &BuildParams) -> Result<ModelOutput, DataError> {
+    params.validate()?;
+    mesh.validate(id)?;
+    let normalization = mesh.normalize(id)?;
+    let t0 = Instant::now();
+    let samples = sample_surface(&mesh, params.surface_samples, seed_for(params, b"points", id, 0))?;
+    let points = fps_order(&samples, params.points)?;
+    drop(samples);
+    let points_s = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let verts = mesh.used_vertices();
+    let opts = RenderOptions { supersample: params.supersample };
+    let rendered: Vec<(image::RgbImage, ViewRecord)> = (0..params.views)
+        .into_par_iter()
+        .map(|v| {
+            let mut rng = Rng::new(seed_for(params, b"view", id, v as u64));
+            let camera = random_camera(&mut rng, &verts, &params.view_sampling, params.image_size, params.image_size);
+            let light = random_light(&mut rng, &camera);
+            let background = if params.random_background { random_background(&mut rng) } else { Background::White };
+            let img = render_mesh(&mesh, &camera, &light, &background, &opts);
+            (img, ViewRecord { index: v, file: params.view_file(v), camera, light, background })
+        })
+        .collect();
+    let views_s = t1.elapsed().as_secs_f64();
+    let (views, records) = rendered.into_iter().unzip();
+    Ok(ModelOutput {
+        points,
+        views,
+        records,
+        normalization,
+        timings: Timings { points_s, views_s, ..Default::default() },
+        mesh,
+    })
+}
+
+fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), DataError> {
+    let text = serde_json::to_string_pretty(value).map_err(|source| DataError::Json { path: path.into(), source })?;
+    std::fs::write(path, text).map_err(|e| DataError::io(path, e))
+}
+
+fn read_json<T: for<'de> Deserialize<'de>>(path: &Path) -> Result<T, DataError> {
+    let text = std::fs::read_to_string(path).map_err(|e| DataError::io(path, e))?;
+    serde_json::from_str(&text).map_err(|source| DataError::Json { path: path.into(), source })
+}
+
+/// Reads `meta.json` of a model folder.
+pub fn read_meta(model_dir: &Path) -> Result<ModelMeta, DataError> {
+    read_json(&model_dir.join(META_FILE))
+}
+
+/// Reads `cameras.json` of a model folder.
+pub fn read_cameras(model_dir: &Path) -> Result<CamerasFile, DataError> {
+    read_json(&model_dir.join(CAMERAS_FILE))
+}
+
+/// Reads `manifest.json` of a cache folder.
+pub fn read_manifest(cache_dir: &Path) -> Result<Manifest, DataError> {
+    read_json(&cache_dir.join(MANIFEST_FILE))
+}
+
+/// Whether `model_dir` holds a complete model built with `params` for `id`.
+pub fn is_complete(model_dir: &Path, id: &str, params: &BuildParams) -> bool {
+    let Ok(meta) = read_meta(model_dir) else { return false };
+    meta.info.id == id
+        && meta.build == *params
+        && model_dir.join(POINTS_FILE).is_file()
+        && model_dir.join(CAMERAS_FILE).is_file()
+        && (0..params.views).all(|v| model_dir.join(params.view_file(v)).is_file())
+}
+
+fn encode_png(img: &image::RgbImage, path: &Path) -> Result<(), DataError> {
+    img.save_with_format(path, image::ImageFormat::Png)
+        .map_err(|source| DataError::Image { path: path.display().to_string(), source })
+}
+
+fn write_model(out_dir: &Path, dir_name: &str, info: &ModelInfo, params: &BuildParams, out: &ModelOutput, mut meta_timings: Timings, warnings: Vec<String>) -> Result<Timings, DataError> {
+    let t0 = Instant::now();
+    let tmp = out_dir.join(format!(".tmp-{dir_name}-{}", std::process::id()));
+    if tmp.exists() {
+        std::fs::remove_dir_all(&tmp).map_err(|e| DataError::io(&tmp, e))?;
+    }
+    let views_dir = tmp.join("views");
+    std::fs::create_dir_all(&views_dir).map_err(|e| DataError::io(&views_dir, e))?;
+    let result = (|| {
+        let mut st_meta = HashMap::new();
+        st_meta.insert("id".to_owned(), info.id.clone());
+        write_points(&tmp.join(POINTS_FILE), &out.points, st_meta)?;
+        for (img, rec) in out.views.iter().zip(&out.records) {
+            encode_png(img, &tmp.join(&rec.file))?;
+        }
+        write_json(&tmp.join(CAMERAS_FILE), &CamerasFile { conventions: CAMERA_CONVENTIONS.into(), views: out.records.clone() })?;
+        meta_timings.write_s = t0.elapsed().as_secs_f64();
+        let meta = ModelMeta {
+            info: info.clone(),
+            split: split_of(&info.id),
+            build: params.clone(),
+            num_vertices: out.mesh.positions.len(),
+            num_faces: out.mesh.faces.len(),
+            normalization_center: out.normalization.center,
+            normalization_scale: out.normalization.scale,
+            warnings,
+            timings: meta_timings,
+        };
+        write_json(&tmp.join(META_FILE), &meta)?;
+        let fin = out_dir.join(dir_name);
+        if fin.exists() {
+            std::fs::remove_dir_all(&fin).map_err(|e| DataError::io(&fin, e))?;
+        }
+        std::fs::rename(&tmp, &fin).map_err(|e| DataError::io(&fin, e))
+    })();
+    if result.is_err() {
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+    result?;
+    Ok(meta_timings)
+}
+
+fn build_one(source: &dyn MeshSource, index: usize, info: &ModelInfo, opts: &BuildOptions) -> Result<ModelOutcome, DataError> {
+    let dir_name = model_dir_name(&info.id);
+    let model_dir = opts.out_dir.join(&dir_name);
+    if is_complete(&model_dir, &info.id, &opts.params) {
+        return Ok(ModelOutcome::Skipped);
+    }
+    let t0 = Instant::now();
+    let loaded = source.load(index)?;
+    let load_s = t0.elapsed().as_secs_f64();
+    let out = process_mesh(&info.id, loaded.mesh, &opts.params)?;
+    let timings = Timings { load_s, ..out.timings };
+    let timings = write_model(&opts.out_dir, &dir_name, info, &opts.params, &out, timings, loaded.warnings.clone())?;
+    Ok(ModelOutcome::Built { timings, warnings: loaded.warnings })
+}
+
+fn panic_message(p: &(dyn std::any::Any + Send)) -> String {
+    if let Some(s) = p.downcast_ref::<&str>() {
+        (*s).to_owned()
+    } else if let Some(s) = p.downcast_ref::<String>() {
+        s.clone()
+    } else {
+        "unknown panic".into()
+    }
+}
+
+fn clean_stale_temps(out_dir: &Path) {
+    let Ok(rd) = std::fs::read_dir(out_dir) else { return };
+    let mine = format!("-{}", std::process::id());
+    for e in rd.flatten() {
+        let name = e.file_name().to_string_lossy().into_owned();
+        if !name.starts_with(".tmp-") {
+            continue;
+        }
+        // Ours (from an earlier call in this process), or an hour old (a crashed run).
+        let old = e.metadata().and_then(|m| m.modified()).ok().and_then(|t| t.elapsed().ok()).is_some_and(|d| d.as_secs() > 3600);
+        if name.ends_with(&mine) || old {
+            let _ = std::fs::remove_dir_all(e.path());
+        }
+    }
+}
+
+/// Builds (or completes) the cache of `source` in `opts.out_dir`, calling `progress` from worker
+/// threads, and writes `manifest.json`. Model failures are reported, not returned as errors.
+pub fn build_cache(source: &dyn MeshSource, opts: &BuildOptions, progress: &(dyn Fn(&BuildEvent<'_>) + Sync)) -> Result<BuildReport, DataError> {
+    opts.params.validate()?;
+    let start = Instant::now();
+    std::fs::create_dir_all(&opts.out_dir).map_err(|e| DataError::io(&opts.out_dir, e))?;
+    clean_stale_temps(&opts.out_dir);
+    let all = source.models();
+    let models = &all[..opts.limit.map_or(all.len(), |l| l.min(all.len()))];
+    let mut seen: HashMap<String, &str> = HashMap::new();
+    for m in models {
+        if let Some(other) = seen.insert(model_dir_name(&m.id), &m.id)
+            && other != m.id
+        {
+            return Err(DataError::Cache {
+                path: opts.out_dir.clone(),
+                reason: format!("ids `{other}` and `{}` hash to the same folder", m.id),
+            });
+        }
+    }
+    let listing_warnings = source.listing_warnings();
+    progress(&BuildEvent::Started { total: models.len(), listing_warnings: &listing_warnings });
+    let outcomes: Vec<ModelOutcome> = models
+        .par_iter()
+        .enumerate()
+        .with_max_len(1)
+        .map(|(i, info)| {
+            let r = std::panic::catch_unwind(AssertUnwindSafe(|| build_one(source, i, info, opts)));
+            let outcome = match r {
+                Ok(Ok(o)) => o,
+                Ok(Err(e)) => ModelOutcome::Failed { error: e.to_string() },
+                Err(p) => ModelOutcome::Failed {
+                    error: DataError::Panicked { id: info.id.clone(), message: panic_message(p.as_ref()) }.to_string(),
+                },
+            };
+            progress(&BuildEvent::Finished { index: i, id: &info.id, outcome: &outcome });
+            outcome
+        })
+        .collect();
+    let mut manifest = Manifest {
+        format: FORMAT_VERSION,
+        source: source.cache_name(),
+        build: opts.params.clone(),
+        models: Vec::new(),
+        failed: Vec::new(),
+    };
+    let mut built = Vec::new();
+    let mut skipped = 0;
+    for (info, outcome) in models.iter().zip(&outcomes) {
+        match outcome {
+            ModelOutcome::Failed { error } => {
+                manifest.failed.push(FailedModel { id: info.id.clone(), error: error.clone() });
+                continue;
+            }
+            ModelOutcome::Skipped => skipped += 1,
+            ModelOutcome::Built { timings, .. } => built.push((info.id.clone(), *timings)),
+        }
+        manifest.models.push(ManifestEntry {
+            id: info.id.clone(),
+            dir: model_dir_name(&info.id),
+            name: info.name.clone(),
+            category: info.category.clone(),
+            split: split_of(&info.id),
+            creator: info.creator.clone(),
+            license: info.license.clone(),
+            views: opts.params.views,
+            points: opts.params.points,
+        });
+    }
+    let tmp = opts.out_dir.join(format!(".tmp-manifest-{}.json", std::process::id()));
+    write_json(&tmp, &manifest)?;
+    let fin = opts.out_dir.join(MANIFEST_FILE);
+    std::fs::rename(&tmp, &fin).map_err(|e| DataError::io(&fin, e))?;
+    Ok(BuildReport {
+        source: manifest.source.clone(),
+        out_dir: opts.out_dir.clone(),
+        total: models.len(),
+        built,
+        skipped,
+        failed: manifest.failed.clone(),
+        listing_warnings,
+        manifest,
+        elapsed_s: start.elapsed().as_secs_f64(),
+    })
+}

@@ -1,0 +1,281 @@
+//! Sweet Home 3D furniture libraries (`.sh3f`: zip files holding `PluginFurnitureCatalog.properties`
+//! and OBJ/MTL models with their textures), read directly.
+//!
+//! The canonical frame is Sweet Home 3D's after `modelRotation`: y up, the front towards +z.
+//! `modelRotation#N` is 9 numbers, a row-major 3×3 matrix applied as `p' = M p`
+//! (`1 0 0 0 0 1 0 -1 0` turns a z-up model y-up). As Sweet Home 3D does, the rotated model is then
+//! stretched per axis to the catalog size (`width` x, `height` y, `depth` z, cm) unless disabled.
+
+use std::collections::{BTreeSet, HashSet};
+use std::path::{Path, PathBuf};
+
+use super::error::DataError;
+use super::obj::{FileReader, ZipReader, load_obj, parent_path, resolve_path};
+use super::properties::Properties;
+use super::source::{LoadedModel, MeshSource, ModelInfo};
+
+/// The catalog file inside every library.
+pub const CATALOG_FILE: &str = "PluginFurnitureCatalog.properties";
+
+/// Where Debian puts the libraries.
+pub const SYSTEM_DIR: &str = "/usr/share/sweethome3d/furniture";
+
+/// One furniture entry of a catalog.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CatalogEntry {
+    /// `N` in `id#N`.
+    pub index: u32,
+    /// Attribution and identity.
+    pub info: ModelInfo,
+    /// Path of the OBJ inside the library (without the leading `/`).
+    pub model_path: String,
+    /// `modelRotation#N`, row-major, when present.
+    pub rotation: Option<[[f32; 3]; 3]>,
+}
+
+/// A parsed catalog: its entries and the entries that had to be skipped (with why).
+#[derive(Debug, Clone, Default)]
+pub struct Catalog {
+    /// Library-level `name=`.
+    pub library_name: String,
+    /// Library-level `license=`.
+    pub license: String,
+    /// The usable entries, by `N`.
+    pub entries: Vec<CatalogEntry>,
+    /// Entries skipped, as messages.
+    pub skipped: Vec<String>,
+}
+
+fn parse_floats<const N: usize>(s: &str) -> Option<[f32; N]> {
+    let v: Vec<f32> = s.split([' ', ',', '\t']).filter(|t| !t.is_empty()).map(str::parse).collect::<Result<_, _>>().ok()?;
+    let arr: [f32; N] = v.try_into().ok()?;
+    arr.iter().all(|x| x.is_finite()).then_some(arr)
+}
+
+/// Parses `modelRotation` text (9 numbers, row-major).
+pub fn parse_rotation(s: &str) -> Option<[[f32; 3]; 3]> {
+    let m: [f32; 9] = parse_floats(s)?;
+    Some([[m[0], m[1], m[2]], [m[3], m[4], m[5]], [m[6], m[7], m[8]]])
+}
+
+/// Reads the entries of a catalog. `library` names the library in messages and `origin`.
+pub fn parse_catalog(props: &Properties, library: &str) -> Catalog {
+    let mut indices = BTreeSet::new();
+    for (k, _) in props.iter() {
+        if let Some((_, n)) = k.rsplit_once('#')
+            && let Ok(n) = n.parse::<u32>()
+        {
+            indices.insert(n);
+        }
+    }
+    let library_license = props.get("license").unwrap_or("").to_owned();
+    let mut cat = Catalog {
+        library_name: props.get("name").unwrap_or(library).to_owned(),
+        license: library_license.clone(),
+        ..Default::default()
+    };
+    for n in indices {
+        let get = |k: &str| props.get(&format!("{k}#{n}")).map(str::trim);
+        let (Some(id), Some(model)) = (get("id"), get("model")) else {
+            if get("id").is_some() || get("model").is_some() || get("name").is_some() {
+                cat.skipped.push(format!("{library}: entry #{n} has no id or no model"));
+            }
+            continue;
+        };
+        let rotation = match get("modelRotation") {
+            None => None,
+            Some(r) => match parse_rotation(r) {
+                Some(m) => Some(m),
+                None => {
+                    cat.skipped.push(format!("{library}: entry #{n} ({id}): bad modelRotation `{r}`"));
+                    continue;
+                }
+            },
+        };
+        let dims = [get("width"), get("height"), get("depth")];
+        let size_cm = match dims {
+            [Some(w), Some(h), Some(d)] => match (w.parse::<f32>(), h.parse::<f32>(), d.parse::<f32>()) {
+                (Ok(w), Ok(h), Ok(d)) if w > 0.0 && h > 0.0 && d > 0.0 => Some([w, h, d]),
+                _ => None,
+            },
+            _ => None,
+        };
+        let model_path = resolve_path("", model);
+        cat.entries.push(CatalogEntry {
+            index: n,
+            info: ModelInfo {
+                id: id.to_owned(),
+                name: get("name").unwrap_or(id).to_owned(),
+                category: get("category").unwrap_or("").to_owned(),
+                creator: get("creator").unwrap_or("").to_owned(),
+                license: get("license").map_or_else(|| library_license.clone(), str::to_owned),
+                source: "sh3d".into(),
+                origin: format!("{library}:/{model_path}"),
+                license_files: Vec::new(),
+                size_cm,
+            },
+            model_path,
+            rotation,
+        });
+    }
+    cat
+}
+
+/// Reads the catalog of one `.sh3f` library, with the licence files beside each model.
+pub fn read_library(path: &Path) -> Result<Catalog, DataError> {
+    let mut zip = ZipReader::open(path)?;
+    let bytes = zip.read(CATALOG_FILE)?;
+    let props = Properties::parse_bytes(&bytes)?;
+    let lib = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let mut cat = parse_catalog(&props, &lib);
+    let names = zip.names();
+    for e in &mut cat.entries {
+        let dir = parent_path(&e.model_path);
+        if dir.is_empty() {
+            continue;
+        }
+        let prefix = format!("{dir}/");
+        e.info.license_files = names
+            .iter()
+            .filter(|n| n.starts_with(&prefix) && !n.ends_with('/') && n.to_lowercase().contains("licen"))
+            .cloned()
+            .collect();
+        e.info.license_files.sort();
+    }
+    Ok(cat)
+}
+
+/// The default folders searched for libraries: `/usr/share/sweethome3d/furniture`, then
+/// `~/.cache/densepcr/sh3d/root/usr/share/sweethome3d/furniture` (a `dpkg -x` there).
+pub fn default_dirs() -> Vec<PathBuf> {
+    let mut v = vec![PathBuf::from(SYSTEM_DIR)];
+    if let Some(home) = std::env::var_os("HOME") {
+        v.push(PathBuf::from(home).join(".cache/densepcr/sh3d/root/usr/share/sweethome3d/furniture"));
+    }
+    v
+}
+
+fn sh3f_files(dir: &Path) -> Vec<PathBuf> {
+    let Ok(rd) = std::fs::read_dir(dir) else { return Vec::new() };
+    let mut v: Vec<PathBuf> = rd
+        .filter_map(|e| e.ok().map(|e| e.path()))
+        .filter(|p| p.is_file() && p.extension().is_some_and(|x| x.eq_ignore_ascii_case("sh3f")))
+        .collect();
+    v.sort();
+    v
+}
+
+/// All Sweet Home 3D libraries of a folder, as one source.
+pub struct Sh3dSource {
+    libraries: Vec<PathBuf>,
+    entries: Vec<(usize, CatalogEntry)>,
+    infos: Vec<ModelInfo>,
+    warnings: Vec<String>,
+    /// Stretch each model to its catalog size as Sweet Home 3D shows it (default true).
+    pub apply_catalog_size: bool,
+}
+
+impl Sh3dSource {
+    /// Opens `dir`, or the first of [`default_dirs`] holding libraries when `None`. Without any
+    /// `.sh3f` the error says how to install them.
+    pub fn open(dir: Option<&Path>) -> Result<Self, DataError> {
+        let candidates: Vec<PathBuf> = match dir {
+            Some(d) => vec![d.to_path_buf()],
+            None => default_dirs(),
+        };
+        let Some((dir, libs)) = candidates.iter().map(|d| (d, sh3f_files(d))).find(|(_, l)| !l.is_empty()) else {
+            let searched = candidates.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
+            return Err(DataError::Sh3dMissing { searched });
+        };
+        let _ = dir;
+        Self::from_libraries(&libs)
+    }
+
+    /// A source over given library files.
+    pub fn from_libraries(libs: &[PathBuf]) -> Result<Self, DataError> {
+        let mut src = Sh3dSource {
+            libraries: libs.to_vec(),
+            entries: Vec::new(),
+            infos: Vec::new(),
+            warnings: Vec::new(),
+            apply_catalog_size: true,
+        };
+        let mut seen = HashSet::new();
+        for (li, lib) in libs.iter().enumerate() {
+            let cat = match read_library(lib) {
+                Ok(c) => c,
+                Err(e) => {
+                    src.warnings.push(format!("library skipped: {e}"));
+                    continue;
+                }
+            };
+            src.warnings.extend(cat.skipped);
+            for e in cat.entries {
+                if !seen.insert(e.info.id.clone()) {
+                    src.warnings.push(format!("{}: duplicate id `{}` skipped", lib.display(), e.info.id));
+                    continue;
+                }
+                src.infos.push(e.info.clone());
+                src.entries.push((li, e));
+            }
+        }
+        if src.infos.is_empty() && !src.warnings.is_empty() {
+            return Err(DataError::Catalog {
+                library: libs.iter().map(|l| l.display().to_string()).collect::<Vec<_>>().join(", "),
+                index: 0,
+                reason: format!("no usable entries: {}", src.warnings.join("; ")),
+            });
+        }
+        Ok(src)
+    }
+
+    /// The library files.
+    pub fn libraries(&self) -> &[PathBuf] {
+        &self.libraries
+    }
+
+    /// The catalog entry of model `index`.
+    pub fn entry(&self, index: usize) -> Option<&CatalogEntry> {
+        self.entries.get(index).map(|(_, e)| e)
+    }
+}
+
+impl MeshSource for Sh3dSource {
+    fn cache_name(&self) -> String {
+        "sh3d".into()
+    }
+
+    fn models(&self) -> &[ModelInfo] {
+        &self.infos
+    }
+
+    fn load(&self, index: usize) -> Result<LoadedModel, DataError> {
+        let (li, e) = self.entries.get(index).ok_or(DataError::InvalidOption {
+            name: "index",
+            reason: format!("no model {index}"),
+        })?;
+        let lib = &self.libraries[*li];
+        let mut zip = ZipReader::open(lib)?;
+        let mut warnings = Vec::new();
+        let mut mesh = load_obj(&mut zip, &e.model_path, &mut warnings)?;
+        if let Some(r) = &e.rotation {
+            mesh.transform_linear(r);
+        }
+        if self.apply_catalog_size
+            && let (Some(size), Some((lo, hi))) = (e.info.size_cm, mesh.bbox())
+        {
+            let mut s = [1.0f32; 3];
+            for k in 0..3 {
+                let ext = hi[k] - lo[k];
+                // A flat axis (a rug, a picture) keeps its zero thickness.
+                s[k] = if ext > 1e-9 { size[k] / ext } else { 1.0 };
+            }
+            mesh.scale_axes(s);
+        }
+        Ok(LoadedModel { mesh, warnings })
+    }
+
+    fn listing_warnings(&self) -> Vec<String> {
+        self.warnings.clone()
+    }
+}

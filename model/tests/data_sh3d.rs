@@ -1,0 +1,284 @@
+//! Java `.properties` parsing (escapes, continuations, ISO-8859-1) and a tiny `.sh3f` library
+//! built here: catalog fields, OBJ/MTL colours and textures from the zip, `modelRotation` and the
+//! canonical frame (y up, front +z), and a broken model skipped by the build.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::io::{Cursor, Write};
+use std::path::{Path, PathBuf};
+
+use densepcr_model::data::cache::{BuildOptions, BuildParams, ModelOutcome, build_cache};
+use densepcr_model::data::properties::{Properties, decode_text};
+use densepcr_model::data::sh3d::{CATALOG_FILE, Sh3dSource, parse_rotation};
+use densepcr_model::data::{DataError, MeshSource};
+
+#[test]
+fn properties_follow_java_rules() {
+    let text = concat!(
+        "# comment\n",
+        "! another comment\n",
+        "key1=value1\n",
+        "key2 = value with spaces   \n",
+        "key3:colon\n",
+        "key4 space separated\n",
+        "   indented = yes\n",
+        "esc\\:aped\\=key = a\\:b\\=c\n",
+        "unicode=caf\\u00e9 \\u20ac\n",
+        "multi=first \\\n",
+        "      second \\\n",
+        "    third\n",
+        "backslash=C:\\\\path\\\\to\n",
+        "tab=a\\tb\n",
+        "empty=\n",
+        "emptycolon:\n",
+        "onlykey\n",
+        "trailing\\\\\n",
+        "next=1\r\n",
+        "crlf=yes\r\n",
+        "surrogate=\\uD83D\\uDE00\n",
+        "# not a key=1\n",
+        "dup=a\n",
+        "dup=b\n",
+        "cont=a\\\n",
+        "# not a comment\n",
+    );
+    let p = Properties::parse(text).unwrap();
+    assert_eq!(p.get("key1"), Some("value1"));
+    assert_eq!(p.get("key2"), Some("value with spaces   "));
+    assert_eq!(p.get("key3"), Some("colon"));
+    assert_eq!(p.get("key4"), Some("space separated"));
+    assert_eq!(p.get("indented"), Some("yes"));
+    assert_eq!(p.get("esc:aped=key"), Some("a:b=c"));
+    assert_eq!(p.get("unicode"), Some("café €"));
+    assert_eq!(p.get("multi"), Some("first second third"));
+    assert_eq!(p.get("backslash"), Some("C:\\path\\to"));
+    assert_eq!(p.get("tab"), Some("a\tb"));
+    assert_eq!(p.get("empty"), Some(""));
+    assert_eq!(p.get("emptycolon"), Some(""));
+    assert_eq!(p.get("onlykey"), Some(""));
+    assert_eq!(p.get("trailing\\"), Some(""));
+    assert_eq!(p.get("next"), Some("1"));
+    assert_eq!(p.get("crlf"), Some("yes"));
+    assert_eq!(p.get("surrogate"), Some("😀"));
+    assert_eq!(p.get("# not a key"), None);
+    assert_eq!(p.get("dup"), Some("b"));
+    // A continued line's next line is never a comment.
+    assert_eq!(p.get("cont"), Some("a# not a comment"));
+    assert!(matches!(Properties::parse("bad=\\u12G4\n"), Err(DataError::Properties { line: 1, .. })));
+    assert!(Properties::parse("a=1\nbad=\\u12\n").is_err());
+}
+
+#[test]
+fn properties_bytes_are_utf8_or_latin1() {
+    let latin1 = b"license=Copyright \xa9 2008 Kator\n";
+    assert_eq!(Properties::parse_bytes(latin1).unwrap().get("license"), Some("Copyright © 2008 Kator"));
+    let utf8 = "name=Café\n".as_bytes();
+    assert_eq!(Properties::parse_bytes(utf8).unwrap().get("name"), Some("Café"));
+    assert_eq!(decode_text(b"\xe9"), "é");
+}
+
+#[test]
+fn rotation_is_nine_numbers_row_major() {
+    assert_eq!(parse_rotation("1 0 0 0 0 1 0 -1 0"), Some([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]));
+    assert_eq!(parse_rotation("1 0 0"), None);
+    assert_eq!(parse_rotation("1 0 0 0 x 1 0 -1 0"), None);
+}
+
+/// OBJ text of an axis-aligned box (8 vertices, 6 quads) with texture coordinates, after `base`
+/// vertices already written.
+fn obj_box(lo: [f32; 3], hi: [f32; 3], base: usize, material: &str) -> String {
+    let mut s = String::new();
+    for i in 0..8 {
+        let x = if i & 1 != 0 { hi[0] } else { lo[0] };
+        let y = if i & 2 != 0 { hi[1] } else { lo[1] };
+        let z = if i & 4 != 0 { hi[2] } else { lo[2] };
+        s.push_str(&format!("v {x} {y} {z}\n"));
+    }
+    s.push_str(&format!("usemtl {material}\n"));
+    for q in [[0, 4, 6, 2], [1, 3, 7, 5], [0, 1, 5, 4], [2, 6, 7, 3], [0, 2, 3, 1], [4, 5, 7, 6]] {
+        s.push_str(&format!(
+            "f {}/1 {}/2 {}/3 {}/4\n",
+            q[0] + base + 1,
+            q[1] + base + 1,
+            q[2] + base + 1,
+            q[3] + base + 1
+        ));
+    }
+    s
+}
+
+fn png_2x2() -> Vec<u8> {
+    let img = image::RgbImage::from_fn(2, 2, |x, y| image::Rgb(if (x + y) % 2 == 0 { [255, 0, 0] } else { [0, 0, 255] }));
+    let mut buf = Cursor::new(Vec::new());
+    img.write_to(&mut buf, image::ImageFormat::Png).unwrap();
+    buf.into_inner()
+}
+
+/// A library with: #1 a z-up box 1 × 2 × 4 (x, y, z; tall along z) with a red front marker on
+/// its -y side and `modelRotation` turning it y up / front +z; #2 a textured cube; #3 a broken
+/// OBJ; #5 a model missing from the zip.
+fn write_library(path: &Path) {
+    let catalog: &[u8] = b"# test catalog\n\
+id=Test#Lib\n\
+name=Test library\n\
+license=Creative Commons \\u00a9 test \xa9\n\
+\n\
+id#1=Test\\:Lib#tall\n\
+name#1=Tall \\\n\
+    box\n\
+category#1=Living room\n\
+creator#1=Ann \\u00c9lise\n\
+model#1=/test/tall/tall.obj\n\
+width#1=10\n\
+depth#1=20\n\
+height#1=40\n\
+modelRotation#1=1 0 0 0 0 1 0 -1 0\n\
+\n\
+id#2=Test#textured\n\
+name#2=Textured\n\
+category#2=Kitchen\n\
+creator#2=Bob\n\
+license#2=CC0\n\
+model#2=/test/tex/tex.obj\n\
+\n\
+id#3=Test#broken\n\
+name#3=Broken\n\
+category#3=Kitchen\n\
+model#3=/test/broken/broken.obj\n\
+\n\
+id#5=Test#missing\n\
+name#5=Missing\n\
+model#5=/test/missing/missing.obj\n";
+    let f = std::fs::File::create(path).unwrap();
+    let mut z = zip::ZipWriter::new(f);
+    let o = zip::write::SimpleFileOptions::default();
+    let mut add = |name: &str, data: &[u8]| {
+        z.start_file(name, o).unwrap();
+        z.write_all(data).unwrap();
+    };
+    add(CATALOG_FILE, catalog);
+    // The z-up tall box: x 1, y 2 (depth), z 4 (height); the front is -y (Blender's convention),
+    // marked by a thin red slab at y = -1.1…-1.0.
+    let mut tall = String::from("# tall box\nmtllib tall.mtl\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\no body\n");
+    tall.push_str(&obj_box([-0.5, -1.0, 0.0], [0.5, 1.0, 4.0], 0, "wood"));
+    tall.push_str("o marker\n");
+    tall.push_str(&obj_box([-0.2, -1.1, 1.0], [0.2, -1.0, 2.0], 8, "red"));
+    add("test/tall/tall.obj", tall.as_bytes());
+    add("test/tall/tall.mtl", b"newmtl wood\nKd 0.6 0.4 0.2\nd 1\n\nnewmtl red\nKd 1 0 0\n");
+    add("test/tall/LICENSE.txt", b"by Ann");
+    let mut tex = String::from("mtllib tex.mtl\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n");
+    tex.push_str(&obj_box([0.0; 3], [1.0; 3], 0, "checker"));
+    add("test/tex/tex.obj", tex.as_bytes());
+    add("test/tex/tex.mtl", b"newmtl checker\nKd 0.5 0.5 0.5\nmap_Kd textures/Checker.PNG\n");
+    add("test/tex/textures/checker.png", &png_2x2());
+    add("test/broken/broken.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 99\n");
+    z.finish().unwrap();
+}
+
+fn tmp(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("densepcr-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+#[test]
+fn tiny_sh3f_catalog_and_canonical_frame() {
+    let dir = tmp("sh3d-lib");
+    let lib_dir = dir.join("furniture");
+    std::fs::create_dir_all(&lib_dir).unwrap();
+    write_library(&lib_dir.join("Test.sh3f"));
+    let src = Sh3dSource::open(Some(&lib_dir)).unwrap();
+    let models = src.models();
+    assert_eq!(models.len(), 4, "{models:?}");
+    let tall = &models[0];
+    assert_eq!(tall.id, "Test:Lib#tall");
+    assert_eq!(tall.name, "Tall box");
+    assert_eq!(tall.category, "Living room");
+    assert_eq!(tall.creator, "Ann Élise");
+    assert_eq!(tall.license, "Creative Commons © test ©");
+    assert_eq!(tall.source, "sh3d");
+    assert_eq!(tall.license_files, vec!["test/tall/LICENSE.txt".to_owned()]);
+    assert_eq!(tall.size_cm, Some([10.0, 40.0, 20.0]));
+    assert_eq!(models[1].license, "CC0", "a per-entry licence wins over the library's");
+    assert_eq!(models[3].id, "Test#missing");
+
+    // After modelRotation: y up (height 4 → y), front (-y) → +z; then stretched to the catalog
+    // size in cm: x 10, y 40, z 20.
+    let m = src.load(0).unwrap();
+    let (lo, hi) = m.mesh.bbox().unwrap();
+    let ext = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+    for (got, want) in ext.iter().zip([10.0, 40.0, 20.0]) {
+        assert!((got - want).abs() < 1e-3, "extent {ext:?}");
+    }
+    let red = m.mesh.materials.iter().position(|mt| mt.name == "red").unwrap() as u32;
+    let wood = m.mesh.materials.iter().find(|mt| mt.name == "wood").unwrap();
+    assert_eq!(wood.diffuse, [0.6, 0.4, 0.2]);
+    let marker: Vec<[f32; 3]> = m
+        .mesh
+        .faces
+        .iter()
+        .filter(|f| f.material == red)
+        .flat_map(|f| f.v.map(|v| m.mesh.positions[v as usize]))
+        .collect();
+    assert!(!marker.is_empty());
+    // The marker is in front (+z beyond the body) and at mid height.
+    assert!(marker.iter().all(|p| p[2] > hi[2] - 1.0 - 1e-3), "marker not at the front (+z): {marker:?}");
+    let (ymin, ymax) = (lo[1], hi[1]);
+    assert!(marker.iter().all(|p| p[1] > ymin + 0.2 * (ymax - ymin) && p[1] < ymax - 0.4 * (ymax - ymin)));
+
+    // Normalised: bbox centred, longest side 1.
+    let mut mesh = m.mesh.clone();
+    mesh.normalize("tall").unwrap();
+    let (lo, hi) = mesh.bbox().unwrap();
+    for k in 0..3 {
+        assert!((lo[k] + hi[k]).abs() < 1e-5);
+    }
+    assert!(((hi[1] - lo[1]) - 1.0).abs() < 1e-6);
+
+    // The texture is found case-insensitively in a sub-folder of the MTL's folder, with UVs.
+    let t = src.load(1).unwrap();
+    let mat = t.mesh.materials.iter().find(|mt| mt.name == "checker").unwrap();
+    let tex = mat.texture.as_ref().expect("texture loaded");
+    assert_eq!((tex.width, tex.height), (2, 2));
+    assert!(t.mesh.faces.iter().all(|f| f.uv.is_some()));
+    assert!(t.warnings.is_empty(), "{:?}", t.warnings);
+
+    assert!(src.load(2).is_err(), "broken OBJ");
+    assert!(matches!(src.load(3), Err(DataError::MissingFile { .. })));
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn a_build_skips_broken_models_with_a_warning() {
+    let dir = tmp("sh3d-build");
+    let lib_dir = dir.join("furniture");
+    std::fs::create_dir_all(&lib_dir).unwrap();
+    write_library(&lib_dir.join("Test.sh3f"));
+    let src = Sh3dSource::open(Some(&lib_dir)).unwrap();
+    let params = BuildParams { views: 1, points: 256, surface_samples: 2000, supersample: 2, ..BuildParams::default() };
+    let opts = BuildOptions { out_dir: dir.join("cache"), params, limit: None };
+    let failures = std::sync::Mutex::new(Vec::new());
+    let report = build_cache(&src, &opts, &|ev| {
+        if let densepcr_model::data::BuildEvent::Finished { id, outcome: ModelOutcome::Failed { .. }, .. } = ev {
+            failures.lock().unwrap().push(id.to_string());
+        }
+    })
+    .unwrap();
+    assert_eq!(report.built.len(), 2);
+    let mut failed: Vec<&str> = report.failed.iter().map(|f| f.id.as_str()).collect();
+    failed.sort();
+    assert_eq!(failed, ["Test#broken", "Test#missing"]);
+    assert_eq!(failures.lock().unwrap().len(), 2);
+    assert_eq!(report.manifest.models.len(), 2);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+#[test]
+fn missing_libraries_say_how_to_install_them() {
+    let dir = tmp("sh3d-none");
+    let err = Sh3dSource::open(Some(&dir)).err().expect("no libraries");
+    let msg = err.to_string();
+    assert!(msg.contains("apt-get install sweethome3d-furniture"), "{msg}");
+    assert!(msg.contains("dpkg -x") && msg.contains("--sh3d-dir"), "{msg}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -1,0 +1,135 @@
+//! The training loop: it learns, and a run split by `--resume` retraces an unbroken run.
+
+use std::time::Duration;
+
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use densepcr_model::net::{Config, DensePcr};
+use densepcr_model::train::{AdamConfig, Batch, BatchSource, Stage, TrainOptions, train};
+
+/// Item i: an image whose brightness encodes an ellipsoid's x-radius, and that ellipsoid.
+struct Synthetic {
+    pos: u64,
+}
+
+impl Synthetic {
+    fn item(i: u64) -> (Vec<f32>, Vec<Vec<f32>>) {
+        let a = 0.2 + 0.3 * ((i * 7919) % 5) as f32 / 4.0;
+        let img = vec![50.0 + 400.0 * (a - 0.2); 128 * 128 * 3];
+        let levels = [1024usize, 4096, 16384]
+            .iter()
+            .map(|&n| {
+                (0..n)
+                    .flat_map(|k| {
+                        let (u, v) = ((k as f32 * 0.618_034).fract(), (k as f32 + 0.5) / n as f32);
+                        let (t, p) = (u * std::f32::consts::TAU, (1.0 - 2.0 * v).acos());
+                        [a * p.sin() * t.cos(), 0.3 * p.cos(), 0.2 * p.sin() * t.sin()]
+                    })
+                    .collect()
+            })
+            .collect();
+        (img, levels)
+    }
+}
+
+impl BatchSource for Synthetic {
+    fn next_batch(&mut self, batch: usize) -> candle_core::Result<Batch> {
+        let items: Vec<_> = (0..batch as u64).map(|k| Self::item(self.pos + k)).collect();
+        self.pos += batch as u64;
+        let images: Vec<f32> = items.iter().flat_map(|(im, _)| im.iter().copied()).collect();
+        let images = Tensor::from_vec(images, (batch, 128, 128, 3), &Device::Cpu)?;
+        let gt = (0..3)
+            .map(|l| {
+                let v: Vec<f32> = items.iter().flat_map(|(_, g)| g[l].iter().copied()).collect();
+                let n = v.len() / batch / 3;
+                Tensor::from_vec(v, (batch, n, 3), &Device::Cpu)
+            })
+            .collect::<candle_core::Result<Vec<_>>>()?;
+        Ok(Batch { images, gt })
+    }
+    fn position(&self) -> u64 {
+        self.pos
+    }
+    fn seek(&mut self, position: u64) -> candle_core::Result<()> {
+        self.pos = position;
+        Ok(())
+    }
+}
+
+fn fresh(seed: u64) -> (DensePcr, VarMap) {
+    // Identical initial weights for both runs: set every variable from a formula.
+    let vm = VarMap::new();
+    let model = DensePcr::new(&Config::paper_div(8), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+    let data = vm.data().lock().expect("lock");
+    let mut names: Vec<_> = data.keys().cloned().collect();
+    names.sort();
+    for (j, name) in names.iter().enumerate() {
+        let var = &data[name];
+        let n = var.elem_count();
+        let fan_in = var.dims().iter().rev().skip(1).product::<usize>().max(1) as f32;
+        let v: Vec<f32> = (0..n).map(|i| (((i as u64 * 2654435761 + j as u64 * 97 + seed) % 1000) as f32 / 1000.0 - 0.5) / fan_in.sqrt()).collect();
+        var.set(&Tensor::from_vec(v, var.dims(), &Device::Cpu).expect("t")).expect("set");
+    }
+    drop(data);
+    (model, vm)
+}
+
+fn opts(stage: Stage, steps: u64, path: &std::path::Path) -> TrainOptions {
+    TrainOptions {
+        stage,
+        batch: 2,
+        max_steps: steps,
+        max_time: None,
+        checkpoint_every: Duration::from_secs(3600),
+        state_path: path.to_owned(),
+        adam: AdamConfig { lr: 1e-3, ..AdamConfig::default() },
+    }
+}
+
+fn weights(vm: &VarMap) -> Vec<f32> {
+    let data = vm.data().lock().expect("lock");
+    let mut names: Vec<_> = data.keys().cloned().collect();
+    names.sort();
+    names.iter().flat_map(|n| data[n].as_tensor().flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("v")).collect()
+}
+
+#[test]
+fn resumed_run_retraces_an_unbroken_run() {
+    let dir = std::env::temp_dir().join(format!("densepcr-train-test-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    for stage in [Stage::Base, Stage::Dense(0)] {
+        let (a, vm_a) = fresh(1);
+        let path_a = dir.join(format!("a-{stage}.safetensors"));
+        train(&a, &vm_a, &mut Synthetic { pos: 0 }, &opts(stage, 4, &path_a), |_| {}).expect("unbroken");
+
+        let path_b = dir.join(format!("b-{stage}.safetensors"));
+        let (b, vm_b) = fresh(1);
+        let meta = train(&b, &vm_b, &mut Synthetic { pos: 0 }, &opts(stage, 2, &path_b), |_| {}).expect("first half");
+        assert_eq!((meta.step, meta.data_position), (2, 4));
+        // A new process: fresh weights (different!), state from disk.
+        let (c, vm_c) = fresh(99);
+        let meta = train(&c, &vm_c, &mut Synthetic { pos: 0 }, &opts(stage, 4, &path_b), |_| {}).expect("resumed");
+        assert_eq!((meta.step, meta.images_seen), (4, 8));
+        let (wa, wc) = (weights(&vm_a), weights(&vm_c));
+        let max = wa.iter().zip(&wc).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+        assert!(max <= 1e-6, "{stage}: resumed weights differ by {max}");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn stages_lower_their_loss() {
+    let dir = std::env::temp_dir().join(format!("densepcr-train-test2-{}", std::process::id()));
+    for stage in [Stage::Base, Stage::Dense(0)] {
+        let (m, vm) = fresh(3);
+        let mut losses = Vec::new();
+        let path = dir.join(format!("{stage}.safetensors"));
+        train(&m, &vm, &mut Synthetic { pos: 0 }, &opts(stage, 12, &path), |r| {
+            losses.push(r.parts.iter().find(|p| p.0 == "loss").map_or(f32::NAN, |p| p.1));
+        })
+        .expect("train");
+        let (first, last) = (losses[0], losses[losses.len() - 1]);
+        assert!(last < 0.7 * first, "{stage}: {first} → {last} ({losses:?})");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}

@@ -1,0 +1,176 @@
+//! `densepcr data build`: the point and image cache from meshes (Sweet Home 3D, a mesh folder,
+//! or the procedural set), with a progress bar, and counts per split and category at the end.
+
+use std::path::PathBuf;
+use std::sync::Mutex;
+use std::time::Duration;
+
+use anyhow::{Context, Result};
+use clap::{Args, ValueEnum};
+use densepcr_model::data::cache::{self, BuildEvent, BuildOptions, BuildParams, ModelOutcome, default_cache_root};
+use densepcr_model::data::{FolderSource, MeshSource, ProceduralSource, Sh3dSource, ViewSampling};
+use indicatif::{ProgressBar, ProgressStyle};
+
+/// Which meshes to build from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
+pub enum SourceKind {
+    /// Sweet Home 3D furniture libraries (`*.sh3f`, Debian's `sweethome3d-furniture`).
+    Sh3d,
+    /// Every OBJ under `--mesh-dir`, the category being the first sub-folder.
+    Folder,
+    /// The procedural set of `--seed` (`--limit` models, default 100).
+    Procedural,
+}
+
+#[derive(Debug, Args)]
+pub struct DataBuildArgs {
+    /// Mesh source.
+    #[arg(long, value_enum, default_value_t = SourceKind::Sh3d)]
+    pub source: SourceKind,
+    /// Folder of the `.sh3f` libraries (default: /usr/share/sweethome3d/furniture, then
+    /// ~/.cache/densepcr/sh3d/root/usr/share/sweethome3d/furniture).
+    #[arg(long, value_name = "DIR")]
+    pub sh3d_dir: Option<PathBuf>,
+    /// Folder of OBJ meshes (for `--source folder`).
+    #[arg(long, value_name = "DIR")]
+    pub mesh_dir: Option<PathBuf>,
+    /// Cache folder (default: ~/.cache/densepcr/data/<source-name>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Rendered views per model.
+    #[arg(long, default_value_t = 24)]
+    pub views: usize,
+    /// Points stored per model (FPS order; 1024 and 4096 are its prefixes).
+    #[arg(long, default_value_t = 16384)]
+    pub points: usize,
+    /// Area-weighted surface samples per model that FPS reduces.
+    #[arg(long, default_value_t = 100_000)]
+    pub surface_samples: usize,
+    /// Only the first N models (the procedural set's size, default 100).
+    #[arg(long, value_name = "N")]
+    pub limit: Option<usize>,
+    /// Seed of sampling, cameras and lights (and of the procedural shapes).
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Random solid or gradient backgrounds instead of white.
+    #[arg(long)]
+    pub random_background: bool,
+    /// Image side in pixels.
+    #[arg(long, default_value_t = 128)]
+    pub image_size: u32,
+    /// Supersampling per axis (4 = 4×4 samples per pixel).
+    #[arg(long, default_value_t = 4)]
+    pub supersample: u32,
+    /// Keep each model's catalog-size stretch off (Sweet Home 3D only; default: stretch to the
+    /// catalog width/height/depth as Sweet Home 3D shows the model).
+    #[arg(long)]
+    pub no_catalog_size: bool,
+}
+
+fn fmt_s(s: f64) -> String {
+    if s < 1.0 { format!("{:.0} ms", s * 1e3) } else { format!("{s:.2} s") }
+}
+
+pub fn run(args: &DataBuildArgs) -> Result<()> {
+    let source: Box<dyn MeshSource> = match args.source {
+        SourceKind::Sh3d => {
+            let mut s = Sh3dSource::open(args.sh3d_dir.as_deref()).context("opening the Sweet Home 3D libraries")?;
+            s.apply_catalog_size = !args.no_catalog_size;
+            eprintln!("Sweet Home 3D: {} models in {} libraries", s.models().len(), s.libraries().len());
+            Box::new(s)
+        }
+        SourceKind::Folder => {
+            let dir = args.mesh_dir.as_deref().context("--source folder needs --mesh-dir DIR")?;
+            let s = FolderSource::open(dir).with_context(|| format!("listing meshes in {}", dir.display()))?;
+            eprintln!("{}: {} OBJ meshes", dir.display(), s.models().len());
+            Box::new(s)
+        }
+        SourceKind::Procedural => Box::new(ProceduralSource::new(args.seed, args.limit.unwrap_or(100))),
+    };
+    let out_dir = match &args.out {
+        Some(d) => d.clone(),
+        None => default_cache_root()?.join(source.cache_name()),
+    };
+    let opts = BuildOptions {
+        out_dir: out_dir.clone(),
+        params: BuildParams {
+            views: args.views,
+            points: args.points,
+            surface_samples: args.surface_samples,
+            seed: args.seed,
+            image_size: args.image_size,
+            supersample: args.supersample,
+            random_background: args.random_background,
+            view_sampling: ViewSampling::default(),
+            ..BuildParams::default()
+        },
+        limit: args.limit,
+    };
+    opts.params.validate()?;
+    eprintln!("cache: {}  ({} threads)", out_dir.display(), cache::worker_threads());
+
+    let bar = ProgressBar::new(0);
+    bar.set_style(
+        ProgressStyle::with_template(
+            "{spinner} [{elapsed_precise}] {wide_bar} {pos}/{len} models  {per_sec}  ETA {eta}  {msg}",
+        )
+        .context("progress bar template")?,
+    );
+    bar.enable_steady_tick(Duration::from_millis(200));
+    let warned = Mutex::new(0usize);
+    let progress = |ev: &BuildEvent<'_>| match ev {
+        BuildEvent::Started { total, listing_warnings } => {
+            bar.set_length(*total as u64);
+            for w in listing_warnings.iter() {
+                bar.println(format!("warning: {w}"));
+            }
+        }
+        BuildEvent::Finished { id, outcome, .. } => {
+            match outcome {
+                ModelOutcome::Failed { error } => bar.println(format!("warning: skipped `{id}`: {error}")),
+                ModelOutcome::Built { warnings, .. } if !warnings.is_empty() => {
+                    if let Ok(mut n) = warned.lock() {
+                        *n += 1;
+                    }
+                    for w in warnings {
+                        bar.println(format!("note: `{id}`: {w}"));
+                    }
+                }
+                _ => {}
+            }
+            bar.set_message(id.to_string());
+            bar.inc(1);
+        }
+    };
+    let report = cache::build_cache(source.as_ref(), &opts, &progress).context("building the cache")?;
+    bar.finish_and_clear();
+
+    println!(
+        "{}: {} models: {} built, {} already complete, {} failed, in {}",
+        report.source,
+        report.total,
+        report.built.len(),
+        report.skipped,
+        report.failed.len(),
+        fmt_s(report.elapsed_s)
+    );
+    if !report.built.is_empty() {
+        let n = report.built.len() as f64;
+        let sum = |f: fn(&cache::Timings) -> f64| report.built.iter().map(|(_, t)| f(t)).sum::<f64>() / n;
+        println!(
+            "per model (mean, one thread each): load {}, points {}, views {}, write {}, total {}",
+            fmt_s(sum(|t| t.load_s)),
+            fmt_s(sum(|t| t.points_s)),
+            fmt_s(sum(|t| t.views_s)),
+            fmt_s(sum(|t| t.write_s)),
+            fmt_s(sum(cache::Timings::total))
+        );
+        println!("throughput: {:.2} models/s", n / report.elapsed_s.max(1e-9));
+    }
+    for f in &report.failed {
+        println!("failed: {}: {}", f.id, f.error);
+    }
+    print!("{}", cache::format_counts(&report.manifest.models));
+    println!("manifest: {}", out_dir.join(cache::MANIFEST_FILE).display());
+    Ok(())
+}
