@@ -5,7 +5,9 @@
 use std::path::PathBuf;
 use std::sync::Mutex;
 
-use densepcr_model::data::cache::{BuildOptions, BuildParams, MANIFEST_FILE, ModelOutcome, build_cache, read_cameras, read_manifest, read_meta};
+use densepcr_model::data::cache::{
+    BuildOptions, BuildParams, MANIFEST_FILE, ModelOutcome, build_cache, read_cameras, read_manifest, read_meta,
+};
 use densepcr_model::data::sample::read_points;
 use densepcr_model::data::split::model_dir_name;
 use densepcr_model::data::{BuildEvent, Dataset, MeshSource, ProceduralSource, Split};
@@ -20,7 +22,11 @@ fn params() -> BuildParams {
     BuildParams { views: 2, points: 4096, surface_samples: 12_000, supersample: 3, ..BuildParams::default() }
 }
 
-fn build(src: &ProceduralSource, out: &std::path::Path, params: BuildParams) -> (densepcr_model::data::BuildReport, Vec<String>) {
+fn build(
+    src: &ProceduralSource,
+    out: &std::path::Path,
+    params: BuildParams,
+) -> (densepcr_model::data::BuildReport, Vec<String>) {
     let events = Mutex::new(Vec::new());
     let opts = BuildOptions { out_dir: out.to_path_buf(), params, limit: None };
     let report = build_cache(src, &opts, &|ev| {
@@ -80,7 +86,10 @@ fn build_resume_and_read_back() {
     assert_eq!(manifest.models.len(), 3);
     assert!(manifest.failed.is_empty());
     let m1 = &manifest.models[1];
-    assert_eq!((m1.id.as_str(), m1.dir.as_str(), m1.split), ("procedural#0#1", model_dir_name("procedural#0#1").as_str(), Split::Test));
+    assert_eq!(
+        (m1.id.as_str(), m1.dir.as_str(), m1.split),
+        ("procedural#0#1", model_dir_name("procedural#0#1").as_str(), Split::Test)
+    );
     assert_eq!(manifest.models[0].split, Split::Train);
     assert_eq!((m1.views, m1.points), (2, 4096));
     let text = std::fs::read_to_string(out.join(MANIFEST_FILE)).unwrap();

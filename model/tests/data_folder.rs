@@ -28,8 +28,12 @@ fn folder_ids_and_categories() {
     std::fs::write(d.join("tables/scan.ply"), "ply\n").unwrap();
     std::fs::write(d.join("notes.txt"), "x").unwrap();
     let src = FolderSource::open(&d).unwrap();
-    let got: Vec<(&str, &str, &str)> = src.models().iter().map(|m| (m.id.as_str(), m.category.as_str(), m.name.as_str())).collect();
-    assert_eq!(got, [("chairs/ikea/a.obj", "chairs", "a"), ("tables/t.OBJ", "tables", "t"), ("top.obj", "uncategorized", "top")]);
+    let got: Vec<(&str, &str, &str)> =
+        src.models().iter().map(|m| (m.id.as_str(), m.category.as_str(), m.name.as_str())).collect();
+    assert_eq!(
+        got,
+        [("chairs/ikea/a.obj", "chairs", "a"), ("tables/t.OBJ", "tables", "t"), ("top.obj", "uncategorized", "top")]
+    );
     let w = src.listing_warnings();
     assert_eq!(w.len(), 1, "{w:?}");
     assert!(w[0].contains("tables/scan.ply") && w[0].contains("OBJ only"));
@@ -65,5 +69,28 @@ f 5/1 6/2 7/3\n";
     let cafe = mesh.materials.iter().find(|m| m.name == "café").expect("Latin-1 material name");
     assert_eq!(cafe.diffuse, [0.5, 0.25, 1.0]);
     assert_eq!(mesh.faces[0].material as usize, mesh.materials.iter().position(|m| m.name == "café").unwrap());
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn textures_with_foreign_absolute_paths_are_found_by_file_name() {
+    let d = tmp("folder-tex");
+    std::fs::write(
+        d.join("t.obj"),
+        "mtllib t.mtl\nv 0 0 0\nv 1 0 0\nv 0 1 0\nvt 0 0\nvt 1 0\nvt 0 1\nusemtl w\nf 1/1 2/2 3/3\n",
+    )
+    .unwrap();
+    std::fs::write(
+        d.join("t.mtl"),
+        "newmtl w\nKd 0.8 0.8 0.8\nmap_Kd C:\\Documents and Settings\\me\\Desktop\\Wood.png\n",
+    )
+    .unwrap();
+    let img = image::RgbImage::from_pixel(4, 4, image::Rgb([10, 200, 30]));
+    img.save(d.join("Wood.png")).unwrap();
+    let mut warnings = Vec::new();
+    let mesh = load_obj(&mut DirReader::new(&d), "t.obj", &mut warnings).unwrap();
+    let tex = mesh.materials[0].texture.as_ref().expect("found by its file name");
+    assert_eq!(&tex.rgb[..3], &[10, 200, 30]);
+    assert!(warnings.is_empty(), "{warnings:?}");
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -157,7 +157,8 @@ fn random_backgrounds_fill_the_corners() {
             Background::Solid { rgb } => assert_eq!(corner, rgb),
             Background::Gradient { top, bottom } => {
                 let t = 0.5 / 128.0f32;
-                let want: [u8; 3] = std::array::from_fn(|k| ((top[k] as f32 + (bottom[k] as f32 - top[k] as f32) * t).round()) as u8);
+                let want: [u8; 3] =
+                    std::array::from_fn(|k| ((top[k] as f32 + (bottom[k] as f32 - top[k] as f32) * t).round()) as u8);
                 assert!(close(corner, want, 1), "{corner:?} vs {want:?}");
             }
             Background::White => panic!("random background expected"),
@@ -168,9 +169,11 @@ fn random_backgrounds_fill_the_corners() {
 #[test]
 fn point_preview_draws_points() {
     let (info, mesh) = procedural_model(0, 6);
-    let params = BuildParams { views: 1, points: 1024, surface_samples: 4000, supersample: 1, ..BuildParams::default() };
+    let params =
+        BuildParams { views: 1, points: 1024, surface_samples: 4000, supersample: 1, ..BuildParams::default() };
     let out = process_mesh(&info.id, mesh, &params).unwrap();
-    let img = render_points_preview(&out.points, &out.records[0].camera, 1.0, &Background::White, &RenderOptions::default());
+    let img =
+        render_points_preview(&out.points, &out.records[0].camera, 1.0, &Background::White, &RenderOptions::default());
     let n = img.pixels().filter(|p| p.0 != WHITE).count();
     assert!(n > 200, "{n} points drawn");
 }

@@ -107,7 +107,8 @@ fn obj_box(lo: [f32; 3], hi: [f32; 3], base: usize, material: &str) -> String {
 }
 
 fn png_2x2() -> Vec<u8> {
-    let img = image::RgbImage::from_fn(2, 2, |x, y| image::Rgb(if (x + y) % 2 == 0 { [255, 0, 0] } else { [0, 0, 255] }));
+    let img =
+        image::RgbImage::from_fn(2, 2, |x, y| image::Rgb(if (x + y) % 2 == 0 { [255, 0, 0] } else { [0, 0, 255] }));
     let mut buf = Cursor::new(Vec::new());
     img.write_to(&mut buf, image::ImageFormat::Png).unwrap();
     buf.into_inner()

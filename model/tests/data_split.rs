@@ -136,7 +136,10 @@ fn train_set_never_yields_a_test_item() {
 fn a_manifest_that_mislabels_a_test_model_is_refused() {
     let dir = tmp("split-tamper");
     // "Kator Legaz#screen-door" is test by the rule; the manifest claims train.
-    write_manifest(&dir, vec![entry("Blend Swap CC-0#armchair", Split::Train), entry("Kator Legaz#screen-door", Split::Train)]);
+    write_manifest(
+        &dir,
+        vec![entry("Blend Swap CC-0#armchair", Split::Train), entry("Kator Legaz#screen-door", Split::Train)],
+    );
     match Dataset::open(&dir) {
         Err(DataError::Cache { reason, .. }) => assert!(reason.contains("screen-door"), "{reason}"),
         other => panic!("expected a refusal, got {other:?}"),

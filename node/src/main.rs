@@ -5,7 +5,9 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, parser::ValueSource};
 
+mod data_cmd;
 mod info;
+mod train_cmd;
 
 /// Dense 3D point clouds from one camera image (DensePCR), as a ROS 2 node.
 ///
@@ -34,8 +36,8 @@ enum Command {
     /// Build training data from meshes.
     #[command(subcommand)]
     Data(DataCommand),
-    /// Train DensePCR or the PSGN-FC baseline.
-    Train(PassArgs),
+    /// Train DensePCR or the PSGN-FC baseline (one stage of the paper's schedule, resumable).
+    Train(train_cmd::TrainArgs),
     /// Evaluate a checkpoint (CD×100, EMD×100 per level and category).
     Eval(PassArgs),
     /// Print a model configuration's parameter counts, or a checkpoint's provenance.
@@ -115,7 +117,7 @@ enum BagCommand {
 #[derive(Debug, Subcommand)]
 enum DataCommand {
     /// Build the point and image cache from meshes (Sweet Home 3D, a mesh folder, procedural).
-    Build(PassArgs),
+    Build(data_cmd::DataBuildArgs),
 }
 
 /// Arguments of a command that is not built yet.
@@ -150,8 +152,8 @@ fn main() -> ExitCode {
             BagCommand::Recover(_) => "bag recover",
             BagCommand::Check(_) => "bag check",
         },
-        Command::Data(DataCommand::Build(_)) => "data build",
-        Command::Train(_) => "train",
+        Command::Data(DataCommand::Build(args)) => return report(data_cmd::run(args)),
+        Command::Train(args) => return report(train_cmd::run(args)),
         Command::Eval(_) => "eval",
         Command::ShmEcho(_) => "shm-echo",
     };

@@ -73,3 +73,37 @@ fn unbuilt_commands_say_so() {
     assert_eq!(o.status.code(), Some(2));
     assert!(text(&o).1.contains("not yet built"));
 }
+
+#[test]
+fn data_build_train_export_info_end_to_end() {
+    let dir = std::env::temp_dir().join(format!("densepcr-cli-e2e-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let data = dir.join("data");
+    let (d, s, e) = (data.to_str().expect("utf8"), dir.join("state.safetensors"), dir.join("model.safetensors"));
+    let o = densepcr(&["data", "build", "--source", "procedural", "--limit", "6", "--views", "2", "--surface-samples", "20000", "--out", d]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(text(&o).0.contains("all"), "counts table: {:?}", text(&o));
+    let train = |steps: &str| {
+        densepcr(&[
+            "train", "--data", d, "--config", "paper-div8", "--stage", "base", "--batch", "2", "--steps", steps,
+            "--state", s.to_str().expect("utf8"), "--export", e.to_str().expect("utf8"),
+        ])
+    };
+    let o = train("2");
+    assert!(o.status.success(), "{:?}", text(&o));
+    // Resumes from the state: 2 more steps, 8 images in total.
+    let o = train("4");
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(text(&o).1.contains("4 steps, 8 images seen"), "{:?}", text(&o));
+    let o = densepcr(&["info", "--checkpoint", e.to_str().expect("utf8"), "--json"]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
+    assert_eq!(v["config"], "paper-div8");
+    assert_eq!(v["checkpoint"]["stored_dtype"], "F16");
+    assert_eq!(v["checkpoint"]["metadata"]["densepcr.train.steps"], "4");
+    // A stage that does not fit the config is refused clearly.
+    let o = densepcr(&["train", "--data", d, "--config", "paper-div8", "--stage", "psgn", "--steps", "1"]);
+    assert_eq!(o.status.code(), Some(1));
+    assert!(text(&o).1.contains("psgn-fc"), "{:?}", text(&o));
+    std::fs::remove_dir_all(&dir).ok();
+}

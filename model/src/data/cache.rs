@@ -346,10 +346,8 @@ pub fn worker_threads() -> usize {
 
 /// `~/.cache/densepcr/data`.
 pub fn default_cache_root() -> Result<PathBuf, DataError> {
-    let home = std::env::var_os("HOME").ok_or(DataError::InvalidOption {
-        name: "out",
-        reason: "HOME is not set: pass an output folder".into(),
-    })?;
+    let home = std::env::var_os("HOME")
+        .ok_or(DataError::InvalidOption { name: "out", reason: "HOME is not set: pass an output folder".into() })?;
     Ok(PathBuf::from(home).join(".cache/densepcr/data"))
 }
 
@@ -451,7 +449,15 @@ fn encode_png(img: &image::RgbImage, path: &Path) -> Result<(), DataError> {
         .map_err(|source| DataError::Image { path: path.display().to_string(), source })
 }
 
-fn write_model(out_dir: &Path, dir_name: &str, info: &ModelInfo, params: &BuildParams, out: &ModelOutput, mut meta_timings: Timings, warnings: Vec<String>) -> Result<Timings, DataError> {
+fn write_model(
+    out_dir: &Path,
+    dir_name: &str,
+    info: &ModelInfo,
+    params: &BuildParams,
+    out: &ModelOutput,
+    mut meta_timings: Timings,
+    warnings: Vec<String>,
+) -> Result<Timings, DataError> {
     let t0 = Instant::now();
     let tmp = out_dir.join(format!(".tmp-{dir_name}-{}", std::process::id()));
     if tmp.exists() {
@@ -466,7 +472,10 @@ fn write_model(out_dir: &Path, dir_name: &str, info: &ModelInfo, params: &BuildP
         for (img, rec) in out.views.iter().zip(&out.records) {
             encode_png(img, &tmp.join(&rec.file))?;
         }
-        write_json(&tmp.join(CAMERAS_FILE), &CamerasFile { conventions: CAMERA_CONVENTIONS.into(), views: out.records.clone() })?;
+        write_json(
+            &tmp.join(CAMERAS_FILE),
+            &CamerasFile { conventions: CAMERA_CONVENTIONS.into(), views: out.records.clone() },
+        )?;
         meta_timings.write_s = t0.elapsed().as_secs_f64();
         let meta = ModelMeta {
             info: info.clone(),
@@ -493,7 +502,12 @@ fn write_model(out_dir: &Path, dir_name: &str, info: &ModelInfo, params: &BuildP
     Ok(meta_timings)
 }
 
-fn build_one(source: &dyn MeshSource, index: usize, info: &ModelInfo, opts: &BuildOptions) -> Result<ModelOutcome, DataError> {
+fn build_one(
+    source: &dyn MeshSource,
+    index: usize,
+    info: &ModelInfo,
+    opts: &BuildOptions,
+) -> Result<ModelOutcome, DataError> {
     let dir_name = model_dir_name(&info.id);
     let model_dir = opts.out_dir.join(&dir_name);
     if is_complete(&model_dir, &info.id, &opts.params) {
@@ -527,7 +541,12 @@ fn clean_stale_temps(out_dir: &Path) {
             continue;
         }
         // Ours (from an earlier call in this process), or an hour old (a crashed run).
-        let old = e.metadata().and_then(|m| m.modified()).ok().and_then(|t| t.elapsed().ok()).is_some_and(|d| d.as_secs() > 3600);
+        let old = e
+            .metadata()
+            .and_then(|m| m.modified())
+            .ok()
+            .and_then(|t| t.elapsed().ok())
+            .is_some_and(|d| d.as_secs() > 3600);
         if name.ends_with(&mine) || old {
             let _ = std::fs::remove_dir_all(e.path());
         }
@@ -536,7 +555,11 @@ fn clean_stale_temps(out_dir: &Path) {
 
 /// Builds (or completes) the cache of `source` in `opts.out_dir`, calling `progress` from worker
 /// threads, and writes `manifest.json`. Model failures are reported, not returned as errors.
-pub fn build_cache(source: &dyn MeshSource, opts: &BuildOptions, progress: &(dyn Fn(&BuildEvent<'_>) + Sync)) -> Result<BuildReport, DataError> {
+pub fn build_cache(
+    source: &dyn MeshSource,
+    opts: &BuildOptions,
+    progress: &(dyn Fn(&BuildEvent<'_>) + Sync),
+) -> Result<BuildReport, DataError> {
     opts.params.validate()?;
     let start = Instant::now();
     std::fs::create_dir_all(&opts.out_dir).map_err(|e| DataError::io(&opts.out_dir, e))?;

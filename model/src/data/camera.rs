@@ -53,7 +53,14 @@ fn cross(a: [f64; 3], b: [f64; 3]) -> [f64; 3] {
 
 impl Camera {
     /// A camera at `(azimuth, elevation, distance)` looking at the origin (elevation below 90°).
-    pub fn look_at_origin(azimuth_deg: f64, elevation_deg: f64, distance: f64, fov_deg: f64, width: u32, height: u32) -> Self {
+    pub fn look_at_origin(
+        azimuth_deg: f64,
+        elevation_deg: f64,
+        distance: f64,
+        fov_deg: f64,
+        width: u32,
+        height: u32,
+    ) -> Self {
         let (az, el) = (azimuth_deg.to_radians(), elevation_deg.to_radians());
         let c = [distance * el.cos() * az.sin(), distance * el.sin(), distance * el.cos() * az.cos()];
         let f = norm([-c[0], -c[1], -c[2]]);
@@ -174,12 +181,17 @@ impl ViewSampling {
 /// The distance at which `pts` (around the origin) cover `coverage` of the image from this
 /// direction, then moved back as needed so every point is inside the image. Returns the camera,
 /// its `coverage` field set to the value reached.
-pub fn fit_camera(pts: &[Point], azimuth_deg: f64, elevation_deg: f64, fov_deg: f64, width: u32, height: u32, coverage: f64) -> Camera {
-    let radius = pts
-        .iter()
-        .map(|p| ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) as f64).sqrt())
-        .fold(0.0f64, f64::max)
-        .max(1e-6);
+pub fn fit_camera(
+    pts: &[Point],
+    azimuth_deg: f64,
+    elevation_deg: f64,
+    fov_deg: f64,
+    width: u32,
+    height: u32,
+    coverage: f64,
+) -> Camera {
+    let radius =
+        pts.iter().map(|p| ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) as f64).sqrt()).fold(0.0f64, f64::max).max(1e-6);
     let cam = |d: f64| Camera::look_at_origin(azimuth_deg, elevation_deg, d, fov_deg, width, height);
     let cov = |d: f64| cam(d).coverage_of(pts);
     let mut lo = radius * 1.02 + 1e-3;

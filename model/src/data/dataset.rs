@@ -10,7 +10,7 @@ use std::path::{Path, PathBuf};
 
 use crate::Point;
 
-use super::cache::{ManifestEntry, POINTS_FILE, read_cameras, read_manifest};
+use super::cache::{FORMAT_VERSION, ManifestEntry, POINTS_FILE, read_cameras, read_manifest};
 use super::error::DataError;
 use super::sample::read_points;
 use super::split::{Split, is_validation, split_of};
@@ -132,10 +132,11 @@ impl Subset {
     fn camera(&self, i: usize, view: usize) -> Result<super::camera::Camera, DataError> {
         let (dir, _) = self.dir(i)?;
         let cams = read_cameras(&dir)?;
-        cams.views.into_iter().find(|v| v.index == view).map(|v| v.camera).ok_or_else(|| DataError::Cache {
-            path: dir,
-            reason: format!("no camera for view {view}"),
-        })
+        cams.views
+            .into_iter()
+            .find(|v| v.index == view)
+            .map(|v| v.camera)
+            .ok_or_else(|| DataError::Cache { path: dir, reason: format!("no camera for view {view}") })
     }
 }
 
@@ -205,6 +206,12 @@ impl Dataset {
     /// rule does not give for an id.
     pub fn open(root: &Path) -> Result<Self, DataError> {
         let manifest = read_manifest(root)?;
+        if manifest.format != FORMAT_VERSION {
+            return Err(DataError::Cache {
+                path: root.to_path_buf(),
+                reason: format!("cache format {} (this version reads {FORMAT_VERSION}): rebuild it", manifest.format),
+            });
+        }
         let mut items = Vec::with_capacity(manifest.models.len());
         for e in manifest.models {
             let rule = split_of(&e.id);
@@ -242,17 +249,17 @@ impl Dataset {
     /// `validation_fraction` (0 for none; see [`is_validation`]).
     pub fn train(&self, validation_fraction: f64) -> Result<TrainSet, DataError> {
         check_fraction(validation_fraction)?;
-        Ok(TrainSet(self.subset(Part::Train, |i| {
-            i.split() == Split::Train && !is_validation(i.id(), validation_fraction)
-        })))
+        Ok(TrainSet(
+            self.subset(Part::Train, |i| i.split() == Split::Train && !is_validation(i.id(), validation_fraction)),
+        ))
     }
 
     /// The validation hold-out of the train split for `validation_fraction`.
     pub fn validation(&self, validation_fraction: f64) -> Result<EvalSet, DataError> {
         check_fraction(validation_fraction)?;
-        Ok(EvalSet(self.subset(Part::Validation, |i| {
-            i.split() == Split::Train && is_validation(i.id(), validation_fraction)
-        })))
+        Ok(EvalSet(
+            self.subset(Part::Validation, |i| i.split() == Split::Train && is_validation(i.id(), validation_fraction)),
+        ))
     }
 
     /// The test split (evaluation only).

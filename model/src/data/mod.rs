@@ -26,7 +26,9 @@ pub mod sh3d;
 pub mod source;
 pub mod split;
 
-pub use cache::{BuildEvent, BuildOptions, BuildParams, BuildReport, Manifest, ModelOutcome, build_cache, process_mesh};
+pub use cache::{
+    BuildEvent, BuildOptions, BuildParams, BuildReport, Manifest, ModelOutcome, build_cache, process_mesh,
+};
 pub use camera::{Camera, ViewSampling};
 pub use dataset::{Dataset, EvalSet, Item, Part, TrainSet};
 pub use error::DataError;

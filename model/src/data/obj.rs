@@ -264,7 +264,9 @@ pub fn load_obj(reader: &mut dyn FileReader, obj_path: &str, warnings: &mut Vec<
     let index_error = |e: &tobj::LoadError| {
         matches!(
             e,
-            tobj::LoadError::FaceVertexOutOfBounds | tobj::LoadError::FaceTexCoordOutOfBounds | tobj::LoadError::FaceNormalOutOfBounds
+            tobj::LoadError::FaceVertexOutOfBounds
+                | tobj::LoadError::FaceTexCoordOutOfBounds
+                | tobj::LoadError::FaceNormalOutOfBounds
         )
     };
     let (models, materials) = match parse(&obj_text) {
@@ -274,9 +276,9 @@ pub fn load_obj(reader: &mut dyn FileReader, obj_path: &str, warnings: &mut Vec<
             // tobj checks indices per object. Retry with all vertex data first (same numbering,
             // valid without negative indices), then without texture coordinates and normals.
             let retried = match hoist_vertex_data(&obj_text) {
-                Some(hoisted) => parse(&hoisted).map(|r| {
-                    warnings.push("faces refer to vertex data defined later in the file; read with it moved first".into());
-                    r
+                Some(hoisted) => parse(&hoisted).inspect(|_| {
+                    warnings
+                        .push("faces refer to vertex data defined later in the file; read with it moved first".into());
                 }),
                 None => Err(e),
             };
@@ -304,7 +306,15 @@ pub fn load_obj(reader: &mut dyn FileReader, obj_path: &str, warnings: &mut Vec<
             texture = match textures.get(&tex_path) {
                 Some(t) => t.clone(),
                 None => {
-                    let t = match reader.read(&tex_path).and_then(|b| decode_texture(&b, &tex_path)) {
+                    // An absolute path from the author's machine (`C:/…/wood.jpg`): try the bare
+                    // file name next to the MTL too, as most loaders do.
+                    let file = texture_file(spec).replace('\\', "/");
+                    let base = file.rsplit('/').next().unwrap_or(&file);
+                    let bytes = reader.read(&tex_path).or_else(|e| match e {
+                        DataError::MissingFile { .. } if base != file => reader.read(&resolve_path(dir, base)),
+                        other => Err(other),
+                    });
+                    let t = match bytes.and_then(|b| decode_texture(&b, &tex_path)) {
                         Ok(t) => Some(Arc::new(t)),
                         Err(e) => {
                             warnings.push(format!("texture of material `{}`: {e}; Kd used", m.name));

@@ -198,7 +198,8 @@ fn unescape(chars: &[char], line: usize) -> Result<String, DataError> {
                 return Err(DataError::Properties { line, reason: format!("malformed \\uxxxx escape `\\u{hex}`") });
             }
             i += 4;
-            let unit = u16::from_str_radix(&hex, 16).map_err(|e| DataError::Properties { line, reason: e.to_string() })?;
+            let unit =
+                u16::from_str_radix(&hex, 16).map_err(|e| DataError::Properties { line, reason: e.to_string() })?;
             match unit {
                 0xD800..=0xDBFF => {
                     flush_high(&mut out, &mut pending_high);

@@ -146,12 +146,23 @@ fn dot(a: [f32; 3], b: [f32; 3]) -> f32 {
 }
 
 /// Renders a mesh (in the world frame of `camera`) to a `camera.width × camera.height` image.
-pub fn render_mesh(mesh: &TriMesh, camera: &Camera, light: &Light, background: &Background, opts: &RenderOptions) -> RgbImage {
+pub fn render_mesh(
+    mesh: &TriMesh,
+    camera: &Camera,
+    light: &Light,
+    background: &Background,
+    opts: &RenderOptions,
+) -> RgbImage {
     let s = opts.supersample.max(1) as usize;
     let (w, h) = (camera.width as usize * s, camera.height as usize * s);
     let mut t = Target::new(w, h, background);
     let k = &camera.intrinsics;
-    let (fx, fy, cx, cy) = ((k[0][0] * s as f64) as f32, (k[1][1] * s as f64) as f32, (k[0][2] * s as f64) as f32, (k[1][2] * s as f64) as f32);
+    let (fx, fy, cx, cy) = (
+        (k[0][0] * s as f64) as f32,
+        (k[1][1] * s as f64) as f32,
+        (k[0][2] * s as f64) as f32,
+        (k[1][2] * s as f64) as f32,
+    );
     // Screen position (x, y) and 1/Z of every vertex; NaN marks a vertex too close to the camera.
     let near = 1e-4f32;
     let scr: Vec<[f32; 3]> = mesh
@@ -160,11 +171,7 @@ pub fn render_mesh(mesh: &TriMesh, camera: &Camera, light: &Light, background: &
         .map(|p| {
             let c = camera.to_camera([p[0] as f64, p[1] as f64, p[2] as f64]);
             let z = c[2] as f32;
-            if z <= near {
-                [f32::NAN; 3]
-            } else {
-                [fx * c[0] as f32 / z + cx, fy * c[1] as f32 / z + cy, 1.0 / z]
-            }
+            if z <= near { [f32::NAN; 3] } else { [fx * c[0] as f32 / z + cx, fy * c[1] as f32 / z + cy, 1.0 / z] }
         })
         .collect();
     let eye = camera.position().map(|x| x as f32);
@@ -177,7 +184,9 @@ pub fn render_mesh(mesh: &TriMesh, camera: &Camera, light: &Light, background: &
                 continue;
             }
             let [ia, ib, ic] = f.v.map(|i| i as usize);
-            let (Some(pa), Some(pb), Some(pc)) = (mesh.positions.get(ia), mesh.positions.get(ib), mesh.positions.get(ic)) else {
+            let (Some(pa), Some(pb), Some(pc)) =
+                (mesh.positions.get(ia), mesh.positions.get(ib), mesh.positions.get(ic))
+            else {
                 continue;
             };
             let n = cross(sub(*pb, *pa), sub(*pc, *pa));
@@ -252,11 +261,18 @@ pub fn render_mesh(mesh: &TriMesh, camera: &Camera, light: &Light, background: &
 
 /// A preview of a point cloud from a camera: each point a disc of `radius_px` output pixels,
 /// z-buffered, blue shaded by depth (near points darker). For inspecting caches and predictions.
-pub fn render_points_preview(points: &[Point], camera: &Camera, radius_px: f32, background: &Background, opts: &RenderOptions) -> RgbImage {
+pub fn render_points_preview(
+    points: &[Point],
+    camera: &Camera,
+    radius_px: f32,
+    background: &Background,
+    opts: &RenderOptions,
+) -> RgbImage {
     let s = opts.supersample.max(1) as usize;
     let (w, h) = (camera.width as usize * s, camera.height as usize * s);
     let mut t = Target::new(w, h, background);
-    let proj: Vec<[f64; 3]> = points.iter().filter_map(|p| camera.project([p[0] as f64, p[1] as f64, p[2] as f64])).collect();
+    let proj: Vec<[f64; 3]> =
+        points.iter().filter_map(|p| camera.project([p[0] as f64, p[1] as f64, p[2] as f64])).collect();
     let (zmin, zmax) = proj.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), q| (a.min(q[2]), b.max(q[2])));
     let span = (zmax - zmin).max(1e-9);
     let r = (radius_px * s as f32).max(0.5);

@@ -47,7 +47,8 @@ pub struct Catalog {
 }
 
 fn parse_floats<const N: usize>(s: &str) -> Option<[f32; N]> {
-    let v: Vec<f32> = s.split([' ', ',', '\t']).filter(|t| !t.is_empty()).map(str::parse).collect::<Result<_, _>>().ok()?;
+    let v: Vec<f32> =
+        s.split([' ', ',', '\t']).filter(|t| !t.is_empty()).map(str::parse).collect::<Result<_, _>>().ok()?;
     let arr: [f32; N] = v.try_into().ok()?;
     arr.iter().all(|x| x.is_finite()).then_some(arr)
 }
@@ -183,11 +184,10 @@ impl Sh3dSource {
             Some(d) => vec![d.to_path_buf()],
             None => default_dirs(),
         };
-        let Some((dir, libs)) = candidates.iter().map(|d| (d, sh3f_files(d))).find(|(_, l)| !l.is_empty()) else {
+        let Some(libs) = candidates.iter().map(|d| sh3f_files(d)).find(|l| !l.is_empty()) else {
             let searched = candidates.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
             return Err(DataError::Sh3dMissing { searched });
         };
-        let _ = dir;
         Self::from_libraries(&libs)
     }
 
@@ -250,10 +250,10 @@ impl MeshSource for Sh3dSource {
     }
 
     fn load(&self, index: usize) -> Result<LoadedModel, DataError> {
-        let (li, e) = self.entries.get(index).ok_or(DataError::InvalidOption {
-            name: "index",
-            reason: format!("no model {index}"),
-        })?;
+        let (li, e) = self
+            .entries
+            .get(index)
+            .ok_or(DataError::InvalidOption { name: "index", reason: format!("no model {index}") })?;
         let lib = &self.libraries[*li];
         let mut zip = ZipReader::open(lib)?;
         let mut warnings = Vec::new();

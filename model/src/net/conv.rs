@@ -215,8 +215,42 @@ impl CustomOp2 for BiasAct {
 
     fn bwd(&self, _x: &Tensor, _bias: &Tensor, res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
         let dx = if self.relu { grad.contiguous()?.apply_op2_no_bwd(&res.contiguous()?, &ReluMask)? } else { grad.clone() };
-        let db = dx.sum(0)?;
+        // candle's sum over a leading dim does a divmod per element; this is one pass.
+        let db = dx.contiguous()?.apply_op1_no_bwd(&ColumnSum)?;
         Ok((Some(dx), Some(db)))
+    }
+}
+
+/// Column sums of a contiguous `[M, N]`: the bias gradient.
+struct ColumnSum;
+
+impl CustomOp1 for ColumnSum {
+    fn name(&self) -> &'static str {
+        "column-sum"
+    }
+
+    fn cpu_fwd(&self, storage: &CpuStorage, layout: &Layout) -> Result<(CpuStorage, Shape)> {
+        use rayon::prelude::*;
+        let x = contiguous_f32(storage, layout, self.name())?;
+        let n = *layout.dims().last().unwrap_or(&1);
+        if n == 0 {
+            return Ok((CpuStorage::F32(Vec::new()), Shape::from(0)));
+        }
+        let rows = rows_per_task(n);
+        let sums = x
+            .par_chunks(rows * n)
+            .map(|chunk| {
+                let mut acc = vec![0f32; n];
+                for row in chunk.chunks_exact(n) {
+                    acc.iter_mut().zip(row).for_each(|(a, v)| *a += v);
+                }
+                acc
+            })
+            .reduce(|| vec![0f32; n], |mut a, b| {
+                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                a
+            });
+        Ok((CpuStorage::F32(sums), Shape::from(n)))
     }
 }
 
@@ -258,9 +292,23 @@ pub struct Conv2dSame {
 
 impl Conv2dSame {
     pub fn new(c_in: usize, c_out: usize, kernel: usize, stride: usize, relu: bool, vb: VarBuilder) -> Result<Self> {
-        // He-uniform over the fan-in, as candle's Linear uses, suited to the ReLUs that follow.
+        Self::with_init_scale(c_in, c_out, kernel, stride, relu, 1.0, vb)
+    }
+
+    /// As [`Conv2dSame::new`] with the initial weights scaled by `scale` (only matters for
+    /// fresh variables, not loaded ones).
+    pub fn with_init_scale(
+        c_in: usize,
+        c_out: usize,
+        kernel: usize,
+        stride: usize,
+        relu: bool,
+        scale: f64,
+        vb: VarBuilder,
+    ) -> Result<Self> {
+        // He-uniform over the fan-in, suited to the ReLUs that follow.
         let fan_in = (kernel * kernel * c_in) as f64;
-        let bound = (6.0 / fan_in).sqrt();
+        let bound = scale * (6.0 / fan_in).sqrt();
         let weight = vb.get_with_hints((kernel, kernel, c_in, c_out), "weight", Init::Uniform { lo: -bound, up: bound })?;
         let bias = vb.get_with_hints(c_out, "bias", Init::Const(0.0))?;
         Ok(Self { weight, bias, kernel, stride, relu })

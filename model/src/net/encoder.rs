@@ -18,7 +18,19 @@ impl ImageEncoder {
         let mut c_in = 3;
         let mut convs = Vec::with_capacity(cfg.convs.len());
         for (i, spec) in cfg.convs.iter().enumerate() {
-            convs.push(Conv2dSame::new(c_in, spec.out_channels, spec.kernel, spec.stride, true, vb.pp(format!("conv.{i}")))?);
+            // The input is raw 0..255 (as the released code feeds it), so the first layer starts
+            // 1/128 as large as for unit-scale input; otherwise the first outputs are ~100× the
+            // scale of the clouds and the first thousands of steps only shrink them.
+            let scale = if i == 0 { 1.0 / 128.0 } else { 1.0 };
+            convs.push(Conv2dSame::with_init_scale(
+                c_in,
+                spec.out_channels,
+                spec.kernel,
+                spec.stride,
+                true,
+                scale,
+                vb.pp(format!("conv.{i}")),
+            )?);
             c_in = spec.out_channels;
         }
         let fc = linear(cfg.flat_features(), cfg.bottleneck, vb.pp("fc"))?;

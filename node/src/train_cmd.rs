@@ -1,0 +1,196 @@
+//! `densepcr train`: one stage of the paper's schedule on a `data build` cache, resumable.
+
+use std::io::Write as _;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, Result, bail};
+use candle_core::{DType, Device, Tensor};
+use candle_nn::{VarBuilder, VarMap};
+use clap::Args;
+use densepcr_model::data::{Dataset, TrainSet};
+use densepcr_model::net::checkpoint::{self, StoredDtype};
+use densepcr_model::net::{Config, DensePcr};
+use densepcr_model::train::{AdamConfig, Batch, BatchSource, Stage, TrainOptions, state, train};
+
+#[derive(Debug, Args)]
+pub struct TrainArgs {
+    /// A cache made by `densepcr data build` (default: the Sweet Home 3D cache).
+    #[arg(long)]
+    pub data: Option<PathBuf>,
+    /// Model preset: paper, paper-literal, psgn-fc, paper-divN, psgn-fc-divN.
+    #[arg(long, default_value = "paper")]
+    pub config: String,
+    /// Stage: base (EMD at 1024), dense0, dense1 (Chamfer on ground-truth input), finetune, psgn.
+    #[arg(long, default_value = "base")]
+    pub stage: String,
+    #[arg(long, default_value_t = 32)]
+    pub batch: usize,
+    /// Stop after this many steps of this stage in total (resumed steps count).
+    #[arg(long, default_value_t = u64::MAX)]
+    pub steps: u64,
+    /// Stop after this many hours in this process.
+    #[arg(long)]
+    pub hours: Option<f64>,
+    /// Training state (weights, Adam moments, data position); resumed if it exists.
+    #[arg(long)]
+    pub state: Option<PathBuf>,
+    /// Minutes between state checkpoints.
+    #[arg(long, default_value_t = 5.0)]
+    pub checkpoint_minutes: f64,
+    #[arg(long, default_value_t = 5e-5)]
+    pub lr: f64,
+    /// Share of the train split held out for validation (chosen by id hash).
+    #[arg(long, default_value_t = 0.05)]
+    pub val_fraction: f64,
+    /// Also write a release checkpoint (f16 safetensors with provenance) at the end.
+    #[arg(long)]
+    pub export: Option<PathBuf>,
+    /// CSV log of every step (appended).
+    #[arg(long)]
+    pub log: Option<PathBuf>,
+    /// Seed of the batch order.
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+}
+
+/// Batches of (model, view) pairs from the train split, in a seeded order per epoch.
+struct CacheBatches {
+    set: TrainSet,
+    views: usize,
+    levels: Vec<usize>,
+    seed: u64,
+    pos: u64,
+    order: Vec<(usize, usize)>,
+    order_epoch: u64,
+}
+
+fn splitmix(mut x: u64) -> u64 {
+    x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+    x = (x ^ (x >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+    x = (x ^ (x >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+    x ^ (x >> 31)
+}
+
+impl CacheBatches {
+    fn total(&self) -> u64 {
+        (self.set.len() * self.views) as u64
+    }
+
+    fn pair(&mut self, p: u64) -> (usize, usize) {
+        let epoch = p / self.total();
+        if self.order.is_empty() || self.order_epoch != epoch {
+            let mut order: Vec<(usize, usize)> =
+                (0..self.set.len()).flat_map(|i| (0..self.views).map(move |v| (i, v))).collect();
+            let mut s = splitmix(self.seed ^ epoch.wrapping_mul(0xA24B_AED4_963E_E407));
+            for i in (1..order.len()).rev() {
+                s = splitmix(s);
+                order.swap(i, (s % (i as u64 + 1)) as usize);
+            }
+            self.order = order;
+            self.order_epoch = epoch;
+        }
+        self.order[(p % self.total()) as usize]
+    }
+}
+
+impl BatchSource for CacheBatches {
+    fn next_batch(&mut self, batch: usize) -> candle_core::Result<Batch> {
+        let err = |e: densepcr_model::data::DataError| candle_core::Error::Msg(e.to_string());
+        let finest = self.levels.last().copied().unwrap_or(1024);
+        let mut images = Vec::with_capacity(batch * 128 * 128 * 3);
+        let mut points = Vec::with_capacity(batch * finest * 3);
+        for k in 0..batch as u64 {
+            let (i, v) = self.pair(self.pos + k);
+            images.extend(self.set.view(i, v).map_err(err)?);
+            points.extend(self.set.points(i, finest).map_err(err)?.into_iter().flatten());
+        }
+        self.pos += batch as u64;
+        let images = Tensor::from_vec(images, (batch, 128, 128, 3), &Device::Cpu)?;
+        let all = Tensor::from_vec(points, (batch, finest, 3), &Device::Cpu)?;
+        // Levels are nested FPS prefixes of the finest cloud.
+        let gt = self.levels.iter().map(|&n| all.narrow(1, 0, n)?.contiguous()).collect::<candle_core::Result<Vec<_>>>()?;
+        Ok(Batch { images, gt })
+    }
+    fn position(&self) -> u64 {
+        self.pos
+    }
+    fn seek(&mut self, position: u64) -> candle_core::Result<()> {
+        self.pos = position;
+        Ok(())
+    }
+}
+
+fn cache_root() -> PathBuf {
+    std::env::var_os("HOME").map(PathBuf::from).unwrap_or_default().join(".cache/densepcr")
+}
+
+pub fn run(args: &TrainArgs) -> Result<()> {
+    let cfg = Config::preset(&args.config)
+        .with_context(|| format!("unknown config {:?}; presets: {}", args.config, Config::PRESETS.join(", ")))?;
+    let stage: Stage = args.stage.parse().map_err(anyhow::Error::msg)?;
+    match (stage, cfg.arch) {
+        (Stage::Psgn, densepcr_model::net::Arch::DensePcr) => bail!("stage psgn trains a psgn-fc config"),
+        (Stage::Base | Stage::Dense(_) | Stage::Finetune, densepcr_model::net::Arch::PsgnFc) => {
+            bail!("config {} trains with --stage psgn", cfg.name)
+        }
+        (Stage::Dense(i), _) if i >= cfg.dense.len() => bail!("config {} has {} dense stages", cfg.name, cfg.dense.len()),
+        _ => {}
+    }
+    let data_dir = args.data.clone().unwrap_or_else(|| cache_root().join("data/sh3d"));
+    let dataset = Dataset::open(&data_dir).with_context(|| format!("opening data cache {}", data_dir.display()))?;
+    let set = dataset.train(args.val_fraction)?;
+    if set.is_empty() {
+        bail!("no training items in {}", data_dir.display());
+    }
+    let views = set.items().iter().map(|i| i.views()).min().unwrap_or(0);
+    if views == 0 {
+        bail!("items in {} have no views", data_dir.display());
+    }
+    let state_path = args.state.clone().unwrap_or_else(|| cache_root().join(format!("train/{}.state.safetensors", cfg.name)));
+    eprintln!(
+        "training {} stage {stage} on {} models × {views} views from {}; state {}",
+        cfg.name,
+        set.len(),
+        data_dir.display(),
+        state_path.display()
+    );
+    let varmap = VarMap::new();
+    let model = DensePcr::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu))?;
+    let mut source =
+        CacheBatches { set, views, levels: cfg.levels(), seed: args.seed, pos: 0, order: Vec::new(), order_epoch: 0 };
+    let opts = TrainOptions {
+        stage,
+        batch: args.batch,
+        max_steps: args.steps,
+        max_time: args.hours.map(|h| Duration::from_secs_f64(h * 3600.0)),
+        checkpoint_every: Duration::from_secs_f64(args.checkpoint_minutes * 60.0),
+        state_path: state_path.clone(),
+        adam: AdamConfig { lr: args.lr, ..AdamConfig::default() },
+    };
+    let bar = indicatif::ProgressBar::new(if args.steps == u64::MAX { 0 } else { args.steps });
+    bar.set_style(
+        indicatif::ProgressStyle::with_template("{spinner} step {pos}/{len} {msg} [{elapsed_precise}, eta {eta}]")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+    );
+    let mut log = match &args.log {
+        Some(p) => Some(std::fs::OpenOptions::new().create(true).append(true).open(p).with_context(|| format!("{}", p.display()))?),
+        None => None,
+    };
+    let meta = train(&model, &varmap, &mut source, &opts, |r| {
+        bar.set_position(r.step);
+        let parts: Vec<String> = r.parts.iter().map(|(k, v)| format!("{k} {v:.5}")).collect();
+        bar.set_message(format!("{} | {:.1} img/s", parts.join(", "), r.images_per_sec));
+        if let Some(f) = log.as_mut() {
+            let cols: Vec<String> = r.parts.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            writeln!(f, "{},{},{},{:.3},{}", r.stage, r.step, r.images_seen, r.step_secs, cols.join(",")).ok();
+        }
+    })?;
+    bar.finish();
+    eprintln!("stage {stage}: {} steps, {} images seen, {:.2} h of training in total", meta.step, meta.images_seen, meta.train_secs / 3600.0);
+    if let Some(out) = &args.export {
+        checkpoint::save(&varmap, &cfg, &state::provenance(&meta), StoredDtype::F16, out)?;
+        eprintln!("wrote {}", out.display());
+    }
+    Ok(())
+}
