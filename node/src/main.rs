@@ -6,6 +6,7 @@ use std::process::ExitCode;
 use clap::{Args, Parser, Subcommand, parser::ValueSource};
 
 mod data_cmd;
+mod eval_cmd;
 mod info;
 mod train_cmd;
 
@@ -39,7 +40,7 @@ enum Command {
     /// Train DensePCR or the PSGN-FC baseline (one stage of the paper's schedule, resumable).
     Train(train_cmd::TrainArgs),
     /// Evaluate a checkpoint (CD×100, EMD×100 per level and category).
-    Eval(PassArgs),
+    Eval(eval_cmd::EvalArgs),
     /// Print a model configuration's parameter counts, or a checkpoint's provenance.
     Info(info::InfoArgs),
     /// Print rate, latency and point counts of the node's iceoryx2 clouds.
@@ -154,7 +155,7 @@ fn main() -> ExitCode {
         },
         Command::Data(DataCommand::Build(args)) => return report(data_cmd::run(args)),
         Command::Train(args) => return report(train_cmd::run(args)),
-        Command::Eval(_) => "eval",
+        Command::Eval(args) => return report(eval_cmd::run(args)),
         Command::ShmEcho(_) => "shm-echo",
     };
     eprintln!("densepcr {name}: not yet built in this version ({})", env!("CARGO_PKG_VERSION"));

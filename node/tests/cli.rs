@@ -101,6 +101,15 @@ fn data_build_train_export_info_end_to_end() {
     assert_eq!(v["config"], "paper-div8");
     assert_eq!(v["checkpoint"]["stored_dtype"], "F16");
     assert_eq!(v["checkpoint"]["metadata"]["densepcr.train.steps"], "4");
+    // Evaluation on the test split of the same cache: a table with every level.
+    let json = dir.join("eval.json");
+    let o = densepcr(&["eval", "--checkpoint", e.to_str().expect("utf8"), "--data", d, "--no-emd", "--json", json.to_str().expect("utf8")]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    let (out, _) = text(&o);
+    assert!(out.contains("CD×100 @1024") && out.contains("CD×100 @16384") && out.contains("mean over categories"), "{out}");
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
+    assert_eq!(v["levels"], serde_json::json!([1024, 4096, 16384]));
+    assert!(v["mean"][2]["chamfer_x100"].as_f64().is_some_and(|x| x.is_finite() && x > 0.0));
     // A stage that does not fit the config is refused clearly.
     let o = densepcr(&["train", "--data", d, "--config", "paper-div8", "--stage", "psgn", "--steps", "1"]);
     assert_eq!(o.status.code(), Some(1));
