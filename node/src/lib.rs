@@ -4,3 +4,4 @@
 
 pub mod mailbox;
 pub mod pipeline;
+pub mod pointfile;

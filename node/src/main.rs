@@ -7,6 +7,7 @@ use clap::{Args, Parser, Subcommand, parser::ValueSource};
 
 mod data_cmd;
 mod eval_cmd;
+mod infer_cmd;
 mod info;
 mod train_cmd;
 
@@ -28,7 +29,7 @@ enum Command {
     /// Run the ROS 2 node: `densepcr node --ros-args -r image:=/camera/image_raw -p ...`.
     Node(NodeArgs),
     /// Reconstruct clouds from image files.
-    Infer(InferArgs),
+    Infer(infer_cmd::InferArgs),
     /// Replay the images of an MCAP bag through the pipeline into a new bag (no DDS).
     Replay(ReplayArgs),
     /// rosbag2-compatible MCAP tools.
@@ -68,22 +69,6 @@ struct NodeArgs {
     /// ROS arguments as rcl parses them: `--ros-args -r from:=to -p name:=value --params-file F`.
     #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
     ros_args: Vec<String>,
-}
-
-#[derive(Debug, Args)]
-struct InferArgs {
-    /// Image files (PNG or JPEG, any size: centre-cropped and resized as the node does).
-    #[arg(required = true)]
-    images: Vec<PathBuf>,
-    /// Output directory: one folder per image with every level.
-    #[arg(long)]
-    out: PathBuf,
-    /// Point file format.
-    #[arg(long, default_value = "ply")]
-    format: String,
-    /// Model checkpoint (default: the shipped model).
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
 }
 
 #[derive(Debug, Args)]
@@ -144,7 +129,7 @@ fn main() -> ExitCode {
         }
         Command::Demo(_) => "demo",
         Command::Node(_) => "node",
-        Command::Infer(_) => "infer",
+        Command::Infer(args) => return report(infer_cmd::run(args)),
         Command::Replay(_) => "replay",
         Command::Bag(b) => match b {
             BagCommand::Info(_) => "bag info",

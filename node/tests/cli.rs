@@ -110,6 +110,20 @@ fn data_build_train_export_info_end_to_end() {
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
     assert_eq!(v["levels"], serde_json::json!([1024, 4096, 16384]));
     assert!(v["mean"][2]["chamfer_x100"].as_f64().is_some_and(|x| x.is_finite() && x > 0.0));
+    // Inference on a rendered view writes every level in the asked format.
+    let view = std::fs::read_dir(&data)
+        .expect("cache")
+        .filter_map(|e| e.ok().map(|e| e.path().join("views/00.png")))
+        .find(|p| p.exists())
+        .expect("a rendered view");
+    let out = dir.join("infer");
+    let o = densepcr(&["infer", view.to_str().expect("utf8"), "--out", out.to_str().expect("utf8"), "--checkpoint", e.to_str().expect("utf8"), "--format", "ply"]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    for n in [1024, 4096, 16384] {
+        let ply = std::fs::read(out.join("00").join(format!("points_{n}.ply"))).expect("ply written");
+        let head = String::from_utf8_lossy(&ply[..ply.len().min(200)]).into_owned();
+        assert!(head.contains(&format!("element vertex {n}\n")), "{head}");
+    }
     // A stage that does not fit the config is refused clearly.
     let o = densepcr(&["train", "--data", d, "--config", "paper-div8", "--stage", "psgn", "--steps", "1"]);
     assert_eq!(o.status.code(), Some(1));

@@ -1,0 +1,81 @@
+//! `densepcr infer`: reconstruct the clouds of image files, one folder per image.
+
+use std::path::{Path, PathBuf};
+use std::sync::{Arc, Mutex};
+
+use anyhow::{Context, Result, bail};
+use clap::Args;
+use densepcr_model::net::checkpoint::Checkpoint;
+use densepcr_msgs::preprocess::{Crop, to_network_input};
+use densepcr_msgs::std_msgs::Header;
+use densepcr_node::pipeline::{Frame, Level, Pipeline, Sink};
+use densepcr_node::pointfile::{self, Format};
+
+#[derive(Debug, Args)]
+pub struct InferArgs {
+    /// Image files (PNG or JPEG, any size: centre-cropped and resized as the node does).
+    #[arg(required = true)]
+    pub images: Vec<PathBuf>,
+    /// Output directory: one folder per image holding every level (`points_1024.ply`, …).
+    #[arg(long)]
+    pub out: PathBuf,
+    /// Point file format.
+    #[arg(long, value_enum, default_value_t = Format::Ply)]
+    pub format: Format,
+    /// Model checkpoint.
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+}
+
+/// Collects the levels of one frame.
+struct Collect(Arc<Mutex<Vec<Vec<[f32; 3]>>>>);
+
+impl Sink for Collect {
+    fn name(&self) -> &str {
+        "files"
+    }
+    fn level(&mut self, level: &Level<'_>) -> Result<()> {
+        if let Ok(mut v) = self.0.lock() {
+            v.push(level.points.to_vec());
+        }
+        Ok(())
+    }
+}
+
+/// The shipped model, if this checkout has one.
+pub fn shipped_model() -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/densepcr-sh3d.safetensors");
+    p.exists().then_some(p)
+}
+
+pub fn run(args: &InferArgs) -> Result<()> {
+    let path = match (&args.checkpoint, shipped_model()) {
+        (Some(p), _) => p.clone(),
+        (None, Some(p)) => p,
+        (None, None) => bail!("no shipped model in this checkout yet (models/densepcr-sh3d.safetensors); pass --checkpoint FILE"),
+    };
+    let ck = Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
+    let mut pipeline = Pipeline::new(ck.model()?);
+    let levels = Arc::new(Mutex::new(Vec::new()));
+    pipeline.add_sink(Box::new(Collect(levels.clone())));
+    let sizes = pipeline.level_sizes();
+    for (seq, image) in args.images.iter().enumerate() {
+        let rgb = image::open(image).with_context(|| format!("reading {}", image.display()))?.into_rgb8();
+        let input = to_network_input(&rgb, Crop::CentreSquare).with_context(|| format!("{}", image.display()))?;
+        let stem = image.file_stem().map_or_else(|| format!("image{seq}"), |s| s.to_string_lossy().into_owned());
+        let dir = args.out.join(&stem);
+        std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
+        if let Ok(mut v) = levels.lock() {
+            v.clear();
+        }
+        let frame = Frame { header: Header { frame_id: stem.clone(), ..Header::default() }, sequence: seq as u64, input };
+        pipeline.process(&frame)?;
+        let got = levels.lock().map(|v| v.clone()).unwrap_or_default();
+        for (pts, n) in got.iter().zip(&sizes) {
+            let file = dir.join(format!("points_{n}.{}", args.format.extension()));
+            pointfile::write(&file, pts, args.format).with_context(|| format!("writing {}", file.display()))?;
+        }
+        println!("{} → {} ({} levels)", image.display(), dir.display(), got.len());
+    }
+    Ok(())
+}
