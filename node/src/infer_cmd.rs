@@ -42,6 +42,30 @@ impl Sink for Collect {
     }
 }
 
+/// Side of one tile of the preview.
+const TILE: u32 = 256;
+
+/// The input beside every level, each seen from two viewpoints (front-left and back-right),
+/// drawn by the project's own point renderer.
+pub fn preview(input: &image::RgbImage, levels: &[Vec<[f32; 3]>]) -> image::RgbImage {
+    use densepcr_model::data::Camera;
+    use densepcr_model::data::render::{Background, RenderOptions, render_points_preview};
+    let cols = 1 + levels.len() as u32;
+    let mut canvas = image::RgbImage::from_pixel(cols * TILE, 2 * TILE, image::Rgb([255, 255, 255]));
+    let big = image::imageops::resize(input, TILE, TILE, image::imageops::FilterType::Nearest);
+    image::imageops::overlay(&mut canvas, &big, 0, 0);
+    for (row, azimuth) in [30.0, 210.0].into_iter().enumerate() {
+        let cam = Camera::look_at_origin(azimuth, 20.0, 2.4, 35.0, TILE, TILE);
+        for (i, pts) in levels.iter().enumerate() {
+            // Smaller discs for denser levels, so each level reads as a surface.
+            let radius = 2.0 / (1.0 + i as f32 * 0.6);
+            let tile = render_points_preview(pts, &cam, radius, &Background::White, &RenderOptions { supersample: 2 });
+            image::imageops::overlay(&mut canvas, &tile, i64::from((1 + i as u32) * TILE), i64::from(row as u32 * TILE));
+        }
+    }
+    canvas
+}
+
 /// The shipped model, if this checkout has one.
 pub fn shipped_model() -> Option<PathBuf> {
     let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/densepcr-sh3d.safetensors");
@@ -75,7 +99,10 @@ pub fn run(args: &InferArgs) -> Result<()> {
             let file = dir.join(format!("points_{n}.{}", args.format.extension()));
             pointfile::write(&file, pts, args.format).with_context(|| format!("writing {}", file.display()))?;
         }
-        println!("{} → {} ({} levels)", image.display(), dir.display(), got.len());
+        let small = densepcr_msgs::preprocess::crop_and_resize(&rgb, Crop::CentreSquare)?;
+        let png = dir.join("preview.png");
+        preview(&small, &got).save(&png).with_context(|| format!("writing {}", png.display()))?;
+        println!("{} → {} ({} levels, preview.png)", image.display(), dir.display(), got.len());
     }
     Ok(())
 }

@@ -124,6 +124,8 @@ fn data_build_train_export_info_end_to_end() {
         let head = String::from_utf8_lossy(&ply[..ply.len().min(200)]).into_owned();
         assert!(head.contains(&format!("element vertex {n}\n")), "{head}");
     }
+    let preview = image::open(out.join("00/preview.png")).expect("preview.png").into_rgb8();
+    assert_eq!(preview.dimensions(), (4 * 256, 2 * 256));
     // A stage that does not fit the config is refused clearly.
     let o = densepcr(&["train", "--data", d, "--config", "paper-div8", "--stage", "psgn", "--steps", "1"]);
     assert_eq!(o.status.code(), Some(1));
