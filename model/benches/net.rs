@@ -169,6 +169,13 @@ fn gemm(reps: usize) {
             std::hint::black_box(bt.matmul(&at).and_then(|c| c.t()).and_then(|c| c.contiguous()).expect("mm"));
         });
         println!("  transposed: {t2:.3} ms, {:.0} GFLOP/s", 2.0 * (m * k * n) as f64 / t2 / 1e6);
+        // Split the output columns in two halves computed side by side.
+        let (b0, b1) = (b.narrow(1, 0, n / 2).expect("n"), b.narrow(1, n / 2, n - n / 2).expect("n"));
+        let t3 = median_ms(reps, || {
+            let (y0, y1) = rayon::join(|| a.matmul(&b0).expect("mm"), || a.matmul(&b1).expect("mm"));
+            std::hint::black_box(Tensor::cat(&[&y0, &y1], 1).expect("cat"));
+        });
+        println!("  split N: {t3:.3} ms, {:.0} GFLOP/s", 2.0 * (m * k * n) as f64 / t3 / 1e6);
     }
 }
 
