@@ -83,6 +83,8 @@ fn opts(stage: Stage, steps: u64, path: &std::path::Path) -> TrainOptions {
         checkpoint_every: Duration::from_secs(3600),
         state_path: path.to_owned(),
         adam: AdamConfig { lr: 1e-3, ..AdamConfig::default() },
+        validate_every: None,
+        validation_batches: 1,
     }
 }
 
@@ -131,5 +133,28 @@ fn stages_lower_their_loss() {
         let (first, last) = (losses[0], losses[losses.len() - 1]);
         assert!(last < 0.7 * first, "{stage}: {first} → {last} ({losses:?})");
     }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn validation_passes_see_the_same_items_and_report_every_k_steps() {
+    let dir = std::env::temp_dir().join(format!("densepcr-train-test3-{}", std::process::id()));
+    let (m, vm) = fresh(5);
+    let mut o = opts(Stage::Base, 4, &dir.join("v.safetensors"));
+    o.validate_every = Some(2);
+    let mut val = Synthetic { pos: 1000 };
+    let mut seen = Vec::new();
+    densepcr_model::train::train_with_validation(&m, &vm, &mut Synthetic { pos: 0 }, Some(&mut val), &o, |r| {
+        seen.push((r.step, r.validation.clone()));
+    })
+    .expect("train");
+    let steps: Vec<u64> = seen.iter().filter(|(_, v)| v.is_some()).map(|(s, _)| *s).collect();
+    assert_eq!(steps, vec![2, 4]);
+    let v2 = seen[1].1.clone().expect("val at 2");
+    assert!(v2.iter().any(|(k, v)| k == "loss" && v.is_finite()));
+    // The validation source is rewound each pass: evaluating twice gives the same value.
+    let a = densepcr_model::train::validate(&m, Stage::Base, &mut val, 2, 1).expect("val");
+    let b = densepcr_model::train::validate(&m, Stage::Base, &mut val, 2, 1).expect("val");
+    assert_eq!(a, b);
     std::fs::remove_dir_all(&dir).ok();
 }

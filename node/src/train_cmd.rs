@@ -8,10 +8,10 @@ use anyhow::{Context, Result, bail};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use clap::Args;
-use densepcr_model::data::{Dataset, TrainSet};
+use densepcr_model::data::{DataError, Dataset, EvalSet, TrainSet};
 use densepcr_model::net::checkpoint::{self, StoredDtype};
 use densepcr_model::net::{Config, DensePcr};
-use densepcr_model::train::{AdamConfig, Batch, BatchSource, Stage, TrainOptions, state, train};
+use densepcr_model::train::{AdamConfig, Batch, BatchSource, Stage, TrainOptions, state, train_with_validation};
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -52,11 +52,44 @@ pub struct TrainArgs {
     /// Seed of the batch order.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
+    /// Run the stage loss on the validation part every this many steps (0: never).
+    #[arg(long, default_value_t = 200)]
+    pub validate_every: u64,
+    /// Batches per validation pass.
+    #[arg(long, default_value_t = 4)]
+    pub validation_batches: usize,
 }
 
-/// Batches of (model, view) pairs from the train split, in a seeded order per epoch.
+/// The training part, or the held-out validation part, of a cache.
+enum Set {
+    Train(TrainSet),
+    Validation(EvalSet),
+}
+
+impl Set {
+    fn len(&self) -> usize {
+        match self {
+            Self::Train(s) => s.len(),
+            Self::Validation(s) => s.len(),
+        }
+    }
+    fn view(&self, i: usize, v: usize) -> Result<Vec<f32>, DataError> {
+        match self {
+            Self::Train(s) => s.view(i, v),
+            Self::Validation(s) => s.view(i, v),
+        }
+    }
+    fn points(&self, i: usize, n: usize) -> Result<Vec<[f32; 3]>, DataError> {
+        match self {
+            Self::Train(s) => s.points(i, n),
+            Self::Validation(s) => s.points(i, n),
+        }
+    }
+}
+
+/// Batches of (model, view) pairs from a set, in a seeded order per epoch.
 struct CacheBatches {
-    set: TrainSet,
+    set: Set,
     views: usize,
     levels: Vec<usize>,
     seed: u64,
@@ -96,7 +129,7 @@ impl CacheBatches {
 
 impl BatchSource for CacheBatches {
     fn next_batch(&mut self, batch: usize) -> candle_core::Result<Batch> {
-        let err = |e: densepcr_model::data::DataError| candle_core::Error::Msg(e.to_string());
+        let err = |e: DataError| candle_core::Error::Msg(e.to_string());
         let finest = self.levels.last().copied().unwrap_or(1024);
         let mut images = Vec::with_capacity(batch * 128 * 128 * 3);
         let mut points = Vec::with_capacity(batch * finest * 3);
@@ -140,6 +173,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let data_dir = args.data.clone().unwrap_or_else(|| cache_root().join("data/sh3d"));
     let dataset = Dataset::open(&data_dir).with_context(|| format!("opening data cache {}", data_dir.display()))?;
     let set = dataset.train(args.val_fraction)?;
+    let val_set = dataset.validation(args.val_fraction)?;
     if set.is_empty() {
         bail!("no training items in {}", data_dir.display());
     }
@@ -157,8 +191,9 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     );
     let varmap = VarMap::new();
     let model = DensePcr::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu))?;
-    let mut source =
-        CacheBatches { set, views, levels: cfg.levels(), seed: args.seed, pos: 0, order: Vec::new(), order_epoch: 0 };
+    let batches = |set: Set, seed: u64| CacheBatches { set, views, levels: cfg.levels(), seed, pos: 0, order: Vec::new(), order_epoch: 0 };
+    let mut source = batches(Set::Train(set), args.seed);
+    let mut validation = (!val_set.is_empty() && args.validate_every > 0).then(|| batches(Set::Validation(val_set), 1));
     let opts = TrainOptions {
         stage,
         batch: args.batch,
@@ -167,6 +202,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         checkpoint_every: Duration::from_secs_f64(args.checkpoint_minutes * 60.0),
         state_path: state_path.clone(),
         adam: AdamConfig { lr: args.lr, ..AdamConfig::default() },
+        validate_every: (args.validate_every > 0).then_some(args.validate_every),
+        validation_batches: args.validation_batches,
     };
     let bar = indicatif::ProgressBar::new(if args.steps == u64::MAX { 0 } else { args.steps });
     bar.set_style(
@@ -177,12 +214,20 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         Some(p) => Some(std::fs::OpenOptions::new().create(true).append(true).open(p).with_context(|| format!("{}", p.display()))?),
         None => None,
     };
-    let meta = train(&model, &varmap, &mut source, &opts, |r| {
+    let val_source = validation.as_mut().map(|v| v as &mut dyn BatchSource);
+    let meta = train_with_validation(&model, &varmap, &mut source, val_source, &opts, |r| {
         bar.set_position(r.step);
         let parts: Vec<String> = r.parts.iter().map(|(k, v)| format!("{k} {v:.5}")).collect();
         bar.set_message(format!("{} | {:.1} img/s", parts.join(", "), r.images_per_sec));
+        if let Some(val) = &r.validation {
+            let parts: Vec<String> = val.iter().map(|(k, v)| format!("{k} {v:.5}")).collect();
+            bar.println(format!("step {} validation: {}", r.step, parts.join(", ")));
+        }
         if let Some(f) = log.as_mut() {
-            let cols: Vec<String> = r.parts.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            let mut cols: Vec<String> = r.parts.iter().map(|(k, v)| format!("{k}={v}")).collect();
+            if let Some(val) = &r.validation {
+                cols.extend(val.iter().map(|(k, v)| format!("val_{k}={v}")));
+            }
             writeln!(f, "{},{},{},{:.3},{}", r.stage, r.step, r.images_seen, r.step_secs, cols.join(",")).ok();
         }
     })?;

@@ -36,6 +36,10 @@ pub struct TrainOptions {
     pub checkpoint_every: Duration,
     pub state_path: PathBuf,
     pub adam: AdamConfig,
+    /// Evaluate the stage loss on the validation source every this many steps (and at the end).
+    pub validate_every: Option<u64>,
+    /// Batches per validation pass.
+    pub validation_batches: usize,
 }
 
 /// Progress after one step.
@@ -47,6 +51,8 @@ pub struct StepReport {
     pub parts: Vec<(String, f32)>,
     pub step_secs: f64,
     pub images_per_sec: f64,
+    /// Mean loss parts over a validation pass, when one ran after this step.
+    pub validation: Option<Vec<(String, f32)>>,
 }
 
 #[derive(Debug, Clone, Default, Serialize, Deserialize, PartialEq)]
@@ -112,10 +118,46 @@ pub fn restore_model(varmap: &VarMap, tensors: &HashMap<String, Tensor>) -> cand
 /// Runs `opts.stage` until `max_steps` or `max_time`, checkpointing as it goes. Resumes from
 /// `opts.state_path` if it exists and belongs to the same stage (a state of an earlier stage
 /// only provides the weights). Returns the final meta.
+/// Mean loss parts of `stage` over `batches` batches of `source`, which is rewound first so
+/// every pass sees the same items.
+pub fn validate(
+    model: &DensePcr,
+    stage: Stage,
+    source: &mut dyn BatchSource,
+    batch: usize,
+    batches: usize,
+) -> candle_core::Result<Vec<(String, f32)>> {
+    source.seek(0)?;
+    let mut sums: Vec<(String, f32)> = Vec::new();
+    for _ in 0..batches.max(1) {
+        let b = source.next_batch(batch)?;
+        let (_, parts) = stage_loss(model, stage, &b, &[])?;
+        if sums.is_empty() {
+            sums = parts.iter().map(|(k, _)| (k.clone(), 0.0)).collect();
+        }
+        for ((_, s), (_, v)) in sums.iter_mut().zip(&parts) {
+            *s += v / batches.max(1) as f32;
+        }
+    }
+    Ok(sums)
+}
+
 pub fn train(
     model: &DensePcr,
     varmap: &VarMap,
     source: &mut dyn BatchSource,
+    opts: &TrainOptions,
+    on_step: impl FnMut(&StepReport),
+) -> candle_core::Result<StateMeta> {
+    train_with_validation(model, varmap, source, None, opts, on_step)
+}
+
+/// As [`train`], with a validation source evaluated every `opts.validate_every` steps.
+pub fn train_with_validation(
+    model: &DensePcr,
+    varmap: &VarMap,
+    source: &mut dyn BatchSource,
+    mut validation: Option<&mut dyn BatchSource>,
     opts: &TrainOptions,
     mut on_step: impl FnMut(&StepReport),
 ) -> candle_core::Result<StateMeta> {
@@ -147,6 +189,12 @@ pub fn train(
         meta.images_seen += opts.batch as u64;
         meta.data_position = source.position();
         meta.train_secs += dt;
+        let finished = meta.step >= opts.max_steps || opts.max_time.is_some_and(|t| started.elapsed() >= t);
+        let due = opts.validate_every.is_some_and(|k| k > 0 && (meta.step % k == 0 || finished));
+        let val = match (&mut validation, due) {
+            (Some(v), true) => Some(validate(model, opts.stage, &mut **v, opts.batch, opts.validation_batches)?),
+            _ => None,
+        };
         on_step(&StepReport {
             stage: opts.stage.to_string(),
             step: meta.step,
@@ -154,6 +202,7 @@ pub fn train(
             parts,
             step_secs: dt,
             images_per_sec: opts.batch as f64 / dt,
+            validation: val,
         });
         if last_save.elapsed() >= opts.checkpoint_every {
             save_state(&opts.state_path, varmap, &adam, &meta)?;
