@@ -176,6 +176,36 @@ fn gemm(reps: usize) {
             std::hint::black_box(Tensor::cat(&[&y0, &y1], 1).expect("cat"));
         });
         println!("  split N: {t3:.3} ms, {:.0} GFLOP/s", 2.0 * (m * k * n) as f64 / t3 / 1e6);
+        // Wᵀ kept contiguous (as a cached copy would be), times colᵀ (a strided view).
+        let wt = b.t().and_then(|t| t.contiguous()).expect("wt");
+        let t4 = median_ms(reps, || {
+            std::hint::black_box(wt.matmul(&at).and_then(|c| c.t()).and_then(|c| c.contiguous()).expect("mm"));
+        });
+        println!("  Wᵀ contiguous · colᵀ: {t4:.3} ms, {:.0} GFLOP/s", 2.0 * (m * k * n) as f64 / t4 / 1e6);
+        // Row-wise dot products: for tiny M, y[i, j] = col[i, :] · Wᵀ[j, :], parallel over j.
+        if m <= 64 {
+            let av: Vec<f32> = a.flatten_all().and_then(|t| t.to_vec1()).expect("a");
+            let wv: Vec<f32> = wt.flatten_all().and_then(|t| t.to_vec1()).expect("w");
+            let t5 = median_ms(reps, || {
+                use rayon::prelude::*;
+                let mut y = vec![0f32; m * n];
+                y.par_chunks_mut(n).enumerate().for_each(|(i, row)| {
+                    let ai = &av[i * k..(i + 1) * k];
+                    for (j, out) in row.iter_mut().enumerate() {
+                        let wj = &wv[j * k..(j + 1) * k];
+                        let mut acc = [0f32; 16];
+                        for (ca, cw) in ai.chunks_exact(16).zip(wj.chunks_exact(16)) {
+                            for l in 0..16 {
+                                acc[l] += ca[l] * cw[l];
+                            }
+                        }
+                        *out = acc.iter().sum();
+                    }
+                });
+                std::hint::black_box(y);
+            });
+            println!("  dot rows: {t5:.3} ms, {:.0} GFLOP/s", 2.0 * (m * k * n) as f64 / t5 / 1e6);
+        }
     }
 }
 

@@ -158,3 +158,20 @@ fn validation_passes_see_the_same_items_and_report_every_k_steps() {
     assert_eq!(a, b);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Regression: moments built from gradients that carry an op graph chained every past step's
+/// graph (RSS grew ~1 GB a step at batch 32 until the OOM killer stopped the first real run).
+#[test]
+fn adam_moments_hold_no_graph() {
+    let (m, vm) = fresh(7);
+    let vars = densepcr_model::train::trained_vars(&vm, Stage::Base);
+    let mut adam = densepcr_model::train::Adam::new(vars.clone(), AdamConfig::default()).expect("adam");
+    for _ in 0..2 {
+        let batch = Synthetic { pos: 0 }.next_batch(2).expect("batch");
+        let (loss, _) = densepcr_model::train::stage_loss(&m, Stage::Base, &batch, &vars).expect("loss");
+        adam.step(&loss.backward().expect("grads")).expect("step");
+    }
+    for (name, t) in adam.state() {
+        assert!(!t.track_op(), "{name} keeps an op graph alive");
+    }
+}

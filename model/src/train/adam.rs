@@ -48,14 +48,16 @@ impl Adam {
         let (b1, b2) = (self.cfg.beta1, self.cfg.beta2);
         let lr_t = self.cfg.lr * (1.0 - b2.powf(t)).sqrt() / (1.0 - b1.powf(t));
         for (name, var) in &self.vars {
-            let Some(g) = grads.get(var.as_tensor()) else { continue };
+            // Detached: a gradient can carry the op graph of its own computation, and moments
+            // built from it would then chain every past step's graph (a leak of ~1 GB a step).
+            let Some(g) = grads.get(var.as_tensor()).map(Tensor::detach) else { continue };
             let (Some(m), Some(v)) = (self.m.get(name), self.v.get(name)) else { continue };
             let m = m.affine(b1, 0.0)?.add(&g.affine(1.0 - b1, 0.0)?)?;
             let v = v.affine(b2, 0.0)?.add(&g.sqr()?.affine(1.0 - b2, 0.0)?)?;
             let update = m.div(&v.sqrt()?.affine(1.0, self.cfg.eps)?)?.affine(lr_t, 0.0)?;
             var.set(&var.as_tensor().sub(&update)?)?;
-            self.m.insert(name.clone(), m);
-            self.v.insert(name.clone(), v);
+            self.m.insert(name.clone(), m.detach());
+            self.v.insert(name.clone(), v.detach());
         }
         Ok(())
     }
