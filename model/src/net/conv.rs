@@ -288,7 +288,14 @@ pub struct Conv2dSame {
     kernel: usize,
     stride: usize,
     relu: bool,
+    /// `[C_out, k·k·C_in]` contiguous copy of a constant (non-variable) weight, for small maps.
+    weight_t: std::sync::Arc<std::sync::OnceLock<Tensor>>,
 }
+
+/// Up to this many output pixels the product is computed as `(Wᵀ·colᵀ)ᵀ`: with few rows
+/// candle's GEMM spends its time packing the wide weight matrix (40 vs 115 GFLOP/s at
+/// 64 × 4608 × 512, BENCHMARKS.md).
+const SMALL_ROWS: usize = 128;
 
 impl Conv2dSame {
     pub fn new(c_in: usize, c_out: usize, kernel: usize, stride: usize, relu: bool, vb: VarBuilder) -> Result<Self> {
@@ -311,7 +318,7 @@ impl Conv2dSame {
         let bound = scale * (6.0 / fan_in).sqrt();
         let weight = vb.get_with_hints((kernel, kernel, c_in, c_out), "weight", Init::Uniform { lo: -bound, up: bound })?;
         let bias = vb.get_with_hints(c_out, "bias", Init::Const(0.0))?;
-        Ok(Self { weight, bias, kernel, stride, relu })
+        Ok(Self { weight, bias, kernel, stride, relu, weight_t: Default::default() })
     }
 
     pub fn weight(&self) -> &Tensor {
@@ -330,7 +337,22 @@ impl Module for Conv2dSame {
         let g = ConvGeom::same(b, h, w, c, self.kernel.max(k), self.stride);
         let col = xs.contiguous()?.apply_op1(Im2Col(g))?; // [B·Ho·Wo, k·k·C]
         let w2 = self.weight.reshape((k * k * c_in, c_out))?;
-        let ys = col.matmul(&w2)?; // [B·Ho·Wo, C_out]
+        let ys = if g.rows() <= SMALL_ROWS {
+            let wt = match self.weight_t.get() {
+                Some(wt) => wt.clone(),
+                None => {
+                    let wt = w2.t()?.contiguous()?; // [C_out, k·k·C_in]
+                    // A trained variable changes every step; only constant weights are cached.
+                    if !self.weight.is_variable() {
+                        self.weight_t.set(wt.clone()).ok();
+                    }
+                    wt
+                }
+            };
+            wt.matmul(&col.t()?)?.t()?.contiguous()? // [B·Ho·Wo, C_out]
+        } else {
+            col.matmul(&w2)? // [B·Ho·Wo, C_out]
+        };
         let ys = ys.apply_op2(&self.bias, BiasAct { relu: self.relu })?;
         ys.reshape((b, g.out_h, g.out_w, c_out))
     }
