@@ -65,9 +65,16 @@ fn model(cfg: &Config) -> (DensePcr, VarMap) {
     (m, vm)
 }
 
+/// A model with constant weights, as inference loads one from a checkpoint.
+fn inference_model(cfg: &Config) -> DensePcr {
+    let (_, vm) = model(cfg);
+    let tensors = vm.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+    DensePcr::new(cfg, VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu)).expect("model")
+}
+
 fn inference(reps: usize) {
-    let (m, _vm) = model(&Config::paper());
-    let (psgn, _pv) = model(&Config::psgn_fc());
+    let m = inference_model(&Config::paper());
+    let psgn = inference_model(&Config::psgn_fc());
     println!("threads: {}", candle_core::utils::get_num_threads());
     println!("| part | B=1 ms | B=8 ms/image |");
     println!("|---|---:|---:|");
@@ -127,7 +134,7 @@ fn train(reps: usize) {
 fn layers(reps: usize) {
     use densepcr_model::net::conv::{ConvGeom, im2col};
     let cfg = Config::paper();
-    let (m, _vm) = model(&cfg);
+    let m = inference_model(&cfg);
     let convs = m.encoder().convs().to_vec();
     let mut xs = image(1);
     println!("| layer | out | im2col ms | gemm ms | layer ms | GFLOP/s (layer) |");

@@ -337,15 +337,14 @@ impl Module for Conv2dSame {
         let g = ConvGeom::same(b, h, w, c, self.kernel.max(k), self.stride);
         let col = xs.contiguous()?.apply_op1(Im2Col(g))?; // [B·Ho·Wo, k·k·C]
         let w2 = self.weight.reshape((k * k * c_in, c_out))?;
-        let ys = if g.rows() <= SMALL_ROWS {
+        // Only for constant weights (inference): the transposed copy is made once and cached;
+        // a trained variable changes every step and the copy would cost more than it saves.
+        let ys = if g.rows() <= SMALL_ROWS && !self.weight.is_variable() {
             let wt = match self.weight_t.get() {
                 Some(wt) => wt.clone(),
                 None => {
                     let wt = w2.t()?.contiguous()?; // [C_out, k·k·C_in]
-                    // A trained variable changes every step; only constant weights are cached.
-                    if !self.weight.is_variable() {
-                        self.weight_t.set(wt.clone()).ok();
-                    }
+                    self.weight_t.set(wt.clone()).ok();
                     wt
                 }
             };
