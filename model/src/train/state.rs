@@ -190,7 +190,7 @@ pub fn train_with_validation(
         meta.data_position = source.position();
         meta.train_secs += dt;
         let finished = meta.step >= opts.max_steps || opts.max_time.is_some_and(|t| started.elapsed() >= t);
-        let due = opts.validate_every.is_some_and(|k| k > 0 && (meta.step % k == 0 || finished));
+        let due = opts.validate_every.is_some_and(|k| k > 0 && (meta.step.is_multiple_of(k) || finished));
         let val = match (&mut validation, due) {
             (Some(v), true) => Some(validate(model, opts.stage, &mut **v, opts.batch, opts.validation_batches)?),
             _ => None,
