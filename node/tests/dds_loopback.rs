@@ -98,22 +98,7 @@ fn cloud_levels_arrive_over_loopback() {
         sink.level(&level).expect("publish");
     }
 
-    let mut got: Vec<Option<(PointCloud2, ros2_client::MessageInfo)>> = vec![None, None, None];
-    let start = Instant::now();
-    while got.iter().any(Option::is_none) {
-        assert!(
-            start.elapsed() < DISCOVERY,
-            "received only {:?}",
-            got.iter().map(Option::is_some).collect::<Vec<_>>()
-        );
-        for (slot, sub) in got.iter_mut().zip(&subs) {
-            if slot.is_none() {
-                *slot = sub.take().expect("take");
-            }
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    eprintln!("received after {:?}", start.elapsed());
+    let got = receive_one_each(&subs);
 
     let mut stamps = Vec::new();
     for ((cloud, info), &n) in got.into_iter().flatten().zip(&CloudPublishers::LEVELS) {
@@ -166,6 +151,27 @@ fn nobody_listening_is_inactive() {
 }
 
 /// Waits (bounded) until every cloud topic has a matched subscription.
+/// One message from each subscription, waiting up to `DISCOVERY` for all of them.
+fn receive_one_each(subs: &[Subscription<PointCloud2>]) -> Vec<Option<(PointCloud2, ros2_client::MessageInfo)>> {
+    let mut got: Vec<Option<(PointCloud2, ros2_client::MessageInfo)>> = subs.iter().map(|_| None).collect();
+    let start = Instant::now();
+    while got.iter().any(Option::is_none) {
+        assert!(
+            start.elapsed() < DISCOVERY,
+            "received only {:?}",
+            got.iter().map(Option::is_some).collect::<Vec<_>>()
+        );
+        for (slot, sub) in got.iter_mut().zip(subs) {
+            if slot.is_none() {
+                *slot = sub.take().expect("take");
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    eprintln!("received after {:?}", start.elapsed());
+    got
+}
+
 fn wait_matched(sink: &CloudPublishers) {
     let start = Instant::now();
     while sink.subscription_counts().contains(&0) {
@@ -229,21 +235,7 @@ fn pipeline_publishes_every_level_coarse_to_fine() {
     pipeline.process(&frame).expect("process");
     assert_eq!(pipeline.sink_errors, [("dds".to_owned(), 0)]);
 
-    let mut got = vec![None, None, None];
-    let start = Instant::now();
-    while got.iter().any(Option::is_none) {
-        assert!(
-            start.elapsed() < DISCOVERY,
-            "received only {:?}",
-            got.iter().map(Option::is_some).collect::<Vec<_>>()
-        );
-        for (slot, sub) in got.iter_mut().zip(&subs) {
-            if slot.is_none() {
-                *slot = sub.take().expect("take");
-            }
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    let got = receive_one_each(&subs);
     let mut stamps = Vec::new();
     for ((cloud, info), &n) in got.into_iter().flatten().zip(&CloudPublishers::LEVELS) {
         assert_eq!((cloud.width as usize, cloud.height), (n, 1));
