@@ -149,6 +149,12 @@ pub struct DdsContext {
 
 impl DdsContext {
     pub fn new(options: DdsOptions) -> anyhow::Result<Self> {
+        Self::with_node_options(options, |o| o)
+    }
+
+    /// [`DdsContext::new`], with `configure` adding to the node's options (parameters and
+    /// their validator, before the parameter services start).
+    pub fn with_node_options(options: DdsOptions, configure: impl FnOnce(NodeOptions) -> NodeOptions) -> anyhow::Result<Self> {
         if options.domain_id > MAX_DOMAIN_ID {
             bail!("domain id {} is above {MAX_DOMAIN_ID}", options.domain_id);
         }
@@ -171,7 +177,7 @@ impl DdsContext {
         let mut node = context
             .new_node(
                 name,
-                NodeOptions::new().enable_rosout(options.enable_rosout),
+                configure(NodeOptions::new().enable_rosout(options.enable_rosout)),
             )
             .map_err(|e| anyhow!("ros2 node: {e:?}"))?;
         let spinner = node.spinner().map_err(|e| anyhow!("spinner: {e}"))?;
@@ -227,6 +233,19 @@ impl DdsContext {
     /// relative `x` (in the node namespace).
     pub fn resolve(&self, topic: &str) -> anyhow::Result<Name> {
         resolve_name(&self.options.namespace, &self.options.node_name, topic)
+    }
+
+    /// A publisher of `M` on `name` with `qos`.
+    pub fn publisher<M: RosMessage + serde::Serialize>(&self, name: &str, qos: &QosProfile) -> anyhow::Result<Publisher<M>> {
+        let topic = self.topic::<M>(name, qos)?;
+        self.node()
+            .create_publisher::<M>(&topic, Some(qos.clone()))
+            .map_err(|e| anyhow!("publisher {name}: {e}"))
+    }
+
+    /// A handle that writes to `/rosout` from any thread.
+    pub fn logging_handle(&self) -> ros2_client::NodeLoggingHandle {
+        self.node().logging_handle()
     }
 
     /// Creates a topic of message type `M`.
@@ -314,19 +333,23 @@ impl CloudPublishers {
     /// The paper's three levels.
     pub const LEVELS: [usize; 3] = [1024, 4096, 16384];
 
-    /// Publishers for `sizes` (coarse to fine), QoS [`cloud_qos`]`(depth)`.
+    /// Publishers for `sizes` (coarse to fine) on `~/points_<n>`, QoS [`cloud_qos`]`(depth)`.
     pub fn new(ctx: &DdsContext, sizes: &[usize], depth: usize) -> anyhow::Result<Self> {
+        let names: Vec<(usize, String)> = sizes.iter().map(|&n| (n, format!("{}/points_{n}", ctx.private_namespace()))).collect();
+        Self::with_names(ctx, &names, depth)
+    }
+
+    /// Publishers of clouds of `n` points on the given (remapped) topic names.
+    pub fn with_names(ctx: &DdsContext, names: &[(usize, String)], depth: usize) -> anyhow::Result<Self> {
         let qos = cloud_qos(depth);
-        let mut levels = Vec::with_capacity(sizes.len());
-        for &n in sizes {
-            let name = format!("~/points_{n}");
-            let topic = ctx.topic::<PointCloud2>(&name, &qos)?;
+        let mut levels = Vec::with_capacity(names.len());
+        for (n, name) in names {
+            let topic = ctx.topic::<PointCloud2>(name, &qos)?;
             let publisher = ctx
                 .node()
                 .create_publisher::<PointCloud2>(&topic, Some(qos.clone()))
                 .map_err(|e| anyhow!("publisher {name}: {e}"))?;
-            let resolved = format!("{}/points_{n}", ctx.private_namespace());
-            levels.push((n, resolved, publisher));
+            levels.push((*n, name.clone(), publisher));
         }
         Ok(Self {
             node: ctx.node.clone(),
@@ -362,16 +385,10 @@ impl Sink for CloudPublishers {
     }
 
     fn level(&mut self, level: &Level<'_>) -> anyhow::Result<()> {
-        let Some((n, topic, publisher)) = self.levels.get(level.index) else {
-            bail!("no publisher for level {}", level.index);
+        // Matched by point count: the node may publish only some of the model's levels.
+        let Some((_, topic, publisher)) = self.levels.iter().find(|l| l.0 == level.points.len()) else {
+            return Ok(());
         };
-        if level.points.len() != *n {
-            bail!(
-                "level {} has {} points, {topic} carries {n}",
-                level.index,
-                level.points.len()
-            );
-        }
         let cloud = to_point_cloud2(level.points, level.header.clone())
             .map_err(|e| anyhow!("{topic}: {e}"))?;
         // The error carries the whole message back; print only its description.
@@ -381,13 +398,16 @@ impl Sink for CloudPublishers {
     }
 }
 
-/// The `image` input.
-pub struct ImageSubscription {
+/// An input topic of message type `M` (`image` or `image/compressed`).
+pub struct InputSubscription<M> {
     topic: String,
-    subscription: Subscription<Image>,
+    subscription: Subscription<M>,
 }
 
-impl ImageSubscription {
+/// The raw `image` input.
+pub type ImageSubscription = InputSubscription<Image>;
+
+impl<M: RosMessage + serde::de::DeserializeOwned + 'static> InputSubscription<M> {
     /// Subscribes `topic` (e.g. `image`), sensor-data QoS unless `reliable`.
     pub fn new(ctx: &DdsContext, topic: &str, reliable: bool) -> anyhow::Result<Self> {
         let qos = if reliable {
@@ -397,10 +417,10 @@ impl ImageSubscription {
         } else {
             sensor_data_qos()
         };
-        let t = ctx.topic::<Image>(topic, &qos)?;
+        let t = ctx.topic::<M>(topic, &qos)?;
         let subscription = ctx
             .node()
-            .create_subscription::<Image>(&t, Some(qos))
+            .create_subscription::<M>(&t, Some(qos))
             .map_err(|e| anyhow!("subscription {topic}: {e}"))?;
         Ok(Self {
             topic: topic.to_owned(),
@@ -412,8 +432,8 @@ impl ImageSubscription {
         &self.topic
     }
 
-    /// Drains what has arrived and returns the newest image (older ones are dropped).
-    pub fn take_newest(&self) -> anyhow::Result<Option<(Image, MessageInfo)>> {
+    /// Drains what has arrived and returns the newest message (older ones are dropped).
+    pub fn take_newest(&self) -> anyhow::Result<Option<(M, MessageInfo)>> {
         let mut newest = None;
         while let Some(m) = self
             .subscription
@@ -425,8 +445,30 @@ impl ImageSubscription {
         Ok(newest)
     }
 
-    pub fn subscription(&self) -> &Subscription<Image> {
+    /// Waits for the next message until `stop` is set (checked every `tick`). `None`: stopped.
+    /// A sample that does not deserialize comes back as `Some(Err(..))`; the stream goes on.
+    pub fn next(&self, stop: &std::sync::atomic::AtomicBool, tick: std::time::Duration) -> Option<Result<(M, MessageInfo), ros2_client::ReadError>> {
+        block_on_until(self.subscription.async_take(), stop, tick)
+    }
+
+    pub fn subscription(&self) -> &Subscription<M> {
         &self.subscription
+    }
+}
+
+/// [`block_on`] that gives up when `stop` is set, looking at it at least every `tick`.
+pub fn block_on_until<F: Future>(fut: F, stop: &std::sync::atomic::AtomicBool, tick: std::time::Duration) -> Option<F::Output> {
+    let mut fut = pin!(fut);
+    let waker = Waker::from(Arc::new(Unpark(thread::current())));
+    let mut cx = std::task::Context::from_waker(&waker);
+    loop {
+        if let Poll::Ready(v) = fut.as_mut().poll(&mut cx) {
+            return Some(v);
+        }
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            return None;
+        }
+        thread::park_timeout(tick);
     }
 }
 

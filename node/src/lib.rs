@@ -6,3 +6,16 @@ pub mod dds;
 pub mod mailbox;
 pub mod pipeline;
 pub mod pointfile;
+pub mod bag_cmd;
+pub mod mcap_sink;
+pub mod replay_cmd;
+pub mod iox2;
+pub mod ros_args;
+pub mod shm_echo;
+#[cfg(feature = "rerun")]
+pub mod rerun_sink;
+pub mod diagnostics;
+pub mod input;
+pub mod params;
+pub mod ros_node;
+pub mod rosout_log;

@@ -1,14 +1,16 @@
 //! `densepcr`: the one user-facing binary.
 
-use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, parser::ValueSource};
 
 mod data_cmd;
+mod demo_cmd;
 mod eval_cmd;
 mod infer_cmd;
 mod info;
+mod node_cmd;
+mod sample_cmd;
 mod train_cmd;
 
 /// Dense 3D point clouds from one camera image (DensePCR), as a ROS 2 node.
@@ -25,16 +27,16 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Run the whole product once on the shipped model and sample bag (loopback only).
-    Demo(DemoArgs),
+    Demo(demo_cmd::DemoArgs),
     /// Run the ROS 2 node: `densepcr node --ros-args -r image:=/camera/image_raw -p ...`.
     Node(NodeArgs),
     /// Reconstruct clouds from image files.
     Infer(infer_cmd::InferArgs),
     /// Replay the images of an MCAP bag through the pipeline into a new bag (no DDS).
-    Replay(ReplayArgs),
+    Replay(densepcr_node::replay_cmd::ReplayArgs),
     /// rosbag2-compatible MCAP tools.
     #[command(subcommand)]
-    Bag(BagCommand),
+    Bag(densepcr_node::bag_cmd::BagCommand),
     /// Build training data from meshes.
     #[command(subcommand)]
     Data(DataCommand),
@@ -45,23 +47,7 @@ enum Command {
     /// Print a model configuration's parameter counts, or a checkpoint's provenance.
     Info(info::InfoArgs),
     /// Print rate, latency and point counts of the node's iceoryx2 clouds.
-    ShmEcho(PassArgs),
-}
-
-#[derive(Debug, Args)]
-struct DemoArgs {
-    /// Output directory.
-    #[arg(long, default_value = "densepcr-demo")]
-    out: PathBuf,
-    /// Input bag (default: the shipped sample bag).
-    #[arg(long)]
-    bag: Option<PathBuf>,
-    /// Model checkpoint (default: the shipped model).
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
-    /// Also spawn the Rerun viewer, if one is installed.
-    #[arg(long)]
-    spawn: bool,
+    ShmEcho(densepcr_node::shm_echo::ShmEchoArgs),
 }
 
 #[derive(Debug, Args)]
@@ -71,46 +57,12 @@ struct NodeArgs {
     ros_args: Vec<String>,
 }
 
-#[derive(Debug, Args)]
-struct ReplayArgs {
-    /// Input bag (`.mcap` or rosbag2 directory).
-    input: PathBuf,
-    /// Output bag.
-    #[arg(long)]
-    out: PathBuf,
-    /// Image topic (default: the first image topic in the bag).
-    #[arg(long)]
-    topic: Option<String>,
-    /// Model checkpoint (default: the shipped model).
-    #[arg(long)]
-    checkpoint: Option<PathBuf>,
-}
-
-#[derive(Debug, Subcommand)]
-enum BagCommand {
-    /// Summarise a bag like `ros2 bag info`.
-    Info(PassArgs),
-    /// Publish a bag over DDS with its recorded QoS and timing.
-    Play(PassArgs),
-    /// Record live DDS topics into a bag.
-    Record(PassArgs),
-    /// Rewrite a damaged bag into a valid one.
-    Recover(PassArgs),
-    /// Validate a bag against the rosbag2 MCAP profile.
-    Check(PassArgs),
-}
-
 #[derive(Debug, Subcommand)]
 enum DataCommand {
     /// Build the point and image cache from meshes (Sweet Home 3D, a mesh folder, procedural).
     Build(data_cmd::DataBuildArgs),
-}
-
-/// Arguments of a command that is not built yet.
-#[derive(Debug, Args)]
-struct PassArgs {
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true, hide = true)]
-    rest: Vec<String>,
+    /// Write a small camera bag of rendered test-split objects (raw, JPEG, camera_info).
+    SampleBag(sample_cmd::SampleBagArgs),
 }
 
 fn main() -> ExitCode {
@@ -119,32 +71,33 @@ fn main() -> ExitCode {
         Ok(cli) => cli,
         Err(e) => e.exit(),
     };
-    let name = match &cli.command {
+    match cli.command {
         Command::Info(args) => {
             let given = matches
                 .subcommand_matches("info")
                 .and_then(|m| m.value_source("config"))
                 .is_some_and(|s| s == ValueSource::CommandLine);
-            return report(info::run(args, given));
+            report(info::run(&args, given))
         }
-        Command::Demo(_) => "demo",
-        Command::Node(_) => "node",
-        Command::Infer(args) => return report(infer_cmd::run(args)),
-        Command::Replay(_) => "replay",
-        Command::Bag(b) => match b {
-            BagCommand::Info(_) => "bag info",
-            BagCommand::Play(_) => "bag play",
-            BagCommand::Record(_) => "bag record",
-            BagCommand::Recover(_) => "bag recover",
-            BagCommand::Check(_) => "bag check",
-        },
-        Command::Data(DataCommand::Build(args)) => return report(data_cmd::run(args)),
-        Command::Train(args) => return report(train_cmd::run(args)),
-        Command::Eval(args) => return report(eval_cmd::run(args)),
-        Command::ShmEcho(_) => "shm-echo",
-    };
-    eprintln!("densepcr {name}: not yet built in this version ({})", env!("CARGO_PKG_VERSION"));
-    ExitCode::from(2)
+        Command::Demo(args) => report_code(demo_cmd::run(&args)),
+        Command::Node(args) => report(node_cmd::run(&args.ros_args)),
+        Command::Infer(args) => report(infer_cmd::run(&args)),
+        Command::Replay(args) => report_code(densepcr_node::replay_cmd::run(args)),
+        Command::Bag(b) => report_code(densepcr_node::bag_cmd::run(b)),
+        Command::Data(DataCommand::Build(args)) => report(data_cmd::run(&args)),
+        Command::Data(DataCommand::SampleBag(args)) => report(sample_cmd::run(&args)),
+        Command::Train(args) => report(train_cmd::run(&args)),
+        Command::Eval(args) => report(eval_cmd::run(&args)),
+        Command::ShmEcho(args) => report_code(densepcr_node::shm_echo::run(args)),
+    }
+}
+
+/// As [`report`], for commands that choose their own exit status.
+fn report_code(result: anyhow::Result<ExitCode>) -> ExitCode {
+    result.unwrap_or_else(|e| {
+        eprintln!("densepcr: error: {e:#}");
+        ExitCode::FAILURE
+    })
 }
 
 /// Prints an error with its causes and maps it to the exit code.

@@ -68,10 +68,12 @@ fn info_errors_are_clear() {
 }
 
 #[test]
-fn unbuilt_commands_say_so() {
-    let o = densepcr(&["demo"]);
-    assert_eq!(o.status.code(), Some(2));
-    assert!(text(&o).1.contains("not yet built"));
+fn demo_without_its_parts_says_what_is_missing() {
+    let o = densepcr(&["demo", "--bag", "/nonexistent/sample.mcap", "--checkpoint", "/nonexistent/model.safetensors"]);
+    assert_eq!(o.status.code(), Some(1));
+    let err = text(&o).1;
+    assert!(err.contains("/nonexistent/"), "{err}");
+    assert!(!err.contains("panicked"), "{err}");
 }
 
 #[test]

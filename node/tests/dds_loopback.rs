@@ -118,28 +118,16 @@ fn cloud_levels_arrive_over_loopback() {
         "source stamps out of order: {stamps:?}"
     );
 
-    // A wrong level is refused, not published.
+    // A level of a size no publisher has (one the `levels` parameter left out) is skipped, and
+    // nothing goes out on the other topics.
     let pts = points(10);
-    assert!(
-        sink.level(&Level {
-            index: 0,
-            points: &pts,
-            header: &header,
-            sequence: 4,
-            elapsed: Duration::ZERO
-        })
-        .is_err()
-    );
-    assert!(
-        sink.level(&Level {
-            index: 7,
-            points: &pts,
-            header: &header,
-            sequence: 4,
-            elapsed: Duration::ZERO
-        })
-        .is_err()
-    );
+    for index in [0, 7] {
+        assert!(sink.level(&Level { index, points: &pts, header: &header, sequence: 4, elapsed: Duration::ZERO }).is_ok());
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    for sub in &subs {
+        assert!(sub.take().expect("take").is_none(), "a skipped level was published");
+    }
 }
 
 #[test]

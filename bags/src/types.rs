@@ -1,0 +1,150 @@
+//! The message types a bag of ours may carry, decoded by schema name.
+
+use densepcr_msgs::builtin_interfaces::Time;
+use densepcr_msgs::cdr::{self, CdrError};
+use densepcr_msgs::diagnostic_msgs::DiagnosticArray;
+use densepcr_msgs::rosgraph_msgs::Clock;
+use densepcr_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2};
+use densepcr_msgs::RosMessage;
+
+/// A top-level type that can be a topic in our bags.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Kind {
+    Image,
+    CompressedImage,
+    PointCloud2,
+    CameraInfo,
+    DiagnosticArray,
+    Clock,
+}
+
+impl Kind {
+    pub const ALL: [Kind; 6] =
+        [Kind::Image, Kind::CompressedImage, Kind::PointCloud2, Kind::CameraInfo, Kind::DiagnosticArray, Kind::Clock];
+
+    pub fn type_name(self) -> String {
+        match self {
+            Kind::Image => Image::type_name(),
+            Kind::CompressedImage => CompressedImage::type_name(),
+            Kind::PointCloud2 => PointCloud2::type_name(),
+            Kind::CameraInfo => CameraInfo::type_name(),
+            Kind::DiagnosticArray => DiagnosticArray::type_name(),
+            Kind::Clock => Clock::type_name(),
+        }
+    }
+
+    pub fn schema_text(self) -> String {
+        match self {
+            Kind::Image => Image::schema_text(),
+            Kind::CompressedImage => CompressedImage::schema_text(),
+            Kind::PointCloud2 => PointCloud2::schema_text(),
+            Kind::CameraInfo => CameraInfo::schema_text(),
+            Kind::DiagnosticArray => DiagnosticArray::schema_text(),
+            Kind::Clock => Clock::schema_text(),
+        }
+    }
+
+    /// The RIHS01 type description hash rosbag2 stores as `topic_type_hash` (Jazzy's
+    /// `share/<pkg>/msg/<Type>.json`; a test checks them against the msgs fixtures).
+    pub fn type_hash(self) -> &'static str {
+        match self {
+            Kind::Image => "RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47",
+            Kind::CompressedImage => "RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a",
+            Kind::PointCloud2 => "RIHS01_9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5",
+            Kind::CameraInfo => "RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275",
+            Kind::DiagnosticArray => "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e",
+            Kind::Clock => "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564",
+        }
+    }
+
+    /// `sensor_msgs/msg/Image` (or `sensor_msgs/Image`, as ROS 1 style names appear) → kind.
+    pub fn from_type_name(name: &str) -> Option<Kind> {
+        let short = name.replace("/msg/", "/");
+        Kind::ALL.into_iter().find(|k| k.type_name().replace("/msg/", "/") == short)
+    }
+
+    pub fn is_image(self) -> bool {
+        matches!(self, Kind::Image | Kind::CompressedImage)
+    }
+}
+
+/// A decoded message of one of our types.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Payload {
+    Image(Image),
+    CompressedImage(CompressedImage),
+    PointCloud2(PointCloud2),
+    CameraInfo(CameraInfo),
+    DiagnosticArray(DiagnosticArray),
+    Clock(Clock),
+}
+
+impl Payload {
+    /// Decodes CDR (with its encapsulation header) as `kind`, refusing messages over `max_bytes`.
+    pub fn decode(kind: Kind, bytes: &[u8], max_bytes: usize) -> Result<Payload, CdrError> {
+        Ok(match kind {
+            Kind::Image => Payload::Image(cdr::decode_limited(bytes, max_bytes)?),
+            Kind::CompressedImage => Payload::CompressedImage(cdr::decode_limited(bytes, max_bytes)?),
+            Kind::PointCloud2 => Payload::PointCloud2(cdr::decode_limited(bytes, max_bytes)?),
+            Kind::CameraInfo => Payload::CameraInfo(cdr::decode_limited(bytes, max_bytes)?),
+            Kind::DiagnosticArray => Payload::DiagnosticArray(cdr::decode_limited(bytes, max_bytes)?),
+            Kind::Clock => Payload::Clock(cdr::decode_limited(bytes, max_bytes)?),
+        })
+    }
+
+    pub fn kind(&self) -> Kind {
+        match self {
+            Payload::Image(_) => Kind::Image,
+            Payload::CompressedImage(_) => Kind::CompressedImage,
+            Payload::PointCloud2(_) => Kind::PointCloud2,
+            Payload::CameraInfo(_) => Kind::CameraInfo,
+            Payload::DiagnosticArray(_) => Kind::DiagnosticArray,
+            Payload::Clock(_) => Kind::Clock,
+        }
+    }
+
+    pub fn encode(&self) -> Result<Vec<u8>, CdrError> {
+        match self {
+            Payload::Image(m) => cdr::encode(m),
+            Payload::CompressedImage(m) => cdr::encode(m),
+            Payload::PointCloud2(m) => cdr::encode(m),
+            Payload::CameraInfo(m) => cdr::encode(m),
+            Payload::DiagnosticArray(m) => cdr::encode(m),
+            Payload::Clock(m) => cdr::encode(m),
+        }
+    }
+}
+
+/// A message type that may go into a bag: one of ours, with the stamp that becomes the MCAP
+/// `publish_time` (rosbag2's `send_timestamp`).
+pub trait BagMessage: RosMessage {
+    const KIND: Kind;
+    fn stamp(&self) -> Time;
+    fn into_payload(self) -> Payload;
+}
+
+macro_rules! bag_message {
+    ($ty:ident, |$m:ident| $stamp:expr) => {
+        impl BagMessage for $ty {
+            const KIND: Kind = Kind::$ty;
+            fn stamp(&self) -> Time {
+                let $m = self;
+                $stamp
+            }
+            fn into_payload(self) -> Payload {
+                Payload::$ty(self)
+            }
+        }
+    };
+}
+bag_message!(Image, |m| m.header.stamp);
+bag_message!(CompressedImage, |m| m.header.stamp);
+bag_message!(PointCloud2, |m| m.header.stamp);
+bag_message!(CameraInfo, |m| m.header.stamp);
+bag_message!(DiagnosticArray, |m| m.header.stamp);
+bag_message!(Clock, |m| m.clock);
+
+/// Nanoseconds of a stamp as an MCAP timestamp (stamps before the epoch clamp to 0).
+pub fn stamp_nanos(t: Time) -> u64 {
+    u64::try_from(t.as_nanos()).unwrap_or(0)
+}

@@ -1,0 +1,364 @@
+//! `densepcr demo`: the whole product once, on loopback, on the shipped model and sample bag.
+//!
+//! Three DDS participants in this process, as three separate ROS programs would be: a player
+//! publishing the bag's camera topic, the node (the same [`RunningNode`] as `densepcr node`,
+//! recording into `demo-out.mcap` and logging to Rerun), and a listener subscribing every level
+//! as an ordinary ROS consumer does. Latency is arrival at the listener − publish by the player.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context as _, Result, bail};
+use clap::Args;
+use densepcr_bags::{Bag, Payload};
+use densepcr_msgs::cloud::points_from_point_cloud2;
+use densepcr_msgs::sensor_msgs::{CompressedImage, Image, PointCloud2};
+use densepcr_node::dds::{DdsContext, DdsOptions, cloud_qos};
+use densepcr_node::diagnostics::percentile;
+use densepcr_node::params::{ImageReliability, NodeParams, Transport};
+use densepcr_node::ros_node::{NodeConfig, RunningNode, resolve_checkpoint};
+use ros2_client::{Publisher, Subscription};
+
+/// The shipped sample bag (in the working directory's checkout, or this build's).
+pub fn shipped_bag() -> Option<PathBuf> {
+    let rel = Path::new("bags/samples/sample.mcap");
+    let here = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel);
+    [rel.to_path_buf(), here].into_iter().find(|p| p.exists())
+}
+
+#[derive(Debug, Args)]
+pub struct DemoArgs {
+    /// Output directory (demo-out.mcap, demo.rrd, preview.png).
+    #[arg(long, default_value = "densepcr-demo")]
+    pub out: PathBuf,
+    /// Input bag (default: the shipped sample bag, bags/samples/sample.mcap).
+    #[arg(long)]
+    pub bag: Option<PathBuf>,
+    /// Image topic of the bag (default: /camera/image_raw if present, else the first image topic).
+    #[arg(long)]
+    pub topic: Option<String>,
+    /// Model checkpoint (default: the shipped model, models/densepcr-sh3d.safetensors).
+    #[arg(long)]
+    pub checkpoint: Option<PathBuf>,
+    /// Playback rate: 2 plays twice as fast as recorded.
+    #[arg(long, default_value_t = 1.0)]
+    pub rate: f64,
+    /// Play at the recorded timing only, even if the node falls behind (frames it drops are
+    /// then reported as missing). By default the player waits for each frame's finest level
+    /// before the next, so a slow machine still reconstructs every frame.
+    #[arg(long)]
+    pub no_wait: bool,
+    /// Also stream to a Rerun viewer started now (needs `rerun` on PATH); demo.rrd is written
+    /// either way.
+    #[arg(long)]
+    pub spawn: bool,
+    /// Give up on a frame's clouds after this many seconds.
+    #[arg(long, default_value_t = 20.0)]
+    pub frame_timeout: f64,
+}
+
+/// DDS domain of the demo: `ROS_DOMAIN_ID` if set, else one derived from the process id, so two
+/// demos (or a demo beside a robot's graph on domain 0) do not see each other.
+fn demo_domain() -> Result<u16> {
+    match std::env::var("ROS_DOMAIN_ID") {
+        Ok(v) if !v.trim().is_empty() => v.trim().parse::<u16>().with_context(|| format!("ROS_DOMAIN_ID={v:?} is not a number")),
+        _ => Ok(120 + (std::process::id() % 100) as u16),
+    }
+}
+
+enum AnyImagePublisher {
+    Raw(Publisher<Image>),
+    Compressed(Publisher<CompressedImage>),
+}
+
+struct Arrival {
+    /// Wall time of arrival at the listener, and the cloud.
+    at: Instant,
+    points: usize,
+    stamp_ns: i64,
+}
+
+fn stamp_ns(t: &densepcr_msgs::builtin_interfaces::Time) -> i64 {
+    i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
+}
+
+pub fn run(args: &DemoArgs) -> Result<ExitCode> {
+    let bag_path = match (&args.bag, shipped_bag()) {
+        (Some(p), _) => p.clone(),
+        (None, Some(p)) => p,
+        (None, None) => bail!("no shipped sample bag (bags/samples/sample.mcap); pass --bag FILE"),
+    };
+    if !(args.rate > 0.0 && args.rate.is_finite()) {
+        bail!("--rate must be a positive number, got {}", args.rate);
+    }
+    let checkpoint = resolve_checkpoint(args.checkpoint.clone())?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let out_bag = args.out.join("demo-out.mcap");
+    let rrd = args.out.join("demo.rrd");
+    let preview_png = args.out.join("preview.png");
+    let started = Instant::now();
+
+    // The frames to play.
+    let bag = Bag::open(&bag_path).with_context(|| format!("opening {}", bag_path.display()))?;
+    let topic = match &args.topic {
+        Some(t) => bag.topic(t).with_context(|| format!("no topic {t} in {}", bag_path.display()))?,
+        None => bag
+            .topic("/camera/image_raw")
+            .filter(|&i| bag.topics[i].kind.is_some_and(|k| k.is_image()))
+            .or_else(|| bag.topics.iter().position(|t| t.kind.is_some_and(|k| k.is_image())))
+            .with_context(|| format!("no Image or CompressedImage topic in {}", bag_path.display()))?,
+    };
+    let topic_name = bag.topics[topic].name.clone();
+    let mut frames: Vec<(u64, Payload)> = Vec::new();
+    for item in bag.payloads(Some(&[topic])) {
+        let (m, p) = item.with_context(|| format!("reading {}", bag_path.display()))?;
+        frames.push((m.log_time, p));
+    }
+    if frames.is_empty() {
+        bail!("{topic_name} in {} has no messages", bag_path.display());
+    }
+    let compressed = matches!(frames[0].1, Payload::CompressedImage(_));
+
+    let domain = demo_domain()?;
+    let dds = |name: &str| DdsOptions::default().domain_id(domain).localhost_only(true).node_name(name).namespace("/");
+    eprintln!(
+        "densepcr demo: {} frames of {topic_name} from {}, DDS domain {domain} on loopback only",
+        frames.len(),
+        bag_path.display()
+    );
+
+    // The node, as `densepcr node --ros-args -r image:=<topic> -p image_reliability:=reliable …`.
+    let params = NodeParams {
+        checkpoint: checkpoint.display().to_string(),
+        image_transport: if compressed { Transport::Compressed } else { Transport::Raw },
+        image_reliability: ImageReliability::Reliable,
+        record: out_bag.display().to_string(),
+        rerun: if cfg!(feature = "rerun") { format!("save:{}", rrd.display()) } else { String::new() },
+        iceoryx2_prefix: format!("densepcr_demo_{}", std::process::id()),
+        lazy: false,
+        ..NodeParams::default()
+    };
+    let input_fq = if compressed { "/image/compressed" } else { "/image" };
+    let remap_to = topic_name.clone();
+    let remap_from = input_fq.to_owned();
+    let mut cfg = NodeConfig::new(dds("densepcr"), params);
+    cfg.remap = Arc::new(move |n: &str| if n == remap_from { remap_to.clone() } else { n.to_owned() });
+    #[cfg(feature = "rerun")]
+    let viewer = if args.spawn {
+        match densepcr_node::rerun_sink::RerunSink::new(&densepcr_node::rerun_sink::RerunTarget::Spawn, Default::default()) {
+            Ok(s) => Some(s),
+            Err(e) => {
+                eprintln!("densepcr demo: no live viewer: {e}");
+                None
+            }
+        }
+    } else {
+        None
+    };
+    #[cfg(feature = "rerun")]
+    if let Some(v) = viewer {
+        cfg.extra_sinks.push(Box::new(v));
+    }
+    #[cfg(not(feature = "rerun"))]
+    if args.spawn {
+        eprintln!("densepcr demo: built without the `rerun` feature; --spawn ignored");
+    }
+    let node = RunningNode::start(cfg).context("starting the node")?;
+    let level_topics = node.cloud_topics.clone();
+
+    // The listener: an ordinary ROS consumer of every level.
+    let listener = DdsContext::new(dds("densepcr_demo_listener"))?;
+    let subs: Vec<(usize, Subscription<PointCloud2>)> = level_topics
+        .iter()
+        .enumerate()
+        .map(|(i, t)| {
+            let topic = listener.topic::<PointCloud2>(t, &cloud_qos(5))?;
+            let sub = listener.node().create_subscription::<PointCloud2>(&topic, Some(cloud_qos(5)))?;
+            Ok((i, sub))
+        })
+        .collect::<Result<_>>()?;
+
+    // The player: a camera driver's reliable publisher.
+    let player = DdsContext::new(dds("densepcr_demo_player"))?;
+    let qos = cloud_qos(5);
+    let publisher = if compressed {
+        AnyImagePublisher::Compressed(player.publisher::<CompressedImage>(&topic_name, &qos)?)
+    } else {
+        AnyImagePublisher::Raw(player.publisher::<Image>(&topic_name, &qos)?)
+    };
+
+    // Discovery: the node must see the player and the listener must see every level.
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let player_matched = match &publisher {
+            AnyImagePublisher::Raw(p) => p.get_subscription_count(&player.node()),
+            AnyImagePublisher::Compressed(p) => p.get_subscription_count(&player.node()),
+        } > 0;
+        let listener_matched = subs.iter().all(|(_, s)| s.get_publisher_count(&listener.node()) > 0);
+        if player_matched && listener_matched {
+            break;
+        }
+        if Instant::now() > deadline {
+            bail!("DDS discovery on loopback did not complete in 20 s (player matched: {player_matched}, listener matched: {listener_matched})");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+
+    let arrivals: Arc<Mutex<Vec<Arrival>>> = Arc::new(Mutex::new(Vec::new()));
+    let last_clouds: Arc<Mutex<BTreeMap<usize, PointCloud2>>> = Arc::default();
+    let stop = Arc::new(AtomicBool::new(false));
+    let collector = {
+        let (arrivals, last_clouds, stop) = (arrivals.clone(), last_clouds.clone(), stop.clone());
+        std::thread::Builder::new().name("listener".into()).spawn(move || {
+            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                let mut any = false;
+                for (_, sub) in &subs {
+                    while let Ok(Some((c, _))) = sub.take() {
+                        let at = Instant::now();
+                        any = true;
+                        let points = (c.width as usize) * (c.height as usize);
+                        lock(&arrivals).push(Arrival { at, points, stamp_ns: stamp_ns(&c.header.stamp) });
+                        lock(&last_clouds).insert(points, c);
+                    }
+                }
+                if !any {
+                    std::thread::sleep(Duration::from_micros(500));
+                }
+            }
+            drop(subs);
+        })?
+    };
+
+    // Play at the recorded timing × rate.
+    let sizes: Vec<usize> = lock(&node.stats).levels.iter().map(|l| l.points).collect();
+    let finest = sizes.iter().copied().max().unwrap_or(16384);
+    let t0_log = frames[0].0;
+    let t0 = Instant::now();
+    let mut sent: Vec<(i64, Instant)> = Vec::new();
+    let bar = indicatif::ProgressBar::new(frames.len() as u64).with_style(
+        indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} frames {elapsed}")
+            .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+            .progress_chars("=> "),
+    );
+    bar.set_prefix("densepcr demo");
+    for (log_time, payload) in &frames {
+        let due = t0 + Duration::from_secs_f64(log_time.saturating_sub(t0_log) as f64 / 1e9 / args.rate);
+        if let Some(wait) = due.checked_duration_since(Instant::now()) {
+            std::thread::sleep(wait);
+        }
+        let stamp = match payload {
+            Payload::Image(m) => stamp_ns(&m.header.stamp),
+            Payload::CompressedImage(m) => stamp_ns(&m.header.stamp),
+            _ => continue,
+        };
+        let at = Instant::now();
+        let r = match (&publisher, payload) {
+            (AnyImagePublisher::Raw(p), Payload::Image(m)) => p.publish(m.clone()).map_err(|e| e.to_string()),
+            (AnyImagePublisher::Compressed(p), Payload::CompressedImage(m)) => p.publish(m.clone()).map_err(|e| e.to_string()),
+            _ => Err("mixed image types on one topic".to_owned()),
+        };
+        if let Err(e) = r {
+            bail!("publishing a frame: {e}");
+        }
+        sent.push((stamp, at));
+        if !args.no_wait {
+            let give_up = Instant::now() + Duration::from_secs_f64(args.frame_timeout);
+            while Instant::now() < give_up && !lock(&arrivals).iter().any(|a| a.stamp_ns == stamp && a.points == finest) {
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+        bar.inc(1);
+    }
+    bar.finish_and_clear();
+    // Let the last frame's levels arrive.
+    let give_up = Instant::now() + Duration::from_secs_f64(args.frame_timeout);
+    while Instant::now() < give_up {
+        let n = lock(&arrivals).len();
+        if n >= sent.len() * sizes.len() {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(200));
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    if collector.join().is_err() {
+        bail!("the listener thread panicked");
+    }
+    let stats = node.shutdown();
+    drop(player);
+    drop(listener);
+
+    // Latency and completeness per level.
+    let arrivals = std::mem::take(&mut *lock(&arrivals));
+    let mut rows = Vec::new();
+    let mut missing = Vec::new();
+    for &n in &sizes {
+        let mut lat: Vec<f64> = Vec::new();
+        for (stamp, at) in &sent {
+            match arrivals.iter().find(|a| a.points == n && a.stamp_ns == *stamp) {
+                Some(a) => lat.push(a.at.duration_since(*at).as_secs_f64() * 1e3),
+                None => missing.push(format!("points_{n} of the frame stamped {}.{:09}", stamp / 1_000_000_000, stamp % 1_000_000_000)),
+            }
+        }
+        rows.push((n, lat.len(), percentile(&lat, 50.0), percentile(&lat, 99.0)));
+    }
+
+    // Preview of the last frame: its input beside every level.
+    let last = lock(&last_clouds).clone();
+    let levels: Vec<Vec<[f32; 3]>> = sizes.iter().filter_map(|n| last.get(n)).filter_map(|c| points_from_point_cloud2(c).ok()).collect();
+    let last_rgb = match &frames[frames.len() - 1].1 {
+        Payload::Image(m) => densepcr_msgs::pixels::image_to_rgb(m, densepcr_msgs::pixels::DEFAULT_MAX_PIXELS).ok(),
+        Payload::CompressedImage(m) => densepcr_msgs::pixels::compressed_to_rgb(m, densepcr_msgs::pixels::DEFAULT_MAX_PIXELS).ok(),
+        _ => None,
+    };
+    let mut wrote_preview = false;
+    if let Some(rgb) = last_rgb
+        && levels.len() == sizes.len()
+    {
+        let side = rgb.width().min(rgb.height());
+        let sq = image::imageops::crop_imm(&rgb, (rgb.width() - side) / 2, (rgb.height() - side) / 2, side, side).to_image();
+        let small = image::imageops::resize(&sq, 128, 128, image::imageops::FilterType::Triangle);
+        crate::infer_cmd::preview(&small, &levels).save(&preview_png).with_context(|| format!("writing {}", preview_png.display()))?;
+        wrote_preview = true;
+    }
+
+    println!();
+    println!("densepcr demo ({:.1} s)", started.elapsed().as_secs_f64());
+    println!("  model        {}", checkpoint.display());
+    println!("  input        {} ({topic_name}, {} frames, rate ×{})", bag_path.display(), frames.len(), args.rate);
+    println!("  frames in    {} published, {} received by the node, {} dropped (newest-frame policy), {} rejected", sent.len(), stats.frames_in, stats.dropped, stats.rejected.values().sum::<u64>());
+    println!();
+    println!("  | level | clouds out | latency p50 | latency p99 |");
+    println!("  |---|---|---|---|");
+    for (n, got, p50, p99) in &rows {
+        let ms = |v: &Option<f64>| v.map_or_else(|| "–".to_owned(), |v| format!("{v:.1} ms"));
+        println!("  | {n} | {got}/{} | {} | {} |", sent.len(), ms(p50), ms(p99));
+    }
+    println!();
+    println!("  latency: the listener's arrival time − the player's publish time, over DDS on loopback");
+    println!("  wrote        {}", out_bag.display());
+    if cfg!(feature = "rerun") {
+        println!("  wrote        {}   (open with: rerun {})", rrd.display(), rrd.display());
+    }
+    if wrote_preview {
+        println!("  wrote        {}", preview_png.display());
+    }
+    if missing.is_empty() {
+        println!("  every level arrived for every frame");
+        Ok(ExitCode::SUCCESS)
+    } else {
+        println!("  MISSING {} clouds:", missing.len());
+        for m in missing.iter().take(20) {
+            println!("    {m}");
+        }
+        Ok(ExitCode::FAILURE)
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> std::sync::MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}

@@ -1,0 +1,204 @@
+//! What the node counts while it runs, and the `/diagnostics` status it makes of it, named
+//! `densepcr: reconstruction` as diagnostic_updater names tasks (`"<node>: <task>"`).
+//!
+//! Latency is reported the diagnostic_updater `TimeStampStatus` way: now − header.stamp of what
+//! was published, per level, over the last period (p50 and max), plus the inference time alone.
+
+use std::collections::BTreeMap;
+use std::time::{Duration, Instant};
+
+use densepcr_msgs::builtin_interfaces::Time;
+use densepcr_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
+use densepcr_msgs::std_msgs::Header;
+
+/// Per-level numbers of one reporting window and in total.
+#[derive(Debug, Clone, Default)]
+pub struct LevelStats {
+    pub points: usize,
+    pub published: u64,
+    /// now − header.stamp at publication, ms, this window.
+    pub stamp_delay_ms: Vec<f64>,
+    /// Inference time from frame start to this level, ms, this window.
+    pub compute_ms: Vec<f64>,
+}
+
+#[derive(Debug, Clone)]
+pub struct Stats {
+    pub model: String,
+    pub input_topic: String,
+    pub frames_in: u64,
+    /// Frames replaced in the mailbox before inference took them (newest-frame policy).
+    pub dropped: u64,
+    /// Frames not processed because nothing consumed the output (lazy).
+    pub skipped_lazy: u64,
+    pub processed: u64,
+    pub rejected: BTreeMap<&'static str, u64>,
+    pub sink_errors: BTreeMap<String, u64>,
+    pub inference_errors: u64,
+    pub levels: Vec<LevelStats>,
+    /// What last went wrong, for the status message.
+    pub last_problem: Option<String>,
+    window_start: Instant,
+    window_frames_in: u64,
+    window_rejected: u64,
+    last_input: Option<Instant>,
+}
+
+/// p-th percentile (0..=100) by nearest rank; `None` when empty.
+pub fn percentile(values: &[f64], p: f64) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = ((p / 100.0) * v.len() as f64).ceil() as usize;
+    Some(v[rank.clamp(1, v.len()) - 1])
+}
+
+/// now − `stamp` in ms (negative when the stamp is in the future).
+pub fn stamp_delay_ms(stamp: &Time, now: &Time) -> f64 {
+    (now.as_nanos() - stamp.as_nanos()) as f64 / 1e6
+}
+
+fn ms(v: Option<f64>) -> String {
+    v.map_or_else(|| "-".into(), |x| format!("{x:.1}"))
+}
+
+impl Stats {
+    pub fn new(model: &str, input_topic: &str, level_sizes: &[usize]) -> Self {
+        Self {
+            model: model.into(),
+            input_topic: input_topic.into(),
+            frames_in: 0,
+            dropped: 0,
+            skipped_lazy: 0,
+            processed: 0,
+            rejected: BTreeMap::new(),
+            sink_errors: BTreeMap::new(),
+            inference_errors: 0,
+            levels: level_sizes.iter().map(|&points| LevelStats { points, ..LevelStats::default() }).collect(),
+            last_problem: None,
+            window_start: Instant::now(),
+            window_frames_in: 0,
+            window_rejected: 0,
+            last_input: None,
+        }
+    }
+
+    pub fn frame_in(&mut self) {
+        self.frames_in += 1;
+        self.window_frames_in += 1;
+        self.last_input = Some(Instant::now());
+    }
+
+    pub fn reject(&mut self, reason: &'static str, detail: &str) {
+        self.frame_in();
+        *self.rejected.entry(reason).or_default() += 1;
+        self.window_rejected += 1;
+        self.last_problem = Some(format!("rejected input: {detail}"));
+    }
+
+    pub fn level(&mut self, index: usize, header: &Header, compute: Duration, now: &Time) {
+        if let Some(l) = self.levels.get_mut(index) {
+            l.published += 1;
+            l.stamp_delay_ms.push(stamp_delay_ms(&header.stamp, now));
+            l.compute_ms.push(compute.as_secs_f64() * 1e3);
+        }
+    }
+
+    /// The status of the window since the last call; starts a new window.
+    pub fn report(&mut self, node_name: &str, now: Time) -> DiagnosticArray {
+        let secs = self.window_start.elapsed().as_secs_f64().max(1e-3);
+        let rate = self.window_frames_in as f64 / secs;
+        let mut values = vec![
+            KeyValue::new("model", &self.model),
+            KeyValue::new("input topic", &self.input_topic),
+            KeyValue::new("input rate (Hz)", format!("{rate:.2}")),
+            KeyValue::new("frames in", self.frames_in),
+            KeyValue::new("frames processed", self.processed),
+            KeyValue::new("frames dropped (newest-frame policy)", self.dropped),
+            KeyValue::new("frames skipped (no consumer)", self.skipped_lazy),
+            KeyValue::new("inputs rejected", self.rejected.values().sum::<u64>()),
+        ];
+        for (reason, n) in &self.rejected {
+            values.push(KeyValue::new(format!("rejected: {reason}"), n));
+        }
+        for l in &mut self.levels {
+            let p = l.points;
+            values.push(KeyValue::new(format!("points_{p} published"), l.published));
+            values.push(KeyValue::new(format!("points_{p} latency p50 (ms)"), ms(percentile(&l.stamp_delay_ms, 50.0))));
+            values.push(KeyValue::new(format!("points_{p} latency max (ms)"), ms(percentile(&l.stamp_delay_ms, 100.0))));
+            values.push(KeyValue::new(format!("points_{p} inference p50 (ms)"), ms(percentile(&l.compute_ms, 50.0))));
+            l.stamp_delay_ms.clear();
+            l.compute_ms.clear();
+        }
+        for (sink, n) in &self.sink_errors {
+            values.push(KeyValue::new(format!("{sink} errors"), n));
+        }
+        if self.inference_errors > 0 {
+            values.push(KeyValue::new("inference errors", self.inference_errors));
+        }
+        let idle = self.last_input.is_none_or(|t| t.elapsed() > Duration::from_secs(5));
+        let (level, message) = if self.inference_errors > 0 && self.window_frames_in > 0 && self.processed == 0 {
+            (DiagnosticStatus::ERROR, "inference failing".to_owned())
+        } else if self.window_rejected > 0 {
+            (DiagnosticStatus::WARN, self.last_problem.clone().unwrap_or_else(|| "rejecting input".into()))
+        } else if idle {
+            (DiagnosticStatus::OK, "waiting for images".to_owned())
+        } else {
+            (DiagnosticStatus::OK, format!("{rate:.1} Hz in"))
+        };
+        self.window_start = Instant::now();
+        self.window_frames_in = 0;
+        self.window_rejected = 0;
+        DiagnosticArray {
+            header: Header { stamp: now, frame_id: String::new() },
+            status: vec![DiagnosticStatus { level, name: format!("{node_name}: reconstruction"), message, hardware_id: "densepcr".into(), values }],
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn value<'a>(a: &'a DiagnosticArray, key: &str) -> &'a str {
+        a.status[0].values.iter().find(|kv| kv.key == key).map_or("<missing>", |kv| kv.value.as_str())
+    }
+
+    #[test]
+    fn percentiles_by_nearest_rank() {
+        let v = [5.0, 1.0, 3.0, 2.0, 4.0];
+        assert_eq!(percentile(&v, 50.0), Some(3.0));
+        assert_eq!(percentile(&v, 100.0), Some(5.0));
+        assert_eq!(percentile(&v, 0.0), Some(1.0));
+        assert_eq!(percentile(&[], 50.0), None);
+    }
+
+    #[test]
+    fn report_counts_and_resets_the_window() {
+        let mut s = Stats::new("paper (test)", "/image", &[1024, 4096]);
+        let stamp = Time { sec: 100, nanosec: 0 };
+        let header = Header { stamp, frame_id: "cam".into() };
+        s.frame_in();
+        s.processed += 1;
+        s.level(0, &header, Duration::from_millis(40), &Time { sec: 100, nanosec: 50_000_000 });
+        s.level(1, &header, Duration::from_millis(90), &Time { sec: 100, nanosec: 120_000_000 });
+        s.reject("data_too_short", "image data has 3 bytes, height × step needs 12");
+        let a = s.report("densepcr", Time { sec: 101, nanosec: 0 });
+        let st = &a.status[0];
+        assert_eq!(st.name, "densepcr: reconstruction");
+        assert_eq!(st.level, DiagnosticStatus::WARN);
+        assert!(st.message.contains("data has 3 bytes"), "{}", st.message);
+        assert_eq!(value(&a, "frames in"), "2");
+        assert_eq!(value(&a, "rejected: data_too_short"), "1");
+        assert_eq!(value(&a, "points_1024 latency p50 (ms)"), "50.0");
+        assert_eq!(value(&a, "points_4096 latency p50 (ms)"), "120.0");
+        assert_eq!(value(&a, "points_4096 inference p50 (ms)"), "90.0");
+        // The next window has no samples and no rejects: latency unknown, level OK again.
+        let b = s.report("densepcr", Time { sec: 102, nanosec: 0 });
+        assert_eq!(b.status[0].level, DiagnosticStatus::OK);
+        assert_eq!(value(&b, "points_1024 latency p50 (ms)"), "-");
+        assert_eq!(value(&b, "points_1024 published"), "1");
+    }
+}

@@ -1,0 +1,125 @@
+//! Recording the pipeline into a rosbag2 MCAP bag: the input images and every output level,
+//! for `densepcr replay` now and the node's `-p record:=OUT.mcap` later.
+//!
+//! One [`McapRecorder`] owns the writer; [`McapRecorder::sink`] hands the pipeline a [`Sink`]
+//! that writes each level as `sensor_msgs/PointCloud2` on its topic (header from the input
+//! image). Log times are the wall clock, or for offline replay the input message's own log
+//! time ([`McapRecorder::set_log_time`]) so that the output does not depend on when it ran.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::{Arc, Mutex, MutexGuard};
+
+use anyhow::{Context as _, anyhow, bail};
+use densepcr_bags::qos::Qos;
+use densepcr_bags::write::{TopicId, WriteSummary};
+use densepcr_bags::{BagMessage, BagWriter, Kind, WriterOptions};
+use densepcr_msgs::cloud::to_point_cloud2;
+
+use crate::pipeline::{Level, Sink};
+
+struct Inner {
+    writer: Option<BagWriter>,
+    /// Topic of each level, coarse to fine.
+    levels: Vec<TopicId>,
+    inputs: BTreeMap<String, TopicId>,
+    log_time: Option<u64>,
+}
+
+/// A bag being recorded; cheap to clone (all clones write into the same file).
+#[derive(Clone)]
+pub struct McapRecorder {
+    inner: Arc<Mutex<Inner>>,
+}
+
+fn wall_clock_ns() -> u64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map(|d| u64::try_from(d.as_nanos()).unwrap_or(u64::MAX))
+        .unwrap_or(0)
+}
+
+impl McapRecorder {
+    /// A new bag at `path` with one `PointCloud2` topic per level (`level_topics`, coarse to
+    /// fine, offered with `cloud_qos`).
+    pub fn create(path: &Path, options: WriterOptions, level_topics: &[String], cloud_qos: Qos) -> anyhow::Result<Self> {
+        let mut writer = BagWriter::create(path, options).with_context(|| format!("creating {}", path.display()))?;
+        let mut levels = Vec::with_capacity(level_topics.len());
+        for t in level_topics {
+            levels.push(writer.add_topic(t, Kind::PointCloud2, &[cloud_qos])?);
+        }
+        Ok(Self {
+            inner: Arc::new(Mutex::new(Inner { writer: Some(writer), levels, inputs: BTreeMap::new(), log_time: None })),
+        })
+    }
+
+    fn lock(&self) -> MutexGuard<'_, Inner> {
+        self.inner.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// Log time of what is written next: `Some` fixes it (replay), `None` is the wall clock.
+    pub fn set_log_time(&self, ns: Option<u64>) {
+        self.lock().log_time = ns;
+    }
+
+    /// Records an input message (an image, camera info …) on `topic`, offered with `qos`.
+    pub fn record_input<M: BagMessage>(&self, topic: &str, msg: &M, qos: &[Qos]) -> anyhow::Result<()> {
+        let mut g = self.lock();
+        let inner = &mut *g;
+        let w = inner.writer.as_mut().ok_or_else(|| anyhow!("recorder already finished"))?;
+        let id = match inner.inputs.get(topic) {
+            Some(&id) => id,
+            None => {
+                let id = w.add_topic(topic, M::KIND, qos)?;
+                inner.inputs.insert(topic.to_owned(), id);
+                id
+            }
+        };
+        let t = inner.log_time.unwrap_or_else(wall_clock_ns);
+        w.write(id, msg, t)?;
+        Ok(())
+    }
+
+    /// A pipeline sink writing into this bag.
+    pub fn sink(&self) -> Box<dyn Sink> {
+        Box::new(McapSink { recorder: self.clone() })
+    }
+
+    /// Pushes what is recorded so far to disk (closes the open chunk).
+    pub fn flush(&self) -> anyhow::Result<()> {
+        if let Some(w) = self.lock().writer.as_mut() {
+            w.flush()?;
+        }
+        Ok(())
+    }
+
+    /// Writes the summary and closes the file; later writes fail.
+    pub fn finish(&self) -> anyhow::Result<WriteSummary> {
+        let w = self.lock().writer.take().ok_or_else(|| anyhow!("recorder already finished"))?;
+        Ok(w.finish()?)
+    }
+}
+
+/// The [`Sink`] side of a [`McapRecorder`].
+pub struct McapSink {
+    recorder: McapRecorder,
+}
+
+impl Sink for McapSink {
+    fn name(&self) -> &str {
+        "mcap"
+    }
+
+    fn level(&mut self, level: &Level<'_>) -> anyhow::Result<()> {
+        let mut g = self.recorder.lock();
+        let inner = &mut *g;
+        let Some(&topic) = inner.levels.get(level.index) else {
+            bail!("no bag topic for level {}", level.index);
+        };
+        let t = inner.log_time.unwrap_or_else(wall_clock_ns);
+        let w = inner.writer.as_mut().ok_or_else(|| anyhow!("recorder already finished"))?;
+        let cloud = to_point_cloud2(level.points, level.header.clone())?;
+        w.write(topic, &cloud, t)?;
+        Ok(())
+    }
+}

@@ -1,0 +1,72 @@
+//! `densepcr node [--ros-args …]`: the live ROS 2 node until SIGINT/SIGTERM.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+use anyhow::{Context, Result, bail};
+use densepcr_node::dds::DdsOptions;
+use densepcr_node::params::NodeParams;
+use densepcr_node::ros_args::{self, RosArgs, Severity};
+use densepcr_node::ros_node::{NodeConfig, Remap, run_until};
+
+/// The node's name and namespace before `__node`/`__ns` remapping.
+const NODE_NAME: &str = "densepcr";
+
+/// The console filter: `RUST_LOG` wins, else `--log-level`, else info; the DDS stack's own
+/// chatter is kept at warn.
+fn init_logging(ros: &RosArgs) {
+    use tracing_subscriber::prelude::*;
+    let level = match ros.log_level() {
+        Some(Severity::Debug) => "debug",
+        Some(Severity::Warn) => "warn",
+        Some(Severity::Error | Severity::Fatal) => "error",
+        _ => "info",
+    };
+    // RustDDS logs every unreachable locator in loopback-only mode; `RUST_LOG=rustdds=warn` shows it.
+    let default = format!("{level},rustdds=off,ros2_client=warn,ros2_client::rosout=off");
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    let console = ros.stdout_logs() != Some(false);
+    let fmt = console.then(|| tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr())).with_target(false));
+    let rosout = (ros.rosout_logs() != Some(false)).then_some(densepcr_node::rosout_log::RosoutLayer);
+    let _ = tracing_subscriber::registry().with(filter).with(fmt).with(rosout).try_init();
+}
+
+/// Parses `args` (what follows `densepcr node`) as rcl would for a node named `densepcr`.
+pub fn config(args: &[String]) -> Result<NodeConfig> {
+    let argv = std::iter::once("densepcr".to_owned()).chain(args.iter().cloned());
+    let (rest, ros) = ros_args::split(argv).context("in the ROS arguments")?;
+    if let Some(extra) = rest.get(1) {
+        bail!("unexpected argument {extra:?}: node options go after --ros-args (e.g. `densepcr node --ros-args -p frame_id:=object`)");
+    }
+    init_logging(&ros);
+    for w in ros.warnings() {
+        tracing::warn!("{w}");
+    }
+    let (ns, name) = ros.resolve_node("/", NODE_NAME)?;
+    let fqn = ros_args::node_fqn(&ns, &name);
+    let values = ros.parameters_for(&fqn);
+    let params = NodeParams::from_values(&values).with_context(|| format!("parameters of {fqn}"))?;
+    let dds = DdsOptions::from_env()?.namespace(&ns).node_name(&name);
+    let mut cfg = NodeConfig::new(dds, params);
+    let rules = Arc::new(ros);
+    let remap: Remap = Arc::new(move |fq: &str| rules.resolve_topic(fq, &ns, &name).unwrap_or_else(|_| fq.to_owned()));
+    cfg.remap = remap;
+    Ok(cfg)
+}
+
+pub fn run(args: &[String]) -> Result<()> {
+    let cfg = config(args)?;
+    let stop = Arc::new(AtomicBool::new(false));
+    let flag = stop.clone();
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).context("installing the SIGINT/SIGTERM handler")?;
+    let stats = run_until(cfg, &stop)?;
+    tracing::info!(
+        "stopped: {} frames in, {} processed, {} dropped, {} skipped with no consumer, {} rejected",
+        stats.frames_in,
+        stats.processed,
+        stats.dropped,
+        stats.skipped_lazy,
+        stats.rejected.values().sum::<u64>()
+    );
+    Ok(())
+}

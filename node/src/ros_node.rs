@@ -1,0 +1,510 @@
+//! The live node: DDS image input → newest-frame mailbox → inference thread → every sink, plus
+//! `/diagnostics` and runtime parameters.
+//!
+//! Three threads besides RustDDS's own: the receiver decodes and preprocesses each image (so a
+//! bad image is rejected and counted even when a newer one would replace it), the inference
+//! thread runs the pyramid on the newest frame, and the diagnostics thread publishes the status
+//! once a period. Shutdown: set the stop flag; every loop looks at it at least every 100 ms.
+
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex, MutexGuard};
+use std::thread::{self, JoinHandle};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context as _, Result, bail};
+use densepcr_model::net::checkpoint::Checkpoint;
+use densepcr_msgs::builtin_interfaces::Time;
+use densepcr_msgs::diagnostic_msgs::DiagnosticArray;
+use densepcr_msgs::sensor_msgs::{CompressedImage, Image};
+use ros2_client::{ParameterValue, Publisher};
+
+use crate::dds::{CloudPublishers, DdsContext, DdsOptions, InputSubscription};
+use crate::diagnostics::Stats;
+use crate::input::{InputImage, Prepared, Reject, prepare};
+use crate::mailbox::{Mailbox, Taken};
+use crate::params::{NodeParams, Transport};
+use crate::mcap_sink::McapRecorder;
+use crate::pipeline::{Level, Pipeline, Sink};
+use densepcr_bags::WriterOptions;
+use densepcr_bags::qos::Qos;
+
+/// How often blocked loops look at the stop flag.
+const TICK: Duration = Duration::from_millis(100);
+
+/// Maps a fully qualified topic name to the one to use (`--ros-args -r from:=to`).
+pub type Remap = Arc<dyn Fn(&str) -> String + Send + Sync>;
+
+/// Everything the node needs to start.
+pub struct NodeConfig {
+    pub dds: DdsOptions,
+    pub params: NodeParams,
+    pub remap: Remap,
+    /// Extra sinks (tests, `demo`), run after the built-in ones.
+    pub extra_sinks: Vec<Box<dyn Sink>>,
+}
+
+impl NodeConfig {
+    pub fn new(dds: DdsOptions, params: NodeParams) -> Self {
+        Self { dds, params, remap: Arc::new(str::to_owned), extra_sinks: Vec::new() }
+    }
+}
+
+/// The shipped model, if this checkout has one.
+pub fn shipped_model() -> Option<PathBuf> {
+    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/densepcr-sh3d.safetensors");
+    p.exists().then_some(p)
+}
+
+/// The checkpoint to load: the given one, else the shipped model.
+pub fn resolve_checkpoint(given: Option<PathBuf>) -> Result<PathBuf> {
+    match (given, shipped_model()) {
+        (Some(p), _) => Ok(p),
+        (None, Some(p)) => Ok(p),
+        (None, None) => bail!("no shipped model in this checkout (models/densepcr-sh3d.safetensors); set the checkpoint parameter (-p checkpoint:=FILE)"),
+    }
+}
+
+fn lock<T>(m: &Mutex<T>) -> MutexGuard<'_, T> {
+    m.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+}
+
+/// Counts each level into the diagnostics after the transports have sent it.
+struct StatsSink(Arc<Mutex<Stats>>);
+
+impl Sink for StatsSink {
+    fn name(&self) -> &str {
+        "stats"
+    }
+    fn active(&self) -> bool {
+        false
+    }
+    fn level(&mut self, level: &Level<'_>) -> Result<()> {
+        lock(&self.0).level(level.index, level.header, level.elapsed, &Time::now());
+        Ok(())
+    }
+}
+
+#[cfg(feature = "rerun")]
+type SharedRerunSink = Arc<Mutex<crate::rerun_sink::RerunSink>>;
+#[cfg(not(feature = "rerun"))]
+type SharedRerunSink = ();
+
+/// The Rerun sink is shared with the inference loop, which logs each input image.
+#[cfg(feature = "rerun")]
+struct SharedRerun(SharedRerunSink);
+
+#[cfg(feature = "rerun")]
+impl Sink for SharedRerun {
+    fn name(&self) -> &str {
+        "rerun"
+    }
+    fn level(&mut self, level: &Level<'_>) -> Result<()> {
+        lock(&self.0).level(level)
+    }
+}
+
+/// One warning line per reason per interval, with how many were not printed.
+struct RateLimited {
+    every: Duration,
+    last: std::collections::HashMap<&'static str, (Instant, u64)>,
+}
+
+impl RateLimited {
+    fn new(every: Duration) -> Self {
+        Self { every, last: std::collections::HashMap::new() }
+    }
+
+    fn warn(&mut self, reason: &'static str, msg: &str) {
+        let now = Instant::now();
+        match self.last.get_mut(reason) {
+            Some((t, suppressed)) if now.duration_since(*t) < self.every => *suppressed += 1,
+            Some((t, suppressed)) => {
+                tracing::warn!("rejected input ({reason}): {msg} [{} more like it not shown]", *suppressed);
+                *t = now;
+                *suppressed = 0;
+            }
+            None => {
+                tracing::warn!("rejected input ({reason}): {msg}");
+                self.last.insert(reason, (now, 0));
+            }
+        }
+    }
+}
+
+/// A running node. Dropping it stops it.
+pub struct RunningNode {
+    stop: Arc<AtomicBool>,
+    mailbox: Arc<Mailbox<Prepared>>,
+    threads: Vec<JoinHandle<()>>,
+    pub stats: Arc<Mutex<Stats>>,
+    pub params: Arc<Mutex<NodeParams>>,
+    /// Fully qualified names: input, the cloud topics (coarse to fine), diagnostics.
+    pub input_topic: String,
+    pub cloud_topics: Vec<String>,
+    ctx: Option<Arc<DdsContext>>,
+    recorder: Option<McapRecorder>,
+}
+
+impl RunningNode {
+    /// Loads the model, joins DDS, starts the threads; returns once the node is up.
+    pub fn start(cfg: NodeConfig) -> Result<Self> {
+        let NodeConfig { dds, params, remap, extra_sinks } = cfg;
+        let ck_path = resolve_checkpoint(params.checkpoint_path())?;
+        let ck = Checkpoint::load(&ck_path, None).with_context(|| format!("loading the model {}", ck_path.display()))?;
+        let model = ck.model().context("building the model")?;
+        let model_name = format!("{} ({})", ck.config.name, ck_path.file_name().map_or_else(String::new, |f| f.to_string_lossy().into_owned()));
+        let mut pipeline = Pipeline::new(model);
+        let sizes = pipeline.level_sizes();
+        let publish = params.level_indices(&sizes)?;
+        pipeline.set_levels(&publish);
+        pipeline.set_transform(params.transform);
+
+        let shared = Arc::new(Mutex::new(params.clone()));
+        let (validate, apply) = (shared.clone(), shared.clone());
+        let declared = params.declarations();
+        let ctx = DdsContext::with_node_options(dds, move |mut o| {
+            for (name, value) in declared {
+                o = o.declare_parameter(name, value);
+            }
+            o.parameter_validator(Box::new(move |name: &str, value: &ParameterValue| {
+                if name == "use_sim_time" {
+                    return Ok(());
+                }
+                lock(&validate).clone().apply_runtime(name, value).map_err(|e| e.to_string())
+            }))
+            .parameter_set_action(Box::new(move |name: &str, value: &ParameterValue| {
+                if name == "use_sim_time" {
+                    return Ok(());
+                }
+                lock(&apply).apply_runtime(name, value).map_err(|e| e.to_string())
+            }))
+        })?;
+        let ctx = Arc::new(ctx);
+        crate::rosout_log::install(ctx.logging_handle());
+
+        let private = ctx.private_namespace();
+        let ns = ctx.options().namespace.trim_end_matches('/').to_owned();
+        let fq = |rel: &str| remap(&format!("{ns}/{rel}"));
+        let input_topic = match params.image_transport {
+            Transport::Raw => fq("image"),
+            Transport::Compressed => fq("image/compressed"),
+        };
+        let published: Vec<usize> = publish.iter().map(|&i| sizes[i]).collect();
+        let cloud_names: Vec<(usize, String)> = published.iter().map(|n| (*n, remap(&format!("{private}/points_{n}")))).collect();
+        let diagnostics_topic = remap("/diagnostics");
+
+        let clouds = CloudPublishers::with_names(&ctx, &cloud_names, 2)?;
+        pipeline.add_sink(Box::new(clouds));
+        if params.iceoryx2 {
+            let shm = crate::iox2::Iox2Clouds::new(&params.iceoryx2_prefix, &published)
+                .with_context(|| format!("opening the iceoryx2 services under {:?}", params.iceoryx2_prefix))?;
+            tracing::info!("iceoryx2: publishing {}", shm.service_names().join(", "));
+            pipeline.add_sink(Box::new(shm));
+        }
+        // Every level gets a bag topic (the sink indexes by pyramid level), so a `levels` change
+        // at runtime still records into the right one.
+        let recorder = if params.record.is_empty() {
+            None
+        } else {
+            let path = PathBuf::from(&params.record);
+            let topics: Vec<String> = sizes.iter().map(|n| remap(&format!("{private}/points_{n}"))).collect();
+            let r = McapRecorder::create(&path, WriterOptions::default(), &topics, Qos::reliable(2))
+                .with_context(|| format!("record: opening {}", path.display()))?;
+            pipeline.add_sink(r.sink());
+            tracing::info!("recording inputs and clouds into {}", path.display());
+            Some(r)
+        };
+        #[cfg(feature = "rerun")]
+        let rerun = if params.rerun.is_empty() {
+            None
+        } else {
+            let target: crate::rerun_sink::RerunTarget = params.rerun.parse().map_err(|e| anyhow::anyhow!("rerun: {e}"))?;
+            let options = crate::rerun_sink::RerunOptions { recording_name: Some(format!("densepcr {private}")), ..Default::default() };
+            let sink = crate::rerun_sink::RerunSink::new(&target, options).context("rerun")?;
+            let shared = Arc::new(Mutex::new(sink));
+            pipeline.add_sink(Box::new(SharedRerun(shared.clone())));
+            tracing::info!("rerun: logging to {target}");
+            Some(shared)
+        };
+        #[cfg(not(feature = "rerun"))]
+        if !params.rerun.is_empty() {
+            bail!("rerun: this densepcr was built without the `rerun` feature");
+        }
+        for s in extra_sinks {
+            pipeline.add_sink(s);
+        }
+        let stats = Arc::new(Mutex::new(Stats::new(&model_name, &input_topic, &sizes)));
+        pipeline.add_sink(Box::new(StatsSink(stats.clone())));
+
+        let diagnostics: Publisher<DiagnosticArray> = ctx.publisher(&diagnostics_topic, &crate::dds::cloud_qos(1))?;
+        let reliable = params.image_reliability == crate::params::ImageReliability::Reliable;
+        let stop = Arc::new(AtomicBool::new(false));
+        let mailbox = Arc::new(Mailbox::new());
+        let wanted = Arc::new(AtomicBool::new(true));
+
+        let mut threads = Vec::new();
+        let input_qos = if reliable { Qos::reliable(5) } else { Qos::sensor_data() };
+        let receiver_env = || ReceiverEnv {
+            stop: stop.clone(),
+            mailbox: mailbox.clone(),
+            stats: stats.clone(),
+            params: shared.clone(),
+            wanted: wanted.clone(),
+            record: recorder.clone().map(|r| (r, input_topic.clone(), input_qos)),
+        };
+        let receiver: Box<dyn FnOnce() + Send> = match params.image_transport {
+            Transport::Raw => {
+                let sub = InputSubscription::<Image>::new(&ctx, &input_topic, reliable)?;
+                let env = receiver_env();
+                Box::new(move || env.run(&sub, InputImage::Raw, "sensor_msgs/msg/Image"))
+            }
+            Transport::Compressed => {
+                let sub = InputSubscription::<CompressedImage>::new(&ctx, &input_topic, reliable)?;
+                let env = receiver_env();
+                Box::new(move || env.run(&sub, InputImage::Compressed, "sensor_msgs/msg/CompressedImage"))
+            }
+        };
+        threads.push(thread::Builder::new().name("receiver".into()).spawn(receiver).context("spawning the receiver")?);
+
+        {
+            let (stop, mailbox, stats, shared, wanted) = (stop.clone(), mailbox.clone(), stats.clone(), shared.clone(), wanted.clone());
+            let sizes = sizes.clone();
+            #[cfg(feature = "rerun")]
+            let rerun = rerun.clone();
+            #[cfg(not(feature = "rerun"))]
+            let rerun = None;
+            threads.push(
+                thread::Builder::new()
+                    .name("inference".into())
+                    .spawn(move || inference_loop(pipeline, &sizes, &stop, &mailbox, &stats, &shared, &wanted, rerun.as_ref()))
+                    .context("spawning the inference thread")?,
+            );
+        }
+        {
+            let (stop, stats, shared, mailbox) = (stop.clone(), stats.clone(), shared.clone(), mailbox.clone());
+            let node_name = ctx.options().node_name.clone();
+            threads.push(
+                thread::Builder::new()
+                    .name("diagnostics".into())
+                    .spawn(move || {
+                        let mut next = Instant::now();
+                        while !stop.load(Ordering::Relaxed) {
+                            let period = Duration::from_secs_f64(lock(&shared).diagnostics_period_secs);
+                            next += period;
+                            while Instant::now() < next && !stop.load(Ordering::Relaxed) {
+                                thread::sleep(TICK.min(next.saturating_duration_since(Instant::now())));
+                            }
+                            if stop.load(Ordering::Relaxed) {
+                                break;
+                            }
+                            let msg = {
+                                let mut s = lock(&stats);
+                                s.dropped = mailbox.dropped();
+                                s.report(&node_name, Time::now())
+                            };
+                            if let Err(e) = diagnostics.publish(msg) {
+                                tracing::debug!("diagnostics not sent: {e}");
+                            }
+                        }
+                    })
+                    .context("spawning the diagnostics thread")?,
+            );
+        }
+        tracing::info!(
+            "densepcr node {} up: {} → {} (model {model_name})",
+            ctx.private_namespace(),
+            input_topic,
+            cloud_names.iter().map(|c| c.1.as_str()).collect::<Vec<_>>().join(", ")
+        );
+        Ok(Self {
+            stop,
+            mailbox,
+            threads,
+            stats,
+            params: shared,
+            input_topic,
+            cloud_topics: cloud_names.into_iter().map(|c| c.1).collect(),
+            ctx: Some(ctx),
+            recorder,
+        })
+    }
+
+    pub fn stop_flag(&self) -> Arc<AtomicBool> {
+        self.stop.clone()
+    }
+
+    pub fn context(&self) -> Option<&DdsContext> {
+        self.ctx.as_deref()
+    }
+
+    /// Stops the threads and leaves DDS (peers are told).
+    pub fn shutdown(mut self) -> Stats {
+        self.stop_now();
+        lock(&self.stats).dropped = self.mailbox.dropped();
+        let s = lock(&self.stats).clone();
+        s
+    }
+
+    fn stop_now(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        self.mailbox.close();
+        for t in self.threads.drain(..) {
+            if t.join().is_err() {
+                tracing::error!("a node thread panicked");
+            }
+        }
+        crate::rosout_log::uninstall();
+        if let Some(r) = self.recorder.take() {
+            match r.finish() {
+                Ok(w) => tracing::info!("recorded {} messages", w.messages),
+                Err(e) => tracing::error!("record: closing the bag failed: {e:#}"),
+            }
+        }
+        self.ctx = None;
+    }
+}
+
+impl Drop for RunningNode {
+    fn drop(&mut self) {
+        self.stop_now();
+    }
+}
+
+struct ReceiverEnv {
+    stop: Arc<AtomicBool>,
+    mailbox: Arc<Mailbox<Prepared>>,
+    stats: Arc<Mutex<Stats>>,
+    params: Arc<Mutex<NodeParams>>,
+    wanted: Arc<AtomicBool>,
+    /// Recorder, the input topic and the QoS the input is subscribed with.
+    record: Option<(McapRecorder, String, Qos)>,
+}
+
+impl ReceiverEnv {
+    fn run<M>(&self, sub: &InputSubscription<M>, wrap: fn(M) -> InputImage, type_name: &'static str)
+    where
+        M: densepcr_msgs::message::RosMessage + densepcr_bags::BagMessage + serde::de::DeserializeOwned + 'static,
+    {
+        let mut warn = RateLimited::new(Duration::from_secs(5));
+        let mut sequence = 0u64;
+        while let Some(next) = sub.next(&self.stop, TICK) {
+            let msg = match next {
+                Ok((m, _info)) => {
+                    if let Some((rec, topic, qos)) = &self.record
+                        && let Err(e) = rec.record_input(topic, &m, &[*qos])
+                    {
+                        *lock(&self.stats).sink_errors.entry("mcap_input".to_owned()).or_default() += 1;
+                        warn.warn("record_failed", &format!("{e:#}"));
+                    }
+                    wrap(m)
+                }
+                Err(e) => {
+                    let r = Reject::Malformed { type_name, reason: e.to_string() };
+                    lock(&self.stats).reject(r.reason(), &r.to_string());
+                    warn.warn(r.reason(), &r.to_string());
+                    continue;
+                }
+            };
+            let (crop, frame_id, max_pixels, lazy) = {
+                let p = lock(&self.params);
+                (p.crop(), p.frame_id.clone(), p.max_pixels, p.lazy)
+            };
+            if lazy && !self.wanted.load(Ordering::Relaxed) {
+                let mut s = lock(&self.stats);
+                s.frame_in();
+                s.skipped_lazy += 1;
+                continue;
+            }
+            match prepare(&msg, sequence, crop, &frame_id, max_pixels) {
+                Ok(p) => {
+                    sequence += 1;
+                    lock(&self.stats).frame_in();
+                    self.mailbox.put(p);
+                }
+                Err(r) => {
+                    lock(&self.stats).reject(r.reason(), &r.to_string());
+                    warn.warn(r.reason(), &r.to_string());
+                }
+            }
+        }
+    }
+}
+
+fn inference_loop(
+    mut pipeline: Pipeline,
+    sizes: &[usize],
+    stop: &AtomicBool,
+    mailbox: &Mailbox<Prepared>,
+    stats: &Mutex<Stats>,
+    params: &Mutex<NodeParams>,
+    wanted: &AtomicBool,
+    rerun: Option<&SharedRerunSink>,
+) {
+    let mut last_levels = Vec::new();
+    let mut last_transform = None;
+    loop {
+        let (levels, transform, lazy) = {
+            let p = lock(params);
+            (p.levels.clone(), p.transform, p.lazy)
+        };
+        if levels != last_levels {
+            let idx: Vec<usize> = levels.iter().filter_map(|n| sizes.iter().position(|m| m == n)).collect();
+            pipeline.set_levels(&idx);
+            last_levels = levels;
+        }
+        if transform != last_transform {
+            pipeline.set_transform(transform);
+            last_transform = transform;
+        }
+        let want = !lazy || pipeline.wanted();
+        wanted.store(want, Ordering::Relaxed);
+        match mailbox.take(TICK) {
+            Taken::Closed => break,
+            Taken::Timeout => {}
+            Taken::Item(p) => {
+                if !want {
+                    lock(stats).skipped_lazy += 1;
+                    continue;
+                }
+                #[cfg(feature = "rerun")]
+                if let Some(r) = rerun {
+                    let (w, h) = p.crop.dimensions();
+                    if let Err(e) = lock(r).image(p.crop.as_raw(), w, h, &p.frame.header, p.frame.sequence) {
+                        tracing::debug!("rerun image: {e}");
+                    }
+                }
+                #[cfg(not(feature = "rerun"))]
+                let _ = rerun;
+                let result = pipeline.process(&p.frame);
+                let mut s = lock(stats);
+                match result {
+                    Ok(()) => s.processed += 1,
+                    Err(e) => {
+                        s.inference_errors += 1;
+                        s.last_problem = Some(format!("inference failed: {e}"));
+                        tracing::error!("inference failed on frame {}: {e}", p.frame.sequence);
+                    }
+                }
+                for (sink, n) in &pipeline.sink_errors {
+                    if *n > 0 {
+                        s.sink_errors.insert(sink.clone(), *n);
+                    }
+                }
+            }
+        }
+        if stop.load(Ordering::Relaxed) {
+            break;
+        }
+    }
+}
+
+/// Runs the node until `stop` is set (Ctrl-C), then shuts it down.
+pub fn run_until(cfg: NodeConfig, stop: &AtomicBool) -> Result<Stats> {
+    let node = RunningNode::start(cfg)?;
+    while !stop.load(Ordering::Relaxed) {
+        thread::sleep(Duration::from_millis(50));
+    }
+    tracing::info!("shutting down");
+    Ok(node.shutdown())
+}

@@ -1,0 +1,352 @@
+//! The node against two independent ROS 2 / DDS implementations, each a Python process from the
+//! interop venv (`scripts/py-venvs`, `tests/py/requirements-interop.txt`):
+//!
+//! * `tests/py/interop_cyclone.py`: Cyclone DDS (PyPI `cyclonedds`, its own C library) publishes
+//!   `sensor_msgs/Image`, takes the three `PointCloud2` levels and reads the builtin topics for
+//!   the DDS type names the node's endpoints announce. Cyclone matches by structure, ROS 2 by
+//!   name, so the names are checked exactly.
+//! * `tests/py/interop_rclpy.py`: rclpy over Fast DDS (PyPI `ros-jazzy-rclpy`,
+//!   `rmw_fastrtps_cpp`) sees what `ros2 node list`, `ros2 node info`, `ros2 param list/get/set`
+//!   and `ros2 topic echo` would, and drives the node with images.
+//!
+//! All DDS traffic stays on loopback: the node with `localhost_only`, Cyclone with
+//! `tests/py/cyclonedds-lo.xml` (interface `lo`, no multicast, unicast SPDP to 127.0.0.1), Fast
+//! DDS with `ROS_LOCALHOST_ONLY=1` (rmw_fastrtps whitelists 127.0.0.1; the Jazzy
+//! `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` is set as well). Each test has its own domain id.
+//!
+//! Each peer prints one JSON object per line. It has its own deadline and reports what it was
+//! waiting for; the test kills it past a hard limit and shows its stderr. Without the venv the
+//! tests skip loudly, or fail under `CI`.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test helpers: a panic is a failed test
+
+use std::collections::BTreeMap;
+use std::io::{BufRead, BufReader, Read};
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::sync::mpsc;
+use std::time::{Duration, Instant};
+
+use candle_core::{DType, Device};
+use candle_nn::{VarBuilder, VarMap};
+use densepcr_model::net::checkpoint::{StoredDtype, save};
+use densepcr_model::net::{Config, DensePcr};
+use densepcr_node::dds::DdsOptions;
+use densepcr_node::params::{NAMES, NodeParams};
+use densepcr_node::ros_node::{NodeConfig, RunningNode};
+use serde_json::{Value, json};
+
+const LEVELS: [usize; 3] = [1024, 4096, 16384];
+/// The peer's own deadline; the test's hard limit adds [`GRACE`].
+const PEER_TIMEOUT: Duration = Duration::from_secs(90);
+const GRACE: Duration = Duration::from_secs(30);
+
+/// 215..=232 (the domain ids clear of Linux's ephemeral ports), by process id; `offset` 0 or 1
+/// keeps the two tests of this file apart even when nextest runs them at once.
+fn domain(offset: u16) -> u16 {
+    215 + ((std::process::id() / 2) % 9) as u16 * 2 + offset % 2
+}
+
+/// The interop venv's python, or `None` (skip, loudly) outside CI when the venv was not made.
+fn venv_python() -> Option<PathBuf> {
+    let venv = std::env::var_os("DENSEPCR_PY_INTEROP").map(PathBuf::from).unwrap_or_else(|| {
+        Path::new(&std::env::var_os("HOME").expect("HOME")).join(".cache/densepcr/venv-interop")
+    });
+    let python = venv.join("bin/python");
+    if python.exists() {
+        return Some(python);
+    }
+    let how = format!(
+        "no interop venv at {}: scripts/py-venvs (or python3 -m venv {0} && {0}/bin/pip install -r \
+         tests/py/requirements-interop.txt), or set DENSEPCR_PY_INTEROP",
+        venv.display()
+    );
+    assert!(std::env::var_os("CI").is_none(), "{how}");
+    eprintln!("SKIPPED (not in CI): {how}");
+    None
+}
+
+fn py_dir() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/py")
+}
+
+fn scratch(name: &str) -> PathBuf {
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("interop").join(format!("{name}-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("scratch dir");
+    dir
+}
+
+/// A randomly initialised small model (the pyramid's shape is what matters here).
+fn checkpoint(dir: &Path) -> PathBuf {
+    let path = dir.join("model.safetensors");
+    let cfg = Config::paper_div(8);
+    let vm = VarMap::new();
+    DensePcr::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+    save(&vm, &cfg, &BTreeMap::new(), StoredDtype::F32, &path).expect("save");
+    path
+}
+
+fn start_node(domain_id: u16, checkpoint: &Path) -> RunningNode {
+    let params = NodeParams { checkpoint: checkpoint.display().to_string(), iceoryx2: false, ..NodeParams::default() };
+    let dds = DdsOptions::default().domain_id(domain_id).localhost_only(true);
+    let node = RunningNode::start(NodeConfig::new(dds, params)).expect("node starts");
+    assert_eq!(node.input_topic, "/image");
+    assert_eq!(node.cloud_topics, LEVELS.map(|n| format!("/densepcr/points_{n}")));
+    node
+}
+
+/// Environment variables of the host that would change how a peer joins DDS.
+const INHERITED_DDS_VARS: [&str; 9] = [
+    "CYCLONEDDS_URI",
+    "RMW_IMPLEMENTATION",
+    "ROS_DOMAIN_ID",
+    "ROS_LOCALHOST_ONLY",
+    "ROS_AUTOMATIC_DISCOVERY_RANGE",
+    "ROS_STATIC_PEERS",
+    "FASTRTPS_DEFAULT_PROFILES_FILE",
+    "FASTDDS_DEFAULT_PROFILES_FILE",
+    "ROS_DISCOVERY_SERVER",
+];
+
+/// Runs a peer script to its end and returns its JSON lines. Panics with its events and stderr
+/// when it fails, and kills it (then panics) when it runs past `limit`.
+fn run_peer(python: &Path, script: &str, args: &[String], env: &[(&str, String)], limit: Duration) -> Vec<Value> {
+    let mut cmd = Command::new(python);
+    cmd.arg(py_dir().join(script)).args(args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+    for k in INHERITED_DDS_VARS {
+        cmd.env_remove(k);
+    }
+    cmd.env("PYTHONUNBUFFERED", "1").envs(env.iter().map(|(k, v)| (*k, v.as_str())));
+    let mut child = cmd.spawn().unwrap_or_else(|e| panic!("starting {script}: {e}"));
+    let (tx, rx) = mpsc::channel::<String>();
+    let stdout = child.stdout.take().expect("stdout");
+    let out_thread = std::thread::spawn(move || {
+        for line in BufReader::new(stdout).lines().map_while(Result::ok) {
+            if tx.send(line).is_err() {
+                break;
+            }
+        }
+    });
+    let mut stderr = child.stderr.take().expect("stderr");
+    let err_thread = std::thread::spawn(move || {
+        let mut s = String::new();
+        let _ = stderr.read_to_string(&mut s);
+        s
+    });
+
+    let started = Instant::now();
+    let mut events = Vec::new();
+    let mut timed_out = false;
+    loop {
+        let left = limit.saturating_sub(started.elapsed());
+        if left.is_zero() {
+            timed_out = true;
+            break;
+        }
+        match rx.recv_timeout(left.min(Duration::from_millis(500))) {
+            Ok(line) => {
+                eprintln!("{script} +{:.1}s: {line}", started.elapsed().as_secs_f64());
+                events.push(serde_json::from_str(&line).unwrap_or_else(|_| json!({ "event": "text", "line": line })));
+            }
+            Err(mpsc::RecvTimeoutError::Timeout) => {}
+            Err(mpsc::RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    // stdout is closed (or we gave up): the process ends now, or is made to.
+    let status = loop {
+        if let Some(s) = child.try_wait().expect("wait") {
+            break s;
+        }
+        if timed_out || started.elapsed() > limit {
+            timed_out = true;
+            let _ = child.kill();
+            break child.wait().expect("wait after kill");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let _ = out_thread.join();
+    let stderr = err_thread.join().unwrap_or_default();
+    let shown: Vec<String> = events.iter().map(Value::to_string).collect();
+    assert!(!timed_out, "{script} killed after {limit:?}\nevents:\n{}\nstderr:\n{stderr}", shown.join("\n"));
+    assert!(status.success(), "{script} failed ({status})\nevents:\n{}\nstderr:\n{stderr}", shown.join("\n"));
+    events
+}
+
+fn events<'a>(all: &'a [Value], kind: &str) -> Vec<&'a Value> {
+    all.iter().filter(|e| e["event"] == kind).collect()
+}
+
+fn one<'a>(all: &'a [Value], kind: &str) -> &'a Value {
+    let found = events(all, kind);
+    assert_eq!(found.len(), 1, "expected one {kind:?} event in {all:#?}");
+    found[0]
+}
+
+/// The cloud of level `n` among `clouds` (one per level), checked: x/y/z FLOAT32 at 0/4/8,
+/// 16-byte points, one row, the input's stamp and the expected frame.
+fn level<'a>(clouds: &[&'a Value], n: usize, stamp: [u64; 2], frame_id: &str) -> &'a Value {
+    let topic = format!("/densepcr/points_{n}");
+    let found: Vec<&Value> = clouds.iter().copied().filter(|c| c["topic"] == topic).collect();
+    assert_eq!(found.len(), 1, "one cloud on {topic} expected: {clouds:#?}");
+    let c = found[0];
+    let what = format!("cloud {c}");
+    assert_eq!(c["stamp"], json!(stamp), "{what}");
+    assert_eq!(c["frame_id"], frame_id, "{what}");
+    assert_eq!((&c["height"], &c["width"]), (&json!(1), &json!(n)), "{what}");
+    assert_eq!((&c["point_step"], &c["row_step"], &c["data_len"]), (&json!(16), &json!(16 * n), &json!(16 * n)), "{what}");
+    assert_eq!(c["fields"], json!([["x", 0, 7, 1], ["y", 4, 7, 1], ["z", 8, 7, 1]]), "{what}");
+    assert_eq!(c["is_dense"], true, "{what}");
+    c
+}
+
+#[test]
+fn cyclone_dds_sends_images_and_receives_every_level_with_ros_type_names() {
+    let Some(python) = venv_python() else { return };
+    let d = domain(0);
+    let dir = scratch("cyclone");
+    let node = start_node(d, &checkpoint(&dir));
+
+    let config = py_dir().join("cyclonedds-lo.xml");
+    let args = ["--stamp-sec", "1234", "--stamp-nanosec", "567", "--frame-id", "cyclone_camera"]
+        .map(str::to_owned)
+        .into_iter()
+        .chain(["--timeout".to_owned(), PEER_TIMEOUT.as_secs().to_string()])
+        .collect::<Vec<_>>();
+    let env = [("CYCLONEDDS_URI", format!("file://{}", config.display())), ("ROS_DOMAIN_ID", d.to_string())];
+    let ev = run_peer(&python, "interop_cyclone.py", &args, &env, PEER_TIMEOUT + GRACE);
+    let stats = node.shutdown();
+
+    // The names ROS 2 matches on: one type per topic, exactly rosidl's DDS names.
+    let announced = |kind: &str, topic: &str| -> Vec<(String, String, String)> {
+        events(&ev, kind)
+            .into_iter()
+            .filter(|e| e["topic"] == topic)
+            .map(|e| (e["type_name"].as_str().unwrap_or("?").to_owned(), e["reliability"].to_string(), e["durability"].to_string()))
+            .collect()
+    };
+    for n in LEVELS {
+        let topic = format!("rt/densepcr/points_{n}");
+        let want = ("sensor_msgs::msg::dds_::PointCloud2_".to_owned(), "\"Reliable\"".to_owned(), "\"Volatile\"".to_owned());
+        assert_eq!(announced("publication", &topic), [want], "the node's writer on {topic}");
+    }
+    let want = ("sensor_msgs::msg::dds_::Image_".to_owned(), "\"BestEffort\"".to_owned(), "\"Volatile\"".to_owned());
+    assert_eq!(announced("subscription", "rt/image"), [want], "the node's image reader");
+
+    // Cyclone's Image reached the node, every level came back with its stamp and frame id.
+    let clouds = events(&ev, "cloud");
+    assert_eq!(clouds.len(), LEVELS.len(), "{clouds:#?}");
+    for n in LEVELS {
+        let c = level(&clouds, n, [1234, 567], "cyclone_camera");
+        assert_eq!(c["is_bigendian"], false);
+        assert_eq!(c["finite"], true, "{c}");
+        assert!(c["spread"].as_f64().is_some_and(|s| s > 0.0), "all points equal: {c}");
+    }
+    assert!(one(&ev, "done")["images_sent"].as_u64().is_some_and(|n| n >= 1));
+    assert!(stats.processed >= 1, "{stats:?}");
+    assert!(stats.rejected.is_empty(), "the node rejected Cyclone's images: {:?}", stats.rejected);
+    assert_eq!(stats.inference_errors, 0);
+}
+
+#[test]
+fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
+    let Some(python) = venv_python() else { return };
+    let d = domain(1);
+    let dir = scratch("rclpy");
+    let ck = checkpoint(&dir);
+    let node = start_node(d, &ck);
+
+    let ros_home = dir.join("ros_home");
+    std::fs::create_dir_all(&ros_home).expect("ROS_HOME");
+    let get = "frame_id,levels,image_transport,checkpoint,iceoryx2,lazy";
+    let args: Vec<String> = [
+        "--get", get, "--stamp-sec", "4321", "--stamp-nanosec", "89", "--frame-id", "rclpy_camera",
+        "--set-frame-id", "object_from_rclpy", "--diagnostic-name", "densepcr: reconstruction",
+    ]
+    .map(str::to_owned)
+    .into_iter()
+    .chain(["--timeout".to_owned(), PEER_TIMEOUT.as_secs().to_string()])
+    .collect();
+    let env = [
+        ("ROS_DOMAIN_ID", d.to_string()),
+        ("ROS_LOCALHOST_ONLY", "1".to_owned()),
+        ("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST".to_owned()),
+        ("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp".to_owned()),
+        ("ROS_HOME", ros_home.display().to_string()),
+        ("ROS_LOG_DIR", ros_home.join("log").display().to_string()),
+    ];
+    let ev = run_peer(&python, "interop_rclpy.py", &args, &env, PEER_TIMEOUT + GRACE);
+    let frame_after = node.params.lock().expect("params").frame_id.clone();
+    let stats = node.shutdown();
+
+    // ros2 node list
+    let nodes = &one(&ev, "nodes")["nodes"];
+    assert!(nodes.as_array().expect("nodes").contains(&json!(["densepcr", "/"])), "{nodes}");
+
+    // ros2 node info: the graph by node, with rosidl's type names demangled from the DDS ones.
+    let graph = one(&ev, "graph");
+    let has = |list: &str, topic: &str, ty: &str| graph[list].as_array().expect(list).contains(&json!([topic, [ty]]));
+    for n in LEVELS {
+        assert!(has("publishers", &format!("/densepcr/points_{n}"), "sensor_msgs/msg/PointCloud2"), "{graph:#}");
+    }
+    assert!(has("publishers", "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"), "{graph:#}");
+    assert!(has("subscriptions", "/image", "sensor_msgs/msg/Image"), "{graph:#}");
+    for srv in ["get_parameters", "list_parameters", "set_parameters"] {
+        let ty = match srv {
+            "get_parameters" => "rcl_interfaces/srv/GetParameters",
+            "list_parameters" => "rcl_interfaces/srv/ListParameters",
+            _ => "rcl_interfaces/srv/SetParameters",
+        };
+        assert!(has("services", &format!("/densepcr/{srv}"), ty), "{graph:#}");
+    }
+
+    // ros2 param list / get
+    let names = one(&ev, "list_params")["names"].as_array().expect("names").clone();
+    for name in NAMES.iter().chain(&["use_sim_time"]) {
+        assert!(names.contains(&json!(name)), "{name} not listed: {names:?}");
+    }
+    let values = &one(&ev, "get_params")["values"];
+    let string = |v: &str| json!({ "type": 4, "value": v });
+    assert_eq!(values["frame_id"], string(""));
+    assert_eq!(values["levels"], json!({ "type": 7, "value": LEVELS }));
+    assert_eq!(values["image_transport"], string("raw"));
+    assert_eq!(values["checkpoint"], string(&ck.display().to_string()));
+    assert_eq!(values["iceoryx2"], json!({ "type": 1, "value": false }));
+    assert_eq!(values["lazy"], json!({ "type": 1, "value": true }));
+
+    // The clouds of rclpy's image: its stamp, its frame (the frame_id parameter is empty).
+    let clouds = events(&ev, "cloud");
+    let tagged = |tag: &str| clouds.iter().filter(|c| c["tag"] == tag).copied().collect::<Vec<_>>();
+    let initial = tagged("initial");
+    assert_eq!(initial.len(), LEVELS.len(), "{clouds:#?}");
+    for n in LEVELS {
+        level(&initial, n, [4321, 89], "rclpy_camera");
+    }
+
+    // ros2 param set: frame_id changes at runtime, a read-only parameter is refused with a reason.
+    let set = one(&ev, "set_param");
+    assert_eq!(set["frame_id"], json!([true, ""]), "{set}");
+    assert_eq!(set["checkpoint"][0], false, "setting checkpoint at runtime was accepted: {set}");
+    assert!(set["checkpoint"][1].as_str().is_some_and(|r| r.contains("read-only")), "no reason given: {set}");
+    assert_eq!(set["after"]["frame_id"], string("object_from_rclpy"), "{set}");
+    assert_eq!(set["after"]["checkpoint"], string(&ck.display().to_string()), "{set}");
+    assert_eq!(frame_after, "object_from_rclpy");
+    let after = tagged("after_set");
+    assert_eq!(after.len(), LEVELS.len(), "{clouds:#?}");
+    for n in LEVELS {
+        level(&after, n, [4322, 89], "object_from_rclpy");
+    }
+
+    // /diagnostics as diagnostic_aggregator / rqt_robot_monitor read it.
+    let diag = one(&ev, "diagnostics");
+    assert_eq!(diag["name"], "densepcr: reconstruction", "{diag}");
+    assert_eq!(diag["hardware_id"], "densepcr", "{diag}");
+    assert_eq!(diag["level"], 0, "not OK: {diag}");
+    assert_eq!(diag["values"]["input topic"], "/image", "{diag}");
+    assert_eq!(diag["values"]["inputs rejected"], "0", "{diag}");
+    for n in LEVELS {
+        let published: u64 = diag["values"][format!("points_{n} published")].as_str().and_then(|v| v.parse().ok()).unwrap_or(0);
+        assert!(published >= 2, "points_{n}: {diag}");
+    }
+    one(&ev, "done");
+    assert!(stats.rejected.is_empty(), "the node rejected rclpy's images: {:?}", stats.rejected);
+    assert_eq!(stats.inference_errors, 0);
+}

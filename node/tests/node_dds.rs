@@ -1,0 +1,289 @@
+//! The whole node over DDS on loopback: a test camera publishes images, the node's three levels
+//! arrive with the image's stamp and frame id, coarse before fine; every kind of bad input is
+//! rejected, counted in `/diagnostics`, and the next valid frame still yields three clouds; with
+//! nothing subscribed the node does no inference.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test helpers: a panic is a failed test
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use candle_core::{DType, Device};
+use candle_nn::{VarBuilder, VarMap};
+use densepcr_model::net::checkpoint::{StoredDtype, save};
+use densepcr_model::net::{Config, DensePcr};
+use densepcr_msgs::builtin_interfaces::Time;
+use densepcr_msgs::diagnostic_msgs::DiagnosticArray;
+use densepcr_msgs::sensor_msgs::{CompressedImage, Image, PointCloud2};
+use densepcr_msgs::std_msgs::Header;
+use densepcr_node::dds::{DdsContext, DdsOptions, cloud_qos, sensor_data_qos};
+use densepcr_node::params::{NodeParams, Transport};
+use densepcr_node::ros_node::{NodeConfig, RunningNode};
+use ros2_client::{Publisher, Subscription};
+use serde::{Deserialize, Serialize};
+
+const WAIT: Duration = Duration::from_secs(30);
+
+fn domain(offset: u16) -> u16 {
+    100 + ((std::process::id() as u16).wrapping_add(offset * 41)) % 100
+}
+
+fn loopback(domain_id: u16, name: &str) -> DdsContext {
+    DdsContext::new(DdsOptions::default().domain_id(domain_id).node_name(name).localhost_only(true)).expect("context")
+}
+
+/// A randomly initialised small model (the pyramid's shape is what matters here).
+fn checkpoint(tag: &str) -> PathBuf {
+    let dir = std::env::temp_dir().join(format!("densepcr-node-dds-{}-{tag}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    let path = dir.join("model.safetensors");
+    let cfg = Config::paper_div(8);
+    let vm = VarMap::new();
+    DensePcr::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+    save(&vm, &cfg, &BTreeMap::new(), StoredDtype::F32, &path).expect("save");
+    path
+}
+
+fn start(domain_id: u16, tag: &str, edit: impl FnOnce(&mut NodeParams)) -> RunningNode {
+    let mut params = NodeParams { checkpoint: checkpoint(tag).display().to_string(), iceoryx2: false, ..NodeParams::default() };
+    edit(&mut params);
+    let dds = DdsOptions::default().domain_id(domain_id).localhost_only(true);
+    RunningNode::start(NodeConfig::new(dds, params)).expect("node starts")
+}
+
+fn image(stamp_sec: i32, w: u32, h: u32) -> Image {
+    Image {
+        header: Header { stamp: Time { sec: stamp_sec, nanosec: 5 }, frame_id: "camera_optical".into() },
+        height: h,
+        width: w,
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: w * 3,
+        data: (0..w * h * 3).map(|i| (i % 255) as u8).collect(),
+    }
+}
+
+struct Listener {
+    _ctx: DdsContext,
+    clouds: Vec<(usize, Subscription<PointCloud2>)>,
+    diagnostics: Subscription<DiagnosticArray>,
+}
+
+impl Listener {
+    fn new(domain_id: u16) -> Self {
+        let ctx = loopback(domain_id, "listener");
+        let clouds = [1024, 4096, 16384]
+            .into_iter()
+            .map(|n| {
+                let t = ctx.topic::<PointCloud2>(&format!("/densepcr/points_{n}"), &cloud_qos(5)).expect("topic");
+                (n, ctx.node().create_subscription::<PointCloud2>(&t, Some(cloud_qos(5))).expect("sub"))
+            })
+            .collect();
+        let t = ctx.topic::<DiagnosticArray>("/diagnostics", &cloud_qos(5)).expect("topic");
+        let diagnostics = ctx.node().create_subscription::<DiagnosticArray>(&t, Some(cloud_qos(5))).expect("sub");
+        Self { _ctx: ctx, clouds, diagnostics }
+    }
+
+    /// Every cloud that has arrived: (point count, stamp sec, arrival order, cloud).
+    fn drain(&self, order: &mut u64, out: &mut Vec<(usize, i32, u64, PointCloud2)>) {
+        for (n, sub) in &self.clouds {
+            while let Ok(Some((c, _))) = sub.take() {
+                *order += 1;
+                out.push((*n, c.header.stamp.sec, *order, c));
+            }
+        }
+    }
+
+    fn newest_diagnostics(&self) -> Option<DiagnosticArray> {
+        let mut last = None;
+        while let Ok(Some((d, _))) = self.diagnostics.take() {
+            last = Some(d);
+        }
+        last
+    }
+}
+
+fn camera<M: densepcr_msgs::message::RosMessage + Serialize + 'static>(ctx: &DdsContext, topic: &str) -> Publisher<M> {
+    ctx.publisher::<M>(topic, &sensor_data_qos()).expect("camera publisher")
+}
+
+/// Publishes `msg` every 100 ms until `done` says so (discovery and best effort make the first
+/// ones uncertain), bounded by [`WAIT`].
+fn until<M: Clone>(publisher: &Publisher<M>, msg: &M, mut done: impl FnMut() -> bool, what: &str)
+where
+    M: Serialize,
+{
+    let start = Instant::now();
+    while !done() {
+        assert!(start.elapsed() < WAIT, "timed out: {what}");
+        let _ = publisher.publish(msg.clone());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+}
+
+#[test]
+fn levels_arrive_coarse_to_fine_with_the_image_stamp_and_frame() {
+    let d = domain(0);
+    let node = start(d, "roundtrip", |_| {});
+    assert_eq!(node.input_topic, "/image");
+    assert_eq!(node.cloud_topics, ["/densepcr/points_1024", "/densepcr/points_4096", "/densepcr/points_16384"]);
+    let listener = Listener::new(d);
+    let cam_ctx = loopback(d, "camera");
+    let cam = camera::<Image>(&cam_ctx, "/image");
+
+    let mut got = Vec::new();
+    let mut order = 0;
+    let msg = image(42, 160, 120);
+    until(&cam, &msg, || {
+        listener.drain(&mut order, &mut got);
+        [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == 42))
+    }, "three levels of stamp 42");
+
+    // Every level of one frame, in order of arrival: coarse before fine.
+    let seq: Vec<(usize, u64)> = got.iter().filter(|g| g.1 == 42).map(|g| (g.0, g.2)).collect();
+    let first = |n: usize| seq.iter().filter(|s| s.0 == n).map(|s| s.1).min().expect("level");
+    assert!(first(1024) < first(4096) && first(4096) < first(16384), "arrival order {seq:?}");
+    for (n, _, _, c) in got.iter().filter(|g| g.1 == 42) {
+        assert_eq!(c.header.stamp, Time { sec: 42, nanosec: 5 });
+        assert_eq!(c.header.frame_id, "camera_optical");
+        assert_eq!((c.height, c.width as usize, c.point_step, c.row_step as usize), (1, *n, 16, 16 * n));
+        assert_eq!(c.fields.iter().map(|f| (f.name.as_str(), f.offset, f.datatype)).collect::<Vec<_>>(), [("x", 0, 7), ("y", 4, 7), ("z", 8, 7)]);
+        assert_eq!(c.data.len(), 16 * n);
+        assert!(c.is_dense && c.is_bigendian == false);
+    }
+
+    // Diagnostics: published once a second, counting the frames and per-level latency.
+    let start = Instant::now();
+    let diag = loop {
+        if let Some(d) = listener.newest_diagnostics().filter(|d| d.status.iter().any(|s| s.values.iter().any(|kv| kv.key == "points_16384 published" && kv.value != "0"))) {
+            break d;
+        }
+        assert!(start.elapsed() < WAIT, "no diagnostics");
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let st = &diag.status[0];
+    assert_eq!(st.name, "densepcr: reconstruction");
+    assert_eq!(st.hardware_id, "densepcr");
+    let keys: Vec<&str> = st.values.iter().map(|kv| kv.key.as_str()).collect();
+    for k in ["model", "input rate (Hz)", "frames dropped (newest-frame policy)", "points_1024 latency p50 (ms)", "inputs rejected"] {
+        assert!(keys.contains(&k), "{k} missing from {keys:?}");
+    }
+    let stats = node.shutdown();
+    assert!(stats.processed >= 1);
+}
+
+/// Same DDS type name as `sensor_msgs/Image`, other fields: the node's deserializer fails on it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+struct NotAnImage {
+    text: String,
+}
+
+impl densepcr_msgs::message::RosMessage for NotAnImage {
+    const PACKAGE: &'static str = "sensor_msgs";
+    const NAME: &'static str = "Image";
+    const MSG_TEXT: &'static str = "string text\n";
+}
+impl ros2_client::Message for NotAnImage {}
+
+fn reject_counts(listener: &Listener) -> HashMap<String, u64> {
+    let mut out = HashMap::new();
+    if let Some(d) = listener.newest_diagnostics() {
+        for kv in &d.status[0].values {
+            if let Some(reason) = kv.key.strip_prefix("rejected: ") {
+                out.insert(reason.to_owned(), kv.value.parse().unwrap_or(0));
+            }
+        }
+    }
+    out
+}
+
+#[test]
+fn every_bad_raw_image_is_rejected_counted_and_the_next_good_one_works() {
+    let d = domain(1);
+    let node = start(d, "badraw", |p| p.max_pixels = 1 << 20);
+    let listener = Listener::new(d);
+    let cam_ctx = loopback(d, "camera");
+    let cam = camera::<Image>(&cam_ctx, "/image");
+    let bad_cam = camera::<NotAnImage>(&cam_ctx, "/image");
+
+    let mut unknown = image(1, 16, 16);
+    unknown.encoding = "yuv422_yuy2".into();
+    let mut zero = image(1, 16, 16);
+    zero.width = 0;
+    zero.step = 0;
+    zero.data.clear();
+    let mut huge = image(1, 16, 16);
+    huge.width = 100_000;
+    huge.height = 100_000;
+    huge.step = 300_000;
+    let mut step = image(1, 16, 16);
+    step.step = 10;
+    let mut short = image(1, 16, 16);
+    short.data.truncate(100);
+    let mut long = image(1, 16, 16);
+    long.data.extend_from_slice(&[0; 7]);
+    let cases = [(unknown, "unknown_encoding"), (zero, "zero_size"), (huge, "too_many_pixels"), (step, "step_too_small"), (short, "data_too_short"), (long, "data_too_long")];
+
+    for (msg, reason) in &cases {
+        until(&cam, msg, || reject_counts(&listener).get(*reason).copied().unwrap_or(0) > 0, reason);
+    }
+    until(&bad_cam, &NotAnImage { text: "hello".into() }, || reject_counts(&listener).contains_key("malformed_message"), "malformed");
+
+    let mut got = Vec::new();
+    let mut order = 0;
+    until(&cam, &image(77, 64, 64), || {
+        listener.drain(&mut order, &mut got);
+        [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == 77))
+    }, "three levels after the bad inputs");
+    let stats = node.shutdown();
+    for (_, reason) in &cases {
+        assert!(stats.rejected.get(reason).copied().unwrap_or(0) >= 1, "{reason}: {:?}", stats.rejected);
+    }
+    assert_eq!(stats.inference_errors, 0);
+}
+
+#[test]
+fn compressed_transport_rejects_corrupt_data_and_decodes_png() {
+    let d = domain(2);
+    let node = start(d, "compressed", |p| p.image_transport = Transport::Compressed);
+    assert_eq!(node.input_topic, "/image/compressed");
+    let listener = Listener::new(d);
+    let cam_ctx = loopback(d, "camera");
+    let cam = camera::<CompressedImage>(&cam_ctx, "/image/compressed");
+
+    let header = Header { stamp: Time { sec: 9, nanosec: 0 }, frame_id: "cam".into() };
+    let corrupt = CompressedImage { header: header.clone(), format: "jpeg".into(), data: vec![0xff, 0xd8, 0xff, 0, 1, 2] };
+    let unknown = CompressedImage { header: header.clone(), format: "theora".into(), data: vec![1, 2, 3] };
+    until(&cam, &corrupt, || reject_counts(&listener).contains_key("corrupt_codec_data"), "corrupt jpeg");
+    until(&cam, &unknown, || reject_counts(&listener).contains_key("unknown_format"), "unknown format");
+
+    let mut png = Vec::new();
+    let img = image::RgbImage::from_fn(48, 32, |x, y| image::Rgb([x as u8 * 5, y as u8 * 7, 100]));
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).expect("png");
+    let good = CompressedImage { header: Header { stamp: Time { sec: 10, nanosec: 0 }, frame_id: "cam".into() }, format: "png".into(), data: png };
+    let mut got = Vec::new();
+    let mut order = 0;
+    until(&cam, &good, || {
+        listener.drain(&mut order, &mut got);
+        [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == 10))
+    }, "three levels from a PNG");
+    drop(node);
+}
+
+#[test]
+fn lazy_without_subscribers_and_levels_parameter() {
+    let d = domain(3);
+    let node = start(d, "lazy", |p| p.levels = vec![1024, 4096]);
+    assert_eq!(node.cloud_topics, ["/densepcr/points_1024", "/densepcr/points_4096"]);
+    let cam_ctx = loopback(d, "camera");
+    let cam = camera::<Image>(&cam_ctx, "/image");
+    let msg = image(5, 32, 32);
+    let start = Instant::now();
+    while node.stats.lock().map(|s| s.skipped_lazy).unwrap_or(0) < 3 {
+        assert!(start.elapsed() < WAIT, "frames never reached the node");
+        let _ = cam.publish(msg.clone());
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let s = node.shutdown();
+    assert_eq!(s.processed, 0, "inference ran with nobody listening");
+}
