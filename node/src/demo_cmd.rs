@@ -319,9 +319,7 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
     if let Some(rgb) = last_rgb
         && levels.len() == sizes.len()
     {
-        let side = rgb.width().min(rgb.height());
-        let sq = image::imageops::crop_imm(&rgb, (rgb.width() - side) / 2, (rgb.height() - side) / 2, side, side).to_image();
-        let small = image::imageops::resize(&sq, 128, 128, image::imageops::FilterType::Triangle);
+        let small = densepcr_msgs::preprocess::crop_and_resize(&rgb, densepcr_msgs::preprocess::Crop::CentreSquare)?;
         crate::infer_cmd::preview(&small, &levels).save(&preview_png).with_context(|| format!("writing {}", preview_png.display()))?;
         wrote_preview = true;
     }

@@ -25,6 +25,27 @@ pub struct InferArgs {
     /// Model checkpoint.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
+    /// Also log every image and level to Rerun: `spawn`, `connect[=HOST:PORT]` or `save=PATH`.
+    #[cfg(feature = "rerun")]
+    #[arg(long, value_name = "TARGET")]
+    pub rerun: Option<densepcr_node::rerun_sink::RerunTarget>,
+}
+
+/// The Rerun sink shared between the pipeline (levels) and the loop (images).
+#[cfg(feature = "rerun")]
+struct SharedRerun(Arc<Mutex<densepcr_node::rerun_sink::RerunSink>>);
+
+#[cfg(feature = "rerun")]
+impl Sink for SharedRerun {
+    fn name(&self) -> &str {
+        "rerun"
+    }
+    fn level(&mut self, level: &Level<'_>) -> Result<()> {
+        match self.0.lock() {
+            Ok(mut r) => r.level(level),
+            Err(_) => bail!("rerun sink poisoned"),
+        }
+    }
 }
 
 /// Collects the levels of one frame.
@@ -82,6 +103,16 @@ pub fn run(args: &InferArgs) -> Result<()> {
     let mut pipeline = Pipeline::new(ck.model()?);
     let levels = Arc::new(Mutex::new(Vec::new()));
     pipeline.add_sink(Box::new(Collect(levels.clone())));
+    #[cfg(feature = "rerun")]
+    let rerun = match &args.rerun {
+        Some(target) => {
+            let sink = densepcr_node::rerun_sink::RerunSink::new(target, Default::default()).context("rerun")?;
+            let shared = Arc::new(Mutex::new(sink));
+            pipeline.add_sink(Box::new(SharedRerun(shared.clone())));
+            Some(shared)
+        }
+        None => None,
+    };
     let sizes = pipeline.level_sizes();
     for (seq, image) in args.images.iter().enumerate() {
         let rgb = image::open(image).with_context(|| format!("reading {}", image.display()))?.into_rgb8();
@@ -93,6 +124,12 @@ pub fn run(args: &InferArgs) -> Result<()> {
             v.clear();
         }
         let frame = Frame { header: Header { frame_id: stem.clone(), ..Header::default() }, sequence: seq as u64, input };
+        #[cfg(feature = "rerun")]
+        if let Some(r) = &rerun
+            && let Ok(mut r) = r.lock()
+        {
+            r.image(rgb.as_raw(), rgb.width(), rgb.height(), &frame.header, frame.sequence).context("rerun")?;
+        }
         pipeline.process(&frame)?;
         let got = levels.lock().map(|v| v.clone()).unwrap_or_default();
         for (pts, n) in got.iter().zip(&sizes) {
@@ -103,6 +140,13 @@ pub fn run(args: &InferArgs) -> Result<()> {
         let png = dir.join("preview.png");
         preview(&small, &got).save(&png).with_context(|| format!("writing {}", png.display()))?;
         println!("{} → {} ({} levels, preview.png)", image.display(), dir.display(), got.len());
+    }
+    #[cfg(feature = "rerun")]
+    if let Some(r) = rerun {
+        drop(pipeline);
+        if let Ok(r) = r.lock() {
+            r.flush(std::time::Duration::from_secs(10)).context("rerun")?;
+        }
     }
     Ok(())
 }

@@ -9,10 +9,13 @@
 //!   `rmw_fastrtps_cpp`) sees what `ros2 node list`, `ros2 node info`, `ros2 param list/get/set`
 //!   and `ros2 topic echo` would, and drives the node with images.
 //!
-//! All DDS traffic stays on loopback: the node with `localhost_only`, Cyclone with
+//! All DDS traffic stays on 127.0.0.1: the node with `localhost_only`, Cyclone with
 //! `tests/py/cyclonedds-lo.xml` (interface `lo`, no multicast, unicast SPDP to 127.0.0.1), Fast
-//! DDS with `ROS_LOCALHOST_ONLY=1` (rmw_fastrtps whitelists 127.0.0.1; the Jazzy
-//! `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST` is set as well). Each test has its own domain id.
+//! DDS with the loopback XML profile `interop_rclpy.py` writes (UDPv4 whitelisted to 127.0.0.1,
+//! unicast locators and initial peers on 127.0.0.1, no multicast). Not `ROS_LOCALHOST_ONLY=1` /
+//! `ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST`: with those, Jazzy's rmw_fastrtps still announces
+//! unicast locators on every interface and the node sends to them. Each test has its own
+//! domain id.
 //!
 //! Each peer prints one JSON object per line. It has its own deadline and reports what it was
 //! waiting for; the test kills it past a hard limit and shows its stderr. Without the venv the
@@ -40,10 +43,11 @@ const LEVELS: [usize; 3] = [1024, 4096, 16384];
 const PEER_TIMEOUT: Duration = Duration::from_secs(90);
 const GRACE: Duration = Duration::from_secs(30);
 
-/// 215..=232 (the domain ids clear of Linux's ephemeral ports), by process id; `offset` 0 or 1
-/// keeps the two tests of this file apart even when nextest runs them at once.
+/// 2..=101 (clear of Linux's ephemeral ports and of the 100..=219 the other DDS tests and the
+/// demo draw from, but for 100 and 101), by process id; `offset` 0 or 1 keeps the two tests of
+/// this file apart even when nextest runs them at once in neighbouring processes.
 fn domain(offset: u16) -> u16 {
-    215 + ((std::process::id() / 2) % 9) as u16 * 2 + offset % 2
+    2 + ((std::process::id() / 2) % 50) as u16 * 2 + offset % 2
 }
 
 /// The interop venv's python, or `None` (skip, loudly) outside CI when the venv was not made.
@@ -206,29 +210,22 @@ fn cyclone_dds_sends_images_and_receives_every_level_with_ros_type_names() {
     let node = start_node(d, &checkpoint(&dir));
 
     let config = py_dir().join("cyclonedds-lo.xml");
-    let args = ["--stamp-sec", "1234", "--stamp-nanosec", "567", "--frame-id", "cyclone_camera"]
-        .map(str::to_owned)
-        .into_iter()
-        .chain(["--timeout".to_owned(), PEER_TIMEOUT.as_secs().to_string()])
-        .collect::<Vec<_>>();
+    let timeout = PEER_TIMEOUT.as_secs().to_string();
+    let args = ["--stamp-sec", "1234", "--stamp-nanosec", "567", "--frame-id", "cyclone_camera", "--timeout", &timeout].map(str::to_owned);
     let env = [("CYCLONEDDS_URI", format!("file://{}", config.display())), ("ROS_DOMAIN_ID", d.to_string())];
     let ev = run_peer(&python, "interop_cyclone.py", &args, &env, PEER_TIMEOUT + GRACE);
     let stats = node.shutdown();
 
-    // The names ROS 2 matches on: one type per topic, exactly rosidl's DDS names.
-    let announced = |kind: &str, topic: &str| -> Vec<(String, String, String)> {
-        events(&ev, kind)
-            .into_iter()
-            .filter(|e| e["topic"] == topic)
-            .map(|e| (e["type_name"].as_str().unwrap_or("?").to_owned(), e["reliability"].to_string(), e["durability"].to_string()))
-            .collect()
+    // The names ROS 2 matches on: one type per topic, exactly rosidl's DDS names; and the QoS.
+    let announced = |kind: &str, topic: &str| -> Vec<Value> {
+        events(&ev, kind).into_iter().filter(|e| e["topic"] == topic).map(|e| json!([e["type_name"], e["reliability"], e["durability"]])).collect()
     };
     for n in LEVELS {
         let topic = format!("rt/densepcr/points_{n}");
-        let want = ("sensor_msgs::msg::dds_::PointCloud2_".to_owned(), "\"Reliable\"".to_owned(), "\"Volatile\"".to_owned());
+        let want = json!(["sensor_msgs::msg::dds_::PointCloud2_", "Reliable", "Volatile"]);
         assert_eq!(announced("publication", &topic), [want], "the node's writer on {topic}");
     }
-    let want = ("sensor_msgs::msg::dds_::Image_".to_owned(), "\"BestEffort\"".to_owned(), "\"Volatile\"".to_owned());
+    let want = json!(["sensor_msgs::msg::dds_::Image_", "BestEffort", "Volatile"]);
     assert_eq!(announced("subscription", "rt/image"), [want], "the node's image reader");
 
     // Cyclone's Image reached the node, every level came back with its stamp and frame id.
@@ -244,6 +241,7 @@ fn cyclone_dds_sends_images_and_receives_every_level_with_ros_type_names() {
     assert!(stats.processed >= 1, "{stats:?}");
     assert!(stats.rejected.is_empty(), "the node rejected Cyclone's images: {:?}", stats.rejected);
     assert_eq!(stats.inference_errors, 0);
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -257,18 +255,14 @@ fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
     let ros_home = dir.join("ros_home");
     std::fs::create_dir_all(&ros_home).expect("ROS_HOME");
     let get = "frame_id,levels,image_transport,checkpoint,iceoryx2,lazy";
-    let args: Vec<String> = [
+    let timeout = PEER_TIMEOUT.as_secs().to_string();
+    let args = [
         "--get", get, "--stamp-sec", "4321", "--stamp-nanosec", "89", "--frame-id", "rclpy_camera",
-        "--set-frame-id", "object_from_rclpy", "--diagnostic-name", "densepcr: reconstruction",
+        "--set-frame-id", "object_from_rclpy", "--diagnostic-name", "densepcr: reconstruction", "--timeout", &timeout,
     ]
-    .map(str::to_owned)
-    .into_iter()
-    .chain(["--timeout".to_owned(), PEER_TIMEOUT.as_secs().to_string()])
-    .collect();
+    .map(str::to_owned);
     let env = [
         ("ROS_DOMAIN_ID", d.to_string()),
-        ("ROS_LOCALHOST_ONLY", "1".to_owned()),
-        ("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST".to_owned()),
         ("RMW_IMPLEMENTATION", "rmw_fastrtps_cpp".to_owned()),
         ("ROS_HOME", ros_home.display().to_string()),
         ("ROS_LOG_DIR", ros_home.join("log").display().to_string()),
@@ -297,6 +291,15 @@ fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
         };
         assert!(has("services", &format!("/densepcr/{srv}"), ty), "{graph:#}");
     }
+    // ros2 topic info -v: the endpoint GIDs map to the node (ros_discovery_info), QoS as offered.
+    let endpoint = |node: &str, ty: &str, reliability: &str| {
+        json!([{ "node": node, "namespace": "/", "type": ty, "reliability": reliability, "durability": "VOLATILE" }])
+    };
+    for n in LEVELS {
+        let topic = format!("/densepcr/points_{n}");
+        assert_eq!(graph["endpoints"][&topic], endpoint("densepcr", "sensor_msgs/msg/PointCloud2", "RELIABLE"), "{topic}");
+    }
+    assert_eq!(graph["endpoints"]["/image"], endpoint("densepcr", "sensor_msgs/msg/Image", "BEST_EFFORT"), "/image");
 
     // ros2 param list / get
     let names = one(&ev, "list_params")["names"].as_array().expect("names").clone();
@@ -349,4 +352,5 @@ fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
     one(&ev, "done");
     assert!(stats.rejected.is_empty(), "the node rejected rclpy's images: {:?}", stats.rejected);
     assert_eq!(stats.inference_errors, 0);
+    let _ = std::fs::remove_dir_all(&dir);
 }

@@ -11,11 +11,18 @@ Steps (each reports one JSON object per line on stdout; the Rust test asserts on
   set_param    SetParameters frame_id := --set-frame-id, and a read-only one that must be refused
   clouds       (again) the levels of the next image, which must carry the new frame id
   diagnostics  one /diagnostics status of the node
+
+Fast DDS is confined to loopback by its own XML profile (see `confine_fast_dds_to_loopback`), not
+by ROS_LOCALHOST_ONLY / ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST: in Jazzy those only stop
+multicast and aim SPDP at 127.0.0.1, while the participant still announces unicast locators on
+every interface (rmw_fastrtps adds an "any" metatraffic locator), so its peers send to them.
 """
 
 import argparse
 import json
+import os
 import sys
+import tempfile
 import time
 
 import rclpy
@@ -27,6 +34,56 @@ from rclpy.node import Node
 from rclpy.parameter import parameter_value_to_python
 from rclpy.qos import QoSProfile, qos_profile_sensor_data
 from sensor_msgs.msg import Image, PointCloud2
+
+
+# UDPv4 on 127.0.0.1 only: what the participant binds, announces (metatraffic and user unicast)
+# and where it looks for peers (the well-known ports of participant ids 0..31); no multicast
+# locator (a unicast metatraffic locator keeps Fast DDS from adding the default one), no SHM.
+FAST_DDS_LOOPBACK_PROFILE = """<?xml version="1.0" encoding="UTF-8"?>
+<dds xmlns="http://www.eprosima.com/XMLSchemas/fastRTPS_Profiles">
+  <profiles>
+    <transport_descriptors>
+      <transport_descriptor>
+        <transport_id>udp_loopback</transport_id>
+        <type>UDPv4</type>
+        <maxInitialPeersRange>32</maxInitialPeersRange>
+        <interfaceWhiteList><address>127.0.0.1</address></interfaceWhiteList>
+      </transport_descriptor>
+    </transport_descriptors>
+    <participant profile_name="densepcr_interop_loopback" is_default_profile="true">
+      <rtps>
+        <builtin>
+          <metatrafficUnicastLocatorList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </metatrafficUnicastLocatorList>
+          <initialPeersList>
+            <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+          </initialPeersList>
+        </builtin>
+        <defaultUnicastLocatorList>
+          <locator><udpv4><address>127.0.0.1</address></udpv4></locator>
+        </defaultUnicastLocatorList>
+        <userTransports><transport_id>udp_loopback</transport_id></userTransports>
+        <useBuiltinTransports>false</useBuiltinTransports>
+      </rtps>
+    </participant>
+  </profiles>
+</dds>
+"""
+
+
+def confine_fast_dds_to_loopback(directory: str) -> None:
+    """Points Fast DDS at FAST_DDS_LOOPBACK_PROFILE and keeps rmw from overriding it (before rclpy.init)."""
+    path = os.path.join(directory, 'fastdds-loopback.xml')
+    with open(path, 'w') as f:
+        f.write(FAST_DDS_LOOPBACK_PROFILE)
+    os.environ['FASTRTPS_DEFAULT_PROFILES_FILE'] = path  # Fast DDS 2.x
+    os.environ['FASTDDS_DEFAULT_PROFILES_FILE'] = path  # Fast DDS 3.x
+    # SYSTEM_DEFAULT: rmw_fastrtps leaves discovery to the profile. ROS_LOCALHOST_ONLY=1 would
+    # force LOCALHOST again, and static peers would add locators.
+    os.environ['ROS_AUTOMATIC_DISCOVERY_RANGE'] = 'SYSTEM_DEFAULT'
+    for k in ('ROS_LOCALHOST_ONLY', 'ROS_STATIC_PEERS', 'ROS_DISCOVERY_SERVER'):
+        os.environ.pop(k, None)
 
 
 def emit(**kv) -> None:
@@ -123,8 +180,16 @@ class Probe:
                             'subscriptions by node')
         sv = self.spin_until(lambda: (lambda x: x if any(n.endswith('/get_parameters') for n, _ in x) else None)(
             self.node.get_service_names_and_types_by_node(a.node, self.ns)), 'services by node')
+        # ros2 topic info -v: every endpoint on the node's topics, with its node and QoS.
+        def endpoints(infos):
+            return [dict(node=i.node_name, namespace=i.node_namespace, type=i.topic_type,
+                         reliability=i.qos_profile.reliability.name, durability=i.qos_profile.durability.name)
+                    for i in infos]
+        image_topic = f'{a.ns.rstrip("/")}/image'
+        info = {t: endpoints(self.node.get_publishers_info_by_topic(t)) for t in sorted(want)}
+        info[image_topic] = endpoints(self.node.get_subscriptions_info_by_topic(image_topic))
         emit(event='graph', publishers=[[t, list(ty)] for t, ty in p], subscriptions=[[t, list(ty)] for t, ty in s],
-             services=[[t, list(ty)] for t, ty in sv])
+             services=[[t, list(ty)] for t, ty in sv], endpoints=info)
 
         # ros2 param list / get
         lr = self.call(ListParameters, 'list_parameters', ListParameters.Request())
@@ -182,19 +247,25 @@ def main() -> int:
     ap.add_argument('--diagnostic-name', default='densepcr: reconstruction')
     ap.add_argument('--timeout', type=float, default=60.0)
     args = ap.parse_args()
-    rclpy.init()
-    probe = Probe(args)
-    try:
-        probe.run()
-        return 0
-    except Deadline as e:
-        emit(event='timeout', waiting_for=str(e), nodes=[list(x) for x in probe.node.get_node_names_and_namespaces()],
-             topics=[[t, list(ty)] for t, ty in probe.node.get_topic_names_and_types()],
-             clouds=sorted(map(list, probe.clouds)))
-        return 1
-    finally:
-        probe.node.destroy_node()
-        rclpy.try_shutdown()
+    if os.environ.get('RMW_IMPLEMENTATION', 'rmw_fastrtps_cpp') != 'rmw_fastrtps_cpp':
+        emit(event='error', what='this peer is rclpy over rmw_fastrtps_cpp (its loopback confinement is a Fast DDS profile)')
+        return 2
+    os.environ['RMW_IMPLEMENTATION'] = 'rmw_fastrtps_cpp'
+    with tempfile.TemporaryDirectory(prefix='densepcr-interop-') as tmp:
+        confine_fast_dds_to_loopback(tmp)
+        rclpy.init()
+        probe = Probe(args)
+        try:
+            probe.run()
+            return 0
+        except Deadline as e:
+            emit(event='timeout', waiting_for=str(e), nodes=[list(x) for x in probe.node.get_node_names_and_namespaces()],
+                 topics=[[t, list(ty)] for t, ty in probe.node.get_topic_names_and_types()],
+                 clouds=sorted(map(list, probe.clouds)))
+            return 1
+        finally:
+            probe.node.destroy_node()
+            rclpy.try_shutdown()
 
 
 if __name__ == '__main__':
