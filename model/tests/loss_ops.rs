@@ -6,7 +6,7 @@ use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
 use densepcr_model::net::{Config, DensePcr, losses};
 
 fn cloud(b: usize, n: usize, seed: f32) -> Tensor {
-    let v: Vec<f32> = (0..b * n * 3).map(|i| ((i as f32 * 0.37 + seed).sin() * 0.5)).collect();
+    let v: Vec<f32> = (0..b * n * 3).map(|i| (i as f32 * 0.37 + seed).sin() * 0.5).collect();
     Tensor::from_vec(v, (b, n, 3), &Device::Cpu).expect("cloud")
 }
 

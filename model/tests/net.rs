@@ -202,7 +202,7 @@ fn dense_stage_finite_difference_gradient() {
     let vb = VarBuilder::from_varmap(&vm, DType::F64, &Device::Cpu);
     let stage = densepcr_model::net::dense::DenseStage::new(&cfg, &cfg.dense[0], vb).expect("stage");
     let n = 24;
-    let pts: Vec<f64> = (0..n * 3).map(|i| ((i as f64 * 0.7).sin() * 0.3)).collect();
+    let pts: Vec<f64> = (0..n * 3).map(|i| (i as f64 * 0.7).sin() * 0.3).collect();
     let x = Var::from_tensor(&Tensor::from_vec(pts.clone(), (1, n, 3), &Device::Cpu).expect("t")).expect("var");
     let groups = stage.groups(x.as_tensor()).expect("groups");
     let probe = Tensor::arange(0f64, (4 * n * 3) as f64, &Device::Cpu).and_then(|t| t.cos()).and_then(|t| t.reshape((1, 4 * n, 3))).expect("p");
