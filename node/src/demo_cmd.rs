@@ -56,6 +56,11 @@ pub struct DemoArgs {
     /// either way.
     #[arg(long)]
     pub spawn: bool,
+    /// Publish the bag's own header stamps (as `ros2 bag play` does) instead of stamping each
+    /// frame with the time it is sent, as a live camera would. Latency since the stamp is then
+    /// meaningless in /diagnostics and Rerun.
+    #[arg(long)]
+    pub keep_stamps: bool,
     /// Give up on a frame's clouds after this many seconds.
     #[arg(long, default_value_t = 20.0)]
     pub frame_timeout: f64,
@@ -250,15 +255,20 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
         if let Some(wait) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
-        let stamp = match payload {
-            Payload::Image(m) => stamp_ns(&m.header.stamp),
-            Payload::CompressedImage(m) => stamp_ns(&m.header.stamp),
+        let mut payload = payload.clone();
+        let header = match &mut payload {
+            Payload::Image(m) => &mut m.header,
+            Payload::CompressedImage(m) => &mut m.header,
             _ => continue,
         };
+        if !args.keep_stamps {
+            header.stamp = densepcr_msgs::builtin_interfaces::Time::now();
+        }
+        let stamp = stamp_ns(&header.stamp);
         let at = Instant::now();
         let r = match (&publisher, payload) {
-            (AnyImagePublisher::Raw(p), Payload::Image(m)) => p.publish(m.clone()).map_err(|e| e.to_string()),
-            (AnyImagePublisher::Compressed(p), Payload::CompressedImage(m)) => p.publish(m.clone()).map_err(|e| e.to_string()),
+            (AnyImagePublisher::Raw(p), Payload::Image(m)) => p.publish(m).map_err(|e| e.to_string()),
+            (AnyImagePublisher::Compressed(p), Payload::CompressedImage(m)) => p.publish(m).map_err(|e| e.to_string()),
             _ => Err("mixed image types on one topic".to_owned()),
         };
         if let Err(e) = r {
@@ -326,7 +336,7 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
 
     println!();
     println!("densepcr demo ({:.1} s)", started.elapsed().as_secs_f64());
-    println!("  model        {}", checkpoint.display());
+    println!("  model        {}", checkpoint.canonicalize().unwrap_or_else(|_| checkpoint.clone()).display());
     println!("  input        {} ({topic_name}, {} frames, rate ×{})", bag_path.display(), frames.len(), args.rate);
     println!("  frames in    {} published, {} received by the node, {} dropped (newest-frame policy), {} rejected", sent.len(), stats.frames_in, stats.dropped, stats.rejected.values().sum::<u64>());
     println!();

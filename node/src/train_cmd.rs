@@ -35,6 +35,10 @@ pub struct TrainArgs {
     /// Training state (weights, Adam moments, data position); resumed if it exists.
     #[arg(long)]
     pub state: Option<PathBuf>,
+    /// Start from the weights of this checkpoint (e.g. the shipped model) when there is no state
+    /// to resume; the Adam moments start from zero. Ignored when the state exists.
+    #[arg(long, value_name = "CHECKPOINT")]
+    pub init: Option<PathBuf>,
     /// Minutes between state checkpoints.
     #[arg(long, default_value_t = 5.0)]
     pub checkpoint_minutes: f64,
@@ -191,6 +195,15 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     );
     let varmap = VarMap::new();
     let model = DensePcr::new(&cfg, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu))?;
+    if let Some(init) = &args.init {
+        if state_path.exists() {
+            eprintln!("--init {} ignored: resuming {}", init.display(), state_path.display());
+        } else {
+            let ck = checkpoint::Checkpoint::load(init, Some(&cfg)).with_context(|| format!("--init {}", init.display()))?;
+            ck.load_into(&varmap).with_context(|| format!("loading the weights of {}", init.display()))?;
+            eprintln!("starting from the weights of {}", init.display());
+        }
+    }
     let batches = |set: Set, seed: u64| CacheBatches { set, views, levels: cfg.levels(), seed, pos: 0, order: Vec::new(), order_epoch: 0 };
     let mut source = batches(Set::Train(set), args.seed);
     let mut validation = (!val_set.is_empty() && args.validate_every > 0).then(|| batches(Set::Validation(val_set), 1));

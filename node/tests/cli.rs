@@ -128,6 +128,22 @@ fn data_build_train_export_info_end_to_end() {
     }
     let preview = image::open(out.join("00/preview.png")).expect("preview.png").into_rgb8();
     assert_eq!(preview.dimensions(), (4 * 256, 2 * 256));
+    // --init starts a new state from the exported weights: 0 steps exports the same tensors.
+    let (s2, e2) = (dir.join("state2.safetensors"), dir.join("model2.safetensors"));
+    let o = densepcr(&[
+        "train", "--data", d, "--config", "paper-div8", "--stage", "base", "--batch", "2", "--steps", "0",
+        "--state", s2.to_str().expect("utf8"), "--init", e.to_str().expect("utf8"), "--export", e2.to_str().expect("utf8"),
+    ]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(text(&o).1.contains("starting from the weights of"), "{:?}", text(&o));
+    let tensors = |p: &std::path::Path| {
+        let bytes = std::fs::read(p).expect("read");
+        let st = safetensors::SafeTensors::deserialize(&bytes).expect("safetensors");
+        let mut v: Vec<(String, Vec<u8>)> = st.tensors().into_iter().map(|(n, t)| (n, t.data().to_vec())).collect();
+        v.sort();
+        v
+    };
+    assert!(tensors(&e) == tensors(&e2), "--init did not carry the weights over");
     // A stage that does not fit the config is refused clearly.
     let o = densepcr(&["train", "--data", d, "--config", "paper-div8", "--stage", "psgn", "--steps", "1"]);
     assert_eq!(o.status.code(), Some(1));

@@ -43,14 +43,7 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
     // The sample bag's frames, to compare against.
     let sample = Bag::open(&repo().join("bags/samples/sample.mcap")).expect("sample bag");
     let cam = sample.topic("/camera/image_raw").expect("camera topic");
-    let stamps: Vec<(i32, u32)> = sample
-        .payloads(Some(&[cam]))
-        .map(|m| match m.expect("frame").1 {
-            Payload::Image(i) => (i.header.stamp.sec, i.header.stamp.nanosec),
-            other => panic!("unexpected {:?}", other.kind()),
-        })
-        .collect();
-    let n = stamps.len();
+    let n = sample.payloads(Some(&[cam])).count();
     assert!(n >= 4, "sample bag has {n} frames");
     for level in [1024, 4096, 16384] {
         assert!(stdout.contains(&format!("| {level} | {n}/{n} |")), "level {level} row missing:\n{stdout}");
@@ -74,7 +67,13 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
         };
         by_topic.entry(topic).or_default().push(entry);
     }
-    assert_eq!(by_topic["/camera/image_raw"].len(), n);
+    // The player stamps each frame when it sends it, as a live camera would; every level
+    // carries its image's stamp.
+    let stamps: Vec<(i32, u32)> = by_topic["/camera/image_raw"].iter().map(|g| (g.0, g.1)).collect();
+    assert_eq!(stamps.len(), n);
+    assert!(stamps.windows(2).all(|w| w[0] < w[1]), "stamps not increasing: {stamps:?}");
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_secs() as i32;
+    assert!((now - stamps[0].0).abs() < 600, "frames were not stamped now: {stamps:?}");
     for level in [1024usize, 4096, 16384] {
         let got = &by_topic[&format!("/densepcr/points_{level}")];
         let got_stamps: Vec<(i32, u32)> = got.iter().map(|g| (g.0, g.1)).collect();
