@@ -108,7 +108,7 @@ fn cloud(n: usize) -> Vec<[f32; 3]> {
     (0..n)
         .map(|i| {
             let t = i as f32 / n as f32;
-            [(t * 6.283_185).sin(), t - 0.5, t * t / 3.0]
+            [(t * std::f32::consts::TAU).sin(), t - 0.5, t * t / 3.0]
         })
         .collect()
 }
@@ -182,7 +182,12 @@ fn now_utc() -> String {
 fn cpu_model() -> String {
     std::fs::read_to_string("/proc/cpuinfo")
         .ok()
-        .and_then(|s| s.lines().find_map(|l| l.strip_prefix("model name").map(|v| v.trim_start_matches([' ', '\t', ':']).to_owned())))
+        .and_then(|s| {
+            s.lines().find_map(|l| {
+                l.strip_prefix("model name")
+                    .map(|v| v.trim_start_matches([' ', '\t', ':']).to_owned())
+            })
+        })
         .unwrap_or_else(|| "?".into())
 }
 
@@ -190,7 +195,12 @@ fn cpu_model() -> String {
 // DDS
 
 fn dds_context(domain: u16, name: &str) -> anyhow::Result<DdsContext> {
-    DdsContext::new(DdsOptions::default().domain_id(domain).node_name(name).localhost_only(true))
+    DdsContext::new(
+        DdsOptions::default()
+            .domain_id(domain)
+            .node_name(name)
+            .localhost_only(true),
+    )
 }
 
 fn bench_dds(o: &Opts) -> anyhow::Result<Vec<Case>> {
@@ -211,11 +221,18 @@ fn bench_dds(o: &Opts) -> anyhow::Result<Vec<Case>> {
     let start = Instant::now();
     while sink.subscription_counts().contains(&0) {
         if start.elapsed() > DISCOVERY {
-            bail!("DDS: not matched after {DISCOVERY:?}: {:?}", sink.subscription_counts());
+            bail!(
+                "DDS: not matched after {DISCOVERY:?}: {:?}",
+                sink.subscription_counts()
+            );
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    eprintln!("dds: matched after {:?} on domain {} (loopback only)", start.elapsed(), o.domain);
+    eprintln!(
+        "dds: matched after {:?} on domain {} (loopback only)",
+        start.elapsed(),
+        o.domain
+    );
     // Let the subscriber side finish matching too (its reader learns of the writer separately).
     std::thread::sleep(Duration::from_millis(500));
 
@@ -223,10 +240,20 @@ fn bench_dds(o: &Opts) -> anyhow::Result<Vec<Case>> {
     let mut seq = 0u64;
     for (index, (&n, sub)) in SIZES.iter().zip(&subs).enumerate() {
         let points = cloud(n);
-        let mut case = Case { transport: "DDS (RustDDS, loopback, reliable keep-last 2)", points: n, ..Case::default() };
+        let mut case = Case {
+            transport: "DDS (RustDDS, loopback, reliable keep-last 2)",
+            points: n,
+            ..Case::default()
+        };
         for i in 0..o.warmup + o.samples {
             let h = header(seq);
-            let level = Level { index, points: &points, header: &h, sequence: seq, elapsed: Duration::ZERO };
+            let level = Level {
+                index,
+                points: &points,
+                header: &h,
+                sequence: seq,
+                elapsed: Duration::ZERO,
+            };
             let t0 = Instant::now();
             sink.level(&level)?;
             let call = t0.elapsed();
@@ -270,18 +297,26 @@ fn bench_dds(o: &Opts) -> anyhow::Result<Vec<Case>> {
 fn bench_iox2(o: &Opts) -> anyhow::Result<Vec<Case>> {
     let prefix = format!("densepcr_bench_{}", std::process::id());
     let mut sink = Iox2Clouds::new(&prefix, &SIZES)?;
-    let node = NodeBuilder::new().create::<ipc::Service>().map_err(|e| anyhow!("iceoryx2 node: {e:?}"))?;
+    let node = NodeBuilder::new()
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow!("iceoryx2 node: {e:?}"))?;
     let mut services = Vec::new();
     let mut subs = Vec::new();
     for &n in &SIZES {
-        let name = ServiceName::new(&service_name(&prefix, n)).map_err(|e| anyhow!("service name: {e:?}"))?;
+        let name = ServiceName::new(&service_name(&prefix, n))
+            .map_err(|e| anyhow!("service name: {e:?}"))?;
         let service = node
             .service_builder(&name)
             .publish_subscribe::<[f32]>()
             .user_header::<CloudHeader>()
             .open()
             .map_err(|e| anyhow!("open {name}: {e}"))?;
-        subs.push(service.subscriber_builder().create().map_err(|e| anyhow!("subscriber {name}: {e}"))?);
+        subs.push(
+            service
+                .subscriber_builder()
+                .create()
+                .map_err(|e| anyhow!("subscriber {name}: {e}"))?,
+        );
         services.push(service);
     }
     // Connects the subscribers to the publishers.
@@ -293,10 +328,20 @@ fn bench_iox2(o: &Opts) -> anyhow::Result<Vec<Case>> {
     let mut seq = 0u64;
     for (index, (&n, sub)) in SIZES.iter().zip(&subs).enumerate() {
         let points = cloud(n);
-        let mut case = Case { transport: "iceoryx2 0.10 (shared memory)", points: n, ..Case::default() };
+        let mut case = Case {
+            transport: "iceoryx2 0.10 (shared memory)",
+            points: n,
+            ..Case::default()
+        };
         for i in 0..o.warmup + o.samples {
             let h = header(seq);
-            let level = Level { index, points: &points, header: &h, sequence: seq, elapsed: Duration::ZERO };
+            let level = Level {
+                index,
+                points: &points,
+                header: &h,
+                sequence: seq,
+                elapsed: Duration::ZERO,
+            };
             let t0 = Instant::now();
             sink.level(&level)?;
             let call = t0.elapsed();
@@ -311,7 +356,11 @@ fn bench_iox2(o: &Opts) -> anyhow::Result<Vec<Case>> {
             match got {
                 Some((dt, s)) => {
                     if s.payload().len() != 3 * n || s.user_header().point_count as usize != n {
-                        bail!("iceoryx2: {} floats arrived, {} sent", s.payload().len(), 3 * n);
+                        bail!(
+                            "iceoryx2: {} floats arrived, {} sent",
+                            s.payload().len(),
+                            3 * n
+                        );
                     }
                     case.wire_bytes = std::mem::size_of_val(s.payload());
                     if i >= o.warmup {
@@ -345,9 +394,12 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     use std::sync::atomic::{AtomicBool, Ordering};
     use std::sync::{Arc, Mutex};
 
-    let bag_path = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bags/samples/sample.mcap");
+    let bag_path =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bags/samples/sample.mcap");
     let bag = Bag::open(&bag_path).with_context(|| format!("opening {}", bag_path.display()))?;
-    let topic = bag.topic("/camera/image_raw").context("no /camera/image_raw in the sample bag")?;
+    let topic = bag
+        .topic("/camera/image_raw")
+        .context("no /camera/image_raw in the sample bag")?;
     let mut images: Vec<Image> = Vec::new();
     for item in bag.payloads(Some(&[topic])) {
         if let (_, Payload::Image(m)) = item.map_err(|e| anyhow!("reading the bag: {e}"))? {
@@ -376,16 +428,25 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     let start = Instant::now();
     loop {
         let cam_ok = publisher.get_subscription_count(&cam.node()) > 0;
-        let listen_ok = subs.iter().all(|(_, s)| s.get_publisher_count(&listener.node()) > 0);
+        let listen_ok = subs
+            .iter()
+            .all(|(_, s)| s.get_publisher_count(&listener.node()) > 0);
         if cam_ok && listen_ok {
             break;
         }
         if start.elapsed() > Duration::from_secs(60) {
-            bail!("camera: the node is not there on domain {} (image matched: {cam_ok}, clouds matched: {listen_ok})", o.domain);
+            bail!(
+                "camera: the node is not there on domain {} (image matched: {cam_ok}, clouds matched: {listen_ok})",
+                o.domain
+            );
         }
         std::thread::sleep(Duration::from_millis(50));
     }
-    eprintln!("camera: matched the node after {:?} on domain {} (loopback only)", start.elapsed(), o.domain);
+    eprintln!(
+        "camera: matched the node after {:?} on domain {} (loopback only)",
+        start.elapsed(),
+        o.domain
+    );
     // The node's lazy check sees the listener.
     std::thread::sleep(Duration::from_secs(1));
 
@@ -394,24 +455,31 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     let stop = Arc::new(AtomicBool::new(false));
     let collector = {
         let (arrivals, stop) = (arrivals.clone(), stop.clone());
-        std::thread::Builder::new().name("listener".into()).spawn(move || -> anyhow::Result<()> {
-            while !stop.load(Ordering::Relaxed) {
-                let mut any = false;
-                for (_, sub) in &subs {
-                    while let Some((c, _)) = sub.take().map_err(|e| anyhow!("take: {e}"))? {
-                        let at = Instant::now();
-                        any = true;
-                        let ns = i64::from(c.header.stamp.sec) * 1_000_000_000 + i64::from(c.header.stamp.nanosec);
-                        arrivals.lock().map_err(|_| anyhow!("poisoned"))?.push(((c.width * c.height) as usize, ns, at));
+        std::thread::Builder::new().name("listener".into()).spawn(
+            move || -> anyhow::Result<()> {
+                while !stop.load(Ordering::Relaxed) {
+                    let mut any = false;
+                    for (_, sub) in &subs {
+                        while let Some((c, _)) = sub.take().map_err(|e| anyhow!("take: {e}"))? {
+                            let at = Instant::now();
+                            any = true;
+                            let ns = i64::from(c.header.stamp.sec) * 1_000_000_000
+                                + i64::from(c.header.stamp.nanosec);
+                            arrivals.lock().map_err(|_| anyhow!("poisoned"))?.push((
+                                (c.width * c.height) as usize,
+                                ns,
+                                at,
+                            ));
+                        }
+                    }
+                    if !any {
+                        // Sleeping, not spinning: the node under test needs both cores.
+                        std::thread::sleep(Duration::from_micros(500));
                     }
                 }
-                if !any {
-                    // Sleeping, not spinning: the node under test needs both cores.
-                    std::thread::sleep(Duration::from_micros(500));
-                }
-            }
-            Ok(())
-        })?
+                Ok(())
+            },
+        )?
     };
 
     let total = o.warmup_frames + o.frames;
@@ -425,10 +493,15 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
             std::thread::sleep(wait);
         }
         let mut m = images[i % images.len()].clone();
-        m.header.stamp = Time { sec: base + i as i32, nanosec: 500_000_000 };
+        m.header.stamp = Time {
+            sec: base + i as i32,
+            nanosec: 500_000_000,
+        };
         let ns = i64::from(m.header.stamp.sec) * 1_000_000_000 + i64::from(m.header.stamp.nanosec);
         let at = Instant::now();
-        publisher.publish(m).map_err(|e| anyhow!("publishing a frame: {e}"))?;
+        publisher
+            .publish(m)
+            .map_err(|e| anyhow!("publishing a frame: {e}"))?;
         if i >= o.warmup_frames {
             sent.push((ns, at));
         }
@@ -438,14 +511,21 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     let give_up = Instant::now() + Duration::from_secs(10);
     while Instant::now() < give_up {
         let last = sent.last().map(|s| s.0);
-        if arrivals.lock().map_err(|_| anyhow!("poisoned"))?.iter().any(|a| Some(a.1) == last && a.0 == SIZES[2]) {
+        if arrivals
+            .lock()
+            .map_err(|_| anyhow!("poisoned"))?
+            .iter()
+            .any(|a| Some(a.1) == last && a.0 == SIZES[2])
+        {
             break;
         }
         std::thread::sleep(Duration::from_millis(10));
     }
     std::thread::sleep(Duration::from_millis(500));
     stop.store(true, Ordering::Relaxed);
-    collector.join().map_err(|_| anyhow!("the listener panicked"))??;
+    collector
+        .join()
+        .map_err(|_| anyhow!("the listener panicked"))??;
     let arrivals = std::mem::take(&mut *arrivals.lock().map_err(|_| anyhow!("poisoned"))?);
 
     println!(
@@ -464,7 +544,12 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     for &n in &SIZES {
         let mut lat: Vec<f64> = sent
             .iter()
-            .filter_map(|(ns, at)| arrivals.iter().find(|a| a.0 == n && a.1 == *ns).map(|a| a.2.duration_since(*at).as_secs_f64() * 1e6))
+            .filter_map(|(ns, at)| {
+                arrivals
+                    .iter()
+                    .find(|a| a.0 == n && a.1 == *ns)
+                    .map(|a| a.2.duration_since(*at).as_secs_f64() * 1e6)
+            })
             .collect();
         lat.sort_by(f64::total_cmp);
         println!(
@@ -501,7 +586,9 @@ fn main() -> anyhow::Result<()> {
     println!(
         "Transport latency, {started}, {} × {}, load average {load_before} before / {} after; \
          {} timed samples per case after {} warm-up, {:.1} ms apart, one in flight.",
-        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
+        std::thread::available_parallelism()
+            .map(|n| n.get())
+            .unwrap_or(0),
         cpu_model(),
         loadavg(),
         o.samples,
@@ -509,13 +596,19 @@ fn main() -> anyhow::Result<()> {
         o.gap.as_secs_f64() * 1e3
     );
     println!();
-    println!("| transport | points | payload | p50 | p99 | min | max | mean | `level()` call p50 | lost |");
+    println!(
+        "| transport | points | payload | p50 | p99 | min | max | mean | `level()` call p50 | lost |"
+    );
     println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for c in &mut cases {
         c.delivery.sort_by(f64::total_cmp);
         c.call.sort_by(f64::total_cmp);
         let d = &c.delivery;
-        let mean = if d.is_empty() { f64::NAN } else { d.iter().sum::<f64>() / d.len() as f64 };
+        let mean = if d.is_empty() {
+            f64::NAN
+        } else {
+            d.iter().sum::<f64>() / d.len() as f64
+        };
         println!(
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             c.transport,
