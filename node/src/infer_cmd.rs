@@ -1,6 +1,6 @@
 //! `densepcr infer`: reconstruct the clouds of image files, one folder per image.
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result, bail};
@@ -87,18 +87,8 @@ pub fn preview(input: &image::RgbImage, levels: &[Vec<[f32; 3]>]) -> image::RgbI
     canvas
 }
 
-/// The shipped model, if this checkout has one.
-pub fn shipped_model() -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/densepcr-sh3d.safetensors");
-    p.exists().then_some(p)
-}
-
 pub fn run(args: &InferArgs) -> Result<()> {
-    let path = match (&args.checkpoint, shipped_model()) {
-        (Some(p), _) => p.clone(),
-        (None, Some(p)) => p,
-        (None, None) => bail!("no shipped model in this checkout yet (models/densepcr-sh3d.safetensors); pass --checkpoint FILE"),
-    };
+    let path = densepcr_node::ros_node::resolve_checkpoint(args.checkpoint.clone())?;
     let ck = Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
     let mut pipeline = Pipeline::new(ck.model()?);
     let levels = Arc::new(Mutex::new(Vec::new()));

@@ -5,7 +5,7 @@
 //! Deterministic: log times come from the input bag, the model runs on the CPU, so the same
 //! input and checkpoint give the same bytes (tested across runs and thread counts).
 
-use std::path::{Path, PathBuf};
+use std::path::PathBuf;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
 
@@ -41,13 +41,6 @@ pub struct ReplayArgs {
 
 /// The node's private namespace as `densepcr node` names it by default.
 pub const LEVEL_TOPIC_PREFIX: &str = "/densepcr/points_";
-
-/// The shipped model: beside the working directory, or in this checkout.
-pub fn default_checkpoint() -> Option<PathBuf> {
-    let rel = Path::new("models/densepcr-sh3d.safetensors");
-    let here = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel);
-    [rel.to_path_buf(), here].into_iter().find(|p| p.exists())
-}
 
 /// What a replay did.
 #[derive(Debug, Clone, Default)]
@@ -96,11 +89,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     };
     let topic_name = bag.topics[topic].name.clone();
     let input_qos = bag.topics[topic].qos.clone().unwrap_or_default();
-    let path = match (&args.checkpoint, default_checkpoint()) {
-        (Some(p), _) => p.clone(),
-        (None, Some(p)) => p,
-        (None, None) => bail!("no shipped model (models/densepcr-sh3d.safetensors); pass --checkpoint FILE"),
-    };
+    let path = crate::ros_node::resolve_checkpoint(args.checkpoint.clone())?;
     let ck = Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
     let mut pipeline = Pipeline::new(ck.model()?);
     let level_topics: Vec<String> = pipeline.level_sizes().iter().map(|n| format!("{LEVEL_TOPIC_PREFIX}{n}")).collect();

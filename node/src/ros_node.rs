@@ -50,10 +50,15 @@ impl NodeConfig {
     }
 }
 
-/// The shipped model, if this checkout has one.
+/// Where the shipped model lives in a checkout.
+pub const SHIPPED_MODEL: &str = "models/densepcr-sh3d.safetensors";
+
+/// The shipped model: under the working directory (a checkout), else in the checkout this
+/// binary was built from.
 pub fn shipped_model() -> Option<PathBuf> {
-    let p = Path::new(env!("CARGO_MANIFEST_DIR")).join("../models/densepcr-sh3d.safetensors");
-    p.exists().then_some(p)
+    let rel = Path::new(SHIPPED_MODEL);
+    let built = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel);
+    [rel.to_path_buf(), built].into_iter().find(|p| p.exists())
 }
 
 /// The checkpoint to load: the given one, else the shipped model.
@@ -61,7 +66,7 @@ pub fn resolve_checkpoint(given: Option<PathBuf>) -> Result<PathBuf> {
     match (given, shipped_model()) {
         (Some(p), _) => Ok(p),
         (None, Some(p)) => Ok(p),
-        (None, None) => bail!("no shipped model in this checkout (models/densepcr-sh3d.safetensors); set the checkpoint parameter (-p checkpoint:=FILE)"),
+        (None, None) => bail!("no shipped model ({SHIPPED_MODEL}) here or in the checkout this binary was built from; pass --checkpoint FILE (the node: -p checkpoint:=FILE)"),
     }
 }
 
