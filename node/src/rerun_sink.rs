@@ -215,6 +215,8 @@ pub enum RerunError {
          (`pip install rerun-sdk=={RERUN_SDK_VERSION}`), or use save=PATH"
     )]
     ViewerMissing { executable: String },
+    #[error("cannot create the folder {path} for the recording: {source}")]
+    Io { path: PathBuf, source: std::io::Error },
     #[error("could not start the Rerun viewer: {0}")]
     Spawn(#[source] SpawnError),
     #[error("Rerun: {0}")]
@@ -268,6 +270,11 @@ impl RerunSink {
         let mut builder = RecordingStreamBuilder::new(APPLICATION_ID);
         if let Some(name) = &options.recording_name {
             builder = builder.recording_name(name.clone());
+        }
+        if let RerunTarget::Save(path) = target
+            && let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
+        {
+            std::fs::create_dir_all(dir).map_err(|source| RerunError::Io { path: dir.to_path_buf(), source })?;
         }
         let rec = match target {
             RerunTarget::Save(path) => builder.save(path.clone()),

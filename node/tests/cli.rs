@@ -150,3 +150,63 @@ fn data_build_train_export_info_end_to_end() {
     assert!(text(&o).1.contains("psgn-fc"), "{:?}", text(&o));
     std::fs::remove_dir_all(&dir).ok();
 }
+
+fn repo() -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The README's bag commands on the shipped sample bag: info, check, and a real play → record
+/// round trip over DDS on loopback.
+#[test]
+fn readme_bag_commands_work_on_the_sample_bag() {
+    let sample = repo().join("bags/samples/sample.mcap");
+    let s = sample.to_str().expect("utf8");
+    let o = densepcr(&["bag", "info", s]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    let out = text(&o).0;
+    assert!(out.contains("Topic: /camera/image_raw | Type: sensor_msgs/msg/Image | Count: 8"), "{out}");
+    assert!(out.contains("Profile:           ros2"), "{out}");
+    let o = densepcr(&["bag", "check", s, "--warnings"]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(text(&o).0.contains("0 errors, 0 warnings, 24 messages"), "{:?}", text(&o));
+
+    let dir = std::env::temp_dir().join(format!("densepcr-cli-bag-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).expect("dir");
+    let rec = dir.join("rec.mcap");
+    let domain = (60 + std::process::id() % 30).to_string();
+    let mut play = Command::new(env!("CARGO_BIN_EXE_densepcr"))
+        .args(["bag", "play", s, "--topics", "/camera/image_raw", "--loop", "--rate", "4", "--localhost-only"])
+        .env("ROS_DOMAIN_ID", &domain)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()
+        .expect("bag play");
+    let o = Command::new(env!("CARGO_BIN_EXE_densepcr"))
+        .args(["bag", "record", "-o", rec.to_str().expect("utf8"), "/camera/image_raw", "--max-messages", "4", "--duration", "30", "--localhost-only"])
+        .env("ROS_DOMAIN_ID", &domain)
+        .output()
+        .expect("bag record");
+    let _ = play.kill();
+    let _ = play.wait();
+    assert!(o.status.success(), "{:?}", text(&o));
+    let o = densepcr(&["bag", "info", rec.to_str().expect("utf8")]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(text(&o).0.contains("Topic: /camera/image_raw | Type: sensor_msgs/msg/Image | Count: 4"), "{:?}", text(&o));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// `infer --rerun save=…` writes a recording beside the point files.
+#[test]
+fn infer_writes_a_rerun_recording() {
+    let dir = std::env::temp_dir().join(format!("densepcr-cli-infer-rrd-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let img = repo().join("docs/demo-preview.png");
+    let rrd = dir.join("infer.rrd");
+    let save = format!("save={}", rrd.display());
+    let o = densepcr(&["infer", img.to_str().expect("utf8"), "--out", dir.to_str().expect("utf8"), "--rerun", &save]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(std::fs::metadata(&rrd).map(|m| m.len() > 10_000).unwrap_or(false), "no recording at {}", rrd.display());
+    assert!(dir.join("demo-preview/points_16384.ply").exists());
+    std::fs::remove_dir_all(&dir).ok();
+}
