@@ -484,7 +484,6 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
 
     let total = o.warmup_frames + o.frames;
     let period = Duration::from_secs_f64(1.0 / o.rate);
-    let base = images[0].header.stamp.sec;
     let mut sent: Vec<(i64, Instant)> = Vec::with_capacity(total);
     let t0 = Instant::now();
     for i in 0..total {
@@ -493,10 +492,9 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
             std::thread::sleep(wait);
         }
         let mut m = images[i % images.len()].clone();
-        m.header.stamp = Time {
-            sec: base + i as i32,
-            nanosec: 500_000_000,
-        };
+        // Wall-clock stamps, as a live camera sends: `shm-echo` and /diagnostics measure
+        // now − stamp, and each frame's stamp is unique at any rate.
+        m.header.stamp = Time::now();
         let ns = i64::from(m.header.stamp.sec) * 1_000_000_000 + i64::from(m.header.stamp.nanosec);
         let at = Instant::now();
         publisher
