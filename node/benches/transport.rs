@@ -191,6 +191,51 @@ fn cpu_model() -> String {
         .unwrap_or_else(|| "?".into())
 }
 
+/// One case: `warmup + samples` clouds of `n` points through `sink`, each polled for with
+/// `take` (`Ok(Some(wire bytes))` once this header's cloud is there; `idle` between polls).
+#[allow(clippy::too_many_arguments)]
+fn measure(
+    o: &Opts,
+    transport: &'static str,
+    sink: &mut dyn Sink,
+    index: usize,
+    n: usize,
+    seq: &mut u64,
+    idle: fn(),
+    mut take: impl FnMut(&Header, u64) -> anyhow::Result<Option<usize>>,
+) -> anyhow::Result<Case> {
+    let points = cloud(n);
+    let mut case = Case { transport, points: n, ..Case::default() };
+    for i in 0..o.warmup + o.samples {
+        let h = header(*seq);
+        let level = Level { index, points: &points, header: &h, sequence: *seq, elapsed: Duration::ZERO };
+        let t0 = Instant::now();
+        sink.level(&level)?;
+        let call = t0.elapsed();
+        let got = loop {
+            match take(&h, *seq)? {
+                Some(bytes) => break Some((t0.elapsed(), bytes)),
+                None if t0.elapsed() > PATIENCE => break None,
+                None => idle(),
+            }
+        };
+        match got {
+            Some((dt, bytes)) => {
+                case.wire_bytes = bytes;
+                if i >= o.warmup {
+                    case.delivery.push(dt.as_secs_f64() * 1e6);
+                    case.call.push(call.as_secs_f64() * 1e6);
+                }
+            }
+            None if i >= o.warmup => case.lost += 1,
+            None => {}
+        }
+        *seq += 1;
+        std::thread::sleep(o.gap);
+    }
+    Ok(case)
+}
+
 // ---------------------------------------------------------------------------------------------
 // DDS
 
@@ -239,50 +284,18 @@ fn bench_dds(o: &Opts) -> anyhow::Result<Vec<Case>> {
     let mut cases = Vec::new();
     let mut seq = 0u64;
     for (index, (&n, sub)) in SIZES.iter().zip(&subs).enumerate() {
-        let points = cloud(n);
-        let mut case = Case {
-            transport: "DDS (RustDDS, loopback, reliable keep-last 2)",
-            points: n,
-            ..Case::default()
-        };
-        for i in 0..o.warmup + o.samples {
-            let h = header(seq);
-            let level = Level {
-                index,
-                points: &points,
-                header: &h,
-                sequence: seq,
-                elapsed: Duration::ZERO,
-            };
-            let t0 = Instant::now();
-            sink.level(&level)?;
-            let call = t0.elapsed();
-            let got = loop {
-                match sub.take().map_err(|e| anyhow!("take: {e}"))? {
-                    Some((m, _)) if m.header.stamp == h.stamp => break Some((t0.elapsed(), m)),
-                    // An older one (e.g. a resend): not ours, keep polling.
-                    Some(_) => {}
-                    None if t0.elapsed() > PATIENCE => break None,
-                    None => std::thread::yield_now(),
-                }
-            };
-            match got {
-                Some((dt, m)) => {
+        let case = measure(o, "DDS (RustDDS, loopback, reliable keep-last 2)", &mut sink, index, n, &mut seq, std::thread::yield_now, |h, _| {
+            match sub.take().map_err(|e| anyhow!("take: {e}"))? {
+                Some((m, _)) if m.header.stamp == h.stamp => {
                     if m.width as usize != n {
                         bail!("DDS: {} points arrived, {n} sent", m.width);
                     }
-                    case.wire_bytes = m.data.len();
-                    if i >= o.warmup {
-                        case.delivery.push(dt.as_secs_f64() * 1e6);
-                        case.call.push(call.as_secs_f64() * 1e6);
-                    }
+                    Ok(Some(m.data.len()))
                 }
-                None if i >= o.warmup => case.lost += 1,
-                None => {}
+                // An older one (e.g. a resend): not ours, keep polling.
+                _ => Ok(None),
             }
-            seq += 1;
-            std::thread::sleep(o.gap);
-        }
+        })?;
         eprintln!("dds: {n} points done");
         cases.push(case);
     }
@@ -327,53 +340,17 @@ fn bench_iox2(o: &Opts) -> anyhow::Result<Vec<Case>> {
     let mut cases = Vec::new();
     let mut seq = 0u64;
     for (index, (&n, sub)) in SIZES.iter().zip(&subs).enumerate() {
-        let points = cloud(n);
-        let mut case = Case {
-            transport: "iceoryx2 0.10 (shared memory)",
-            points: n,
-            ..Case::default()
-        };
-        for i in 0..o.warmup + o.samples {
-            let h = header(seq);
-            let level = Level {
-                index,
-                points: &points,
-                header: &h,
-                sequence: seq,
-                elapsed: Duration::ZERO,
-            };
-            let t0 = Instant::now();
-            sink.level(&level)?;
-            let call = t0.elapsed();
-            let got = loop {
-                match sub.receive().map_err(|e| anyhow!("receive: {e}"))? {
-                    Some(s) if s.user_header().sequence == seq => break Some((t0.elapsed(), s)),
-                    Some(_) => {}
-                    None if t0.elapsed() > PATIENCE => break None,
-                    None => std::hint::spin_loop(),
-                }
-            };
-            match got {
-                Some((dt, s)) => {
+        let case = measure(o, "iceoryx2 0.10 (shared memory)", &mut sink, index, n, &mut seq, std::hint::spin_loop, |_, seq| {
+            match sub.receive().map_err(|e| anyhow!("receive: {e}"))? {
+                Some(s) if s.user_header().sequence == seq => {
                     if s.payload().len() != 3 * n || s.user_header().point_count as usize != n {
-                        bail!(
-                            "iceoryx2: {} floats arrived, {} sent",
-                            s.payload().len(),
-                            3 * n
-                        );
+                        bail!("iceoryx2: {} floats arrived, {} sent", s.payload().len(), 3 * n);
                     }
-                    case.wire_bytes = std::mem::size_of_val(s.payload());
-                    if i >= o.warmup {
-                        case.delivery.push(dt.as_secs_f64() * 1e6);
-                        case.call.push(call.as_secs_f64() * 1e6);
-                    }
+                    Ok(Some(std::mem::size_of_val(s.payload())))
                 }
-                None if i >= o.warmup => case.lost += 1,
-                None => {}
+                _ => Ok(None),
             }
-            seq += 1;
-            std::thread::sleep(o.gap);
-        }
+        })?;
         eprintln!("iox2: {n} points done");
         cases.push(case);
     }

@@ -3,23 +3,14 @@
 //! `mcap-ros2-support`, `rosbags`) and the `.rrd` by the PyPI Rerun reader.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test helpers: a panic is a failed test
 
+mod common;
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
 use densepcr_bags::{Bag, Payload};
 use serde_json::Value;
-
-fn venv(name: &str) -> Option<PathBuf> {
-    let p = PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(format!(".cache/densepcr/venv-{name}/bin/python"));
-    if p.exists() {
-        return Some(p);
-    }
-    let msg = format!("venv {} missing (scripts/py-venvs makes it)", p.display());
-    assert!(std::env::var_os("CI").is_none(), "{msg}");
-    eprintln!("SKIPPED: {msg}");
-    None
-}
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -82,7 +73,7 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
     }
 
     // Independent readers agree on every message (the script exits 1 otherwise).
-    if let Some(py) = venv("bags") {
+    if let Some(py) = common::venv_python("bags") {
         let r = Command::new(py).arg(repo().join("bags/tests/py/read_bag.py")).arg(out.join("demo-out.mcap")).output().expect("read_bag.py");
         assert!(r.status.success(), "independent readers: {}", String::from_utf8_lossy(&r.stderr));
         let v: Value = serde_json::from_slice(&r.stdout).expect("json");
@@ -96,7 +87,7 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
 
     // The Rerun reader: the three level entities with every frame's points, and the image.
     if cfg!(feature = "rerun")
-        && let Some(py) = venv("rerun")
+        && let Some(py) = common::venv_python("rerun")
     {
         let r = Command::new(py).arg(repo().join("tests/py/rrd_summary.py")).arg(out.join("demo.rrd")).output().expect("rrd_summary.py");
         assert!(r.status.success(), "rerun reader: {}", String::from_utf8_lossy(&r.stderr));

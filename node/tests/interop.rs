@@ -22,17 +22,14 @@
 //! tests skip loudly, or fail under `CI`.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test helpers: a panic is a failed test
 
-use std::collections::BTreeMap;
+mod common;
+
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::sync::mpsc;
 use std::time::{Duration, Instant};
 
-use candle_core::{DType, Device};
-use candle_nn::{VarBuilder, VarMap};
-use densepcr_model::net::checkpoint::{StoredDtype, save};
-use densepcr_model::net::{Config, DensePcr};
 use densepcr_node::dds::DdsOptions;
 use densepcr_node::params::{NAMES, NodeParams};
 use densepcr_node::ros_node::{NodeConfig, RunningNode};
@@ -50,25 +47,6 @@ fn domain(offset: u16) -> u16 {
     2 + ((std::process::id() / 2) % 50) as u16 * 2 + offset % 2
 }
 
-/// The interop venv's python, or `None` (skip, loudly) outside CI when the venv was not made.
-fn venv_python() -> Option<PathBuf> {
-    let venv = std::env::var_os("DENSEPCR_PY_INTEROP").map(PathBuf::from).unwrap_or_else(|| {
-        Path::new(&std::env::var_os("HOME").expect("HOME")).join(".cache/densepcr/venv-interop")
-    });
-    let python = venv.join("bin/python");
-    if python.exists() {
-        return Some(python);
-    }
-    let how = format!(
-        "no interop venv at {}: scripts/py-venvs (or python3 -m venv {0} && {0}/bin/pip install -r \
-         tests/py/requirements-interop.txt), or set DENSEPCR_PY_INTEROP",
-        venv.display()
-    );
-    assert!(std::env::var_os("CI").is_none(), "{how}");
-    eprintln!("SKIPPED (not in CI): {how}");
-    None
-}
-
 fn py_dir() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../tests/py")
 }
@@ -77,16 +55,6 @@ fn scratch(name: &str) -> PathBuf {
     let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("interop").join(format!("{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("scratch dir");
     dir
-}
-
-/// A randomly initialised small model (the pyramid's shape is what matters here).
-fn checkpoint(dir: &Path) -> PathBuf {
-    let path = dir.join("model.safetensors");
-    let cfg = Config::paper_div(8);
-    let vm = VarMap::new();
-    DensePcr::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
-    save(&vm, &cfg, &BTreeMap::new(), StoredDtype::F32, &path).expect("save");
-    path
 }
 
 fn start_node(domain_id: u16, checkpoint: &Path) -> RunningNode {
@@ -204,10 +172,10 @@ fn level<'a>(clouds: &[&'a Value], n: usize, stamp: [u64; 2], frame_id: &str) ->
 
 #[test]
 fn cyclone_dds_sends_images_and_receives_every_level_with_ros_type_names() {
-    let Some(python) = venv_python() else { return };
+    let Some(python) = common::venv_python("interop") else { return };
     let d = domain(0);
     let dir = scratch("cyclone");
-    let node = start_node(d, &checkpoint(&dir));
+    let node = start_node(d, &common::random_checkpoint(&dir.join("model.safetensors")));
 
     let config = py_dir().join("cyclonedds-lo.xml");
     let timeout = PEER_TIMEOUT.as_secs().to_string();
@@ -246,10 +214,10 @@ fn cyclone_dds_sends_images_and_receives_every_level_with_ros_type_names() {
 
 #[test]
 fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
-    let Some(python) = venv_python() else { return };
+    let Some(python) = common::venv_python("interop") else { return };
     let d = domain(1);
     let dir = scratch("rclpy");
-    let ck = checkpoint(&dir);
+    let ck = common::random_checkpoint(&dir.join("model.safetensors"));
     let node = start_node(d, &ck);
 
     let ros_home = dir.join("ros_home");

@@ -6,9 +6,11 @@
 //! each float exact by comparing with it (or by a CRC-32 of the bytes), and each header field
 //! by what the parent published.
 
+mod common;
+
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::sync::mpsc::{Receiver, channel};
 use std::time::{Duration, Instant};
@@ -336,28 +338,9 @@ fn a_subscriber_in_another_process_gets_every_field_and_float() {
     let _ = remove_stale_nodes();
 }
 
-fn python() -> Option<PathBuf> {
-    let p = std::env::var_os("DENSEPCR_PY_IOX2").map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/densepcr/venv-iox2/bin/python")
-    });
-    if p.exists() {
-        return Some(p);
-    }
-    let msg = format!(
-        "iceoryx2 Python venv missing at {} (create it: python3 -m venv ~/.cache/densepcr/venv-iox2 && \
-         ~/.cache/densepcr/venv-iox2/bin/pip install -r examples/requirements-iox2.txt)",
-        p.display()
-    );
-    if std::env::var_os("CI").is_some() {
-        panic!("{msg}");
-    }
-    eprintln!("SKIPPED: {msg}");
-    None
-}
-
 #[test]
 fn the_python_binding_reads_every_level_exactly() {
-    let Some(py) = python() else { return };
+    let Some(py) = common::venv_python("iox2") else { return };
     let prefix = prefix("python");
     let mut clouds = Iox2Clouds::new(&prefix, &SIZES).expect("sink");
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("../examples/iox2_consumer.py");

@@ -4,14 +4,12 @@
 //! nothing subscribed the node does no inference.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test helpers: a panic is a failed test
 
-use std::collections::{BTreeMap, HashMap};
+mod common;
+
+use std::collections::HashMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use candle_core::{DType, Device};
-use candle_nn::{VarBuilder, VarMap};
-use densepcr_model::net::checkpoint::{StoredDtype, save};
-use densepcr_model::net::{Config, DensePcr};
 use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::diagnostic_msgs::DiagnosticArray;
 use densepcr_msgs::sensor_msgs::{CompressedImage, Image, PointCloud2};
@@ -32,16 +30,10 @@ fn loopback(domain_id: u16, name: &str) -> DdsContext {
     DdsContext::new(DdsOptions::default().domain_id(domain_id).node_name(name).localhost_only(true)).expect("context")
 }
 
-/// A randomly initialised small model (the pyramid's shape is what matters here).
 fn checkpoint(tag: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("densepcr-node-dds-{}-{tag}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp dir");
-    let path = dir.join("model.safetensors");
-    let cfg = Config::paper_div(8);
-    let vm = VarMap::new();
-    DensePcr::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
-    save(&vm, &cfg, &BTreeMap::new(), StoredDtype::F32, &path).expect("save");
-    path
+    common::random_checkpoint(&dir.join("model.safetensors"))
 }
 
 fn start(domain_id: u16, tag: &str, edit: impl FnOnce(&mut NodeParams)) -> RunningNode {

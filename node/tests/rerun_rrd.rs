@@ -5,6 +5,8 @@
 
 #![cfg(feature = "rerun")]
 
+mod common;
+
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::BufReader;
 use std::path::{Path, PathBuf};
@@ -133,25 +135,6 @@ fn out_dir(name: &str) -> PathBuf {
     dir
 }
 
-/// The venv's python, or `None` (skip, loudly) outside CI when the venv was not made.
-fn venv_python() -> Option<PathBuf> {
-    let venv = std::env::var_os("DENSEPCR_PY_RERUN").map(PathBuf::from).unwrap_or_else(|| {
-        Path::new(&std::env::var_os("HOME").expect("HOME")).join(".cache/densepcr/venv-rerun")
-    });
-    let python = venv.join("bin/python");
-    if python.exists() {
-        return Some(python);
-    }
-    let how = format!(
-        "no Rerun reader venv at {}: python3 -m venv {0} && {0}/bin/pip install -r tests/py/requirements-rerun.txt \
-         (or set DENSEPCR_PY_RERUN)",
-        venv.display()
-    );
-    assert!(std::env::var_os("CI").is_none(), "{how}");
-    eprintln!("SKIPPED (not in CI): {how}");
-    None
-}
-
 fn dump(python: &Path, rrd: &Path) -> Value {
     let out = Command::new(python).arg("-c").arg(DUMP_PY).arg(rrd).output().expect("run the venv python");
     assert!(out.status.success(), "rerun-sdk reader failed: {}", String::from_utf8_lossy(&out.stderr));
@@ -181,7 +164,7 @@ fn scalar(row: &Value) -> f64 {
 
 #[test]
 fn pypi_reader_sees_entities_counts_points_and_timelines() {
-    let Some(python) = venv_python() else { return };
+    let Some(python) = common::venv_python("rerun") else { return };
     let rrd = out_dir("by_level").join("two_frames.rrd");
     write_rrd(&rrd, Coloring::ByLevel);
     let d = dump(&python, &rrd);
@@ -260,7 +243,7 @@ fn pypi_reader_sees_entities_counts_points_and_timelines() {
 
 #[test]
 fn height_colouring_gives_every_point_a_colour() {
-    let Some(python) = venv_python() else { return };
+    let Some(python) = common::venv_python("rerun") else { return };
     let rrd = out_dir("by_height").join("two_frames.rrd");
     write_rrd(&rrd, Coloring::ByHeight);
     let d = dump(&python, &rrd);
