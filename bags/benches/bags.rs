@@ -1,5 +1,6 @@
 //! Record and read throughput at the node's finest level (16384-point PointCloud2, 262 KB).
 //! `cargo bench -p densepcr-bags` (BENCHMARKS.md has the numbers).
+#![allow(clippy::expect_used, clippy::unwrap_used)] // benchmark and test code: a panic is a failed run
 
 use criterion::{Criterion, Throughput, criterion_group, criterion_main};
 use densepcr_bags::qos::Qos;

@@ -7,9 +7,10 @@
 //! - [`repair`]: [`repair::recover`] (the `ros2 bag reindex` role) and [`repair::check`].
 //! - [`info`]: the `ros2 bag info` summary.
 //! - [`qos`], [`metadata`], [`types`]: the rosbag2 conventions they share.
-#![deny(unsafe_code)]
+#![forbid(unsafe_code)]
 
 pub mod info;
+pub mod layout;
 pub mod metadata;
 pub mod qos;
 pub mod read;

@@ -33,7 +33,7 @@ pub struct ReadOptions {
 
 impl Default for ReadOptions {
     fn default() -> Self {
-        Self { max_record_bytes: 2 << 30, max_message_bytes: densepcr_msgs::cdr::DEFAULT_MAX_MESSAGE_BYTES }
+        Self { max_record_bytes: 1 << 30, max_message_bytes: densepcr_msgs::cdr::DEFAULT_MAX_MESSAGE_BYTES }
     }
 }
 
@@ -146,6 +146,15 @@ const RECORD_PREFIX: u64 = 9;
 /// channel id, sequence, log time, publish time.
 const MESSAGE_HEADER: usize = 2 + 4 + 8 + 8;
 
+/// `mcap::read::parse_record`, after checking that the record's length prefixes fit in it
+/// ([`crate::layout`]): the crate allocates what they claim before reading.
+fn parse_record(opcode: u8, body: &[u8]) -> mcap::McapResult<records::Record<'_>> {
+    if !crate::layout::lengths_fit(opcode, body) {
+        return Err(mcap::McapError::UnexpectedEof);
+    }
+    mcap::read::parse_record(opcode, body)
+}
+
 fn parse_message_header(body: &[u8]) -> Option<records::MessageHeader> {
     let h = body.get(..MESSAGE_HEADER)?;
     let u64_at = |i: usize| h.get(i..i + 8).and_then(|b| b.try_into().ok()).map(u64::from_le_bytes);
@@ -236,7 +245,7 @@ impl Scanner<'_> {
         let mut channels = Vec::new();
         let mut messages = Vec::new();
         let failure = chunk_records(&header, data, self.options.max_record_bytes, |opcode, body| {
-            match mcap::read::parse_record(opcode, body) {
+            match parse_record(opcode, body) {
                 Ok(records::Record::Schema { header, data }) => schemas.push((header, data.into_owned())),
                 Ok(records::Record::Channel(ch)) => channels.push(ch),
                 Ok(records::Record::Message { header, .. }) => messages.push(header),
@@ -302,9 +311,8 @@ impl Scanner<'_> {
                 if opcode == op::CHUNK && available <= self.options.max_record_bytes {
                     // A chunk cut by the end of the file: salvage what is complete in it.
                     let body = read_body(r, available, &self.scan.name)?;
-                    match chunk_parts(&body) {
-                        Some((header, data)) => self.chunk(pos, RECORD_PREFIX + body_len, header, data, true),
-                        None => {}
+                    if let Some((header, data)) = chunk_parts(&body) {
+                        self.chunk(pos, RECORD_PREFIX + body_len, header, data, true);
                     }
                 }
                 self.scan.stop = Some(Stop {
@@ -351,7 +359,7 @@ impl Scanner<'_> {
                 continue;
             }
             if opcode == op::FOOTER {
-                match mcap::read::parse_record(opcode, &body) {
+                match parse_record(opcode, &body) {
                     Ok(records::Record::Footer(f)) => self.scan.footer = Some(f),
                     _ => self.problem(at, "bad footer record"),
                 }
@@ -364,7 +372,7 @@ impl Scanner<'_> {
                 }
                 return Ok(());
             }
-            match mcap::read::parse_record(opcode, &body) {
+            match parse_record(opcode, &body) {
                 Ok(records::Record::Header(h)) => {
                     if at != 8 {
                         self.problem(at, "header record not at the start");
@@ -742,13 +750,16 @@ impl Reader {
 }
 
 /// Iterator over a bag's messages in log-time order (see [`Bag::messages`]).
+/// (file index, chunk index) in a [`Bag`].
+type ChunkKey = (u32, u32);
+
 pub struct Messages<'b> {
     bag: &'b Bag,
     next: usize,
     topics: Option<Vec<usize>>,
     open: Option<(u32, Reader)>,
     /// (file, chunk) → the message data of that chunk, in record order.
-    chunk_cache: Option<((u32, u32), Vec<Vec<u8>>)>,
+    chunk_cache: Option<(ChunkKey, Vec<Vec<u8>>)>,
 }
 
 impl Messages<'_> {
@@ -790,10 +801,10 @@ impl Messages<'_> {
                         }
                         Ok(())
                     });
-                    if let Err(e) = r {
-                        if !info.partial {
-                            return Err(bad(e.to_string()));
-                        }
+                    if let Err(e) = r
+                        && !info.partial
+                    {
+                        return Err(bad(e.to_string()));
                     }
                     self.chunk_cache = Some(((file, chunk), datas));
                 }

@@ -58,7 +58,11 @@ fn expected_messages(bag: &Bag) -> Option<u64> {
 /// Rewrites every readable message of `input` (a file or a bag directory), in log-time order,
 /// into a new valid bag at `output` with its topics, schemas and QoS as they were.
 pub fn recover(input: &Path, output: &Path, options: WriterOptions) -> Result<RecoverReport, RepairError> {
-    let bag = Bag::open(input)?;
+    recover_bag(&Bag::open(input)?, output, options)
+}
+
+/// As [`recover`], from a bag already scanned (e.g. by [`Bag::from_bytes`]).
+pub fn recover_bag(bag: &Bag, output: &Path, options: WriterOptions) -> Result<RecoverReport, RepairError> {
     let mut w = BagWriter::create(output, options)?;
     let mut ids = Vec::with_capacity(bag.topics.len());
     for t in &bag.topics {
@@ -85,7 +89,7 @@ pub fn recover(input: &Path, output: &Path, options: WriterOptions) -> Result<Re
     }
     Ok(RecoverReport {
         saved,
-        lost: expected_messages(&bag).map(|n| n.saturating_sub(saved)),
+        lost: expected_messages(bag).map(|n| n.saturating_sub(saved)),
         from_cut_chunks,
         orphans,
         stops,

@@ -69,6 +69,9 @@ impl Kind {
 }
 
 /// A decoded message of one of our types.
+// CameraInfo's fixed arrays make it the large variant; a payload is decoded, used and dropped
+// one at a time, so boxing would only add an allocation per message.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone, PartialEq)]
 pub enum Payload {
     Image(Image),

@@ -1,5 +1,6 @@
 //! A recorder killed with SIGKILL mid-run: every message of every complete chunk comes back
 //! through `recover`, and the recovered bag is valid.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 mod common;
 

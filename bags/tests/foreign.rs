@@ -1,5 +1,6 @@
 //! Bags this project did not write: `fixtures/rosbags_bag/`, written by `rosbags` 0.11.9
 //! (`fixtures/make_rosbags_bag.py`), read as a bag directory and as its single `.mcap` file.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 mod common;
 

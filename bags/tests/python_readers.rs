@@ -2,6 +2,7 @@
 //! texts in the file, QoS from the channel metadata / metadata.yaml), Foxglove's `mcap` and
 //! `mcap-ros2-support` (decoding from the schema texts). Types, schemas, QoS, timestamps and
 //! message bytes must all match what we wrote.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 mod common;
 

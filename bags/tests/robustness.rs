@@ -1,6 +1,7 @@
 //! Damaged input: truncation at every chunk boundary and inside records, corrupt chunks and
 //! schemas, and arbitrary bytes. The reader must read everything before the damage, report
 //! where it stopped, and never panic.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 mod common;
 

@@ -4,6 +4,7 @@
 //! `cargo bench -p densepcr-model --bench net -- [encoder|pyramid|train|all] [--reps N]`
 //! Each figure is the median of N runs after 2 warm-ups; peak RSS is the process high-water
 //! mark over that part (reset through /proc/self/clear_refs).
+#![allow(clippy::expect_used, clippy::unwrap_used)] // benchmark and test code: a panic is a failed run
 
 use std::time::Instant;
 

@@ -1,5 +1,6 @@
 //! The im2col NHWC conv against candle's own conv2d (forward and gradients) and against
 //! finite differences.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 use candle_core::{DType, Device, Module, Tensor, Var};
 use candle_nn::{VarBuilder, VarMap};

@@ -1,5 +1,6 @@
 //! The batched candle loss ops: values and gradients against the slice implementations and
 //! finite differences, and a few optimiser steps that must lower the loss.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 use candle_core::{DType, Device, Tensor, Var};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};

@@ -1,5 +1,6 @@
 //! The networks: parameter counts, shapes per level, the 65536 level, checkpoints and their
 //! errors, and a finite-difference check of a dense stage.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 use std::collections::BTreeMap;
 

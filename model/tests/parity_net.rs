@@ -1,6 +1,7 @@
 //! Parity of the candle network with the PyTorch peer (`shared/torch_ref`) on its fixtures.
 //! The fixture weights are torch `state_dict` names in OIHW / (out, in) layouts; they are
 //! renamed to our `pp` paths and the conv kernels permuted to HWIO here.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 use std::collections::HashMap;
 use std::path::PathBuf;

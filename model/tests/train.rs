@@ -1,4 +1,5 @@
 //! The training loop: it learns, and a run split by `--resume` retraces an unbroken run.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 use std::time::Duration;
 

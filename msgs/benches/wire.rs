@@ -1,4 +1,5 @@
 //! CDR and image-path benchmarks (results in BENCHMARKS.md).
+#![allow(clippy::expect_used, clippy::unwrap_used)] // benchmark and test code: a panic is a failed run
 
 use std::hint::black_box;
 

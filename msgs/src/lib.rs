@@ -10,7 +10,7 @@
 //! - [`pixels`]: `Image` / `CompressedImage` → RGB8, with typed errors for every bad input.
 //! - [`preprocess`]: RGB8 → the network's 128×128 input.
 //! - [`shm`]: the iceoryx2 payload header with its fixed cross-language layout.
-#![deny(unsafe_code)]
+#![forbid(unsafe_code)]
 
 pub mod builtin_interfaces;
 pub mod cdr;

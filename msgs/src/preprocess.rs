@@ -58,23 +58,37 @@ pub fn square_region(width: u32, height: u32, crop: Crop) -> Result<(i64, i64, u
 
 /// Crops the square that `crop` selects and resizes it to 128×128 (triangle filter, which
 /// `image` widens with the scale factor, so a downscale averages like an area filter).
+///
+/// Where the square reaches past the image, only the part inside is resized, onto a white
+/// 128×128 canvas at the square's scale: the cost is bounded by the image, never by the square
+/// (a region of interest of 100000×100000 would otherwise allocate 30 GB; the fuzzer found it).
 pub fn crop_and_resize(img: &RgbImage, crop: Crop) -> Result<RgbImage, PreprocessError> {
     let (x0, y0, side) = square_region(img.width(), img.height(), crop)?;
-    let inside = x0 >= 0
-        && y0 >= 0
-        && x0 + i64::from(side) <= i64::from(img.width())
-        && y0 + i64::from(side) <= i64::from(img.height());
-    let square = if inside {
-        imageops::crop_imm(img, x0 as u32, y0 as u32, side, side).to_image()
-    } else {
-        let mut canvas = RgbImage::from_pixel(side, side, PAD);
-        imageops::overlay(&mut canvas, img, -x0, -y0);
-        canvas
-    };
-    if side == INPUT_SIDE {
-        return Ok(square);
+    let (w, h, s) = (i64::from(img.width()), i64::from(img.height()), i64::from(side));
+    let inside = x0 >= 0 && y0 >= 0 && x0 + s <= w && y0 + s <= h;
+    if inside {
+        let square = imageops::crop_imm(img, x0 as u32, y0 as u32, side, side).to_image();
+        if side == INPUT_SIDE {
+            return Ok(square);
+        }
+        return Ok(imageops::resize(&square, INPUT_SIDE, INPUT_SIDE, imageops::FilterType::Triangle));
     }
-    Ok(imageops::resize(&square, INPUT_SIDE, INPUT_SIDE, imageops::FilterType::Triangle))
+    let mut canvas = RgbImage::from_pixel(INPUT_SIDE, INPUT_SIDE, PAD);
+    // The visible part of the square, in image pixels (never empty: the region starts inside).
+    let (ix0, iy0, ix1, iy1) = (x0.max(0), y0.max(0), (x0 + s).min(w), (y0 + s).min(h));
+    if ix1 <= ix0 || iy1 <= iy0 {
+        return Ok(canvas);
+    }
+    // …and where it lands in the output.
+    let scale = f64::from(INPUT_SIDE) / s as f64;
+    let to_out = |v: i64| (v as f64 * scale).round() as i64;
+    let (ox0, oy0) = (to_out(ix0 - x0), to_out(iy0 - y0));
+    let ow = (to_out(ix1 - x0) - ox0).clamp(1, i64::from(INPUT_SIDE)) as u32;
+    let oh = (to_out(iy1 - y0) - oy0).clamp(1, i64::from(INPUT_SIDE)) as u32;
+    let part = imageops::crop_imm(img, ix0 as u32, iy0 as u32, (ix1 - ix0) as u32, (iy1 - iy0) as u32).to_image();
+    let small = imageops::resize(&part, ow, oh, imageops::FilterType::Triangle);
+    imageops::overlay(&mut canvas, &small, ox0, oy0);
+    Ok(canvas)
 }
 
 /// The network input of one image: HWC, RGB, `f32` in 0..255, `INPUT_LEN` values.

@@ -12,6 +12,11 @@ use crate::builtin_interfaces::Time;
 pub const FRAME_ID_CAPACITY: usize = 128;
 
 /// The user header of every cloud sample. 160 bytes, align 8.
+// SAFETY: the derive writes `unsafe impl ZeroCopySend`, whose contract is a self-contained,
+// `#[repr(C)]` type with one layout in every process and language: this struct holds only
+// integers and a byte array (no pointer, reference or handle), and tests/shm.rs pins its size,
+// alignment and every field offset against the layout the C/Python consumers declare. This is
+// the only unsafe in the crate, which otherwise forbids it (the lint does not see inside derives).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
 #[type_name("densepcr::CloudHeader")]
 #[repr(C)]

@@ -1,4 +1,5 @@
 //! Typed errors of the CDR codec.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 mod common;
 

@@ -1,5 +1,6 @@
 //! PointCloud2 ⇄ points: the standard layout out, any consistent layout in, typed errors for
 //! everything inconsistent.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 mod common;
 

@@ -1,5 +1,6 @@
 //! Encode byte-exact and decode field-exact against CDR bytes made by the PyPI `rosbags`
 //! serializer (`tests/fixtures/make_fixtures.py`), an implementation independent of ours.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 mod common;
 

@@ -1,4 +1,5 @@
 //! Image and CompressedImage → RGB8, and every way an input can be rejected.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 mod common;
 

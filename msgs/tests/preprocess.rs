@@ -1,4 +1,5 @@
 //! Crop and resize to the network input.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 use densepcr_msgs::preprocess::{Crop, INPUT_LEN, INPUT_SIDE, PreprocessError, crop_and_resize, square_region, to_network_input};
 use densepcr_msgs::sensor_msgs::RegionOfInterest;
@@ -71,4 +72,31 @@ fn network_input_is_hwc_raw_0_255() {
     // HWC: pixel (x=5, y=7) is at (7·128 + 5)·3.
     let at = (7 * 128 + 5) * 3;
     assert_eq!(&input[at..at + 3], &[5.0, 7.0, 255.0]);
+}
+
+#[test]
+fn a_huge_region_costs_what_the_image_costs() {
+    // Found by the image fuzz targets (fuzz/regressions/image_*): a region far larger than the
+    // image used to allocate the whole padded square before resizing.
+    let img = RgbImage::from_pixel(40, 30, Rgb([0, 0, 0]));
+    let roi = RegionOfInterest { x_offset: 10, y_offset: 5, width: 2_000_000_000, height: 7, do_rectify: false };
+    let out = crop_and_resize(&img, Crop::Roi(roi)).expect("crop");
+    assert_eq!(out.dimensions(), (128, 128));
+    // The image is a sliver at the square's left edge, centred vertically; the rest is white.
+    assert_eq!(*out.get_pixel(127, 64), Rgb([255, 255, 255]));
+    assert_eq!(*out.get_pixel(0, 0), Rgb([255, 255, 255]));
+    let dark = out.pixels().filter(|p| p.0 == [0, 0, 0]).count();
+    assert!(dark <= 2, "a 30-pixel image in a 2e9-pixel square is at most a pixel or two: {dark}");
+}
+
+#[test]
+fn a_region_reaching_outside_keeps_the_image_at_the_square_scale() {
+    let img = RgbImage::from_pixel(100, 100, Rgb([0, 0, 0]));
+    let roi = RegionOfInterest { x_offset: 0, y_offset: 0, width: 200, height: 200, do_rectify: false };
+    let out = crop_and_resize(&img, Crop::Roi(roi)).expect("crop");
+    // Square (0,0)-(200,200): the image is its top-left quarter, 64×64 of the output.
+    assert_eq!(*out.get_pixel(32, 32), Rgb([0, 0, 0]));
+    assert_eq!(*out.get_pixel(96, 96), Rgb([255, 255, 255]));
+    assert_eq!(*out.get_pixel(63, 10), Rgb([0, 0, 0]));
+    assert_eq!(*out.get_pixel(65, 10), Rgb([255, 255, 255]));
 }

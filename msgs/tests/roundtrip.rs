@@ -1,5 +1,6 @@
 //! Property tests: encode → decode is the identity for every type, and decoding arbitrary
 //! bytes returns an error or a message, never a panic.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};

@@ -1,6 +1,7 @@
 //! rosbag2 `ros2msg` schema texts: our embedded `.msg` files are the Jazzy originals, the
 //! concatenation follows rosbag2's rules, and every type definition in them agrees with what
 //! the PyPI `rosbags` typestore generates for the same type.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 mod common;
 

@@ -1,4 +1,5 @@
 //! The iceoryx2 user header: its layout is a cross-language contract (DESIGN.md).
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 use std::mem::{align_of, offset_of, size_of};
 

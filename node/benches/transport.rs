@@ -27,6 +27,12 @@
 //! offers the bag's best-effort QoS, which a reliable subscription does not match), each
 //! restamped uniquely, subscribes `/densepcr/points_{1024,4096,16384}` and prints per-level
 //! latency (arrival at the listener − publish by the camera) and how many clouds never came.
+//! For `scripts/soak` it also takes `--seconds S` (frames = rate × S), `--size WxH` (frames
+//! resized to that, e.g. 640x480), `--window S` (a table row per S seconds of sending: per-level
+//! p50/p99 and missing clouds, and the node's RSS when `--node-pid PID` is given), and `--bad`
+//! (a flood of inputs the node must reject, oversized and malformed in turn, with a valid frame
+//! every tenth so the node is seen to keep working).
+#![allow(clippy::expect_used, clippy::unwrap_used)] // benchmark and test code: a panic is a failed run
 
 use std::time::{Duration, Instant};
 
@@ -57,6 +63,11 @@ struct Opts {
     warmup: usize,
     gap: Duration,
     domain: u16,
+    seconds: Option<f64>,
+    size: Option<(u32, u32)>,
+    window: Option<f64>,
+    node_pid: Option<u32>,
+    bad: bool,
 }
 
 fn parse_args() -> anyhow::Result<Opts> {
@@ -71,6 +82,11 @@ fn parse_args() -> anyhow::Result<Opts> {
         warmup: 100,
         gap: Duration::from_millis(2),
         domain: 151,
+        seconds: None,
+        size: None,
+        window: None,
+        node_pid: None,
+        bad: false,
     };
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -86,12 +102,24 @@ fn parse_args() -> anyhow::Result<Opts> {
             "--warmup" => o.warmup = value("--warmup")?.parse()?,
             "--gap-ms" => o.gap = Duration::from_secs_f64(value("--gap-ms")?.parse::<f64>()? / 1e3),
             "--domain" => o.domain = value("--domain")?.parse()?,
+            "--seconds" => o.seconds = Some(value("--seconds")?.parse()?),
+            "--window" => o.window = Some(value("--window")?.parse()?),
+            "--node-pid" => o.node_pid = Some(value("--node-pid")?.parse()?),
+            "--bad" => o.bad = true,
+            "--size" => {
+                let v = value("--size")?;
+                let (w, h) = v.split_once('x').with_context(|| format!("--size {v}: want WxH"))?;
+                o.size = Some((w.parse()?, h.parse()?));
+            }
             // `cargo bench` passes `--bench`; criterion-style filters are ignored.
             _ => {}
         }
     }
     if o.camera && !(o.rate > 0.0 && o.rate.is_finite()) {
         bail!("--rate must be a positive number");
+    }
+    if let Some(s) = o.seconds {
+        o.frames = (s * o.rate).round().max(1.0) as usize;
     }
     if !o.camera && !o.dds && !o.iox2 {
         o.dds = true;
@@ -101,6 +129,88 @@ fn parse_args() -> anyhow::Result<Opts> {
         bail!("--samples must be at least 1");
     }
     Ok(o)
+}
+
+/// `VmRSS`/`VmHWM`… of a process, KiB.
+fn vm_kib(pid: u32, key: &str) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status.lines().find_map(|l| l.strip_prefix(key)?.strip_prefix(':')?.trim().strip_suffix("kB")?.trim().parse().ok())
+}
+
+/// An input the node must reject, of kind `i % 9` (a valid frame is sent every tenth instead).
+fn bad_frame(i: usize, mut m: densepcr_msgs::sensor_msgs::Image) -> densepcr_msgs::sensor_msgs::Image {
+    match i % 9 {
+        // Bigger than the soak's max_pixels (1 MP), with all its bytes: 6 MB each.
+        0 | 5 => {
+            (m.width, m.height, m.step) = (1920, 1080, 1920 * 3);
+            m.data = vec![128; 1920 * 1080 * 3];
+        }
+        // 64 MP claimed, nothing sent: refused on the header alone.
+        1 => {
+            (m.width, m.height, m.step) = (8000, 8000, 24000);
+            m.data.clear();
+        }
+        2 => m.data.truncate(m.data.len() / 3),
+        3 => m.encoding = "yuv422_yuy2_unknown".into(),
+        4 => m.step = m.width,
+        6 => m.data.extend_from_slice(&[0; 4096]),
+        7 => (m.width, m.height) = (0, 0),
+        _ => m.encoding.clear(),
+    }
+    m
+}
+
+/// One row per `window` seconds of sending: frames sent, per-level p50/p99 and missing, RSS.
+fn print_windows(
+    window: f64,
+    t0: Instant,
+    sent: &[(i64, Instant)],
+    arrivals: &[(usize, i64, Instant)],
+    rss: &[(f64, u64)],
+) {
+    let end = sent.last().map_or(0.0, |s| s.1.duration_since(t0).as_secs_f64());
+    let n_windows = (end / window).floor() as usize + 1;
+    println!("| window (s) | frames | 1024 p50 / p99 | 4096 p50 / p99 | 16384 p50 / p99 | missing (of 16384) | node RSS max |");
+    println!("|---|---:|---:|---:|---:|---:|---:|");
+    for w in 0..n_windows {
+        let (a, b) = (w as f64 * window, (w + 1) as f64 * window);
+        let in_w: Vec<&(i64, Instant)> =
+            sent.iter().filter(|s| (a..b).contains(&s.1.duration_since(t0).as_secs_f64())).collect();
+        let mut cells = Vec::new();
+        let mut missing = 0;
+        for &n in &SIZES {
+            let mut lat: Vec<f64> = in_w
+                .iter()
+                .filter_map(|(ns, at)| arrivals.iter().find(|x| x.0 == n && x.1 == *ns).map(|x| x.2.duration_since(*at).as_secs_f64() * 1e6))
+                .collect();
+            lat.sort_by(f64::total_cmp);
+            if n == SIZES[2] {
+                missing = in_w.len() - lat.len();
+            }
+            cells.push(format!("{} / {}", fmt_us(pct(&lat, 50.0)), fmt_us(pct(&lat, 99.0))));
+        }
+        let mem = rss.iter().filter(|r| (a..b).contains(&r.0)).map(|r| r.1).max();
+        println!(
+            "| {a:.0}–{b:.0} | {} | {} | {} | {} | {missing} | {} |",
+            in_w.len(),
+            cells[0],
+            cells[1],
+            cells[2],
+            mem.map_or("–".into(), |k| format!("{:.1} MiB", k as f64 / 1024.0))
+        );
+    }
+    if let (Some(first), Some(max)) = (rss.iter().find(|r| r.0 >= window), rss.iter().map(|r| r.1).max()) {
+        let last = rss.last().map_or(0, |r| r.1);
+        println!();
+        println!(
+            "Node RSS after the first window {:.1} MiB, at the end {:.1} MiB ({:+.1} %), peak {:.1} MiB.",
+            first.1 as f64 / 1024.0,
+            last as f64 / 1024.0,
+            100.0 * (last as f64 - first.1 as f64) / first.1 as f64,
+            max as f64 / 1024.0
+        );
+    }
+    println!();
 }
 
 /// The cloud of `n` points (distinct, non-round floats; the content does not matter to timing).
@@ -386,6 +496,17 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     if images.is_empty() {
         bail!("no images in {}", bag_path.display());
     }
+    if let Some((w, h)) = o.size {
+        for m in &mut images {
+            let rgb = densepcr_msgs::pixels::image_to_rgb(m, u64::MAX).map_err(|e| anyhow!("sample frame: {e}"))?;
+            let big = image::imageops::resize(&rgb, w, h, image::imageops::FilterType::Triangle);
+            m.width = w;
+            m.height = h;
+            m.encoding = "rgb8".into();
+            m.step = w * 3;
+            m.data = big.into_raw();
+        }
+    }
 
     let cam = dds_context(o.domain, "densepcr_bench_camera")?;
     let listener = dds_context(o.domain, "densepcr_bench_listener")?;
@@ -459,16 +580,35 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
         )?
     };
 
+    // The node's resident memory over the run (`--node-pid`), sampled twice a second.
+    let rss: Arc<Mutex<Vec<(f64, u64)>>> = Arc::default();
+    let t0 = Instant::now();
+    let sampler = o.node_pid.map(|pid| {
+        let (rss, stop) = (rss.clone(), stop.clone());
+        std::thread::spawn(move || {
+            while !stop.load(Ordering::Relaxed) {
+                if let Some(kib) = vm_kib(pid, "VmRSS") {
+                    rss.lock().expect("rss").push((t0.elapsed().as_secs_f64(), kib));
+                }
+                std::thread::sleep(Duration::from_millis(500));
+            }
+        })
+    });
     let total = o.warmup_frames + o.frames;
     let period = Duration::from_secs_f64(1.0 / o.rate);
     let mut sent: Vec<(i64, Instant)> = Vec::with_capacity(total);
-    let t0 = Instant::now();
+    let mut rejected_sent = 0u64;
     for i in 0..total {
         let due = t0 + period * i as u32;
         if let Some(wait) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
         let mut m = images[i % images.len()].clone();
+        if o.bad && i % 10 != 9 {
+            publisher.publish(bad_frame(i, m)).map_err(|e| anyhow!("publishing a bad frame: {e}"))?;
+            rejected_sent += 1;
+            continue;
+        }
         // Wall-clock stamps, as a live camera sends: `shm-echo` and /diagnostics measure
         // now − stamp, and each frame's stamp is unique at any rate.
         m.header.stamp = Time::now();
@@ -501,7 +641,18 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     collector
         .join()
         .map_err(|_| anyhow!("the listener panicked"))??;
+    if let Some(s) = sampler {
+        s.join().map_err(|_| anyhow!("the sampler panicked"))?;
+    }
     let arrivals = std::mem::take(&mut *arrivals.lock().map_err(|_| anyhow!("poisoned"))?);
+    let rss = std::mem::take(&mut *rss.lock().map_err(|_| anyhow!("poisoned"))?);
+    if o.bad {
+        println!("{rejected_sent} inputs to reject sent (oversized, too short, unknown encoding, bad step, 8000×8000 claimed), a valid frame every tenth.");
+        println!();
+    }
+    if let Some(w) = o.window {
+        print_windows(w, t0, &sent, &arrivals, &rss);
+    }
 
     println!(
         "Node image → level latency, {}, camera at {:.1} Hz ({} frames after {} warm-up, played in {:.1} s), \

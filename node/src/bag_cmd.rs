@@ -10,7 +10,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context as _, anyhow, bail};
 use clap::{Args, Subcommand};
 use densepcr_bags::qos::{self as bag_qos, Qos};
-use densepcr_bags::repair::{Severity, check, recover};
+use densepcr_bags::repair::{Severity, check, recover_bag};
 use densepcr_bags::write::Compression;
 use densepcr_bags::{Bag, BagMessage, BagWriter, Kind, Payload, WriterOptions};
 use densepcr_msgs::RosMessage;
@@ -23,12 +23,35 @@ use ros2_client::{Publisher, QosProfile, Subscription};
 
 use crate::dds::DdsContext;
 
+/// How much one bag record may make the reader hold: a bag is input, and a damaged or hostile
+/// one must not be able to claim gigabytes.
+#[derive(Debug, Clone, Copy, Args)]
+pub struct ReadLimits {
+    /// Largest record or decompressed chunk accepted, in bytes (bigger ones end the readable
+    /// part of the file, as damage does).
+    #[arg(long, default_value_t = 1 << 30, value_name = "BYTES")]
+    pub max_record_bytes: u64,
+}
+
+impl ReadLimits {
+    pub fn options(self) -> densepcr_bags::read::ReadOptions {
+        densepcr_bags::read::ReadOptions { max_record_bytes: self.max_record_bytes, ..Default::default() }
+    }
+}
+
+/// Opens a bag with the reader limits the user gave.
+pub fn open_bag(path: &std::path::Path, limits: ReadLimits) -> anyhow::Result<Bag> {
+    Bag::open_with(path, limits.options()).with_context(|| format!("opening {}", path.display()))
+}
+
 #[derive(Debug, Subcommand)]
 pub enum BagCommand {
     /// Summarise a bag like `ros2 bag info`: duration, start/end, size, compression, topics.
     Info {
         /// A `.mcap` file or a rosbag2 bag directory.
         bag: PathBuf,
+        #[command(flatten)]
+        limits: ReadLimits,
     },
     /// Validate a bag against the rosbag2 MCAP profile; exit status 1 if it has errors.
     Check {
@@ -36,6 +59,8 @@ pub enum BagCommand {
         /// Also print warnings (departures from what rosbag2 itself writes).
         #[arg(long)]
         warnings: bool,
+        #[command(flatten)]
+        limits: ReadLimits,
     },
     /// Rewrite a damaged bag (e.g. from a killed recorder) into a valid one (`ros2 bag reindex`).
     Recover {
@@ -44,6 +69,8 @@ pub enum BagCommand {
         /// Chunk compression of the output: zstd, lz4 or none.
         #[arg(long, default_value = "zstd")]
         compression: Compression,
+        #[command(flatten)]
+        limits: ReadLimits,
     },
     /// Publish a bag over DDS with its recorded QoS and timing.
     Play(PlayArgs),
@@ -72,6 +99,8 @@ pub struct PlayArgs {
     /// Keep DDS on loopback (as ROS_AUTOMATIC_DISCOVERY_RANGE=LOCALHOST does).
     #[arg(long)]
     pub localhost_only: bool,
+    #[command(flatten)]
+    pub limits: ReadLimits,
 }
 
 #[derive(Debug, Args)]
@@ -107,13 +136,13 @@ pub struct RecordArgs {
 
 pub fn run(cmd: BagCommand) -> anyhow::Result<ExitCode> {
     match cmd {
-        BagCommand::Info { bag } => {
-            let b = Bag::open(&bag).with_context(|| format!("opening {}", bag.display()))?;
+        BagCommand::Info { bag, limits } => {
+            let b = open_bag(&bag, limits)?;
             print!("{}", densepcr_bags::info::render(&b));
             Ok(ExitCode::SUCCESS)
         }
-        BagCommand::Check { bag, warnings } => {
-            let b = Bag::open(&bag).with_context(|| format!("opening {}", bag.display()))?;
+        BagCommand::Check { bag, warnings, limits } => {
+            let b = open_bag(&bag, limits)?;
             let findings = check(&b);
             let errors = findings.iter().filter(|f| f.severity == Severity::Error).count();
             for f in &findings {
@@ -127,8 +156,8 @@ pub fn run(cmd: BagCommand) -> anyhow::Result<ExitCode> {
             println!("{}: {errors} errors, {warns} warnings, {} messages", bag.display(), b.message_count());
             Ok(if errors == 0 { ExitCode::SUCCESS } else { ExitCode::FAILURE })
         }
-        BagCommand::Recover { input, output, compression } => {
-            let r = recover(&input, &output, WriterOptions { compression, ..WriterOptions::default() })
+        BagCommand::Recover { input, output, compression, limits } => {
+            let r = recover_bag(&open_bag(&input, limits)?, &output, WriterOptions { compression, ..WriterOptions::default() })
                 .with_context(|| format!("recovering {}", input.display()))?;
             for s in &r.stops {
                 println!("damage: reading stopped at byte {}: {}", s.offset, s.reason);
@@ -242,12 +271,12 @@ fn play(args: &PlayArgs) -> anyhow::Result<ExitCode> {
     if !(args.rate.is_finite() && args.rate > 0.0) {
         bail!("--rate must be a positive number");
     }
-    let bag = Bag::open(&args.bag).with_context(|| format!("opening {}", args.bag.display()))?;
+    let bag = open_bag(&args.bag, args.limits)?;
     let ctx = DdsContext::from_env(args.localhost_only)?;
     let mut pubs: Vec<Option<AnyPublisher>> = Vec::with_capacity(bag.topics.len());
     let mut selected = Vec::new();
     for (i, t) in bag.topics.iter().enumerate() {
-        let wanted = args.topics.is_empty() || args.topics.iter().any(|n| *n == t.name);
+        let wanted = args.topics.is_empty() || args.topics.contains(&t.name);
         let p = match (wanted, t.kind) {
             (true, Some(kind)) => {
                 let qos = to_qos_profile(t.qos.as_ref().ok().and_then(|q| q.first()));
@@ -279,8 +308,7 @@ fn play(args: &PlayArgs) -> anyhow::Result<ExitCode> {
     let stop = ctrl_c();
     std::thread::sleep(Duration::from_secs_f64(args.delay.max(0.0)));
     let mut published = 0u64;
-    'outer: loop {
-        let Some((t0, _)) = bag.time_range() else { break };
+    'outer: while let Some((t0, _)) = bag.time_range() {
         let wall0 = Instant::now();
         let mut next_clock = Instant::now();
         for item in bag.payloads(Some(&selected)) {
@@ -297,12 +325,12 @@ fn play(args: &PlayArgs) -> anyhow::Result<ExitCode> {
                     break 'outer;
                 }
                 let now = Instant::now();
-                if let Some(c) = &clock {
-                    if now >= next_clock {
-                        let sim = t0 + (now.duration_since(wall0).as_secs_f64() * args.rate * 1e9) as u64;
-                        let _ = c.publish(Clock { clock: Time::from_nanos(i64::try_from(sim.min(m.log_time)).unwrap_or(i64::MAX)) });
-                        next_clock = now + Duration::from_millis(25);
-                    }
+                if let Some(c) = &clock
+                    && now >= next_clock
+                {
+                    let sim = t0 + (now.duration_since(wall0).as_secs_f64() * args.rate * 1e9) as u64;
+                    let _ = c.publish(Clock { clock: Time::from_nanos(i64::try_from(sim.min(m.log_time)).unwrap_or(i64::MAX)) });
+                    next_clock = now + Duration::from_millis(25);
                 }
                 if now >= due {
                     break;

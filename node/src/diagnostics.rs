@@ -20,6 +20,8 @@ pub struct LevelStats {
     pub stamp_delay_ms: Vec<f64>,
     /// Inference time from frame start to this level, ms, this window.
     pub compute_ms: Vec<f64>,
+    /// Subscribers of this level's topic in the DDS graph; `None` when the level is not published.
+    pub subscribers: Option<usize>,
 }
 
 #[derive(Debug, Clone)]
@@ -38,6 +40,12 @@ pub struct Stats {
     pub levels: Vec<LevelStats>,
     /// What last went wrong, for the status message.
     pub last_problem: Option<String>,
+    /// Publishers of the input topic in the DDS graph (`None` until first looked up).
+    pub image_publishers: Option<usize>,
+    /// Times the input topic went from some publishers to none (a camera lost).
+    pub publisher_losses: u64,
+    /// `Some(status)` when recording: `recording to PATH` or why it stopped.
+    pub recording: Option<Result<String, String>>,
     window_start: Instant,
     window_frames_in: u64,
     window_rejected: u64,
@@ -78,6 +86,9 @@ impl Stats {
             inference_errors: 0,
             levels: level_sizes.iter().map(|&points| LevelStats { points, ..LevelStats::default() }).collect(),
             last_problem: None,
+            image_publishers: None,
+            publisher_losses: 0,
+            recording: None,
             window_start: Instant::now(),
             window_frames_in: 0,
             window_rejected: 0,
@@ -106,6 +117,37 @@ impl Stats {
         }
     }
 
+    /// Records the matched peers the DDS graph shows now: publishers of the input topic and
+    /// subscribers per published level (by point count). Returns a line for the log when
+    /// something appeared or went away.
+    pub fn set_graph(&mut self, image_publishers: usize, level_subscribers: &[(usize, usize)]) -> Option<String> {
+        let mut changes = Vec::new();
+        match self.image_publishers {
+            Some(before) if before != image_publishers => {
+                if image_publishers == 0 {
+                    self.publisher_losses += 1;
+                    changes.push(format!("{}: every publisher is gone (was {before}); waiting for it to return", self.input_topic));
+                } else {
+                    changes.push(format!("{}: {image_publishers} publisher(s), was {before}", self.input_topic));
+                }
+            }
+            None if image_publishers > 0 => changes.push(format!("{}: {image_publishers} publisher(s)", self.input_topic)),
+            _ => {}
+        }
+        self.image_publishers = Some(image_publishers);
+        for &(points, n) in level_subscribers {
+            if let Some(l) = self.levels.iter_mut().find(|l| l.points == points) {
+                if let Some(before) = l.subscribers
+                    && before != n
+                {
+                    changes.push(format!("points_{points}: {n} subscriber(s), was {before}"));
+                }
+                l.subscribers = Some(n);
+            }
+        }
+        (!changes.is_empty()).then(|| changes.join("; "))
+    }
+
     /// The status of the window since the last call; starts a new window.
     pub fn report(&mut self, node_name: &str, now: Time) -> DiagnosticArray {
         let secs = self.window_start.elapsed().as_secs_f64().max(1e-3);
@@ -120,12 +162,19 @@ impl Stats {
             KeyValue::new("frames skipped (no consumer)", self.skipped_lazy),
             KeyValue::new("inputs rejected", self.rejected.values().sum::<u64>()),
         ];
+        if let Some(n) = self.image_publishers {
+            values.push(KeyValue::new("image publishers", n));
+            values.push(KeyValue::new("image publishers lost", self.publisher_losses));
+        }
         for (reason, n) in &self.rejected {
             values.push(KeyValue::new(format!("rejected: {reason}"), n));
         }
         for l in &mut self.levels {
             let p = l.points;
             values.push(KeyValue::new(format!("points_{p} published"), l.published));
+            if let Some(n) = l.subscribers {
+                values.push(KeyValue::new(format!("points_{p} subscribers"), n));
+            }
             values.push(KeyValue::new(format!("points_{p} latency p50 (ms)"), ms(percentile(&l.stamp_delay_ms, 50.0))));
             values.push(KeyValue::new(format!("points_{p} latency max (ms)"), ms(percentile(&l.stamp_delay_ms, 100.0))));
             values.push(KeyValue::new(format!("points_{p} inference p50 (ms)"), ms(percentile(&l.compute_ms, 50.0))));
@@ -138,11 +187,22 @@ impl Stats {
         if self.inference_errors > 0 {
             values.push(KeyValue::new("inference errors", self.inference_errors));
         }
+        match &self.recording {
+            Some(Ok(path)) => values.push(KeyValue::new("recording", format!("to {path}"))),
+            Some(Err(reason)) => values.push(KeyValue::new("recording", format!("stopped: {reason}"))),
+            None => {}
+        }
         let idle = self.last_input.is_none_or(|t| t.elapsed() > Duration::from_secs(5));
         let (level, message) = if self.inference_errors > 0 && self.window_frames_in > 0 && self.processed == 0 {
             (DiagnosticStatus::ERROR, "inference failing".to_owned())
+        } else if let Some(Err(reason)) = &self.recording {
+            (DiagnosticStatus::WARN, format!("recording stopped: {reason}"))
         } else if self.window_rejected > 0 {
             (DiagnosticStatus::WARN, self.last_problem.clone().unwrap_or_else(|| "rejecting input".into()))
+        } else if idle && self.image_publishers == Some(0) && self.publisher_losses > 0 {
+            (DiagnosticStatus::WARN, format!("image publisher lost on {}", self.input_topic))
+        } else if idle && self.image_publishers == Some(0) {
+            (DiagnosticStatus::OK, format!("waiting for a publisher on {}", self.input_topic))
         } else if idle {
             (DiagnosticStatus::OK, "waiting for images".to_owned())
         } else {
@@ -164,6 +224,24 @@ mod tests {
 
     fn value<'a>(a: &'a DiagnosticArray, key: &str) -> &'a str {
         a.status[0].values.iter().find(|kv| kv.key == key).map_or("<missing>", |kv| kv.value.as_str())
+    }
+
+    #[test]
+    fn graph_changes_are_logged_counted_and_reported() {
+        let mut s = Stats::new("m", "/image", &[1024, 4096]);
+        assert_eq!(s.set_graph(0, &[(1024, 0)]), None, "nothing yet, nothing to say");
+        assert_eq!(value(&s.report("densepcr", Time::default()), "image publishers"), "0");
+        assert!(s.report("densepcr", Time::default()).status[0].message.contains("waiting for a publisher on /image"));
+        assert!(s.set_graph(1, &[(1024, 2)]).expect("change").contains("/image: 1 publisher(s), was 0"));
+        let lost = s.set_graph(0, &[(1024, 1)]).expect("change");
+        assert!(lost.contains("every publisher is gone") && lost.contains("points_1024: 1 subscriber(s), was 2"), "{lost}");
+        let r = s.report("densepcr", Time::default());
+        assert_eq!(r.status[0].level, DiagnosticStatus::WARN);
+        assert_eq!(r.status[0].message, "image publisher lost on /image");
+        assert_eq!((value(&r, "image publishers lost"), value(&r, "points_1024 subscribers")), ("1", "1"));
+        assert_eq!(value(&r, "points_4096 subscribers"), "<missing>", "not published, not reported");
+        assert!(s.set_graph(1, &[(1024, 1)]).expect("back").contains("1 publisher(s), was 0"));
+        assert_eq!(s.report("densepcr", Time::default()).status[0].level, DiagnosticStatus::OK);
     }
 
     #[test]

@@ -16,6 +16,24 @@ pub enum InputImage {
     Compressed(CompressedImage),
 }
 
+/// The input message types, by the size of their pixel data.
+pub trait ImagePayload {
+    /// Bytes of pixel data the message carries.
+    fn payload_len(&self) -> u64;
+}
+
+impl ImagePayload for Image {
+    fn payload_len(&self) -> u64 {
+        self.data.len() as u64
+    }
+}
+
+impl ImagePayload for CompressedImage {
+    fn payload_len(&self) -> u64 {
+        self.data.len() as u64
+    }
+}
+
 /// Why an input was not used.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum Reject {
@@ -25,6 +43,8 @@ pub enum Reject {
     Crop(#[from] PreprocessError),
     #[error("message does not deserialize as {type_name}: {reason}")]
     Malformed { type_name: &'static str, reason: String },
+    #[error("image payload of {bytes} bytes exceeds max_message_bytes ({limit})")]
+    TooLarge { bytes: u64, limit: u64 },
 }
 
 impl Reject {
@@ -35,6 +55,7 @@ impl Reject {
             Self::Crop(PreprocessError::ZeroSize(..)) => "zero_size",
             Self::Crop(PreprocessError::RoiOutside { .. }) => "roi_outside_image",
             Self::Malformed { .. } => "malformed_message",
+            Self::TooLarge { .. } => "message_too_large",
         }
     }
 }

@@ -136,12 +136,15 @@ pub fn remove_stale_nodes() -> Result<usize, Iox2Error> {
     Ok(removed)
 }
 
+/// The service factory of a cloud topic: `[f32]` payload, [`CloudHeader`] user header.
+pub type CloudServiceFactory = PubSubFactory<Iox2Service, [f32], CloudHeader>;
+
 /// Opens `name` with `[f32]` payload and [`CloudHeader`], creating it with [`qos`] if absent;
 /// an existing service with other settings is opened as it is.
 pub fn open_cloud_service(
     node: &Node<Iox2Service>,
     name: &str,
-) -> Result<(PubSubFactory<Iox2Service, [f32], CloudHeader>, Opened), Iox2Error> {
+) -> Result<(CloudServiceFactory, Opened), Iox2Error> {
     let service_name = ServiceName::new(name)
         .map_err(|e| Iox2Error::ServiceName { name: name.to_owned(), reason: format!("{e:?}") })?;
     let ours = node

@@ -1,4 +1,5 @@
 //! `densepcr`: the one user-facing binary.
+#![forbid(unsafe_code)]
 
 use std::process::ExitCode;
 

@@ -24,6 +24,29 @@ struct Inner {
     levels: Vec<TopicId>,
     inputs: BTreeMap<String, TopicId>,
     log_time: Option<u64>,
+    /// Why recording stopped (a failed write: disk full, I/O error); then every write is a no-op.
+    stopped: Option<String>,
+}
+
+impl Inner {
+    /// A write failed: the open chunk is lost and the writer's state is unknown, so recording
+    /// stops here. Dropping the writer pushes out what it can; the chunks already on disk stay
+    /// readable and `densepcr bag recover` makes a valid bag of them.
+    fn stop(&mut self, e: densepcr_bags::write::WriteError) -> anyhow::Error {
+        // The whole chain: the OS error ("No space left on device") sits at its end.
+        let mut reason = e.to_string();
+        let mut source = std::error::Error::source(&e);
+        while let Some(s) = source {
+            let text = s.to_string();
+            if !reason.contains(&text) {
+                reason = format!("{reason}: {text}");
+            }
+            source = s.source();
+        }
+        self.writer = None;
+        self.stopped = Some(reason.clone());
+        anyhow!("recording stopped: {reason} (the bag keeps every complete chunk; `densepcr bag recover` repairs it)")
+    }
 }
 
 /// A bag being recorded; cheap to clone (all clones write into the same file).
@@ -49,7 +72,7 @@ impl McapRecorder {
             levels.push(writer.add_topic(t, Kind::PointCloud2, &[cloud_qos])?);
         }
         Ok(Self {
-            inner: Arc::new(Mutex::new(Inner { writer: Some(writer), levels, inputs: BTreeMap::new(), log_time: None })),
+            inner: Arc::new(Mutex::new(Inner { writer: Some(writer), levels, inputs: BTreeMap::new(), log_time: None, stopped: None })),
         })
     }
 
@@ -62,10 +85,19 @@ impl McapRecorder {
         self.lock().log_time = ns;
     }
 
+    /// Why recording stopped, once a write has failed.
+    pub fn stopped(&self) -> Option<String> {
+        self.lock().stopped.clone()
+    }
+
     /// Records an input message (an image, camera info …) on `topic`, offered with `qos`.
+    /// After a failed write (see [`McapRecorder::stopped`]) it does nothing.
     pub fn record_input<M: BagMessage>(&self, topic: &str, msg: &M, qos: &[Qos]) -> anyhow::Result<()> {
         let mut g = self.lock();
         let inner = &mut *g;
+        if inner.stopped.is_some() {
+            return Ok(());
+        }
         let w = inner.writer.as_mut().ok_or_else(|| anyhow!("recorder already finished"))?;
         let id = match inner.inputs.get(topic) {
             Some(&id) => id,
@@ -76,7 +108,9 @@ impl McapRecorder {
             }
         };
         let t = inner.log_time.unwrap_or_else(wall_clock_ns);
-        w.write(id, msg, t)?;
+        if let Err(e) = w.write(id, msg, t) {
+            return Err(inner.stop(e));
+        }
         Ok(())
     }
 
@@ -95,7 +129,11 @@ impl McapRecorder {
 
     /// Writes the summary and closes the file; later writes fail.
     pub fn finish(&self) -> anyhow::Result<WriteSummary> {
-        let w = self.lock().writer.take().ok_or_else(|| anyhow!("recorder already finished"))?;
+        let mut g = self.lock();
+        if let Some(reason) = &g.stopped {
+            bail!("recording had stopped: {reason}; `densepcr bag recover` saves what the bag holds");
+        }
+        let w = g.writer.take().ok_or_else(|| anyhow!("recorder already finished"))?;
         Ok(w.finish()?)
     }
 }
@@ -116,10 +154,15 @@ impl Sink for McapSink {
         let Some(&topic) = inner.levels.get(level.index) else {
             bail!("no bag topic for level {}", level.index);
         };
+        if inner.stopped.is_some() {
+            return Ok(());
+        }
         let t = inner.log_time.unwrap_or_else(wall_clock_ns);
         let w = inner.writer.as_mut().ok_or_else(|| anyhow!("recorder already finished"))?;
         let cloud = to_point_cloud2(level.points, level.header.clone())?;
-        w.write(topic, &cloud, t)?;
+        if let Err(e) = w.write(topic, &cloud, t) {
+            return Err(inner.stop(e));
+        }
         Ok(())
     }
 }

@@ -61,7 +61,27 @@ pub fn config(args: &[String]) -> Result<NodeConfig> {
     Ok(cfg)
 }
 
+/// glibc gives each thread that allocates its own malloc arena and keeps what inference frees
+/// in each; with two arenas the node's peak RSS under load is ≈ 35 MB lower at the same latency
+/// (BENCHMARKS.md). glibc reads `MALLOC_ARENA_MAX` only when a process starts, so the node
+/// re-executes itself once with it set, unless the user set it (then it is left alone).
+fn exec_with_two_malloc_arenas() {
+    use std::os::unix::process::CommandExt;
+    if std::env::var_os("MALLOC_ARENA_MAX").is_some() {
+        return;
+    }
+    let Ok(exe) = std::env::current_exe() else { return };
+    let mut argv = std::env::args_os();
+    let mut cmd = std::process::Command::new(exe);
+    if let Some(arg0) = argv.next() {
+        cmd.arg0(arg0);
+    }
+    // Only returns if the exec failed; the node then runs with glibc's defaults.
+    let _ = cmd.args(argv).env("MALLOC_ARENA_MAX", "2").exec();
+}
+
 pub fn run(args: &[String]) -> Result<()> {
+    exec_with_two_malloc_arenas();
     let cfg = config(args)?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();

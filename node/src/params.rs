@@ -58,6 +58,10 @@ pub struct NodeParams {
     pub diagnostics_period_secs: f64,
     /// Largest accepted width × height of an input image.
     pub max_pixels: u64,
+    /// Largest accepted image payload (`data`), bytes: bigger messages are rejected unread.
+    pub max_message_bytes: u64,
+    /// Uncompressed size at which the recorder closes a chunk (what a crash can lose), bytes.
+    pub record_chunk_bytes: u64,
 }
 
 impl Default for NodeParams {
@@ -77,6 +81,8 @@ impl Default for NodeParams {
             lazy: true,
             diagnostics_period_secs: 1.0,
             max_pixels: densepcr_msgs::pixels::DEFAULT_MAX_PIXELS,
+            max_message_bytes: densepcr_msgs::cdr::DEFAULT_MAX_MESSAGE_BYTES as u64,
+            record_chunk_bytes: densepcr_bags::WriterOptions::default().chunk_size,
         }
     }
 }
@@ -94,7 +100,7 @@ pub enum ParamError {
 }
 
 /// Every parameter the node declares (besides `use_sim_time`, which ros2-client owns).
-pub const NAMES: [&str; 14] = [
+pub const NAMES: [&str; 16] = [
     "checkpoint",
     "image_transport",
     "image_reliability",
@@ -109,6 +115,8 @@ pub const NAMES: [&str; 14] = [
     "lazy",
     "diagnostics_period",
     "max_pixels",
+    "max_message_bytes",
+    "record_chunk_bytes",
 ];
 
 /// Those `ros2 param set` may change while the node runs.
@@ -283,6 +291,19 @@ impl NodeParams {
                 };
                 self.max_pixels = u64::try_from(n).ok().filter(|&n| n > 0).ok_or_else(|| invalid(name, format!("{n} must be positive")))?;
             }
+            "max_message_bytes" | "record_chunk_bytes" => {
+                let n = match v {
+                    ParameterValue::Integer(i) => *i,
+                    other => return Err(type_err(name, "an integer (bytes)", other)),
+                };
+                let (lo, hi) = (4096, 4 << 30);
+                let n = u64::try_from(n).ok().filter(|n| (lo..=hi).contains(n)).ok_or_else(|| invalid(name, format!("{n} bytes is outside {lo}..{hi}")))?;
+                if name == "max_message_bytes" {
+                    self.max_message_bytes = n;
+                } else {
+                    self.record_chunk_bytes = n;
+                }
+            }
             other => return Err(ParamError::Unknown(other.into())),
         }
         Ok(())
@@ -340,6 +361,8 @@ impl NodeParams {
             ("lazy", V::Boolean(self.lazy)),
             ("diagnostics_period", V::Double(self.diagnostics_period_secs)),
             ("max_pixels", V::Integer(i64::try_from(self.max_pixels).unwrap_or(i64::MAX))),
+            ("max_message_bytes", V::Integer(i64::try_from(self.max_message_bytes).unwrap_or(i64::MAX))),
+            ("record_chunk_bytes", V::Integer(i64::try_from(self.record_chunk_bytes).unwrap_or(i64::MAX))),
         ]
     }
 }
@@ -402,6 +425,8 @@ mod tests {
             ("diagnostics_period", V::Double(0.0), "outside"),
             ("iceoryx2_prefix", V::String("/abs".into()), "relative"),
             ("max_pixels", V::Integer(0), "positive"),
+            ("max_message_bytes", V::Integer(100), "outside 4096.."),
+            ("record_chunk_bytes", V::Double(1e6), "expected an integer"),
             ("lazy", V::String("yes".into()), "expected a bool"),
         ];
         for (name, value, want) in cases {

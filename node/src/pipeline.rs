@@ -150,8 +150,11 @@ mod tests {
 
     use super::*;
 
+    /// (level index, points, sequence, frame id) of each level that reached a [`Recorder`].
+    type Seen = Arc<Mutex<Vec<(usize, usize, u64, String)>>>;
+
     /// Records what reaches it, to check order and content of the pipeline's output.
-    struct Recorder(Arc<Mutex<Vec<(usize, usize, u64, String)>>>, bool);
+    struct Recorder(Seen, bool);
 
     impl Sink for Recorder {
         fn name(&self) -> &str {
@@ -238,10 +241,10 @@ mod tests {
                 "first"
             }
             fn level(&mut self, l: &Level<'_>) -> anyhow::Result<()> {
-                if l.index == 0 {
-                    if let Ok(mut v) = self.0.lock() {
-                        v.push(l.points[0]);
-                    }
+                if l.index == 0
+                    && let Ok(mut v) = self.0.lock()
+                {
+                    v.push(l.points[0]);
                 }
                 Ok(())
             }

@@ -13,7 +13,7 @@ use anyhow::{Context as _, bail};
 use clap::Args;
 use densepcr_bags::qos::Qos;
 use densepcr_bags::write::Compression;
-use densepcr_bags::{Bag, Payload, WriterOptions};
+use densepcr_bags::{Payload, WriterOptions};
 use densepcr_model::net::checkpoint::Checkpoint;
 use densepcr_msgs::pixels::{DEFAULT_MAX_PIXELS, compressed_to_rgb, image_to_rgb};
 use densepcr_msgs::preprocess::{Crop, to_network_input};
@@ -37,6 +37,8 @@ pub struct ReplayArgs {
     /// Chunk compression of the output: zstd, lz4 or none.
     #[arg(long, default_value = "zstd")]
     pub compression: Compression,
+    #[command(flatten)]
+    pub limits: crate::bag_cmd::ReadLimits,
 }
 
 /// The node's private namespace as `densepcr node` names it by default.
@@ -67,7 +69,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<ExitCode> {
 
 pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     let start = Instant::now();
-    let bag = Bag::open(&args.input).with_context(|| format!("opening {}", args.input.display()))?;
+    let bag = crate::bag_cmd::open_bag(&args.input, args.limits)?;
     for f in &bag.files {
         if let Some(stop) = &f.stop {
             tracing::warn!("{}: damaged at byte {} ({}); replaying what is before it", f.name, stop.offset, stop.reason);

@@ -21,7 +21,7 @@ use ros2_client::{ParameterValue, Publisher};
 
 use crate::dds::{CloudPublishers, DdsContext, DdsOptions, InputSubscription};
 use crate::diagnostics::Stats;
-use crate::input::{InputImage, Prepared, Reject, prepare};
+use crate::input::{ImagePayload, InputImage, Prepared, Reject, prepare};
 use crate::mailbox::{Mailbox, Taken};
 use crate::params::{NodeParams, Transport};
 use crate::mcap_sink::McapRecorder;
@@ -214,7 +214,8 @@ impl RunningNode {
         } else {
             let path = PathBuf::from(&params.record);
             let topics: Vec<String> = sizes.iter().map(|n| remap(&format!("{private}/points_{n}"))).collect();
-            let r = McapRecorder::create(&path, WriterOptions::default(), &topics, Qos::reliable(2))
+            let options = WriterOptions { chunk_size: params.record_chunk_bytes, ..WriterOptions::default() };
+            let r = McapRecorder::create(&path, options, &topics, Qos::reliable(2))
                 .with_context(|| format!("record: opening {}", path.display()))?;
             pipeline.add_sink(r.sink());
             tracing::info!("recording inputs and clouds into {}", path.display());
@@ -289,6 +290,8 @@ impl RunningNode {
         {
             let (stop, stats, shared, mailbox) = (stop.clone(), stats.clone(), shared.clone(), mailbox.clone());
             let node_name = ctx.options().node_name.clone();
+            let (graph_ctx, graph_input, graph_clouds) = (ctx.clone(), input_topic.clone(), cloud_names.clone());
+            let recording = recorder.clone().map(|r| (r, params.record.clone()));
             threads.push(
                 thread::Builder::new()
                     .name("diagnostics".into())
@@ -303,8 +306,20 @@ impl RunningNode {
                             if stop.load(Ordering::Relaxed) {
                                 break;
                             }
+                            // Peers come and go (a camera restarts, a viewer closes): the DDS
+                            // graph says who is matched now, and the log says what changed.
+                            let (publishers, subscribers) = {
+                                let node = graph_ctx.node();
+                                let subs: Vec<(usize, usize)> =
+                                    graph_clouds.iter().map(|(n, t)| (*n, node.subscription_count(t))).collect();
+                                (node.publisher_count(&graph_input), subs)
+                            };
                             let msg = {
                                 let mut s = lock(&stats);
+                                if let Some(change) = s.set_graph(publishers, &subscribers) {
+                                    tracing::info!("{change}");
+                                }
+                                s.recording = recording.as_ref().map(|(r, path)| r.stopped().map_or_else(|| Ok(path.clone()), Err));
                                 s.dropped = mailbox.dropped();
                                 s.report(&node_name, Time::now())
                             };
@@ -347,8 +362,7 @@ impl RunningNode {
     pub fn shutdown(mut self) -> Stats {
         self.stop_now();
         lock(&self.stats).dropped = self.mailbox.dropped();
-        let s = lock(&self.stats).clone();
-        s
+        lock(&self.stats).clone()
     }
 
     fn stop_now(&mut self) {
@@ -389,13 +403,22 @@ struct ReceiverEnv {
 impl ReceiverEnv {
     fn run<M>(&self, sub: &InputSubscription<M>, wrap: fn(M) -> InputImage, type_name: &'static str)
     where
-        M: densepcr_msgs::message::RosMessage + densepcr_bags::BagMessage + serde::de::DeserializeOwned + 'static,
+        M: densepcr_msgs::message::RosMessage + densepcr_bags::BagMessage + ImagePayload + serde::de::DeserializeOwned + 'static,
     {
         let mut warn = RateLimited::new(Duration::from_secs(5));
         let mut sequence = 0u64;
         while let Some(next) = sub.next(&self.stop, TICK) {
             let msg = match next {
                 Ok((m, _info)) => {
+                    // Before recording or decoding: an oversized payload goes no further.
+                    let limit = lock(&self.params).max_message_bytes;
+                    let bytes = m.payload_len();
+                    if bytes > limit {
+                        let r = Reject::TooLarge { bytes, limit };
+                        lock(&self.stats).reject(r.reason(), &r.to_string());
+                        warn.warn(r.reason(), &r.to_string());
+                        continue;
+                    }
                     if let Some((rec, topic, qos)) = &self.record
                         && let Err(e) = rec.record_input(topic, &m, &[*qos])
                     {
@@ -436,6 +459,8 @@ impl ReceiverEnv {
     }
 }
 
+// The inference thread's whole state, each piece shared with the node under its own lock.
+#[allow(clippy::too_many_arguments)]
 fn inference_loop(
     mut pipeline: Pipeline,
     sizes: &[usize],

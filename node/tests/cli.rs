@@ -1,4 +1,5 @@
 //! The `densepcr` binary's contract: help, version, `info`, clear errors and exit codes.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 use std::process::{Command, Output};
 
@@ -209,4 +210,22 @@ fn infer_writes_a_rerun_recording() {
     assert!(std::fs::metadata(&rrd).map(|m| m.len() > 10_000).unwrap_or(false), "no recording at {}", rrd.display());
     assert!(dir.join("demo-preview/points_16384.ply").exists());
     std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn bag_readers_honour_max_record_bytes() {
+    let sample = repo().join("bags/samples/sample.mcap");
+    let s = sample.to_str().expect("utf8");
+    // The sample's chunks are ~75 KB (1.2 MB decompressed): under 4 KiB nothing may be read, and it says why.
+    let o = densepcr(&["bag", "check", s, "--max-record-bytes", "4096"]);
+    assert_eq!(o.status.code(), Some(1), "{:?}", text(&o));
+    assert!(text(&o).0.contains("over the limit") && text(&o).0.contains("0 messages"), "{:?}", text(&o));
+    let o = densepcr(&["bag", "check", s, "--max-record-bytes", "4194304"]);
+    assert!(o.status.success() && text(&o).0.contains("24 messages"), "{:?}", text(&o));
+    let out = std::env::temp_dir().join(format!("densepcr-limit-{}.mcap", std::process::id()));
+    let o = densepcr(&["replay", s, "--out", out.to_str().expect("utf8"), "--max-record-bytes", "4096"]);
+    std::fs::remove_file(&out).ok();
+    // Nothing readable under the limit: not even the topics, so replay has nothing to run on.
+    assert_eq!(o.status.code(), Some(1), "{:?}", text(&o));
+    assert!(text(&o).1.contains("no Image or CompressedImage topic"), "{:?}", text(&o));
 }

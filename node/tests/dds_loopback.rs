@@ -1,6 +1,7 @@
 //! DDS on loopback only: the node's cloud publishers reach a ros2-client subscriber in this
 //! process. Every participant here is built with `localhost_only` (RustDDS
 //! `with_only_networks([127.0.0.1])`), on a domain id drawn from the process id.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 use std::time::{Duration, Instant};
 

@@ -40,11 +40,11 @@ const LEVELS: [usize; 3] = [1024, 4096, 16384];
 const PEER_TIMEOUT: Duration = Duration::from_secs(90);
 const GRACE: Duration = Duration::from_secs(30);
 
-/// 2..=101 (clear of Linux's ephemeral ports and of the 100..=219 the other DDS tests and the
-/// demo draw from, but for 100 and 101), by process id; `offset` 0 or 1 keeps the two tests of
+/// 2..=100 (clear of Linux's ephemeral ports and of the 100..=219 the other DDS tests and the
+/// demo draw from, but for 100), by process id; `offset` 0, 1 or 2 keeps the three tests of
 /// this file apart even when nextest runs them at once in neighbouring processes.
 fn domain(offset: u16) -> u16 {
-    2 + ((std::process::id() / 2) % 50) as u16 * 2 + offset % 2
+    2 + ((std::process::id() / 3) % 33) as u16 * 3 + offset % 3
 }
 
 fn py_dir() -> PathBuf {
@@ -321,4 +321,37 @@ fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
     assert!(stats.rejected.is_empty(), "the node rejected rclpy's images: {:?}", stats.rejected);
     assert_eq!(stats.inference_errors, 0);
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// The rclpy example in README.md, run as written (tests/py/readme_rclpy.py extracts it) against
+/// a node started as the README says (`-r image:=/camera/image_raw`): it prints the stamp and
+/// size of the 16384-point clouds it receives.
+#[test]
+fn the_readme_rclpy_example_works_as_written() {
+    let Some(python) = common::venv_python("interop") else { return };
+    let d = domain(2);
+    let dir = scratch("readme");
+    let ck = common::random_checkpoint(&dir.join("model.safetensors"));
+    let params = NodeParams { checkpoint: ck.display().to_string(), iceoryx2: false, ..NodeParams::default() };
+    let dds = DdsOptions::default().domain_id(d).localhost_only(true);
+    let mut cfg = NodeConfig::new(dds, params);
+    cfg.remap = std::sync::Arc::new(|t: &str| if t == "/image" { "/camera/image_raw".to_owned() } else { t.to_owned() });
+    let node = RunningNode::start(cfg).expect("node starts");
+    assert_eq!(node.input_topic, "/camera/image_raw");
+    let ros_home = dir.join("ros_home");
+    std::fs::create_dir_all(&ros_home).expect("ROS_HOME");
+    let readme = Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md");
+    let args = [readme.display().to_string(), "--timeout".into(), PEER_TIMEOUT.as_secs().to_string()];
+    let env = [
+        ("ROS_DOMAIN_ID", d.to_string()),
+        ("ROS_HOME", ros_home.display().to_string()),
+        ("ROS_LOG_DIR", ros_home.join("log").display().to_string()),
+    ];
+    let ev = run_peer(&python, "readme_rclpy.py", &args, &env, PEER_TIMEOUT + GRACE);
+    let stats = node.shutdown();
+    let done = one(&ev, "done");
+    assert!(done["clouds"].as_u64().is_some_and(|n| n >= 1), "{done}");
+    let first = done["first"].as_str().expect("a printed line");
+    assert!(first.contains("builtin_interfaces.msg.Time(sec=") && first.ends_with("16384 points"), "{first}");
+    assert!(stats.processed >= 1);
 }

@@ -5,6 +5,7 @@
 //! Every cloud is a pure function of (level, sequence), so a reader in another process proves
 //! each float exact by comparing with it (or by a CRC-32 of the bytes), and each header field
 //! by what the parent published.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 mod common;
 
@@ -42,7 +43,7 @@ fn cloud(level: usize, seq: u64, n: usize) -> Vec<[f32; 3]> {
     (0..n)
         .map(|i| {
             let t = i as f32 / n as f32;
-            [(t * 6.283_185 + seq as f32).sin(), t - 0.5 - level as f32, (seq as f32).mul_add(1e-3, t * t) / 3.0]
+            [(t * std::f32::consts::TAU + seq as f32).sin(), t - 0.5 - level as f32, (seq as f32).mul_add(1e-3, t * t) / 3.0]
         })
         .collect()
 }

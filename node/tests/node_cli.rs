@@ -79,6 +79,9 @@ fn stops_on(signal: &str) {
     }
     assert!(seen.last().is_some_and(|l| l.contains(&format!("/densepcr_{}", signal.to_lowercase()))), "{seen:?}");
     let pid = child.id().to_string();
+    // The node re-executed itself with two malloc arenas (same pid, same arguments).
+    let environ = std::fs::read(format!("/proc/{pid}/environ")).expect("environ");
+    assert!(environ.split(|&b| b == 0).any(|v| v == b"MALLOC_ARENA_MAX=2"), "no MALLOC_ARENA_MAX=2 in the node's environment");
     let sent = Instant::now();
     assert!(Command::new("kill").args([&format!("-{signal}"), &pid]).status().expect("kill").success());
     let deadline = Instant::now() + Duration::from_secs(5);
@@ -105,4 +108,145 @@ fn sigint_stops_the_node_cleanly() {
 #[test]
 fn sigterm_stops_the_node_cleanly() {
     stops_on("TERM");
+}
+
+/// Faults: a checkpoint that is truncated, corrupt, of another architecture, of another tool, or
+/// empty is refused by every command that loads one, with its path and the reason, exit 1, no
+/// panic, and the node never joins DDS with it.
+#[test]
+fn broken_checkpoints_are_refused_clearly_by_every_command() {
+    let dir = std::env::temp_dir().join(format!("densepcr-node-cli-broken-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    let good = std::fs::read(checkpoint()).expect("checkpoint");
+    let header_len = u64::from_le_bytes(good[..8].try_into().unwrap()) as usize;
+    let mut corrupt = good.clone();
+    // Inside the JSON header: the file no longer parses as safetensors.
+    corrupt[8 + header_len / 2..8 + header_len / 2 + 8].copy_from_slice(b"\x00\xff{]\"\x01\"\x7f");
+    let wrong_arch = {
+        // paper-div4's tensors under paper-div8's config: every shape disagrees.
+        let vm = VarMap::new();
+        DensePcr::new(&Config::paper_div(4), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+        let p = dir.join("wrong-arch.safetensors");
+        save(&vm, &Config::paper_div(8), &BTreeMap::new(), StoredDtype::F32, &p).expect("save");
+        std::fs::read(&p).expect("read")
+    };
+    let foreign = {
+        let data = vec![0u8; 16];
+        let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![2, 2], &data).expect("view");
+        safetensors::serialize([("weight", view)], None).expect("serialize")
+    };
+    let cases: [(&str, Vec<u8>, &str); 5] = [
+        ("truncated", good[..good.len() / 2].to_vec(), "not a valid safetensors"),
+        ("corrupt", corrupt, "not a valid safetensors"),
+        ("wrong-arch", wrong_arch, "has shape"),
+        ("foreign", foreign, "no densepcr config"),
+        ("empty", Vec::new(), "not a valid safetensors"),
+    ];
+    let sample = concat!(env!("CARGO_MANIFEST_DIR"), "/../bags/samples/sample.mcap");
+    let image = dir.join("in.png");
+    image::RgbImage::from_pixel(32, 24, image::Rgb([200, 10, 10])).save(&image).expect("png");
+    for (name, bytes, reason) in cases {
+        let ck = dir.join(format!("{name}.safetensors"));
+        std::fs::write(&ck, &bytes).expect("write");
+        let ck_s = ck.to_str().expect("utf8");
+        let out_dir = dir.join(format!("out-{name}"));
+        let runs: [Vec<String>; 4] = [
+            ["node", "--ros-args", "-p"].iter().map(|s| s.to_string()).chain([format!("checkpoint:={ck_s}")]).collect(),
+            ["replay", sample, "--out", out_dir.join("r.mcap").to_str().unwrap(), "--checkpoint", ck_s].map(String::from).to_vec(),
+            ["infer", image.to_str().unwrap(), "--out", out_dir.to_str().unwrap(), "--checkpoint", ck_s].map(String::from).to_vec(),
+            ["info", "--checkpoint", ck_s].map(String::from).to_vec(),
+        ];
+        for args in runs {
+            let out = bin().args(&args).output().expect("runs");
+            let err = String::from_utf8_lossy(&out.stderr);
+            assert_eq!(out.status.code(), Some(1), "{name}: {args:?}: {err}");
+            assert!(err.contains(ck_s) && err.contains(reason), "{name}: {args:?}: {err:?} lacks the path or {reason:?}");
+            assert!(!err.contains("panicked"), "{name}: {args:?}: {err}");
+        }
+        assert!(!out_dir.join("r.mcap").exists(), "{name}: replay left an output behind");
+    }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// Faults: the node SIGKILLed while it records. `densepcr bag recover` turns what it left into
+/// a valid bag holding every message of every complete chunk (counted independently with the
+/// `mcap` crate's own reader) and says how many it saved; the test prints what was lost.
+#[test]
+fn a_node_killed_while_recording_leaves_a_recoverable_bag() {
+    use densepcr_msgs::sensor_msgs::{Image, PointCloud2};
+    use densepcr_node::dds::{DdsContext, DdsOptions, cloud_qos, sensor_data_qos};
+
+    let dir = std::env::temp_dir().join(format!("densepcr-node-cli-kill-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    let bag = dir.join("killed.mcap");
+    let d = domain() + 1;
+    let mut child = bin()
+        .env("ROS_DOMAIN_ID", d.to_string())
+        .args(["node", "--ros-args", "-p", &format!("checkpoint:={}", checkpoint().display()), "-p", "iceoryx2:=false"])
+        .args(["-p", &format!("record:={}", bag.display()), "-r", "__node:=densepcr_killed"])
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("node starts");
+    let ctx = DdsContext::new(DdsOptions::default().domain_id(d).node_name("camera").localhost_only(true)).expect("dds");
+    let cam = ctx.publisher::<Image>("/image", &sensor_data_qos()).expect("camera");
+    let t = ctx.topic::<PointCloud2>("/densepcr_killed/points_16384", &cloud_qos(5)).expect("topic");
+    let finest = ctx.node().create_subscription::<PointCloud2>(&t, Some(cloud_qos(5))).expect("sub");
+    // Frames until well past a few 1 MiB chunks (each frame records ~360 KB), one at a time.
+    let (mut seen, mut sec, mut sent, mut clouds) = (std::collections::BTreeSet::new(), 1, 0u64, 0u64);
+    let start = Instant::now();
+    while seen.len() < 12 {
+        assert!(start.elapsed() < Duration::from_secs(120), "only {} frames came back", seen.len());
+        let (w, h) = (96, 64);
+        let img = Image {
+            header: densepcr_msgs::std_msgs::Header { stamp: densepcr_msgs::builtin_interfaces::Time { sec, nanosec: 0 }, frame_id: "cam".into() },
+            height: h,
+            width: w,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: w * 3,
+            data: (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect(),
+        };
+        if cam.publish(img).is_ok() {
+            sent += 1;
+        }
+        std::thread::sleep(Duration::from_millis(150));
+        while let Ok(Some((c, _))) = finest.take() {
+            seen.insert(c.header.stamp.sec);
+            clouds += 1;
+        }
+        if seen.contains(&sec) {
+            sec += 1;
+        }
+    }
+    child.kill().expect("SIGKILL");
+    child.wait().expect("reaped");
+
+    let bytes = std::fs::read(&bag).expect("the killed bag");
+    let mut in_complete_chunks = 0u64;
+    for r in mcap::read::ChunkFlattener::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into()).expect("magic") {
+        match r {
+            Ok(mcap::records::Record::Message { .. }) => in_complete_chunks += 1,
+            Ok(_) => {}
+            Err(_) => break,
+        }
+    }
+    let fixed = dir.join("recovered.mcap");
+    let out = bin().args(["bag", "recover", bag.to_str().unwrap(), fixed.to_str().unwrap()]).output().expect("recover");
+    let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    assert!(out.status.success(), "{text}");
+    let back = densepcr_bags::read::read_all(&std::fs::read(&fixed).expect("recovered")).expect("valid");
+    assert!(back.complete && back.undecodable == 0, "{back:?}");
+    assert!(back.messages >= in_complete_chunks && in_complete_chunks > 0, "{} saved, {in_complete_chunks} in complete chunks", back.messages);
+    assert!(text.contains(&format!("saved {}", back.messages)), "{text}");
+    let check = bin().args(["bag", "check", fixed.to_str().unwrap()]).output().expect("check");
+    assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stdout));
+    // The node records every image it receives and three levels per frame it processed (each
+    // finest cloud that came back is one); loopback loses none of either here.
+    let recorded = sent + 3 * clouds;
+    eprintln!(
+        "killed after {sent} images / {clouds} frames (~{recorded} messages recorded): {in_complete_chunks} in complete chunks, {} recovered, ~{} lost (the chunk in memory)",
+        back.messages,
+        recorded.saturating_sub(back.messages)
+    );
+    std::fs::remove_dir_all(&dir).ok();
 }

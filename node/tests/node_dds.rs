@@ -101,9 +101,9 @@ fn camera<M: densepcr_msgs::message::RosMessage + Serialize + 'static>(ctx: &Dds
 
 /// Publishes `msg` every 100 ms until `done` says so (discovery and best effort make the first
 /// ones uncertain), bounded by [`WAIT`].
-fn until<M: Clone>(publisher: &Publisher<M>, msg: &M, mut done: impl FnMut() -> bool, what: &str)
+fn until<M>(publisher: &Publisher<M>, msg: &M, mut done: impl FnMut() -> bool, what: &str)
 where
-    M: Serialize,
+    M: Clone + Serialize,
 {
     let start = Instant::now();
     while !done() {
@@ -141,7 +141,7 @@ fn levels_arrive_coarse_to_fine_with_the_image_stamp_and_frame() {
         assert_eq!((c.height, c.width as usize, c.point_step, c.row_step as usize), (1, *n, 16, 16 * n));
         assert_eq!(c.fields.iter().map(|f| (f.name.as_str(), f.offset, f.datatype)).collect::<Vec<_>>(), [("x", 0, 7), ("y", 4, 7), ("z", 8, 7)]);
         assert_eq!(c.data.len(), 16 * n);
-        assert!(c.is_dense && c.is_bigendian == false);
+        assert!(c.is_dense && !c.is_bigendian);
     }
 
     // Diagnostics: published once a second, counting the frames and per-level latency.
@@ -192,7 +192,10 @@ fn reject_counts(listener: &Listener) -> HashMap<String, u64> {
 #[test]
 fn every_bad_raw_image_is_rejected_counted_and_the_next_good_one_works() {
     let d = domain(1);
-    let node = start(d, "badraw", |p| p.max_pixels = 1 << 20);
+    let node = start(d, "badraw", |p| {
+        p.max_pixels = 1 << 20;
+        p.max_message_bytes = 64 << 10;
+    });
     let listener = Listener::new(d);
     let cam_ctx = loopback(d, "camera");
     let cam = camera::<Image>(&cam_ctx, "/image");
@@ -214,7 +217,17 @@ fn every_bad_raw_image_is_rejected_counted_and_the_next_good_one_works() {
     short.data.truncate(100);
     let mut long = image(1, 16, 16);
     long.data.extend_from_slice(&[0; 7]);
-    let cases = [(unknown, "unknown_encoding"), (zero, "zero_size"), (huge, "too_many_pixels"), (step, "step_too_small"), (short, "data_too_short"), (long, "data_too_long")];
+    // Within max_pixels, over max_message_bytes (64 KiB): refused before it is decoded.
+    let big = image(1, 160, 160);
+    let cases = [
+        (unknown, "unknown_encoding"),
+        (zero, "zero_size"),
+        (huge, "too_many_pixels"),
+        (step, "step_too_small"),
+        (short, "data_too_short"),
+        (long, "data_too_long"),
+        (big, "message_too_large"),
+    ];
 
     for (msg, reason) in &cases {
         until(&cam, msg, || reject_counts(&listener).get(*reason).copied().unwrap_or(0) > 0, reason);
@@ -278,4 +291,163 @@ fn lazy_without_subscribers_and_levels_parameter() {
     }
     let s = node.shutdown();
     assert_eq!(s.processed, 0, "inference ran with nobody listening");
+}
+
+fn diag_value(d: &DiagnosticArray, key: &str) -> Option<String> {
+    d.status.first()?.values.iter().find(|kv| kv.key == key).map(|kv| kv.value.clone())
+}
+
+/// Waits for a `/diagnostics` message that `ok` accepts; returns it.
+fn diagnostics_until(listener: &Listener, what: &str, ok: impl Fn(&DiagnosticArray) -> bool) -> DiagnosticArray {
+    let start = Instant::now();
+    loop {
+        if let Some(d) = listener.newest_diagnostics().filter(|d| ok(d)) {
+            return d;
+        }
+        assert!(start.elapsed() < WAIT, "timed out waiting for diagnostics: {what}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Faults: the camera leaves and a new one comes (the node rediscovers it without a restart,
+/// and `/diagnostics` shows the loss and the return); a subscriber leaves mid-stream (the
+/// others keep getting every level, and the count drops).
+#[test]
+fn a_camera_that_leaves_and_returns_and_a_subscriber_that_leaves_mid_stream() {
+    let d = domain(3);
+    let node = start(d, "peerloss", |p| p.diagnostics_period_secs = 0.2);
+    let listener = Listener::new(d);
+    let mut got = Vec::new();
+    let mut order = 0;
+    let frame = |listener: &Listener, cam: &Publisher<Image>, sec: i32, got: &mut Vec<_>, order: &mut u64| {
+        until(cam, &image(sec, 96, 64), || {
+            listener.drain(order, got);
+            got.iter().any(|g: &(usize, i32, u64, PointCloud2)| g.0 == 16384 && g.1 == sec)
+        }, &format!("the finest level of frame {sec}"));
+    };
+
+    let cam_ctx = loopback(d, "camera");
+    let cam = camera::<Image>(&cam_ctx, "/image");
+    frame(&listener, &cam, 1, &mut got, &mut order);
+    diagnostics_until(&listener, "one image publisher", |d| diag_value(d, "image publishers").as_deref() == Some("1"));
+
+    // The camera's participant leaves (its process stopped): the node notices and says so.
+    drop(cam);
+    drop(cam_ctx);
+    let lost = diagnostics_until(&listener, "the publisher lost", |d| diag_value(d, "image publishers lost").as_deref() == Some("1"));
+    assert_eq!(diag_value(&lost, "image publishers").as_deref(), Some("0"));
+    let lost = diagnostics_until(&listener, "WARN once idle", |d| d.status[0].message.starts_with("image publisher lost"));
+    assert_eq!(lost.status[0].level, densepcr_msgs::diagnostic_msgs::DiagnosticStatus::WARN);
+
+    // A new camera (new participant, new GUIDs) is discovered and served, nothing restarted.
+    let cam_ctx = loopback(d, "camera2");
+    let cam = camera::<Image>(&cam_ctx, "/image");
+    frame(&listener, &cam, 2, &mut got, &mut order);
+    diagnostics_until(&listener, "the publisher back", |d| diag_value(d, "image publishers").as_deref() == Some("1"));
+
+    // A second viewer joins, then leaves mid-stream: the first keeps getting every level.
+    let second = Listener::new(d);
+    diagnostics_until(&listener, "two subscribers", |d| diag_value(d, "points_16384 subscribers").as_deref() == Some("2"));
+    let (mut got2, mut order2) = (Vec::new(), 0);
+    frame(&second, &cam, 3, &mut got2, &mut order2);
+    let mut second = Some(second);
+    for i in 0..30 {
+        let _ = cam.publish(image(100 + i, 96, 64));
+        std::thread::sleep(Duration::from_millis(50));
+        if i == 6 {
+            drop(second.take());
+        }
+    }
+    diagnostics_until(&listener, "one subscriber again", |d| diag_value(d, "points_16384 subscribers").as_deref() == Some("1"));
+    frame(&listener, &cam, 4, &mut got, &mut order);
+    for n in [1024, 4096, 16384] {
+        assert!(got.iter().any(|g| g.0 == n && g.1 == 4), "level {n} of frame 4 after the viewer left");
+    }
+    let stats = node.shutdown();
+    assert_eq!(stats.inference_errors, 0);
+    assert_eq!(stats.publisher_losses, 1);
+}
+
+/// A small tmpfs of our own at a fresh directory; unmounted on drop. `None` (and a SKIPPED line)
+/// outside CI when this process may not mount.
+struct SmallDisk(PathBuf);
+
+impl SmallDisk {
+    fn new(tag: &str, size: &str) -> Option<Self> {
+        let dir = std::env::temp_dir().join(format!("densepcr-full-{}-{tag}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("mount point");
+        let ok = std::process::Command::new("mount")
+            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "densepcr-test", dir.to_str().expect("utf8")])
+            .status()
+            .is_ok_and(|s| s.success());
+        if !ok {
+            assert!(std::env::var_os("CI").is_none(), "cannot mount a tmpfs at {}", dir.display());
+            eprintln!("SKIPPED (not in CI): cannot mount a tmpfs (needs root)");
+            return None;
+        }
+        Some(Self(dir))
+    }
+}
+
+impl Drop for SmallDisk {
+    fn drop(&mut self) {
+        let _ = std::process::Command::new("umount").arg(&self.0).status();
+        let _ = std::fs::remove_dir(&self.0);
+    }
+}
+
+/// Faults: the disk fills while the node records. It says so once (log, `/diagnostics` WARN
+/// and the `recording` key), stops recording, keeps publishing every level, shuts down
+/// cleanly; the bag left behind recovers to its complete chunks.
+#[test]
+fn a_full_disk_stops_recording_and_nothing_else() {
+    let Some(disk) = SmallDisk::new("rec", "1500k") else { return };
+    let bag = disk.0.join("rec.mcap");
+    let d = domain(4);
+    let node = start(d, "diskfull", |p| {
+        p.record = bag.display().to_string();
+        p.diagnostics_period_secs = 0.2;
+    });
+    let listener = Listener::new(d);
+    let cam_ctx = loopback(d, "camera");
+    let cam = camera::<Image>(&cam_ctx, "/image");
+    let mut got = Vec::new();
+    let mut order = 0;
+    // Frames until the recorder hits the end of the disk (each frame is ~360 KB uncompressed).
+    let mut sec = 1;
+    let full = loop {
+        assert!(sec < 200, "the disk never filled");
+        until(&cam, &image(sec, 96, 64), || {
+            listener.drain(&mut order, &mut got);
+            got.iter().any(|g| g.0 == 16384 && g.1 == sec)
+        }, "a frame while recording");
+        if let Some(d) = listener.newest_diagnostics()
+            && diag_value(&d, "recording").is_some_and(|v| v.starts_with("stopped"))
+        {
+            break d;
+        }
+        sec += 1;
+    };
+    let reason = diag_value(&full, "recording").expect("recording");
+    assert!(reason.contains("No space left on device"), "{reason}");
+    assert_eq!(full.status[0].level, densepcr_msgs::diagnostic_msgs::DiagnosticStatus::WARN);
+    assert!(full.status[0].message.starts_with("recording stopped"), "{}", full.status[0].message);
+    // Still publishing: the next frames arrive at every level.
+    for s in [1000, 1001] {
+        until(&cam, &image(s, 96, 64), || {
+            listener.drain(&mut order, &mut got);
+            [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == s))
+        }, "every level after the disk filled");
+    }
+    let stats = node.shutdown();
+    assert_eq!(stats.inference_errors, 0);
+    assert_eq!(stats.sink_errors.get("mcap").copied().unwrap_or(0) + stats.sink_errors.get("mcap_input").copied().unwrap_or(0), 1, "one failure, then silence: {:?}", stats.sink_errors);
+    // What reached the disk is a bag of complete chunks plus a cut one: recover saves them.
+    let out = std::env::temp_dir().join(format!("densepcr-full-{}-recovered.mcap", std::process::id()));
+    let report = densepcr_bags::repair::recover(&bag, &out, Default::default()).expect("recover");
+    assert!(report.saved >= 4, "saved only {} messages from {sec} frames", report.saved);
+    let back = densepcr_bags::read::read_all(&std::fs::read(&out).expect("read")).expect("valid");
+    assert!(back.complete && back.messages == report.saved && back.undecodable == 0);
+    eprintln!("disk full after {sec} frames; recover saved {} messages ({} from the cut chunk)", report.saved, report.from_cut_chunks);
+    std::fs::remove_file(&out).ok();
 }

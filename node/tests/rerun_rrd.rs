@@ -2,6 +2,7 @@
 //! venv of tests/py/requirements-rerun.txt, a newer Rerun than the crate that wrote the file) and
 //! the rerun crate's own decoder. Both must see the entities, the point counts per level and
 //! frame, the exact points, and both timelines with the values the sink was given.
+#![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
 #![cfg(feature = "rerun")]
 
@@ -268,6 +269,7 @@ fn crate_decoder_reads_the_same_file() {
     let positions = rerun::Points3D::descriptor_positions().component;
     let mut kinds = BTreeSet::new();
     // entity → [(frame, sensor_time, point count, first point)]
+    #[allow(clippy::type_complexity)] // entity → (frame, stamp, points, first point), read once below
     let mut seen: BTreeMap<String, Vec<(i64, i64, usize, [f32; 3])>> = BTreeMap::new();
     for msg in DecoderApp::decode_eager(BufReader::new(file)).expect("an .rrd") {
         let msg = msg.expect("decodes");

@@ -1,5 +1,6 @@
 //! Shared by the bags integration tests: sample messages and the Python venv.
 #![allow(dead_code)]
+#![allow(clippy::expect_used, clippy::unwrap_used)] // benchmark and test code: a panic is a failed run
 
 use std::path::{Path, PathBuf};
 use std::process::Command;

@@ -1,5 +1,6 @@
 //! The golden cases, built by hand with the same values as `fixtures/make_fixtures.py`.
 #![allow(dead_code)]
+#![allow(clippy::expect_used, clippy::unwrap_used)] // benchmark and test code: a panic is a failed run
 
 use std::path::PathBuf;
 
