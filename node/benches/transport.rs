@@ -597,7 +597,7 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     let total = o.warmup_frames + o.frames;
     let period = Duration::from_secs_f64(1.0 / o.rate);
     let mut sent: Vec<(i64, Instant)> = Vec::with_capacity(total);
-    let mut rejected_sent = 0u64;
+    let (mut rejected_sent, mut blocked) = (0u64, 0u64);
     for i in 0..total {
         let due = t0 + period * i as u32;
         if let Some(wait) = due.checked_duration_since(Instant::now()) {
@@ -605,8 +605,12 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
         }
         let mut m = images[i % images.len()].clone();
         if o.bad && i % 10 != 9 {
-            publisher.publish(bad_frame(i, m)).map_err(|e| anyhow!("publishing a bad frame: {e}"))?;
-            rejected_sent += 1;
+            // A reliable writer full of 6 MB frames blocks, then times out, as it would for a
+            // real camera: counted, not fatal.
+            match publisher.publish(bad_frame(i, m)) {
+                Ok(()) => rejected_sent += 1,
+                Err(_) => blocked += 1,
+            }
             continue;
         }
         // Wall-clock stamps, as a live camera sends: `shm-echo` and /diagnostics measure
@@ -614,9 +618,15 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
         m.header.stamp = Time::now();
         let ns = i64::from(m.header.stamp.sec) * 1_000_000_000 + i64::from(m.header.stamp.nanosec);
         let at = Instant::now();
-        publisher
-            .publish(m)
-            .map_err(|e| anyhow!("publishing a frame: {e}"))?;
+        match publisher.publish(m) {
+            Ok(()) => {}
+            // Under the flood the camera's own reliable writer backs up (see above).
+            Err(_) if o.bad => {
+                blocked += 1;
+                continue;
+            }
+            Err(e) => bail!("publishing a frame: {e}"),
+        }
         if i >= o.warmup_frames {
             sent.push((ns, at));
         }
@@ -647,7 +657,7 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     let arrivals = std::mem::take(&mut *arrivals.lock().map_err(|_| anyhow!("poisoned"))?);
     let rss = std::mem::take(&mut *rss.lock().map_err(|_| anyhow!("poisoned"))?);
     if o.bad {
-        println!("{rejected_sent} inputs to reject sent (oversized, too short, unknown encoding, bad step, 8000×8000 claimed), a valid frame every tenth.");
+        println!("{rejected_sent} inputs to reject sent (oversized, too short, unknown encoding, bad step, 8000×8000 claimed), {blocked} more not accepted by the camera's reliable writer (full, timed out), a valid frame every tenth.");
         println!();
     }
     if let Some(w) = o.window {
