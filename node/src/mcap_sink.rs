@@ -47,6 +47,15 @@ impl Inner {
         self.stopped = Some(reason.clone());
         anyhow!("recording stopped: {reason} (the bag keeps every complete chunk; `densepcr bag recover` repairs it)")
     }
+
+    /// Writes one message; a failure stops recording ([`Inner::stop`]).
+    fn write<M: BagMessage>(&mut self, topic: TopicId, msg: &M, log_time: u64) -> anyhow::Result<()> {
+        let w = self.writer.as_mut().ok_or_else(|| anyhow!("recorder already finished"))?;
+        match w.write(topic, msg, log_time) {
+            Ok(()) => Ok(()),
+            Err(e) => Err(self.stop(e)),
+        }
+    }
 }
 
 /// A bag being recorded; cheap to clone (all clones write into the same file).
@@ -108,10 +117,7 @@ impl McapRecorder {
             }
         };
         let t = inner.log_time.unwrap_or_else(wall_clock_ns);
-        if let Err(e) = w.write(id, msg, t) {
-            return Err(inner.stop(e));
-        }
-        Ok(())
+        inner.write(id, msg, t)
     }
 
     /// A pipeline sink writing into this bag.
@@ -158,11 +164,7 @@ impl Sink for McapSink {
             return Ok(());
         }
         let t = inner.log_time.unwrap_or_else(wall_clock_ns);
-        let w = inner.writer.as_mut().ok_or_else(|| anyhow!("recorder already finished"))?;
         let cloud = to_point_cloud2(level.points, level.header.clone())?;
-        if let Err(e) = w.write(topic, &cloud, t) {
-            return Err(inner.stop(e));
-        }
-        Ok(())
+        inner.write(topic, &cloud, t)
     }
 }
