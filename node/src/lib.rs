@@ -2,6 +2,7 @@
 //! The `densepcr` binary (`src/main.rs`) is a thin command-line layer over this.
 #![forbid(unsafe_code)]
 
+pub mod curves;
 pub mod dds;
 pub mod mailbox;
 pub mod pipeline;

@@ -43,6 +43,8 @@ enum Command {
     Data(DataCommand),
     /// Train DensePCR or the PSGN-FC baseline (one stage of the paper's schedule, resumable).
     Train(train_cmd::TrainArgs),
+    /// Plot the loss curves of `train --log` CSV files as one PNG (a panel per stage).
+    Curves(CurvesArgs),
     /// Evaluate a checkpoint (CD×100, EMD×100 per level and category).
     Eval(eval_cmd::EvalArgs),
     /// Print a model configuration's parameter counts, or a checkpoint's provenance.
@@ -58,12 +60,41 @@ struct NodeArgs {
     ros_args: Vec<String>,
 }
 
+#[derive(Debug, Args)]
+struct CurvesArgs {
+    /// CSV logs written by `densepcr train --log`.
+    #[arg(required = true)]
+    logs: Vec<std::path::PathBuf>,
+    /// The PNG to write.
+    #[arg(short, long, default_value = "curves.png")]
+    out: std::path::PathBuf,
+}
+
 #[derive(Debug, Subcommand)]
 enum DataCommand {
     /// Build the point and image cache from meshes (Sweet Home 3D, a mesh folder, procedural).
     Build(data_cmd::DataBuildArgs),
     /// Write a small camera bag of rendered test-split objects (raw, JPEG, camera_info).
     SampleBag(sample_cmd::SampleBagArgs),
+}
+
+fn curves(args: &CurvesArgs) -> anyhow::Result<()> {
+    let curves = densepcr_node::curves::read_logs(&args.logs)?;
+    densepcr_node::curves::plot(&curves, &args.out)?;
+    for c in &curves {
+        let last = c.rows.last();
+        println!(
+            "{} {}: {} steps, {:.2} h, last loss {:.5}{}",
+            c.label,
+            c.stage,
+            c.rows.len(),
+            c.hours(),
+            last.map_or(f64::NAN, |r| r.loss),
+            c.rows.iter().rev().find_map(|r| r.val_loss).map(|v| format!(", last validation loss {v:.5}")).unwrap_or_default()
+        );
+    }
+    println!("wrote {}", args.out.display());
+    Ok(())
 }
 
 fn main() -> ExitCode {
@@ -89,6 +120,7 @@ fn main() -> ExitCode {
         Command::Data(DataCommand::SampleBag(args)) => report(sample_cmd::run(&args)),
         Command::Train(args) => report(train_cmd::run(&args)),
         Command::Eval(args) => report(eval_cmd::run(&args)),
+        Command::Curves(args) => report(curves(&args)),
         Command::ShmEcho(args) => report_code(densepcr_node::shm_echo::run(args)),
     }
 }

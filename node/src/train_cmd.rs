@@ -29,7 +29,8 @@ pub struct TrainArgs {
     /// Stop after this many steps of this stage in total (resumed steps count).
     #[arg(long, default_value_t = u64::MAX)]
     pub steps: u64,
-    /// Stop after this many hours in this process.
+    /// Stop after this many hours of training in this process (time the process spent
+    /// suspended, e.g. by SIGSTOP or Ctrl-Z, does not count).
     #[arg(long)]
     pub hours: Option<f64>,
     /// Training state (weights, Adam moments, data position); resumed if it exists.
@@ -53,6 +54,10 @@ pub struct TrainArgs {
     /// CSV log of every step (appended).
     #[arg(long)]
     pub log: Option<PathBuf>,
+    /// Loss curves of the log as a PNG, redrawn after every validation pass and at the end
+    /// (default: the log's path with `.png`; needs --log).
+    #[arg(long, requires = "log")]
+    pub plot: Option<PathBuf>,
     /// Seed of the batch order.
     #[arg(long, default_value_t = 0)]
     pub seed: u64,
@@ -227,6 +232,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         Some(p) => Some(std::fs::OpenOptions::new().create(true).append(true).open(p).with_context(|| format!("{}", p.display()))?),
         None => None,
     };
+    let plot_path = args.plot.clone().or_else(|| args.log.as_ref().map(|l| l.with_extension("png")));
+    let redraw = || -> Result<()> {
+        let (Some(log), Some(png)) = (&args.log, &plot_path) else { return Ok(()) };
+        let curves = densepcr_node::curves::read_logs(std::slice::from_ref(log))?;
+        densepcr_node::curves::plot(&curves, png)
+    };
     let val_source = validation.as_mut().map(|v| v as &mut dyn BatchSource);
     let meta = train_with_validation(&model, &varmap, &mut source, val_source, &opts, |r| {
         bar.set_position(r.step);
@@ -242,9 +253,18 @@ pub fn run(args: &TrainArgs) -> Result<()> {
                 cols.extend(val.iter().map(|(k, v)| format!("val_{k}={v}")));
             }
             writeln!(f, "{},{},{},{:.3},{}", r.stage, r.step, r.images_seen, r.step_secs, cols.join(",")).ok();
+            if r.validation.is_some() {
+                f.flush().ok();
+                if let Err(e) = redraw() {
+                    bar.println(format!("loss curves not drawn: {e:#}"));
+                }
+            }
         }
     })?;
     bar.finish();
+    if let Err(e) = redraw() {
+        eprintln!("loss curves not drawn: {e:#}");
+    }
     eprintln!("stage {stage}: {} steps, {} images seen, {:.2} h of training in total", meta.step, meta.images_seen, meta.train_secs / 3600.0);
     if let Some(out) = &args.export {
         checkpoint::save(&varmap, &cfg, &state::provenance(&meta), StoredDtype::F16, out)?;

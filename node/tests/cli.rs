@@ -16,7 +16,7 @@ fn help_lists_every_subcommand() {
     let o = densepcr(&["--help"]);
     assert!(o.status.success());
     let (out, _) = text(&o);
-    for cmd in ["demo", "node", "infer", "replay", "bag", "data", "train", "eval", "info", "shm-echo"] {
+    for cmd in ["demo", "node", "infer", "replay", "bag", "data", "train", "curves", "eval", "info", "shm-echo"] {
         assert!(out.contains(cmd), "--help lacks {cmd}:\n{out}");
     }
     let o = densepcr(&["bag", "--help"]);
@@ -86,10 +86,12 @@ fn data_build_train_export_info_end_to_end() {
     let o = densepcr(&["data", "build", "--source", "procedural", "--limit", "6", "--views", "2", "--surface-samples", "20000", "--out", d]);
     assert!(o.status.success(), "{:?}", text(&o));
     assert!(text(&o).0.contains("all"), "counts table: {:?}", text(&o));
+    let log = dir.join("base.csv");
     let train = |steps: &str| {
         densepcr(&[
             "train", "--data", d, "--config", "paper-div8", "--stage", "base", "--batch", "2", "--steps", steps,
-            "--state", s.to_str().expect("utf8"), "--export", e.to_str().expect("utf8"),
+            "--state", s.to_str().expect("utf8"), "--export", e.to_str().expect("utf8"), "--log", log.to_str().expect("utf8"),
+            "--validate-every", "2", "--validation-batches", "1", "--val-fraction", "0.5",
         ])
     };
     let o = train("2");
@@ -98,6 +100,17 @@ fn data_build_train_export_info_end_to_end() {
     let o = train("4");
     assert!(o.status.success(), "{:?}", text(&o));
     assert!(text(&o).1.contains("4 steps, 8 images seen"), "{:?}", text(&o));
+    // The log has every step, a validation loss every 2, and its curves beside it as a PNG.
+    let rows: Vec<String> = std::fs::read_to_string(&log).expect("log").lines().map(str::to_owned).collect();
+    assert_eq!(rows.len(), 4, "{rows:?}");
+    assert!(rows[1].contains("val_loss=") && rows[3].contains("val_loss=") && !rows[0].contains("val_"), "{rows:?}");
+    let png = image::open(dir.join("base.png")).expect("train --log draws base.png").into_rgb8();
+    assert_eq!(png.dimensions(), (640, 400));
+    let curves = dir.join("curves.png");
+    let o = densepcr(&["curves", log.to_str().expect("utf8"), "-o", curves.to_str().expect("utf8")]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(text(&o).0.contains("base: 4 steps"), "{:?}", text(&o));
+    assert!(curves.exists());
     let o = densepcr(&["info", "--checkpoint", e.to_str().expect("utf8"), "--json"]);
     assert!(o.status.success(), "{:?}", text(&o));
     let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("json");
@@ -149,6 +162,51 @@ fn data_build_train_export_info_end_to_end() {
     let o = densepcr(&["train", "--data", d, "--config", "paper-div8", "--stage", "psgn", "--steps", "1"]);
     assert_eq!(o.status.code(), Some(1));
     assert!(text(&o).1.contains("psgn-fc"), "{:?}", text(&o));
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+/// `--hours` counts training time: a run suspended with SIGSTOP goes on after SIGCONT for the
+/// rest of its budget instead of stopping at once, and the pause is not logged as step time.
+#[test]
+fn train_hours_leave_out_a_suspension() {
+    let dir = std::env::temp_dir().join(format!("densepcr-cli-hours-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let data = dir.join("data");
+    let d = data.to_str().expect("utf8");
+    let o = densepcr(&["data", "build", "--source", "procedural", "--limit", "3", "--views", "1", "--surface-samples", "20000", "--out", d]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    let log = dir.join("hours.csv");
+    let budget = 6.0; // seconds of training
+    let started = std::time::Instant::now();
+    let child = Command::new(env!("CARGO_BIN_EXE_densepcr"))
+        .args(["train", "--data", d, "--config", "paper-div8", "--stage", "base", "--batch", "2", "--validate-every", "0"])
+        .args(["--hours", &format!("{}", budget / 3600.0), "--state", dir.join("s.safetensors").to_str().expect("utf8")])
+        .args(["--log", log.to_str().expect("utf8")])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn train");
+    let pid = child.id().to_string();
+    let signal = |sig: &str| assert!(Command::new("kill").args([sig, &pid]).status().expect("kill").success());
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let paused = 8.0;
+    signal("-STOP");
+    std::thread::sleep(std::time::Duration::from_secs_f64(paused));
+    signal("-CONT");
+    let o = child.wait_with_output().expect("train");
+    let wall = started.elapsed().as_secs_f64();
+    assert!(o.status.success(), "{:?}", text(&o));
+    let steps: Vec<f64> = std::fs::read_to_string(&log)
+        .expect("log")
+        .lines()
+        .map(|l| l.split(',').nth(3).and_then(|s| s.parse().ok()).expect("step_secs column"))
+        .collect();
+    assert!(steps.len() >= 2, "{steps:?}");
+    // It trained for its budget after the pause too (wall-clock counting stops right at SIGCONT,
+    // ≈ 10 s after the start).
+    assert!(wall > budget + paused - 0.5, "stopped after {wall:.1} s: the pause counted as training");
+    let longest = steps.iter().copied().fold(0.0, f64::max);
+    assert!(longest < paused / 2.0, "a step logged {longest:.1} s: the pause counted as step time ({steps:?})");
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -15,6 +15,7 @@ use candle_nn::VarMap;
 use serde::{Deserialize, Serialize};
 
 use super::adam::{Adam, AdamConfig};
+use super::clock::ActiveClock;
 use super::schedule::{Batch, Stage, stage_loss, trained_vars};
 use crate::net::{Config, DensePcr};
 
@@ -31,7 +32,8 @@ pub struct TrainOptions {
     pub batch: usize,
     /// Stop after this many optimiser steps in this stage (counting resumed ones).
     pub max_steps: u64,
-    /// Stop after this much wall time in this process.
+    /// Stop after this much training time in this process (time it was suspended, e.g. by
+    /// `SIGSTOP`, does not count: [`ActiveClock`]).
     pub max_time: Option<Duration>,
     pub checkpoint_every: Duration,
     pub state_path: PathBuf,
@@ -176,20 +178,20 @@ pub fn train_with_validation(
             meta.train_secs = saved.train_secs;
         }
     }
-    let started = Instant::now();
+    let clock = ActiveClock::start();
     let mut last_save = Instant::now();
-    while meta.step < opts.max_steps && opts.max_time.is_none_or(|t| started.elapsed() < t) {
-        let t0 = Instant::now();
+    while meta.step < opts.max_steps && opts.max_time.is_none_or(|t| clock.elapsed() < t) {
+        let t0 = clock.elapsed();
         let batch = source.next_batch(opts.batch)?;
         let (loss, parts) = stage_loss(model, opts.stage, &batch, &vars)?;
         let grads = loss.backward()?;
         adam.step(&grads)?;
-        let dt = t0.elapsed().as_secs_f64();
+        let dt = clock.elapsed().saturating_sub(t0).as_secs_f64();
         meta.step += 1;
         meta.images_seen += opts.batch as u64;
         meta.data_position = source.position();
         meta.train_secs += dt;
-        let finished = meta.step >= opts.max_steps || opts.max_time.is_some_and(|t| started.elapsed() >= t);
+        let finished = meta.step >= opts.max_steps || opts.max_time.is_some_and(|t| clock.elapsed() >= t);
         let due = opts.validate_every.is_some_and(|k| k > 0 && (meta.step.is_multiple_of(k) || finished));
         let val = match (&mut validation, due) {
             (Some(v), true) => Some(validate(model, opts.stage, &mut **v, opts.batch, opts.validation_batches)?),
