@@ -1,7 +1,7 @@
 //! Network speed on the CPU, in the layout of `torch_ref/densepcr_ref.py --bench` and
 //! `train_step_bench.py`, so the two can be put side by side (BENCHMARKS.md).
 //!
-//! `cargo bench -p densepcr-model --bench net -- [encoder|pyramid|train|all] [--reps N]`
+//! `cargo bench -p densepcr-model --bench net -- [encoder|pyramid|train|layers|backward|gemm|all] [--reps N] [--batch B]`
 //! Each figure is the median of N runs after 2 warm-ups; peak RSS is the process high-water
 //! mark over that part (reset through /proc/self/clear_refs).
 #![allow(clippy::expect_used, clippy::unwrap_used)] // benchmark and test code: a panic is a failed run
@@ -162,6 +162,78 @@ fn layers(reps: usize) {
     }
 }
 
+/// Per conv layer at batch `b` with trained (variable) weights: the forward, the whole backward,
+/// and the backward's parts as candle's autograd computes them (dW = colᵀ·dY, dcol = dY·Wᵀ,
+/// col2im), to see where the training step's backward goes.
+fn layers_backward(reps: usize, b: usize) {
+    use densepcr_model::net::conv::{ConvGeom, col2im, im2col};
+    let cfg = Config::paper();
+    let (m, _vm) = model(&cfg);
+    let convs = m.encoder().convs().to_vec();
+    let mut xs = image(b);
+    println!("batch {b}, threads {}", candle_core::utils::get_num_threads());
+    println!("| layer | out | fwd ms (autograd path) | bwd ms (autograd path) | dW ms | dcol ms | col2im ms | rest ms |");
+    println!("|---|---|---:|---:|---:|---:|---:|---:|");
+    let (mut tf, mut tb, mut tfr, mut tbr) = (0.0, 0.0, 0.0, 0.0);
+    for (i, conv) in convs.iter().enumerate() {
+        let (bb, h, w, c) = xs.dims4().expect("dims");
+        let spec = cfg.convs[i];
+        let g = ConvGeom::same(bb, h, w, c, spec.kernel, spec.stride);
+        let x = candle_core::Var::from_tensor(&xs).expect("var");
+        let y = conv.forward(x.as_tensor()).expect("conv");
+        let r = Tensor::rand(-1f32, 1.0, y.shape(), &Device::Cpu).expect("r");
+        let t_fwd = median_ms(reps, || {
+            std::hint::black_box(conv.forward(x.as_tensor()).expect("conv"));
+        });
+        let backward_ms = |fused: bool| {
+            let mut bwd = Vec::new();
+            median_ms(reps, || {
+                let y = if fused { conv.forward(x.as_tensor()) } else { conv.forward_reference(x.as_tensor()) }.expect("conv");
+                let l = (y * &r).and_then(|t| t.sum_all()).expect("loss");
+                let s = Instant::now();
+                std::hint::black_box(l.backward().expect("bwd"));
+                bwd.push(s.elapsed().as_secs_f64() * 1e3);
+            });
+            let mut bwd = bwd.split_off(2); // the warm-ups
+            bwd.sort_by(f64::total_cmp);
+            bwd[bwd.len() / 2]
+        };
+        let t_bwd = backward_ms(true);
+        let t_ref = backward_ms(false);
+        let t_fwd_ref = median_ms(reps, || {
+            std::hint::black_box(conv.forward_reference(x.as_tensor()).expect("conv"));
+        });
+        let data: Vec<f32> = xs.flatten_all().and_then(|t| t.to_vec1()).expect("data");
+        let col = Tensor::from_vec(im2col(&g, &data), (g.rows(), g.cols()), &Device::Cpu).expect("col");
+        let w2 = conv.weight().reshape((g.cols(), spec.out_channels)).expect("w");
+        let dy = r.reshape((g.rows(), spec.out_channels)).expect("dy");
+        let t_dw = median_ms(reps, || {
+            std::hint::black_box(col.t().and_then(|ct| ct.matmul(&dy)).expect("dw"));
+        });
+        let t_dcol = median_ms(reps, || {
+            std::hint::black_box(dy.matmul(&w2.t().expect("t")).expect("dcol"));
+        });
+        let dcol: Vec<f32> = col.flatten_all().and_then(|t| t.to_vec1()).expect("dcol");
+        let t_c2i = median_ms(reps, || {
+            std::hint::black_box(col2im(&g, &dcol));
+        });
+        let rest = t_bwd - t_dw - t_dcol - t_c2i;
+        println!(
+            "| conv{:02} | {}×{}×{} | {t_fwd:.1} ({t_fwd_ref:.1}) | {t_bwd:.1} ({t_ref:.1}) | {t_dw:.1} | {t_dcol:.1} | {t_c2i:.1} | {rest:.1} |",
+            i + 1,
+            g.out_h,
+            g.out_w,
+            spec.out_channels
+        );
+        tf += t_fwd;
+        tb += t_bwd;
+        tfr += t_fwd_ref;
+        tbr += t_ref;
+        xs = y.detach();
+    }
+    println!("| **sum** | | {tf:.0} ({tfr:.0}) | {tb:.0} ({tbr:.0}) | | | | |");
+}
+
 /// candle's GEMM alone: a 2048³ product and the encoder's own shapes.
 fn gemm(reps: usize) {
     for (m, k, n) in [(2048, 2048, 2048), (16384, 288, 32), (4096, 576, 64), (1024, 1152, 128), (256, 2304, 256), (64, 4608, 512), (16, 12800, 512)] {
@@ -220,7 +292,7 @@ fn gemm(reps: usize) {
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
     let reps = args.iter().position(|a| a == "--reps").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(10);
-    let what = args.iter().find(|a| ["encoder", "pyramid", "train", "layers", "gemm", "all"].contains(&a.as_str())).map_or("all", String::as_str);
+    let what = args.iter().find(|a| ["encoder", "pyramid", "train", "layers", "backward", "gemm", "all"].contains(&a.as_str())).map_or("all", String::as_str);
     if matches!(what, "encoder" | "pyramid" | "all") {
         inference(reps);
     }
@@ -229,6 +301,10 @@ fn main() {
     }
     if what == "layers" {
         layers(reps);
+    }
+    if what == "backward" {
+        let batch = args.iter().position(|a| a == "--batch").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(32);
+        layers_backward(reps, batch);
     }
     if matches!(what, "train" | "all") {
         train(reps.min(5));

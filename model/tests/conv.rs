@@ -101,6 +101,38 @@ fn gradients_match_candle_autograd() {
     }
 }
 
+/// The fused trained op (hand-written backward) against the same conv left to candle's autograd,
+/// with and without ReLU, with a tracked input (inner layer) and an untracked one (the image).
+#[test]
+fn fused_backward_matches_the_autograd_path() {
+    for &(h, w, c_in, c_out, k, s, relu) in
+        &[(9usize, 7usize, 3usize, 4usize, 3usize, 1usize, true), (8, 6, 4, 5, 3, 2, false), (8, 8, 3, 2, 5, 2, true), (4, 4, 6, 3, 1, 1, false)]
+    {
+        let (conv, vm) = layer(c_in, c_out, k, s, relu, 17);
+        let probe = rand(&[2, h.div_ceil(s), w.div_ceil(s), c_out], 19);
+        for tracked in [true, false] {
+            let x0 = rand(&[2, h, w, c_in], 23);
+            let x = Var::from_tensor(&x0).expect("var");
+            let input = if tracked { x.as_tensor().clone() } else { x0.clone() };
+            let y_fused = conv.forward(&input).expect("fused");
+            let y_ref = conv.forward_reference(&input).expect("reference");
+            assert!(max_abs_diff(&y_fused, &y_ref) < 1e-5, "forward k{k} s{s}");
+            let g1 = y_fused.mul(&probe).and_then(|y| y.sum_all()).and_then(|y| y.backward()).expect("fused backward");
+            let g2 = y_ref.mul(&probe).and_then(|y| y.sum_all()).and_then(|y| y.backward()).expect("autograd backward");
+            for (name, var) in vm.data().lock().expect("lock").iter() {
+                let d = max_abs_diff(g1.get(var.as_tensor()).expect("fused grad"), g2.get(var.as_tensor()).expect("ref grad"));
+                assert!(d < 1e-4, "d{name} k{k} s{s} relu {relu} tracked {tracked}: max diff {d}");
+            }
+            if tracked {
+                let d = max_abs_diff(g1.get(x.as_tensor()).expect("dx"), g2.get(x.as_tensor()).expect("dx ref"));
+                assert!(d < 1e-4, "dX k{k} s{s} relu {relu}: max diff {d}");
+            } else {
+                assert!(g1.get(x.as_tensor()).is_none(), "an untracked input got a gradient");
+            }
+        }
+    }
+}
+
 #[test]
 fn col2im_is_the_adjoint_of_im2col() {
     // <im2col(x), c> == <x, col2im(c)> for random x, c: the defining property of the backward.

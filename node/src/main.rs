@@ -143,3 +143,129 @@ fn report(result: anyhow::Result<()>) -> ExitCode {
         }
     }
 }
+
+#[cfg(test)]
+mod readme_commands {
+    //! Every `densepcr …` command line in the README's shell blocks is a valid command line:
+    //! clap accepts its subcommand and flags, and a node line's `--ros-args` parse (remaps,
+    //! parameters, params file) into valid node parameters. Running each for real needs hours
+    //! (training) or peers (a camera); those runs are covered by the integration tests.
+    #![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
+    use super::*;
+
+    /// The command lines of the README's `sh` blocks that run `densepcr`, with continuation
+    /// lines joined, comments dropped, and `cargo run … --` replaced by the binary's name.
+    fn readme_lines() -> Vec<String> {
+        let readme = include_str!("../../README.md");
+        let mut out = Vec::new();
+        let mut in_sh = false;
+        let mut pending = String::new();
+        for line in readme.lines() {
+            if line.trim_start().starts_with("```") {
+                in_sh = line.trim() == "```sh";
+                continue;
+            }
+            if !in_sh {
+                continue;
+            }
+            let code = strip_comment(line);
+            if let Some(head) = code.trim_end().strip_suffix('\\') {
+                pending.push_str(head);
+                pending.push(' ');
+                continue;
+            }
+            let full = format!("{pending}{code}");
+            pending.clear();
+            let full = full.trim();
+            let full = match full.split_once("cargo run --release -p densepcr-node -- ") {
+                Some((_, rest)) => format!("densepcr {rest}"),
+                None => full.to_owned(),
+            };
+            if full.starts_with("densepcr ") {
+                out.push(full);
+            }
+        }
+        out
+    }
+
+    /// Drops a `#` comment that starts after whitespace outside quotes.
+    fn strip_comment(line: &str) -> &str {
+        let (mut quote, mut prev_space) = (None, true);
+        for (i, c) in line.char_indices() {
+            match (quote, c) {
+                (None, '"' | '\'') => quote = Some(c),
+                (Some(q), c) if c == q => quote = None,
+                (None, '#') if prev_space => return &line[..i],
+                _ => {}
+            }
+            prev_space = c.is_whitespace();
+        }
+        line
+    }
+
+    /// Shell words with '…' and "…" quoting (all the README uses).
+    fn words(line: &str) -> Vec<String> {
+        let (mut out, mut cur, mut quote, mut any) = (Vec::new(), String::new(), None, false);
+        for c in line.chars() {
+            match (quote, c) {
+                (None, '"' | '\'') => {
+                    quote = Some(c);
+                    any = true;
+                }
+                (Some(q), c) if c == q => quote = None,
+                (None, c) if c.is_whitespace() => {
+                    if any {
+                        out.push(std::mem::take(&mut cur));
+                        any = false;
+                    }
+                }
+                (_, c) => {
+                    cur.push(c);
+                    any = true;
+                }
+            }
+        }
+        if any {
+            out.push(cur);
+        }
+        out
+    }
+
+    #[test]
+    fn shell_words_and_comments() {
+        assert_eq!(words(r#"a -p levels:="[1024, 4096]" 'x y'"#), ["a", "-p", "levels:=[1024, 4096]", "x y"]);
+        assert_eq!(strip_comment("densepcr info   # like this"), "densepcr info   ");
+        assert_eq!(strip_comment("echo '#not' \"a#b\""), "echo '#not' \"a#b\"");
+    }
+
+    #[test]
+    fn every_readme_command_line_parses() {
+        let lines = readme_lines();
+        // The README's blocks: the first lines, sample bag, node, shm-echo, bags, training.
+        assert!(lines.len() >= 20, "found only {} densepcr lines: {lines:#?}", lines.len());
+        let dir = std::env::temp_dir().join(format!("densepcr-readme-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("tmp");
+        let params = dir.join("densepcr.yaml");
+        std::fs::write(&params, "/**:\n  ros__parameters:\n    frame_id: object\n    levels: [1024, 4096]\n").expect("yaml");
+        let mut seen = std::collections::BTreeSet::new();
+        for line in &lines {
+            let argv: Vec<String> =
+                words(line).into_iter().map(|w| if w == "densepcr.yaml" { params.display().to_string() } else { w }).collect();
+            let cli = Cli::try_parse_from(&argv).unwrap_or_else(|e| panic!("README line does not parse: {line}\n{e}"));
+            seen.insert(argv[1].clone());
+            if let Command::Node(node) = cli.command {
+                let argv = std::iter::once("densepcr".to_owned()).chain(node.ros_args.iter().cloned());
+                let (rest, ros) = densepcr_node::ros_args::split(argv).unwrap_or_else(|e| panic!("{line}: ROS arguments: {e}"));
+                assert_eq!(rest.len(), 1, "{line}: arguments outside --ros-args: {rest:?}");
+                let (ns, name) = ros.resolve_node("/", "densepcr").expect("node name");
+                let fqn = densepcr_node::ros_args::node_fqn(&ns, &name);
+                densepcr_node::params::NodeParams::from_values(&ros.parameters_for(&fqn))
+                    .unwrap_or_else(|e| panic!("{line}: parameters of {fqn}: {e}"));
+            }
+        }
+        for cmd in ["demo", "node", "bag", "replay", "data", "train", "curves", "eval", "infer", "info", "shm-echo"] {
+            assert!(seen.contains(cmd), "the README shows no `densepcr {cmd}` command: {seen:?}");
+        }
+        std::fs::remove_dir_all(&dir).ok();
+    }
+}

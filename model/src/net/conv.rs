@@ -2,11 +2,19 @@
 //!
 //! candle's CPU `conv2d` runs this encoder ≈4× slower than PyTorch, and its backward goes
 //! through a direct `conv_transpose2d` loop with no GEMM (torch_ref/README.md). Here the conv
-//! is `im2col` (a custom op, hand-written: candle has no NHWC im2col with TF's asymmetric
-//! padding) followed by candle's GEMM `matmul`, so autograd gives dW = colᵀ·dY and
-//! dcol = dY·Wᵀ as GEMMs, and the only hand-written backward is `col2im`, a scatter-add.
+//! is `im2col` (hand-written: candle has no NHWC im2col with TF's asymmetric padding) followed
+//! by candle's GEMM.
+//!
+//! Trained layers run as one custom op ([`ConvOp`]) with a hand-written backward:
+//! dY' = dY ⊙ relu′, db = Σ dY', dW = colᵀ·dY', dX = col2im(dY'·Wᵀ), all GEMMs but the
+//! scatter-add. Left to candle's autograd, the same graph kept the im2col matrix (up to 600 MB
+//! per layer at batch 32) alive from the forward to the backward and, for each col-sized node,
+//! allocated a zero gradient and added into it: a third of the backward's time
+//! (BENCHMARKS.md, "The conv backward as one op"). Constant weights (inference) keep the
+//! plain tensor path, which has no backward to pay for.
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, Layout, Module, Result, Shape, Tensor};
+use candle_core::backend::BackendStorage as _;
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 /// TF `SAME` padding for one axis: (before, after) so that out = ceil(size / stride).
@@ -193,7 +201,6 @@ impl CustomOp2 for BiasAct {
     }
 
     fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
-        use rayon::prelude::*;
         let x = contiguous_f32(s1, l1, self.name())?;
         let bias = contiguous_f32(s2, l2, self.name())?;
         let n = bias.len();
@@ -201,15 +208,7 @@ impl CustomOp2 for BiasAct {
             return Err(candle_core::Error::Msg(format!("{}: {:?} vs bias {n}", self.name(), l1.dims())));
         }
         let mut y = x.to_vec();
-        let rows = rows_per_task(n);
-        y.par_chunks_mut(rows * n).for_each(|chunk| {
-            for row in chunk.chunks_exact_mut(n) {
-                for (v, b) in row.iter_mut().zip(bias) {
-                    let s = *v + b;
-                    *v = if self.relu { s.max(0.0) } else { s };
-                }
-            }
-        });
+        bias_act(&mut y, bias, self.relu);
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
@@ -278,6 +277,89 @@ impl CustomOp2 for ReluMask {
     }
 }
 
+/// `y = act(im2col(x)·W + b)` for a trained layer, with the backward in the module docs.
+/// The im2col matrix is rebuilt in the backward rather than kept: one more pass over the input
+/// costs less than holding the largest tensor of the step between forward and backward.
+struct ConvOp {
+    g: ConvGeom,
+    relu: bool,
+}
+
+impl CustomOp3 for ConvOp {
+    fn name(&self) -> &'static str {
+        if self.relu { "conv2d-same-nhwc-relu" } else { "conv2d-same-nhwc" }
+    }
+
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
+        let g = &self.g;
+        let x = contiguous_f32(xs, xl, self.name())?;
+        let bias = contiguous_f32(bs, bl, self.name())?;
+        let (m, k, n) = (g.rows(), g.cols(), bias.len());
+        if x.len() != g.batch * g.height * g.width * g.channels || wl.shape().elem_count() != k * n || !wl.is_contiguous() {
+            return Err(candle_core::Error::Msg(format!(
+                "{}: input {:?} / weight {:?} / bias {n} do not match {g:?}",
+                self.name(),
+                xl.dims(),
+                wl.dims()
+            )));
+        }
+        let col = CpuStorage::F32(im2col(g, x));
+        // The weight `[k, k, C_in, C_out]` read in place as the `[k·k·C_in, C_out]` matrix.
+        let w_mat = Layout::contiguous_with_offset((k, n), wl.start_offset());
+        let y = col.matmul(ws, (1, m, n, k), &Layout::contiguous((m, k)), &w_mat)?;
+        drop(col);
+        let CpuStorage::F32(mut y) = y else {
+            return Err(candle_core::Error::Msg(format!("{}: GEMM returned a non-f32 result", self.name())));
+        };
+        bias_act(&mut y, bias, self.relu);
+        Ok((CpuStorage::F32(y), Shape::from((g.batch, g.out_h, g.out_w, n))))
+    }
+
+    fn bwd(&self, x: &Tensor, w: &Tensor, _b: &Tensor, res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+        let g = self.g;
+        let n = res.dim(3)?;
+        let grad = grad.contiguous()?;
+        let dy = if self.relu { grad.apply_op2_no_bwd(&res.contiguous()?, &ReluMask)? } else { grad };
+        let dy = dy.reshape((g.rows(), n))?; // [M, C_out]
+        let db = dy.apply_op1_no_bwd(&ColumnSum)?;
+        let w2 = w.detach().reshape((g.cols(), n))?; // [K, C_out]
+        let dw = {
+            let col = x.detach().contiguous()?.apply_op1_no_bwd(&Im2Col(g))?; // [M, K]
+            col.t()?.matmul(&dy)?.reshape(w.shape())?
+        };
+        // The input image of the first layer needs no gradient: skip its GEMM and scatter.
+        let dx = if x.track_op() {
+            let dcol = dy.matmul(&w2.t()?)?; // [M, K]
+            Some(dcol.apply_op1_no_bwd(&Col2Im(g))?)
+        } else {
+            None
+        };
+        Ok((dx, Some(dw), Some(db)))
+    }
+}
+
+/// `y = act(y + bias)` over the rows of a contiguous `[M, N]`, in place and in parallel.
+fn bias_act(y: &mut [f32], bias: &[f32], relu: bool) {
+    use rayon::prelude::*;
+    let n = bias.len().max(1);
+    y.par_chunks_mut(rows_per_task(n) * n).for_each(|chunk| {
+        for row in chunk.chunks_exact_mut(n) {
+            for (v, b) in row.iter_mut().zip(bias) {
+                let s = *v + b;
+                *v = if relu { s.max(0.0) } else { s };
+            }
+        }
+    });
+}
+
 /// Conv 2-D, NHWC, TF `SAME` padding, bias, optional ReLU.
 ///
 /// Weight `[k, k, C_in, C_out]` (TF's HWIO, so TF checkpoints convert by name only), bias `[C_out]`.
@@ -324,17 +406,38 @@ impl Conv2dSame {
     pub fn weight(&self) -> &Tensor {
         &self.weight
     }
+
+    /// The forward without the fused trained op, whatever the weights are: the autograd
+    /// reference for tests and benchmarks.
+    pub fn forward_reference(&self, xs: &Tensor) -> Result<Tensor> {
+        let (b, h, w, c) = xs.dims4()?;
+        let (k, _, _, _) = self.weight.dims4()?;
+        self.forward_unfused(xs, ConvGeom::same(b, h, w, c, self.kernel.max(k), self.stride))
+    }
 }
 
 impl Module for Conv2dSame {
     /// `[B, H, W, C_in]` → `[B, ceil(H/s), ceil(W/s), C_out]`.
     fn forward(&self, xs: &Tensor) -> Result<Tensor> {
         let (b, h, w, c) = xs.dims4()?;
-        let (k, _, c_in, c_out) = self.weight.dims4()?;
+        let (k, _, c_in, _) = self.weight.dims4()?;
         if c != c_in {
             return Err(candle_core::Error::Msg(format!("conv: input has {c} channels, weight expects {c_in}")));
         }
         let g = ConvGeom::same(b, h, w, c, self.kernel.max(k), self.stride);
+        if self.weight.is_variable() {
+            return xs.contiguous()?.apply_op3(&self.weight, &self.bias, ConvOp { g, relu: self.relu });
+        }
+        self.forward_unfused(xs, g)
+    }
+}
+
+impl Conv2dSame {
+    /// The plain tensor path: im2col, candle's matmul, fused bias + ReLU (inference, and the
+    /// reference the fused trained op is tested against).
+    fn forward_unfused(&self, xs: &Tensor, g: ConvGeom) -> Result<Tensor> {
+        let (k, _, c_in, c_out) = self.weight.dims4()?;
+        let b = g.batch;
         let col = xs.contiguous()?.apply_op1(Im2Col(g))?; // [B·Ho·Wo, k·k·C]
         let w2 = self.weight.reshape((k * k * c_in, c_out))?;
         // Only for constant weights (inference): the transposed copy is made once and cached;
