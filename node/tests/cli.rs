@@ -189,6 +189,9 @@ fn train_hours_leave_out_a_suspension() {
     let pid = child.id().to_string();
     let signal = |sig: &str| assert!(Command::new("kill").args([sig, &pid]).status().expect("kill").success());
     std::thread::sleep(std::time::Duration::from_secs(2));
+    // `train` re-executed itself (same pid) with glibc's mmap use switched off.
+    let environ = std::fs::read(format!("/proc/{pid}/environ")).expect("environ");
+    assert!(environ.split(|&b| b == 0).any(|v| v == b"MALLOC_MMAP_MAX_=0"), "no MALLOC_MMAP_MAX_=0 in train's environment");
     let paused = 8.0;
     signal("-STOP");
     std::thread::sleep(std::time::Duration::from_secs_f64(paused));
