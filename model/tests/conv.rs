@@ -102,11 +102,13 @@ fn gradients_match_candle_autograd() {
 }
 
 /// The fused trained op (hand-written backward) against the same conv left to candle's autograd,
-/// with and without ReLU, with a tracked input (inner layer) and an untracked one (the image).
+/// with and without ReLU, with a tracked input (inner layer) and an untracked one (the image),
+/// through both input-gradient paths (flipped-kernel conv for stride 1 and ≥ 16 input channels,
+/// col2im otherwise).
 #[test]
 fn fused_backward_matches_the_autograd_path() {
     for &(h, w, c_in, c_out, k, s, relu) in
-        &[(9usize, 7usize, 3usize, 4usize, 3usize, 1usize, true), (8, 6, 4, 5, 3, 2, false), (8, 8, 3, 2, 5, 2, true), (4, 4, 6, 3, 1, 1, false)]
+        &[(9usize, 7usize, 3usize, 4usize, 3usize, 1usize, true), (7, 6, 16, 4, 5, 1, true), (6, 5, 17, 3, 3, 1, false), (8, 6, 4, 5, 3, 2, false), (8, 8, 3, 2, 5, 2, true), (4, 4, 6, 3, 1, 1, false)]
     {
         let (conv, vm) = layer(c_in, c_out, k, s, relu, 17);
         let probe = rand(&[2, h.div_ceil(s), w.div_ceil(s), c_out], 19);

@@ -6,7 +6,8 @@
 //! by candle's GEMM.
 //!
 //! Trained layers run as one custom op ([`ConvOp`]) with a hand-written backward:
-//! dY' = dY ⊙ relu′, db = Σ dY', dW = colᵀ·dY', dX = col2im(dY'·Wᵀ), all GEMMs but the
+//! dY' = dY ⊙ relu′, db = Σ dY', dW = colᵀ·dY', and dX = col2im(dY'·Wᵀ) — or, for the
+//! stride-1 layers, dX = im2col(dY')·W̃ with the flipped kernel W̃ — all GEMMs but the
 //! scatter-add. Left to candle's autograd, the same graph kept the im2col matrix (up to 600 MB
 //! per layer at batch 32) alive from the forward to the backward and, for each col-sized node,
 //! allocated a zero gradient and added into it: a third of the backward's time
@@ -336,14 +337,46 @@ impl CustomOp3 for ConvOp {
             col.t()?.matmul(&dy)?.reshape(w.shape())?
         };
         // The input image of the first layer needs no gradient: skip its GEMM and scatter.
-        let dx = if x.track_op() {
+        let dx = if !x.track_op() {
+            None
+        } else if g.stride == 1 && g.kernel % 2 == 1 && n <= 64 && g.channels >= 16 {
+            // A stride-1 SAME conv with an odd kernel has symmetric padding, so its input
+            // gradient is the same conv of dY' with the kernel flipped and its channels swapped:
+            // im2col(dY')·W̃ is a GEMM shaped like the forward's (inner dimension k²·C_out),
+            // where dY'·Wᵀ has an inner dimension of only C_out and needs the col2im scatter
+            // after it. That pays off on the wide, thin layers (C_out ≤ 64: conv02's backward
+            // 702 → 630 ms at batch 16 on 1 thread); with more channels the plain GEMM is
+            // already efficient, and with few input channels W̃ is too narrow a GEMM.
+            let (c_in, k) = (g.channels, g.kernel);
+            let gt = ConvGeom::same(g.batch, g.height, g.width, n, k, 1);
+            let col = dy.reshape((g.batch, g.height, g.width, n))?.apply_op1_no_bwd(&Im2Col(gt))?; // [M, k·k·C_out]
+            let wf = flipped_kernel(&w.detach(), k, c_in, n)?; // [k·k·C_out, C_in]
+            Some(col.matmul(&wf)?.reshape((g.batch, g.height, g.width, c_in))?)
+        } else {
             let dcol = dy.matmul(&w2.t()?)?; // [M, K]
             Some(dcol.apply_op1_no_bwd(&Col2Im(g))?)
-        } else {
-            None
         };
         Ok((dx, Some(dw), Some(db)))
     }
+}
+
+/// `W̃[(ky·k + kx)·C_out + co, ci] = W[k-1-ky, k-1-kx, ci, co]`: the kernel of the transposed
+/// (input-gradient) convolution, as a `[k·k·C_out, C_in]` matrix.
+fn flipped_kernel(w: &Tensor, k: usize, c_in: usize, c_out: usize) -> Result<Tensor> {
+    let src = w.flatten_all()?.to_vec1::<f32>()?;
+    let mut dst = vec![0f32; src.len()];
+    for ky in 0..k {
+        for kx in 0..k {
+            let tap = ((k - 1 - ky) * k + (k - 1 - kx)) * c_in * c_out;
+            let out = (ky * k + kx) * c_out * c_in;
+            for ci in 0..c_in {
+                for co in 0..c_out {
+                    dst[out + co * c_in + ci] = src[tap + ci * c_out + co];
+                }
+            }
+        }
+    }
+    Tensor::from_vec(dst, (k * k * c_out, c_in), w.device())
 }
 
 /// `y = act(y + bias)` over the rows of a contiguous `[M, N]`, in place and in parallel.
