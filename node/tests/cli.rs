@@ -213,6 +213,34 @@ fn train_hours_leave_out_a_suspension() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// The shipped sample bag is what its README command makes: `densepcr data sample-bag -o …`
+/// renders the same 24 messages (topics, schemas, QoS, stamps, bytes). Needs Debian's
+/// `sweethome3d-furniture`, which `.ci/run` installs.
+#[test]
+fn the_sample_bag_is_what_its_command_makes() {
+    let out = std::env::temp_dir().join(format!("densepcr-sample-{}.mcap", std::process::id()));
+    let o = densepcr(&["data", "sample-bag", "-o", out.to_str().expect("utf8")]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    let read = |p: &std::path::Path| {
+        let bag = densepcr_bags::read::Bag::open(p).expect("bag");
+        let topics: Vec<(String, String, Vec<u8>, String)> = bag
+            .topics
+            .iter()
+            .map(|t| (t.name.clone(), t.type_name.clone(), t.schema.clone(), t.qos_yaml.clone()))
+            .collect();
+        let msgs: Vec<(usize, u64, u64, Vec<u8>)> =
+            bag.messages(None).map(|m| m.expect("message")).map(|m| (m.topic, m.log_time, m.publish_time, m.data)).collect();
+        (topics, msgs)
+    };
+    let (made, shipped) = (read(&out), read(&repo().join("bags/samples/sample.mcap")));
+    std::fs::remove_file(&out).ok();
+    assert_eq!(made.0, shipped.0, "topics differ");
+    assert_eq!(made.1.len(), shipped.1.len());
+    for (i, (a, b)) in made.1.iter().zip(&shipped.1).enumerate() {
+        assert!(a == b, "message {i} differs (topic {} vs {}, stamps {}/{} vs {}/{})", a.0, b.0, a.1, a.2, b.1, b.2);
+    }
+}
+
 fn repo() -> std::path::PathBuf {
     std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
 }
