@@ -250,3 +250,66 @@ fn a_node_killed_while_recording_leaves_a_recoverable_bag() {
     );
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// The README's JPEG node line as written (plus a test node name and no iceoryx2), fed by the
+/// README's `bag play … --rate 2 --loop --clock` on the sample bag's compressed topic: the bag
+/// it records holds the JPEG input and only the two asked levels, and `/clock` is published.
+#[test]
+fn the_readme_jpeg_line_and_bag_play_clock_work_as_written() {
+    let dir = std::env::temp_dir().join(format!("densepcr-node-cli-jpeg-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    std::fs::create_dir_all(&dir).expect("tmp dir");
+    let (run, clk) = (dir.join("run.mcap"), dir.join("clock.mcap"));
+    let d = (domain() + 3).to_string();
+    let mut node = bin()
+        .env("ROS_DOMAIN_ID", &d)
+        .args(["node", "--ros-args", "-r", "image/compressed:=/camera/image_raw/compressed"])
+        .args(["-p", "image_transport:=compressed", "-p", "levels:=[1024, 4096]", "-p", &format!("record:={}", run.display())])
+        .args(["-p", "iceoryx2:=false", "-r", "__node:=densepcr_jpeg"])
+        .stderr(Stdio::piped())
+        .spawn()
+        .expect("node starts");
+    let stderr = node.stderr.take().expect("stderr");
+    let mut lines = BufReader::new(stderr).lines();
+    for line in lines.by_ref() {
+        if line.expect("stderr line").contains("up:") {
+            break;
+        }
+    }
+    std::thread::spawn(move || lines.for_each(drop)); // keep draining so the node never blocks
+    let sample = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bags/samples/sample.mcap");
+    let mut play = bin()
+        .env("ROS_DOMAIN_ID", &d)
+        .args(["bag", "play", sample.to_str().unwrap(), "--topics", "/camera/image_raw/compressed", "--rate", "2", "--loop", "--clock", "--localhost-only"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .expect("bag play");
+    let rec = bin()
+        .env("ROS_DOMAIN_ID", &d)
+        .args(["bag", "record", "-o", clk.to_str().unwrap(), "/clock", "--max-messages", "20", "--duration", "60", "--localhost-only"])
+        .output()
+        .expect("bag record");
+    // At rate 2 the 8 frames (4 s of bag) loop every 2 s; give the node a few of them.
+    std::thread::sleep(Duration::from_secs(6));
+    assert!(Command::new("kill").args(["-INT", &node.id().to_string()]).status().expect("kill").success());
+    let status = node.wait().expect("node exits");
+    let _ = play.kill();
+    let _ = play.wait();
+    assert!(rec.status.success(), "{}", String::from_utf8_lossy(&rec.stderr));
+    assert!(status.success(), "node exit {status:?}");
+
+    let count = |bag: &densepcr_bags::read::Bag, topic: &str| {
+        bag.topic(topic).map_or(0, |t| bag.messages(Some(&[t])).filter(|m| m.is_ok()).count())
+    };
+    let bag = densepcr_bags::read::Bag::open(&run).expect("the node's bag");
+    let names: Vec<&str> = bag.topics.iter().map(|t| t.name.as_str()).collect();
+    assert!(count(&bag, "/camera/image_raw/compressed") >= 2, "{names:?}");
+    let (n1, n4) = (count(&bag, "/densepcr_jpeg/points_1024"), count(&bag, "/densepcr_jpeg/points_4096"));
+    assert!(n1 >= 2 && n4 >= 2, "levels recorded: 1024 ×{n1}, 4096 ×{n4} ({names:?})");
+    assert_eq!(count(&bag, "/densepcr_jpeg/points_16384"), 0, "levels:=[1024, 4096] still produced 16384 ({names:?})");
+    let clock = densepcr_bags::read::Bag::open(&clk).expect("the /clock bag");
+    assert_eq!(clock.topics.first().map(|t| t.type_name.as_str()), Some("rosgraph_msgs/msg/Clock"));
+    assert_eq!(clock.message_count(), 20);
+    std::fs::remove_dir_all(&dir).ok();
+}
