@@ -313,3 +313,75 @@ fn the_readme_jpeg_line_and_bag_play_clock_work_as_written() {
     assert_eq!(clock.message_count(), 20);
     std::fs::remove_dir_all(&dir).ok();
 }
+
+/// Feeds `/image` of domain `d` with small frames until `stop` is set.
+fn feed_images(d: u16, topic: &'static str, stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> std::thread::JoinHandle<()> {
+    use densepcr_msgs::sensor_msgs::Image;
+    use densepcr_node::dds::{DdsContext, DdsOptions, sensor_data_qos};
+    std::thread::spawn(move || {
+        let ctx = DdsContext::new(DdsOptions::default().domain_id(d).node_name("camera").localhost_only(true)).expect("dds");
+        let cam = ctx.publisher::<Image>(topic, &sensor_data_qos()).expect("camera");
+        let mut sec = 1;
+        while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+            let (w, h) = (96, 64);
+            let img = Image {
+                header: densepcr_msgs::std_msgs::Header { stamp: densepcr_msgs::builtin_interfaces::Time { sec, nanosec: 0 }, frame_id: "cam".into() },
+                height: h,
+                width: w,
+                encoding: "rgb8".into(),
+                is_bigendian: 0,
+                step: w * 3,
+                data: (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect(),
+            };
+            let _ = cam.publish(img);
+            sec += 1;
+            std::thread::sleep(Duration::from_millis(200));
+        }
+    })
+}
+
+/// The README's `densepcr shm-echo --level 16384 --count …` against a whole `densepcr node`
+/// process, then the node SIGKILLed (its iceoryx2 services and ports left behind) and started
+/// again under the same prefix: the new node cleans up after the dead one and shm-echo gets its
+/// clouds.
+#[test]
+fn shm_echo_sees_the_node_and_its_replacement_after_sigkill() {
+    let prefix = format!("densepcr_k9_{}", std::process::id());
+    let d = domain() + 5;
+    let start_node = || {
+        let mut child = bin()
+            .env("ROS_DOMAIN_ID", d.to_string())
+            .args(["node", "--ros-args", "-p", &format!("checkpoint:={}", checkpoint().display())])
+            .args(["-p", &format!("iceoryx2_prefix:={prefix}"), "-r", "__node:=densepcr_k9"])
+            .stderr(Stdio::piped())
+            .spawn()
+            .expect("node starts");
+        let mut lines = BufReader::new(child.stderr.take().expect("stderr")).lines();
+        for line in lines.by_ref() {
+            if line.expect("stderr line").contains("up:") {
+                break;
+            }
+        }
+        std::thread::spawn(move || lines.for_each(drop));
+        child
+    };
+    let echo = || {
+        let o = bin().args(["shm-echo", "--prefix", &prefix, "--level", "16384", "--count", "3", "--timeout", "60"]).output().expect("shm-echo");
+        let out = String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
+        assert!(o.status.success(), "shm-echo: {out}");
+        assert!(out.contains(&format!("{prefix}/points_16384: 3 clouds")), "{out}");
+        out
+    };
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let feeder = feed_images(d, "/image", stop.clone());
+    let mut first = start_node();
+    echo();
+    first.kill().expect("SIGKILL");
+    first.wait().expect("reaped");
+    let mut second = start_node();
+    echo();
+    assert!(Command::new("kill").args(["-INT", &second.id().to_string()]).status().expect("kill").success());
+    assert!(second.wait().expect("exit").success());
+    stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    feeder.join().expect("feeder");
+}
