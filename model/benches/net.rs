@@ -9,7 +9,7 @@
 use std::time::Instant;
 
 use candle_core::{DType, Device, Module, Tensor};
-use candle_nn::{AdamW, Optimizer, ParamsAdamW, VarBuilder, VarMap};
+use candle_nn::{VarBuilder, VarMap};
 use densepcr_model::net::{Config, DensePcr, losses};
 
 fn median_ms(reps: usize, mut f: impl FnMut()) -> f64 {
@@ -107,8 +107,9 @@ fn inference(reps: usize) {
 fn train(reps: usize) {
     let cfg = Config::paper();
     let (m, vm) = model(&cfg);
-    let mut opt = AdamW::new(vm.all_vars(), ParamsAdamW { lr: 5e-5, beta1: 0.9, beta2: 0.999, eps: 1e-8, weight_decay: 0.0 })
-        .expect("adam");
+    // The optimiser `densepcr train` uses (in-place Adam over the stage's variables).
+    let vars = densepcr_model::train::trained_vars(&vm, densepcr_model::train::Stage::Base);
+    let mut opt = densepcr_model::train::Adam::new(vars, densepcr_model::train::AdamConfig::default()).expect("adam");
     let img = image(32);
     let gt = shell(32, 1024);
     let mut parts = Vec::new();

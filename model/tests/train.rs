@@ -176,3 +176,43 @@ fn adam_moments_hold_no_graph() {
         assert!(!t.track_op(), "{name} keeps an op graph alive");
     }
 }
+
+/// The in-place Adam against the textbook update (Kingma & Ba, with TF's ε placement and the
+/// bias correction folded into the step size), computed in f64 on its own.
+#[test]
+fn adam_matches_the_textbook_update() {
+    use candle_core::{Device, Tensor, Var};
+    let n = 300_000; // several parallel chunks
+    let w0: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 - 50.0) / 40.0).collect();
+    let w = Var::from_vec(w0.clone(), n, &Device::Cpu).expect("var");
+    let cfg = AdamConfig { lr: 1e-2, ..AdamConfig::default() };
+    let mut adam = densepcr_model::train::Adam::new(vec![("w".into(), w.clone())], cfg).expect("adam");
+    let (mut rw, mut rm, mut rv) = (w0.iter().map(|&x| f64::from(x)).collect::<Vec<_>>(), vec![0f64; n], vec![0f64; n]);
+    for t in 1..=5u32 {
+        // loss = Σ w·c + Σ w²/2 → g = c + w
+        let c: Vec<f32> = (0..n).map(|i| (((i as u32 * 13 + t * 7) % 17) as f32 - 8.0) / 5.0).collect();
+        let ct = Tensor::from_vec(c.clone(), n, &Device::Cpu).expect("c");
+        let loss = (w.as_tensor() * &ct).and_then(|a| a.sum_all()).and_then(|a| a.add(&w.as_tensor().sqr()?.sum_all()?.affine(0.5, 0.0)?)).expect("loss");
+        adam.step(&loss.backward().expect("grads")).expect("step");
+        let (b1, b2) = (cfg.beta1, cfg.beta2);
+        let lr_t = cfg.lr * (1.0 - b2.powi(t as i32)).sqrt() / (1.0 - b1.powi(t as i32));
+        for i in 0..n {
+            let g = f64::from(c[i]) + rw[i];
+            rm[i] = b1 * rm[i] + (1.0 - b1) * g;
+            rv[i] = b2 * rv[i] + (1.0 - b2) * g * g;
+            rw[i] -= lr_t * rm[i] / (rv[i].sqrt() + cfg.eps);
+        }
+    }
+    let got: Vec<f32> = w.as_tensor().to_vec1().expect("w");
+    let worst = got.iter().zip(&rw).map(|(a, b)| (f64::from(*a) - b).abs()).fold(0.0, f64::max);
+    assert!(worst < 1e-5, "max deviation from the textbook update: {worst}");
+    // The moments handed out for a checkpoint are copies: a later step leaves them as they were.
+    let state = adam.state();
+    let (name, m) = &state[0];
+    assert_eq!(name, "adam.m.w");
+    let saved: Vec<f32> = m.to_vec1().expect("m");
+    let loss = w.as_tensor().sqr().and_then(|a| a.sum_all()).expect("loss");
+    adam.step(&loss.backward().expect("grads")).expect("step");
+    assert_eq!(saved, m.to_vec1::<f32>().expect("m after"), "a step changed a saved moment");
+    assert_ne!(saved, adam.state()[0].1.to_vec1::<f32>().expect("m now"), "the step did not move the moment");
+}

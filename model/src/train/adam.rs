@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use candle_core::{DType, Result, Tensor, Var, backprop::GradStore};
+use candle_core::{CpuStorage, DType, InplaceOp2, InplaceOp3, Layout, Result, Tensor, Var, backprop::GradStore};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AdamConfig {
@@ -48,27 +48,26 @@ impl Adam {
         let (b1, b2) = (self.cfg.beta1, self.cfg.beta2);
         let lr_t = self.cfg.lr * (1.0 - b2.powf(t)).sqrt() / (1.0 - b1.powf(t));
         for (name, var) in &self.vars {
-            // Detached: a gradient can carry the op graph of its own computation, and moments
-            // built from it would then chain every past step's graph (a leak of ~1 GB a step).
-            let Some(g) = grads.get(var.as_tensor()).map(Tensor::detach) else { continue };
+            let Some(g) = grads.get(var.as_tensor()) else { continue };
+            let g = g.contiguous()?;
             let (Some(m), Some(v)) = (self.m.get(name), self.v.get(name)) else { continue };
-            let m = m.affine(b1, 0.0)?.add(&g.affine(1.0 - b1, 0.0)?)?;
-            let v = v.affine(b2, 0.0)?.add(&g.sqr()?.affine(1.0 - b2, 0.0)?)?;
-            let update = m.div(&v.sqrt()?.affine(1.0, self.cfg.eps)?)?.affine(lr_t, 0.0)?;
-            var.set(&var.as_tensor().sub(&update)?)?;
-            self.m.insert(name.clone(), m.detach());
-            self.v.insert(name.clone(), v.detach());
+            // In place, one parallel pass each: as candle tensor ops the update was ten
+            // allocating passes over all 22 M parameters (≈ 0.3 s of a step). The arithmetic,
+            // and its order, is the same as `m·β₁ + g·(1-β₁)` etc. with candle's `affine`.
+            m.inplace_op2(&g, &Moment { beta: b1 as f32, square: false })?;
+            v.inplace_op2(&g, &Moment { beta: b2 as f32, square: true })?;
+            var.as_tensor().inplace_op3(m, v, &Apply { lr: lr_t as f32, eps: self.cfg.eps as f32 })?;
         }
         Ok(())
     }
 
-    /// The moments as named tensors (`adam.m.<var>`, `adam.v.<var>`), for a checkpoint.
+    /// The moments as named tensors (copies: the optimiser updates its own in place) (`adam.m.<var>`, `adam.v.<var>`), for a checkpoint.
     pub fn state(&self) -> Vec<(String, Tensor)> {
         let mut out = Vec::with_capacity(2 * self.vars.len());
         for (name, _) in &self.vars {
             if let (Some(m), Some(v)) = (self.m.get(name), self.v.get(name)) {
-                out.push((format!("adam.m.{name}"), m.clone()));
-                out.push((format!("adam.v.{name}"), v.clone()));
+                out.push((format!("adam.m.{name}"), m.copy().unwrap_or_else(|_| m.clone())));
+                out.push((format!("adam.v.{name}"), v.copy().unwrap_or_else(|_| v.clone())));
             }
         }
         out
@@ -82,10 +81,84 @@ impl Adam {
                 if t.dims() != var.dims() {
                     return Err(candle_core::Error::Msg(format!("{key}: shape {:?}, variable has {:?}", t.dims(), var.dims())));
                 }
-                slot.insert(name.clone(), t.to_dtype(DType::F32)?);
+                // A copy of its own: the moments are updated in place.
+                slot.insert(name.clone(), t.to_dtype(DType::F32)?.copy()?);
             }
         }
         self.step = step;
+        Ok(())
+    }
+}
+
+fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {
+    let CpuStorage::F32(data) = s else { return Err(candle_core::Error::Msg(format!("{op}: f32 only"))) };
+    let (a, b) = l.contiguous_offsets().ok_or_else(|| candle_core::Error::Msg(format!("{op}: not contiguous")))?;
+    Ok(&data[a..b])
+}
+
+fn f32_slice_mut<'a>(s: &'a mut CpuStorage, l: &Layout, op: &str) -> Result<&'a mut [f32]> {
+    let CpuStorage::F32(data) = s else { return Err(candle_core::Error::Msg(format!("{op}: f32 only"))) };
+    let (a, b) = l.contiguous_offsets().ok_or_else(|| candle_core::Error::Msg(format!("{op}: not contiguous")))?;
+    Ok(&mut data[a..b])
+}
+
+/// Elements per parallel task of the update passes.
+const CHUNK: usize = 1 << 16;
+
+/// `moment = moment·β + x·(1-β)`, with `x = g` or `g²`, in place.
+struct Moment {
+    beta: f32,
+    square: bool,
+}
+
+impl InplaceOp2 for Moment {
+    fn name(&self) -> &'static str {
+        if self.square { "adam-second-moment" } else { "adam-first-moment" }
+    }
+
+    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<()> {
+        use rayon::prelude::*;
+        let g = f32_slice(s2, l2, self.name())?;
+        let m = f32_slice_mut(s1, l1, self.name())?;
+        if m.len() != g.len() {
+            return Err(candle_core::Error::Msg(format!("{}: {} moments for {} gradients", self.name(), m.len(), g.len())));
+        }
+        let (beta, rest, square) = (self.beta, 1.0 - self.beta, self.square);
+        m.par_chunks_mut(CHUNK).zip(g.par_chunks(CHUNK)).for_each(|(m, g)| {
+            for (m, &g) in m.iter_mut().zip(g) {
+                let x = if square { g * g } else { g };
+                *m = *m * beta + x * rest;
+            }
+        });
+        Ok(())
+    }
+}
+
+/// `w = w - (m / (√v + ε))·lr`, in place.
+struct Apply {
+    lr: f32,
+    eps: f32,
+}
+
+impl InplaceOp3 for Apply {
+    fn name(&self) -> &'static str {
+        "adam-apply"
+    }
+
+    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<()> {
+        use rayon::prelude::*;
+        let m = f32_slice(s2, l2, self.name())?;
+        let v = f32_slice(s3, l3, self.name())?;
+        let w = f32_slice_mut(s1, l1, self.name())?;
+        if w.len() != m.len() || w.len() != v.len() {
+            return Err(candle_core::Error::Msg(format!("{}: {} weights, {} / {} moments", self.name(), w.len(), m.len(), v.len())));
+        }
+        let (lr, eps) = (self.lr, self.eps);
+        w.par_chunks_mut(CHUNK).zip(m.par_chunks(CHUNK).zip(v.par_chunks(CHUNK))).for_each(|(w, (m, v))| {
+            for ((w, &m), &v) in w.iter_mut().zip(m).zip(v) {
+                *w -= (m / (v.sqrt() + eps)) * lr;
+            }
+        });
         Ok(())
     }
 }
