@@ -7,6 +7,7 @@ pub mod dds;
 pub mod mailbox;
 pub mod pipeline;
 pub mod pointfile;
+pub mod reexec;
 pub mod bag_cmd;
 pub mod mcap_sink;
 pub mod replay_cmd;

@@ -66,18 +66,7 @@ pub fn config(args: &[String]) -> Result<NodeConfig> {
 /// (BENCHMARKS.md). glibc reads `MALLOC_ARENA_MAX` only when a process starts, so the node
 /// re-executes itself once with it set, unless the user set it (then it is left alone).
 fn exec_with_two_malloc_arenas() {
-    use std::os::unix::process::CommandExt;
-    if std::env::var_os("MALLOC_ARENA_MAX").is_some() {
-        return;
-    }
-    let Ok(exe) = std::env::current_exe() else { return };
-    let mut argv = std::env::args_os();
-    let mut cmd = std::process::Command::new(exe);
-    if let Some(arg0) = argv.next() {
-        cmd.arg0(arg0);
-    }
-    // Only returns if the exec failed; the node then runs with glibc's defaults.
-    let _ = cmd.args(argv).env("MALLOC_ARENA_MAX", "2").exec();
+    densepcr_node::reexec::with_env("MALLOC_ARENA_MAX", &[("MALLOC_ARENA_MAX", "2")]);
 }
 
 pub fn run(args: &[String]) -> Result<()> {

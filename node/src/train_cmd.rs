@@ -172,35 +172,14 @@ fn cache_root() -> PathBuf {
 /// every training step page-faults in gigabytes of new zeroed memory: 23 of 57 CPU-seconds of
 /// a 5-step benchmark were spent in the kernel. Keeping all blocks on the heap and never
 /// trimming it makes them reused instead: the batch-32 step goes from 6.5 s to 4.7 s at the
-/// same peak RSS (BENCHMARKS.md, "Training step and glibc's mmap threshold"). glibc reads
+/// same peak RSS (BENCHMARKS.md, "The conv backward as one op, and glibc's mmap threshold"). glibc reads
 /// these variables only at start-up, so `train` re-executes itself once with them set, unless
 /// the user set `MALLOC_MMAP_MAX_` (then nothing is changed).
 pub const MALLOC_ENV: [(&str, &str); 3] =
     [("MALLOC_MMAP_MAX_", "0"), ("MALLOC_TRIM_THRESHOLD_", "68719476736"), ("MALLOC_TOP_PAD_", "1073741824")];
 
-fn exec_with_heap_only_malloc() {
-    use std::os::unix::process::CommandExt;
-    if std::env::var_os(MALLOC_ENV[0].0).is_some() {
-        return;
-    }
-    let Ok(exe) = std::env::current_exe() else { return };
-    let mut argv = std::env::args_os();
-    let mut cmd = std::process::Command::new(exe);
-    if let Some(arg0) = argv.next() {
-        cmd.arg0(arg0);
-    }
-    cmd.args(argv);
-    for (k, v) in MALLOC_ENV {
-        if std::env::var_os(k).is_none() {
-            cmd.env(k, v);
-        }
-    }
-    // Only returns if the exec failed; training then runs with glibc's defaults.
-    let _ = cmd.exec();
-}
-
 pub fn run(args: &TrainArgs) -> Result<()> {
-    exec_with_heap_only_malloc();
+    densepcr_node::reexec::with_env(MALLOC_ENV[0].0, &MALLOC_ENV);
     let cfg = Config::preset(&args.config)
         .with_context(|| format!("unknown config {:?}; presets: {}", args.config, Config::PRESETS.join(", ")))?;
     let stage: Stage = args.stage.parse().map_err(anyhow::Error::msg)?;

@@ -196,16 +196,7 @@ fn a_node_killed_while_recording_leaves_a_recoverable_bag() {
     let start = Instant::now();
     while seen.len() < 12 {
         assert!(start.elapsed() < Duration::from_secs(120), "only {} frames came back", seen.len());
-        let (w, h) = (96, 64);
-        let img = Image {
-            header: densepcr_msgs::std_msgs::Header { stamp: densepcr_msgs::builtin_interfaces::Time { sec, nanosec: 0 }, frame_id: "cam".into() },
-            height: h,
-            width: w,
-            encoding: "rgb8".into(),
-            is_bigendian: 0,
-            step: w * 3,
-            data: (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect(),
-        };
+        let img = test_image(sec);
         if cam.publish(img).is_ok() {
             sent += 1;
         }
@@ -314,6 +305,20 @@ fn the_readme_jpeg_line_and_bag_play_clock_work_as_written() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// A 96×64 RGB frame stamped `sec`.
+fn test_image(sec: i32) -> densepcr_msgs::sensor_msgs::Image {
+    let (w, h) = (96, 64);
+    densepcr_msgs::sensor_msgs::Image {
+        header: densepcr_msgs::std_msgs::Header { stamp: densepcr_msgs::builtin_interfaces::Time { sec, nanosec: 0 }, frame_id: "cam".into() },
+        height: h,
+        width: w,
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: w * 3,
+        data: (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect(),
+    }
+}
+
 /// Feeds `/image` of domain `d` with small frames until `stop` is set.
 fn feed_images(d: u16, topic: &'static str, stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> std::thread::JoinHandle<()> {
     use densepcr_msgs::sensor_msgs::Image;
@@ -323,16 +328,7 @@ fn feed_images(d: u16, topic: &'static str, stop: std::sync::Arc<std::sync::atom
         let cam = ctx.publisher::<Image>(topic, &sensor_data_qos()).expect("camera");
         let mut sec = 1;
         while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-            let (w, h) = (96, 64);
-            let img = Image {
-                header: densepcr_msgs::std_msgs::Header { stamp: densepcr_msgs::builtin_interfaces::Time { sec, nanosec: 0 }, frame_id: "cam".into() },
-                height: h,
-                width: w,
-                encoding: "rgb8".into(),
-                is_bigendian: 0,
-                step: w * 3,
-                data: (0..w * h * 3).map(|i| (i * 7 % 251) as u8).collect(),
-            };
+            let img = test_image(sec);
             let _ = cam.publish(img);
             sec += 1;
             std::thread::sleep(Duration::from_millis(200));
