@@ -140,7 +140,9 @@ pub fn col2im(g: &ConvGeom, col: &[f32]) -> Vec<f32> {
     out
 }
 
-fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &'static str) -> Result<&'a [f32]> {
+/// The contiguous f32 data a CPU custom op was handed (candle passes the whole storage and a
+/// layout); shared by the custom ops of this crate.
+pub(crate) fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
     let CpuStorage::F32(data) = storage else {
         return Err(candle_core::Error::Msg(format!("{op}: only f32 is supported")));
     };
@@ -148,6 +150,17 @@ fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &'static str
         .contiguous_offsets()
         .ok_or_else(|| candle_core::Error::Msg(format!("{op}: input must be contiguous")))?;
     Ok(&data[start..end])
+}
+
+/// As [`contiguous_f32`], for the destination of an in-place op.
+pub(crate) fn contiguous_f32_mut<'a>(storage: &'a mut CpuStorage, layout: &Layout, op: &str) -> Result<&'a mut [f32]> {
+    let CpuStorage::F32(data) = storage else {
+        return Err(candle_core::Error::Msg(format!("{op}: only f32 is supported")));
+    };
+    let (start, end) = layout
+        .contiguous_offsets()
+        .ok_or_else(|| candle_core::Error::Msg(format!("{op}: input must be contiguous")))?;
+    Ok(&mut data[start..end])
 }
 
 /// `im2col` as a candle op whose backward is `col2im`.

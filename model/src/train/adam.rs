@@ -3,6 +3,7 @@
 
 use std::collections::HashMap;
 
+use crate::net::conv::{contiguous_f32, contiguous_f32_mut};
 use candle_core::{CpuStorage, DType, InplaceOp2, InplaceOp3, Layout, Result, Tensor, Var, backprop::GradStore};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -90,18 +91,6 @@ impl Adam {
     }
 }
 
-fn f32_slice<'a>(s: &'a CpuStorage, l: &Layout, op: &str) -> Result<&'a [f32]> {
-    let CpuStorage::F32(data) = s else { return Err(candle_core::Error::Msg(format!("{op}: f32 only"))) };
-    let (a, b) = l.contiguous_offsets().ok_or_else(|| candle_core::Error::Msg(format!("{op}: not contiguous")))?;
-    Ok(&data[a..b])
-}
-
-fn f32_slice_mut<'a>(s: &'a mut CpuStorage, l: &Layout, op: &str) -> Result<&'a mut [f32]> {
-    let CpuStorage::F32(data) = s else { return Err(candle_core::Error::Msg(format!("{op}: f32 only"))) };
-    let (a, b) = l.contiguous_offsets().ok_or_else(|| candle_core::Error::Msg(format!("{op}: not contiguous")))?;
-    Ok(&mut data[a..b])
-}
-
 /// Elements per parallel task of the update passes.
 const CHUNK: usize = 1 << 16;
 
@@ -118,8 +107,8 @@ impl InplaceOp2 for Moment {
 
     fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<()> {
         use rayon::prelude::*;
-        let g = f32_slice(s2, l2, self.name())?;
-        let m = f32_slice_mut(s1, l1, self.name())?;
+        let g = contiguous_f32(s2, l2, self.name())?;
+        let m = contiguous_f32_mut(s1, l1, self.name())?;
         if m.len() != g.len() {
             return Err(candle_core::Error::Msg(format!("{}: {} moments for {} gradients", self.name(), m.len(), g.len())));
         }
@@ -147,9 +136,9 @@ impl InplaceOp3 for Apply {
 
     fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<()> {
         use rayon::prelude::*;
-        let m = f32_slice(s2, l2, self.name())?;
-        let v = f32_slice(s3, l3, self.name())?;
-        let w = f32_slice_mut(s1, l1, self.name())?;
+        let m = contiguous_f32(s2, l2, self.name())?;
+        let v = contiguous_f32(s3, l3, self.name())?;
+        let w = contiguous_f32_mut(s1, l1, self.name())?;
         if w.len() != m.len() || w.len() != v.len() {
             return Err(candle_core::Error::Msg(format!("{}: {} weights, {} / {} moments", self.name(), w.len(), m.len(), v.len())));
         }
