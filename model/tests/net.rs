@@ -202,6 +202,19 @@ fn dense_stage_finite_difference_gradient() {
     let vm = VarMap::new();
     let vb = VarBuilder::from_varmap(&vm, DType::F64, &Device::Cpu);
     let stage = densepcr_model::net::dense::DenseStage::new(&cfg, &cfg.dense[0], vb).expect("stage");
+    // Fixed weights of the init's magnitude: candle's CPU RNG cannot be seeded, and a rare random
+    // draw put a ReLU kink or a ball boundary within ε of a probed point (a flaky failure).
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    for var in vm.all_vars() {
+        let bound: f64 = var.as_tensor().abs().and_then(|t| t.flatten_all()).and_then(|t| t.max(0)).and_then(|t| t.to_scalar()).expect("max");
+        let v: Vec<f64> = (0..var.elem_count())
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((state >> 11) as f64 / (1u64 << 53) as f64 * 2.0 - 1.0) * bound
+            })
+            .collect();
+        var.set(&Tensor::from_vec(v, var.shape(), &Device::Cpu).expect("t")).expect("set");
+    }
     let n = 24;
     let pts: Vec<f64> = (0..n * 3).map(|i| (i as f64 * 0.7).sin() * 0.3).collect();
     let x = Var::from_tensor(&Tensor::from_vec(pts.clone(), (1, n, 3), &Device::Cpu).expect("t")).expect("var");
