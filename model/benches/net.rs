@@ -161,6 +161,23 @@ fn layers(reps: usize) {
         println!("| conv{:02} | {}×{}×{} | {t_col:.2} | {t_mm:.2} | {t_layer:.2} | {:.0} |", i + 1, g.out_h, g.out_w, spec.out_channels, flops / t_layer / 1e6);
         xs = conv.forward(&xs).expect("conv");
     }
+    // The FC latent at batch 1 is a matrix-vector product over a 16 MiB weight.
+    let flat = xs.flatten_from(1).expect("flat");
+    let fc = candle_nn::Linear::new(Tensor::rand(0f32, 1.0, (cfg.bottleneck, flat.dim(1).expect("dim")), &Device::Cpu).expect("w"), None);
+    let t_fc = median_ms(reps, || {
+        std::hint::black_box(fc.forward(&flat).expect("fc"));
+    });
+    let t_sum = median_ms(reps, || {
+        let mut xs = image(1);
+        for conv in &convs {
+            xs = conv.forward(&xs).expect("conv");
+        }
+        std::hint::black_box(xs);
+    });
+    let t_enc = median_ms(reps, || {
+        std::hint::black_box(m.encode(&image(1)).expect("encode"));
+    });
+    println!("FC {} → {} (candle Linear): {t_fc:.2} ms; 16 convs in a row: {t_sum:.2} ms; encoder: {t_enc:.2} ms", flat.dim(1).expect("dim"), cfg.bottleneck);
 }
 
 /// Per conv layer at batch `b` with trained (variable) weights: the forward, the whole backward,

@@ -5,7 +5,9 @@
 //! no crate provides PointNet++'s CUDA ball-query / FPS semantics, Fan et al.'s approxmatch
 //! schedule, or a bounded-memory certified EMD, with these exact semantics (see MODEL.md §2, §5, §6
 //! and `shared/torch_ref/densepcr_ref.py`, the semantics reference).
-#![forbid(unsafe_code)]
+// `deny`, not `forbid`: one module (`net::sgemm`, the raw GEMM call) allows it, with a
+// `SAFETY:` comment on each block.
+#![deny(unsafe_code)]
 
 pub mod data;
 pub mod error;

@@ -3,7 +3,7 @@
 //! candle's CPU `conv2d` runs this encoder ≈4× slower than PyTorch, and its backward goes
 //! through a direct `conv_transpose2d` loop with no GEMM (torch_ref/README.md). Here the conv
 //! is `im2col` (hand-written: candle has no NHWC im2col with TF's asymmetric padding) followed
-//! by candle's GEMM.
+//! by a GEMM (the `gemm` crate that candle's matmul uses, called directly: [`super::sgemm`]).
 //!
 //! Trained layers run as one custom op ([`ConvOp`]) with a hand-written backward:
 //! dY' = dY ⊙ relu′, db = Σ dY', dW = colᵀ·dY', and dX = col2im(dY'·Wᵀ) — or, for the
@@ -11,12 +11,13 @@
 //! scatter-add. Left to candle's autograd, the same graph kept the im2col matrix (up to 600 MB
 //! per layer at batch 32) alive from the forward to the backward and, for each col-sized node,
 //! allocated a zero gradient and added into it: a third of the backward's time
-//! (BENCHMARKS.md, "The conv backward as one op"). Constant weights (inference) keep the
-//! plain tensor path, which has no backward to pay for.
+//! (BENCHMARKS.md, "The conv backward as one op"). Constant weights (inference) run the same
+//! forward with no backward recorded.
 
-use candle_core::backend::BackendStorage as _;
 use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
+
+use super::sgemm::{self, GemmError, Mat};
 
 /// TF `SAME` padding for one axis: (before, after) so that out = ceil(size / stride).
 pub fn same_padding(size: usize, kernel: usize, stride: usize) -> (usize, usize) {
@@ -114,30 +115,154 @@ pub fn im2col(g: &ConvGeom, input: &[f32]) -> Vec<f32> {
     col
 }
 
+/// Below this many im2col values (1 MiB) a conv builds the whole matrix and runs one GEMM
+/// over both threads; above it, the im2col matrix is built a cache-sized block of rows at a
+/// time, each block multiplied while it is still in L2, and never exists whole (conv02 at
+/// batch 32 would be a 604 MB matrix written once and read once: BENCHMARKS.md, "AVX-512 GEMM").
+const CHUNK_ABOVE_VALUES: usize = 1 << 18;
+/// The fewest rows a block may have, so that each GEMM still amortises packing `W`.
+const MIN_CHUNK_ROWS: usize = 128;
+
+/// Rows per cache-resident block of an im2col matrix with `cols` columns, or `None` when the
+/// whole matrix is small enough to build at once.
+fn chunk_rows(rows: usize, cols: usize) -> Option<usize> {
+    let threads = rayon::current_num_threads().max(1);
+    if rows * cols < CHUNK_ABOVE_VALUES || rows < 2 * threads * MIN_CHUNK_ROWS {
+        return None;
+    }
+    // At least two blocks per thread, and a multiple of the threads, so none idles at the end.
+    let per = rows_per_task(cols).max(MIN_CHUNK_ROWS);
+    let blocks = rows.div_ceil(per).max(2 * threads).next_multiple_of(threads);
+    Some(rows.div_ceil(blocks))
+}
+
+/// `im2col(x)·W` as a row-major `[M, N]`, `W` row-major `[k·k·C, N]`.
+/// `epilogue` runs on blocks of whole output rows (bias + ReLU), each while it is in cache.
+pub fn conv_gemm(g: &ConvGeom, x: &[f32], w: &[f32], n: usize, epilogue: &(dyn Fn(&mut [f32]) + Sync)) -> std::result::Result<Vec<f32>, GemmError> {
+    conv_gemm_in(g, x, w, n, chunk_rows(g.rows(), g.cols()), epilogue)
+}
+
+/// [`conv_gemm`] with the block size given (`None`: the whole matrix at once).
+fn conv_gemm_in(g: &ConvGeom, x: &[f32], w: &[f32], n: usize, per: Option<usize>, epilogue: &(dyn Fn(&mut [f32]) + Sync)) -> std::result::Result<Vec<f32>, GemmError> {
+    use rayon::prelude::*;
+    let (m, k) = (g.rows(), g.cols());
+    let w = Mat::row_major(w, k, n)?;
+    let Some(per) = per else {
+        let col = im2col(g, x);
+        let mut y = sgemm::matmul(Mat::row_major(&col, m, k)?, w)?;
+        y.par_chunks_mut(rows_per_task(n) * n).for_each(epilogue);
+        return Ok(y);
+    };
+    let mut y = vec![0f32; m * n];
+    y.par_chunks_mut(per * n).enumerate().try_for_each_init(
+        || vec![0f32; per * k],
+        |buf, (i, out)| {
+            let rows = out.len() / n;
+            let col = &mut buf[..rows * k];
+            im2col_rows(g, x, col, i * per);
+            sgemm::matmul_into_serial(out, Mat::row_major(col, rows, k)?, w, false)?;
+            epilogue(out);
+            Ok(())
+        },
+    )?;
+    Ok(y)
+}
+
+/// dW = im2col(x)ᵀ·dY as a row-major `[k·k·C, N]`; in blocks when the im2col matrix is big
+/// and the `[k·k·C, N]` partial sums each thread keeps stay small (≤ 1 MiB).
+pub fn conv_weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], n: usize) -> std::result::Result<Vec<f32>, GemmError> {
+    conv_weight_grad_in(g, x, dy, n, chunk_rows(g.rows(), g.cols()).filter(|_| g.cols() * n <= 1 << 18))
+}
+
+/// [`conv_weight_grad`] with the block size given (`None`: the whole matrix at once).
+fn conv_weight_grad_in(g: &ConvGeom, x: &[f32], dy: &[f32], n: usize, per: Option<usize>) -> std::result::Result<Vec<f32>, GemmError> {
+    use rayon::prelude::*;
+    let (m, k) = (g.rows(), g.cols());
+    let Some(per) = per else {
+        let col = im2col(g, x);
+        return sgemm::matmul(Mat::row_major(&col, m, k)?.t(), Mat::row_major(dy, m, n)?);
+    };
+    let (dw, _) = dy
+        .par_chunks(per * n)
+        .enumerate()
+        .try_fold(
+            || (vec![0f32; k * n], vec![0f32; per * k]),
+            |(mut acc, mut buf), (i, dy)| {
+                let rows = dy.len() / n;
+                let col = &mut buf[..rows * k];
+                im2col_rows(g, x, col, i * per);
+                sgemm::matmul_into_serial(&mut acc, Mat::row_major(col, rows, k)?.t(), Mat::row_major(dy, rows, n)?, true)?;
+                Ok((acc, buf))
+            },
+        )
+        .try_reduce(
+            || (vec![0f32; k * n], Vec::new()),
+            |(mut a, _), (b, _)| {
+                a.iter_mut().zip(&b).for_each(|(a, b)| *a += b);
+                Ok((a, Vec::new()))
+            },
+        )?;
+    Ok(dw)
+}
+
+/// dX = col2im(dY·Wᵀ) as NHWC `[B, H, W, C]`; image by image when the per-image GEMM is
+/// tall enough, so that each image's dcol block is scattered while it is in cache.
+pub fn conv_input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], n: usize) -> std::result::Result<Vec<f32>, GemmError> {
+    let by_image = g.rows() * g.cols() >= CHUNK_ABOVE_VALUES && g.out_h * g.out_w >= MIN_CHUNK_ROWS;
+    conv_input_grad_in(g, dy, w, n, by_image)
+}
+
+/// [`conv_input_grad`], image by image or not as told.
+fn conv_input_grad_in(g: &ConvGeom, dy: &[f32], w: &[f32], n: usize, by_image: bool) -> std::result::Result<Vec<f32>, GemmError> {
+    use rayon::prelude::*;
+    let (m, k) = (g.rows(), g.cols());
+    let wt = Mat::row_major(w, k, n)?.t();
+    let per_image = g.out_h * g.out_w;
+    if !by_image {
+        let dcol = sgemm::matmul(Mat::row_major(dy, m, n)?, wt)?;
+        return Ok(col2im(g, &dcol));
+    }
+    let image_len = g.height * g.width * g.channels;
+    let mut dx = vec![0f32; g.batch * image_len];
+    dx.par_chunks_mut(image_len).zip(dy.par_chunks(per_image * n)).try_for_each_init(
+        || vec![0f32; per_image * k],
+        |dcol, (image, dy)| {
+            sgemm::matmul_into_serial(dcol, Mat::row_major(dy, per_image, n)?, wt, false)?;
+            let one = ConvGeom { batch: 1, ..*g };
+            col2im_into(&one, dcol, image);
+            Ok(())
+        },
+    )?;
+    Ok(dx)
+}
+
 /// The adjoint of [`im2col`]: scatter-adds `[B·Ho·Wo, k·k·C]` back onto NHWC `[B, H, W, C]`.
 pub fn col2im(g: &ConvGeom, col: &[f32]) -> Vec<f32> {
     use rayon::prelude::*;
-    let c = g.channels;
-    let image_len = g.height * g.width * c;
+    let image_len = g.height * g.width * g.channels;
     let mut out = vec![0f32; g.batch * image_len];
-    let rows_per_image = g.out_h * g.out_w;
+    let rows = g.out_h * g.out_w * g.cols();
+    let one = ConvGeom { batch: 1, ..*g };
     // One task per image: images never overlap, rows of one image do.
-    out.par_chunks_mut(image_len).enumerate().for_each(|(b, image)| {
-        let rows = &col[b * rows_per_image * g.cols()..(b + 1) * rows_per_image * g.cols()];
-        for (r, row) in rows.chunks_exact(g.cols()).enumerate() {
-            let (oy, ox) = (r / g.out_w, r % g.out_w);
-            for ky in 0..g.kernel {
-                for kx in 0..g.kernel {
-                    if let Some((y, x)) = g.source(oy, ox, ky, kx) {
-                        let src = &row[(ky * g.kernel + kx) * c..(ky * g.kernel + kx + 1) * c];
-                        let dst = &mut image[(y * g.width + x) * c..(y * g.width + x + 1) * c];
-                        dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
-                    }
+    out.par_chunks_mut(image_len).zip(col.par_chunks(rows.max(1))).for_each(|(image, col)| col2im_into(&one, col, image));
+    out
+}
+
+/// [`col2im`] of one image's rows, added into `image` (`[H, W, C]`).
+fn col2im_into(g: &ConvGeom, col: &[f32], image: &mut [f32]) {
+    let c = g.channels;
+    for (r, row) in col.chunks_exact(g.cols()).enumerate() {
+        let (oy, ox) = (r / g.out_w, r % g.out_w);
+        for ky in 0..g.kernel {
+            for kx in 0..g.kernel {
+                if let Some((y, x)) = g.source(oy, ox, ky, kx) {
+                    let src = &row[(ky * g.kernel + kx) * c..(ky * g.kernel + kx + 1) * c];
+                    let dst = &mut image[(y * g.width + x) * c..(y * g.width + x + 1) * c];
+                    dst.iter_mut().zip(src).for_each(|(d, s)| *d += s);
                 }
             }
         }
-    });
-    out
+    }
 }
 
 /// The contiguous f32 data a CPU custom op was handed (candle passes the whole storage and a
@@ -316,7 +441,7 @@ impl CustomOp3 for ConvOp {
         let g = &self.g;
         let x = contiguous_f32(xs, xl, self.name())?;
         let bias = contiguous_f32(bs, bl, self.name())?;
-        let (m, k, n) = (g.rows(), g.cols(), bias.len());
+        let (k, n) = (g.cols(), bias.len());
         if x.len() != g.batch * g.height * g.width * g.channels || wl.shape().elem_count() != k * n || !wl.is_contiguous() {
             return Err(candle_core::Error::Msg(format!(
                 "{}: input {:?} / weight {:?} / bias {n} do not match {g:?}",
@@ -325,15 +450,9 @@ impl CustomOp3 for ConvOp {
                 wl.dims()
             )));
         }
-        let col = CpuStorage::F32(im2col(g, x));
-        // The weight `[k, k, C_in, C_out]` read in place as the `[k·k·C_in, C_out]` matrix.
-        let w_mat = Layout::contiguous_with_offset((k, n), wl.start_offset());
-        let y = col.matmul(ws, (1, m, n, k), &Layout::contiguous((m, k)), &w_mat)?;
-        drop(col);
-        let CpuStorage::F32(mut y) = y else {
-            return Err(candle_core::Error::Msg(format!("{}: GEMM returned a non-f32 result", self.name())));
-        };
-        bias_act(&mut y, bias, self.relu);
+        let w = contiguous_f32(ws, wl, self.name())?; // [k, k, C_in, C_out] read as [k·k·C_in, C_out]
+        let relu = self.relu;
+        let y = conv_gemm(g, x, w, n, &|rows| bias_act_rows(rows, bias, relu)).map_err(gemm_err)?;
         Ok((CpuStorage::F32(y), Shape::from((g.batch, g.out_h, g.out_w, n))))
     }
 
@@ -344,15 +463,55 @@ impl CustomOp3 for ConvOp {
         let dy = if self.relu { grad.apply_op2_no_bwd(&res.contiguous()?, &ReluMask)? } else { grad };
         let dy = dy.reshape((g.rows(), n))?; // [M, C_out]
         let db = dy.apply_op1_no_bwd(&ColumnSum)?;
-        let w2 = w.detach().reshape((g.cols(), n))?; // [K, C_out]
-        let dw = {
-            let col = x.detach().contiguous()?.apply_op1_no_bwd(&Im2Col(g))?; // [M, K]
-            col.t()?.matmul(&dy)?.reshape(w.shape())?
-        };
+        let dw = x.detach().contiguous()?.apply_op2_no_bwd(&dy, &WeightGrad(g))?.reshape(w.shape())?;
         // The input image of the first layer needs no gradient: skip its GEMM and scatter.
-        let dx = if !x.track_op() {
-            None
-        } else if g.stride == 1 && g.kernel % 2 == 1 && n <= 64 && g.channels >= 16 {
+        let dx = if x.track_op() { Some(dy.apply_op2_no_bwd(&w.detach().contiguous()?, &InputGrad(g))?) } else { None };
+        Ok((dx, Some(dw), Some(db)))
+    }
+}
+
+/// dW = im2col(x)ᵀ·dY' for [`ConvOp`]: `(x [B, H, W, C_in], dY' [M, C_out])` → `[k·k·C_in, C_out]`.
+/// The transpose is read in place (a strided view), never copied.
+struct WeightGrad(ConvGeom);
+
+impl CustomOp2 for WeightGrad {
+    fn name(&self) -> &'static str {
+        "conv2d-same-nhwc-weight-grad"
+    }
+
+    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, ds: &CpuStorage, dl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let g = &self.0;
+        let x = contiguous_f32(xs, xl, self.name())?;
+        let dy = contiguous_f32(ds, dl, self.name())?;
+        let (m, k) = (g.rows(), g.cols());
+        let n = dy.len() / m.max(1);
+        if x.len() != g.batch * g.height * g.width * g.channels || dy.len() != m * n {
+            return Err(candle_core::Error::Msg(format!("{}: input {:?} / grad {:?} do not match {g:?}", self.name(), xl.dims(), dl.dims())));
+        }
+        let dw = conv_weight_grad(g, x, dy, n).map_err(gemm_err)?;
+        Ok((CpuStorage::F32(dw), Shape::from((k, n))))
+    }
+}
+
+/// dX for [`ConvOp`]: `(dY' [M, C_out], W [k, k, C_in, C_out])` → `[B, H, W, C_in]`.
+struct InputGrad(ConvGeom);
+
+impl CustomOp2 for InputGrad {
+    fn name(&self) -> &'static str {
+        "conv2d-same-nhwc-input-grad"
+    }
+
+    fn cpu_fwd(&self, ds: &CpuStorage, dl: &Layout, ws: &CpuStorage, wl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let g = &self.0;
+        let dy = contiguous_f32(ds, dl, self.name())?;
+        let w = contiguous_f32(ws, wl, self.name())?;
+        let (m, k, c_in) = (g.rows(), g.cols(), g.channels);
+        let n = dy.len() / m.max(1);
+        if dy.len() != m * n || w.len() != k * n {
+            return Err(candle_core::Error::Msg(format!("{}: grad {:?} / weight {:?} do not match {g:?}", self.name(), dl.dims(), wl.dims())));
+        }
+        let shape = Shape::from((g.batch, g.height, g.width, c_in));
+        if g.stride == 1 && g.kernel % 2 == 1 && n <= 64 && c_in >= 16 {
             // A stride-1 SAME conv with an odd kernel has symmetric padding, so its input
             // gradient is the same conv of dY' with the kernel flipped and its channels swapped:
             // im2col(dY')·W̃ is a GEMM shaped like the forward's (inner dimension k²·C_out),
@@ -360,23 +519,22 @@ impl CustomOp3 for ConvOp {
             // after it. That pays off on the wide, thin layers (C_out ≤ 64: conv02's backward
             // 702 → 630 ms at batch 16 on 1 thread); with more channels the plain GEMM is
             // already efficient, and with few input channels W̃ is too narrow a GEMM.
-            let (c_in, k) = (g.channels, g.kernel);
-            let gt = ConvGeom::same(g.batch, g.height, g.width, n, k, 1);
-            let col = dy.reshape((g.batch, g.height, g.width, n))?.apply_op1_no_bwd(&Im2Col(gt))?; // [M, k·k·C_out]
-            let wf = flipped_kernel(&w.detach(), k, c_in, n)?; // [k·k·C_out, C_in]
-            Some(col.matmul(&wf)?.reshape((g.batch, g.height, g.width, c_in))?)
+            let gt = ConvGeom::same(g.batch, g.height, g.width, n, g.kernel, 1);
+            let wf = flipped_kernel(w, g.kernel, c_in, n); // [k·k·C_out, C_in]
+            Ok((CpuStorage::F32(conv_gemm(&gt, dy, &wf, c_in, &|_| ()).map_err(gemm_err)?), shape))
         } else {
-            let dcol = dy.matmul(&w2.t()?)?; // [M, K]
-            Some(dcol.apply_op1_no_bwd(&Col2Im(g))?)
-        };
-        Ok((dx, Some(dw), Some(db)))
+            Ok((CpuStorage::F32(conv_input_grad(g, dy, w, n).map_err(gemm_err)?), shape))
+        }
     }
+}
+
+fn gemm_err(e: sgemm::GemmError) -> candle_core::Error {
+    candle_core::Error::Msg(e.to_string())
 }
 
 /// `W̃[(ky·k + kx)·C_out + co, ci] = W[k-1-ky, k-1-kx, ci, co]`: the kernel of the transposed
 /// (input-gradient) convolution, as a `[k·k·C_out, C_in]` matrix.
-fn flipped_kernel(w: &Tensor, k: usize, c_in: usize, c_out: usize) -> Result<Tensor> {
-    let src = w.flatten_all()?.to_vec1::<f32>()?;
+fn flipped_kernel(src: &[f32], k: usize, c_in: usize, c_out: usize) -> Vec<f32> {
     let mut dst = vec![0f32; src.len()];
     for ky in 0..k {
         for kx in 0..k {
@@ -389,21 +547,24 @@ fn flipped_kernel(w: &Tensor, k: usize, c_in: usize, c_out: usize) -> Result<Ten
             }
         }
     }
-    Tensor::from_vec(dst, (k * k * c_out, c_in), w.device())
+    dst
 }
 
 /// `y = act(y + bias)` over the rows of a contiguous `[M, N]`, in place and in parallel.
 fn bias_act(y: &mut [f32], bias: &[f32], relu: bool) {
     use rayon::prelude::*;
     let n = bias.len().max(1);
-    y.par_chunks_mut(rows_per_task(n) * n).for_each(|chunk| {
-        for row in chunk.chunks_exact_mut(n) {
-            for (v, b) in row.iter_mut().zip(bias) {
-                let s = *v + b;
-                *v = if relu { s.max(0.0) } else { s };
-            }
+    y.par_chunks_mut(rows_per_task(n) * n).for_each(|rows| bias_act_rows(rows, bias, relu));
+}
+
+/// [`bias_act`] on whole rows, on the calling thread.
+fn bias_act_rows(y: &mut [f32], bias: &[f32], relu: bool) {
+    for row in y.chunks_exact_mut(bias.len().max(1)) {
+        for (v, b) in row.iter_mut().zip(bias) {
+            let s = *v + b;
+            *v = if relu { s.max(0.0) } else { s };
         }
-    });
+    }
 }
 
 /// Conv 2-D, NHWC, TF `SAME` padding, bias, optional ReLU.
@@ -416,14 +577,7 @@ pub struct Conv2dSame {
     kernel: usize,
     stride: usize,
     relu: bool,
-    /// `[C_out, k·k·C_in]` contiguous copy of a constant (non-variable) weight, for small maps.
-    weight_t: std::sync::Arc<std::sync::OnceLock<Tensor>>,
 }
-
-/// Up to this many output pixels the product is computed as `(Wᵀ·colᵀ)ᵀ`: with few rows
-/// candle's GEMM spends its time packing the wide weight matrix (40 vs 115 GFLOP/s at
-/// 64 × 4608 × 512, BENCHMARKS.md).
-const SMALL_ROWS: usize = 128;
 
 impl Conv2dSame {
     pub fn new(c_in: usize, c_out: usize, kernel: usize, stride: usize, relu: bool, vb: VarBuilder) -> Result<Self> {
@@ -446,7 +600,7 @@ impl Conv2dSame {
         let bound = scale * (6.0 / fan_in).sqrt();
         let weight = vb.get_with_hints((kernel, kernel, c_in, c_out), "weight", Init::Uniform { lo: -bound, up: bound })?;
         let bias = vb.get_with_hints(c_out, "bias", Init::Const(0.0))?;
-        Ok(Self { weight, bias, kernel, stride, relu, weight_t: Default::default() })
+        Ok(Self { weight, bias, kernel, stride, relu })
     }
 
     pub fn weight(&self) -> &Tensor {
@@ -471,16 +625,19 @@ impl Module for Conv2dSame {
             return Err(candle_core::Error::Msg(format!("conv: input has {c} channels, weight expects {c_in}")));
         }
         let g = ConvGeom::same(b, h, w, c, self.kernel.max(k), self.stride);
+        let op = ConvOp { g, relu: self.relu };
         if self.weight.is_variable() {
-            return xs.contiguous()?.apply_op3(&self.weight, &self.bias, ConvOp { g, relu: self.relu });
+            xs.contiguous()?.apply_op3(&self.weight, &self.bias, op)
+        } else {
+            // Constant weights (inference): the same forward, no backward to record.
+            xs.contiguous()?.apply_op3_no_bwd(&self.weight.contiguous()?, &self.bias.contiguous()?, &op)
         }
-        self.forward_unfused(xs, g)
     }
 }
 
 impl Conv2dSame {
-    /// The plain tensor path: im2col, candle's matmul, fused bias + ReLU (inference, and the
-    /// reference the fused trained op is tested against).
+    /// The plain tensor path under candle's autograd: im2col, candle's matmul, bias + ReLU —
+    /// the reference the fused op is tested against.
     fn forward_unfused(&self, xs: &Tensor, g: ConvGeom) -> Result<Tensor> {
         let (k, _, c_in, c_out) = self.weight.dims4()?;
         let b = g.batch;
@@ -488,20 +645,51 @@ impl Conv2dSame {
         let w2 = self.weight.reshape((k * k * c_in, c_out))?;
         // Only for constant weights (inference): the transposed copy is made once and cached;
         // a trained variable changes every step and the copy would cost more than it saves.
-        let ys = if g.rows() <= SMALL_ROWS && !self.weight.is_variable() {
-            let wt = match self.weight_t.get() {
-                Some(wt) => wt.clone(),
-                None => {
-                    let wt = w2.t()?.contiguous()?; // [C_out, k·k·C_in]
-                    self.weight_t.set(wt.clone()).ok();
-                    wt
-                }
-            };
-            wt.matmul(&col.t()?)?.t()?.contiguous()? // [B·Ho·Wo, C_out]
-        } else {
-            col.matmul(&w2)? // [B·Ho·Wo, C_out]
-        };
+        let ys = col.matmul(&w2)?; // [B·Ho·Wo, C_out]
         let ys = ys.apply_op2(&self.bias, BiasAct { relu: self.relu })?;
         ys.reshape((b, g.out_h, g.out_w, c_out))
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+
+    fn values(len: usize, seed: u32) -> Vec<f32> {
+        (0..len).map(|i| ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32 / (1u32 << 24) as f32 - 0.5).collect()
+    }
+
+    fn assert_close(a: &[f32], b: &[f32], what: &str) {
+        assert_eq!(a.len(), b.len(), "{what}");
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "{what} [{i}]: {x} vs {y}");
+        }
+    }
+
+    /// The cache-blocked products (row blocks with a ragged last block, per-thread partial
+    /// sums of dW, dX image by image) give what the whole-matrix products give, on a 3-thread
+    /// pool; the whole-matrix path is itself checked against candle's conv2d and autograd in
+    /// tests/conv.rs. The block sizes here are forced small so the test stays small.
+    #[test]
+    fn blocked_products_match_the_whole_matrix() {
+        let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+        pool.install(|| {
+            for (b, h, w, c, k, s, n) in [(2, 9, 7, 5, 3, 1, 6), (3, 8, 8, 4, 3, 2, 5), (1, 5, 11, 3, 1, 1, 4), (2, 6, 6, 2, 5, 1, 3)] {
+                let g = ConvGeom::same(b, h, w, c, k, s);
+                let x = values(b * h * w * c, 1);
+                let wt = values(g.cols() * n, 2);
+                let dy = values(g.rows() * n, 3);
+                let bias = values(n, 4);
+                let epi = |rows: &mut [f32]| bias_act_rows(rows, &bias, true);
+                let whole = conv_gemm_in(&g, &x, &wt, n, None, &epi).unwrap();
+                let dw_whole = conv_weight_grad_in(&g, &x, &dy, n, None).unwrap();
+                for per in [1, 7, 16] {
+                    assert_close(&conv_gemm_in(&g, &x, &wt, n, Some(per), &epi).unwrap(), &whole, "forward");
+                    assert_close(&conv_weight_grad_in(&g, &x, &dy, n, Some(per)).unwrap(), &dw_whole, "dW");
+                }
+                assert_close(&conv_input_grad_in(&g, &dy, &wt, n, true).unwrap(), &conv_input_grad_in(&g, &dy, &wt, n, false).unwrap(), "dX");
+            }
+        });
     }
 }

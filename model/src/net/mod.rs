@@ -8,6 +8,7 @@ pub mod encoder;
 pub mod losses;
 pub mod params;
 pub mod pyramid;
+pub mod sgemm;
 
 pub use config::{Arch, CentreOrder, Config, ConvSpec, DenseSpec};
 pub use params::ParamCounts;
