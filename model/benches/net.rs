@@ -310,6 +310,32 @@ fn gemm(reps: usize) {
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
     let reps = args.iter().position(|a| a == "--reps").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(10);
+    if args.iter().any(|a| a == "dense-train") {
+        // The dense1 training stage's step at batch 16: 4096 → 16384, Chamfer², backward, Adam.
+        let cfg = Config::paper();
+        let (m, vm) = model(&cfg);
+        let vars = densepcr_model::train::trained_vars(&vm, densepcr_model::train::Stage::Dense(1));
+        let mut opt = densepcr_model::train::Adam::new(vars, densepcr_model::train::AdamConfig::default()).expect("adam");
+        let input = shell(16, 4096);
+        let gt = shell(16, 16384);
+        let t = median_ms(reps.min(5), || {
+            let out = m.densify(1, &input).expect("d1");
+            let loss = losses::chamfer_squared(&out, &gt).and_then(|l| l.mean(0)).expect("loss");
+            let grads = loss.backward().expect("backward");
+            opt.step(&grads).expect("step");
+        });
+        println!("| dense1 train step, batch 16 (Chamfer² 16384) | {:.2} s |", t / 1e3);
+        return;
+    }
+    if args.iter().any(|a| a == "dense-loop") {
+        // For a profiler: the 4096 → 16384 stage at batch 1, over and over.
+        let m = inference_model(&Config::paper());
+        let pts = shell(1, 4096);
+        for _ in 0..reps.max(200) {
+            std::hint::black_box(m.densify(1, &pts).expect("d1"));
+        }
+        return;
+    }
     let what = args.iter().find(|a| ["encoder", "pyramid", "train", "layers", "backward", "gemm", "all"].contains(&a.as_str())).map_or("all", String::as_str);
     if matches!(what, "encoder" | "pyramid" | "all") {
         inference(reps);

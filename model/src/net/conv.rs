@@ -100,7 +100,7 @@ fn im2col_rows(g: &ConvGeom, input: &[f32], col: &mut [f32], first: usize) {
 }
 
 /// Rows per parallel task: about 256 K values, so small layers stay on one thread.
-fn rows_per_task(cols: usize) -> usize {
+pub(crate) fn rows_per_task(cols: usize) -> usize {
     ((1usize << 18) / cols.max(1)).max(1)
 }
 
@@ -360,7 +360,7 @@ impl CustomOp2 for BiasAct {
 }
 
 /// Column sums of a contiguous `[M, N]`: the bias gradient.
-struct ColumnSum;
+pub(crate) struct ColumnSum;
 
 impl CustomOp1 for ColumnSum {
     fn name(&self) -> &'static str {
@@ -393,7 +393,7 @@ impl CustomOp1 for ColumnSum {
 }
 
 /// `grad ⊙ (y > 0)`: the ReLU backward from the forward's output.
-struct ReluMask;
+pub(crate) struct ReluMask;
 
 impl CustomOp2 for ReluMask {
     fn name(&self) -> &'static str {
@@ -528,7 +528,7 @@ impl CustomOp2 for InputGrad {
     }
 }
 
-fn gemm_err(e: sgemm::GemmError) -> candle_core::Error {
+pub(crate) fn gemm_err(e: sgemm::GemmError) -> candle_core::Error {
     candle_core::Error::Msg(e.to_string())
 }
 
@@ -551,14 +551,14 @@ fn flipped_kernel(src: &[f32], k: usize, c_in: usize, c_out: usize) -> Vec<f32> 
 }
 
 /// `y = act(y + bias)` over the rows of a contiguous `[M, N]`, in place and in parallel.
-fn bias_act(y: &mut [f32], bias: &[f32], relu: bool) {
+pub(crate) fn bias_act(y: &mut [f32], bias: &[f32], relu: bool) {
     use rayon::prelude::*;
     let n = bias.len().max(1);
     y.par_chunks_mut(rows_per_task(n) * n).for_each(|rows| bias_act_rows(rows, bias, relu));
 }
 
 /// [`bias_act`] on whole rows, on the calling thread.
-fn bias_act_rows(y: &mut [f32], bias: &[f32], relu: bool) {
+pub(crate) fn bias_act_rows(y: &mut [f32], bias: &[f32], relu: bool) {
     for row in y.chunks_exact_mut(bias.len().max(1)) {
         for (v, b) in row.iter_mut().zip(bias) {
             let s = *v + b;

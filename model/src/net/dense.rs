@@ -4,27 +4,29 @@
 //! grid per copy, and an MLP to absolute xyz. Written by hand: no crate has this stage.
 
 use candle_core::{DType, Device, Module, Result, Tensor};
-use candle_nn::{Linear, VarBuilder, linear};
+use candle_nn::VarBuilder;
 
 use super::config::{CentreOrder, Config, DenseSpec};
+use super::linear::{FusedLinear, max_over_middle};
 
 /// Widths of the released code: global [32, 64, 64], local [32, 32, 64], decoder [64, 128, 128, 3].
 const GLOBAL: [usize; 3] = [32, 64, 64];
 const LOCAL: [usize; 3] = [32, 32, 64];
 const DECODER: [usize; 4] = [64, 128, 128, 3];
 
-fn mlp(widths: &[usize], c_in: usize, vb: VarBuilder) -> Result<Vec<Linear>> {
+/// Fully connected layers, each with a ReLU but, unless `relu_last`, the last.
+fn mlp(widths: &[usize], c_in: usize, relu_last: bool, vb: VarBuilder) -> Result<Vec<FusedLinear>> {
     let mut c = c_in;
     let mut out = Vec::with_capacity(widths.len());
     for (i, &w) in widths.iter().enumerate() {
-        out.push(linear(c, w, vb.pp(i.to_string()))?);
+        out.push(FusedLinear::new(c, w, relu_last || i + 1 < widths.len(), vb.pp(i.to_string()))?);
         c = w;
     }
     Ok(out)
 }
 
-fn relu_mlp(layers: &[Linear], xs: &Tensor) -> Result<Tensor> {
-    layers.iter().try_fold(xs.clone(), |xs, l| l.forward(&xs)?.relu())
+fn run_mlp(layers: &[FusedLinear], xs: &Tensor) -> Result<Tensor> {
+    layers.iter().try_fold(xs.clone(), |xs, l| l.forward(&xs))
 }
 
 /// The ball-query groups of one batch: indices into the flattened `[B·N]` cloud, `[B·N·k]`.
@@ -38,9 +40,9 @@ pub struct Groups {
 
 #[derive(Debug, Clone)]
 pub struct DenseStage {
-    global: Vec<Linear>,
-    local: Vec<Linear>,
-    decoder: Vec<Linear>,
+    global: Vec<FusedLinear>,
+    local: Vec<FusedLinear>,
+    decoder: Vec<FusedLinear>,
     spec: DenseSpec,
     order: CentreOrder,
     upsample: usize,
@@ -49,9 +51,9 @@ pub struct DenseStage {
 
 impl DenseStage {
     pub fn new(cfg: &Config, spec: &DenseSpec, vb: VarBuilder) -> Result<Self> {
-        let global = mlp(&GLOBAL, 3, vb.pp("global"))?;
-        let local = mlp(&LOCAL, 3, vb.pp("local"))?;
-        let decoder = mlp(&DECODER, 3 + GLOBAL[2] + 2 + LOCAL[2], vb.pp("decoder"))?;
+        let global = mlp(&GLOBAL, 3, true, vb.pp("global"))?;
+        let local = mlp(&LOCAL, 3, true, vb.pp("local"))?;
+        let decoder = mlp(&DECODER, 3 + GLOBAL[2] + 2 + LOCAL[2], false, vb.pp("decoder"))?;
         let grid = fold_grid(cfg.grid_half_side, cfg.upsample, vb.device())?.to_dtype(vb.dtype())?;
         Ok(Self { global, local, decoder, spec: spec.clone(), order: cfg.centre_order, upsample: cfg.upsample, grid })
     }
@@ -87,7 +89,7 @@ impl DenseStage {
         let dev = pts.device();
 
         // Global feature: PointNet, ReLU on all three layers, max over the points.
-        let global = relu_mlp(&self.global, pts)?.max(1)?; // [B, 64]
+        let global = max_over_middle(&run_mlp(&self.global, pts)?)?; // [B, 64]
 
         // Local feature: offsets of each group from its centre, MLP, max over the group.
         let flat = pts.reshape((b * n, 3))?;
@@ -96,7 +98,9 @@ impl DenseStage {
         let centre_xyz = flat.index_select(&centres, 0)?.reshape((b, n, 1, 3))?;
         let grouped = flat.index_select(&members, 0)?.reshape((b, n, k, 3))?;
         let offsets = grouped.broadcast_sub(&centre_xyz)?; // [B, N, k, 3]
-        let local = relu_mlp(&self.local, &offsets)?.max(2)?; // [B, N, 64]
+        let local = run_mlp(&self.local, &offsets)?; // [B, N, k, 64]
+        let c = local.dim(3)?;
+        let local = max_over_middle(&local.reshape((b * n, k, c))?)?.reshape((b, n, c))?; // [B, N, 64]
 
         // Decoder, first layer factorised: W·[xyz | global | grid | local] + b is a per-point
         // part plus a per-copy grid part, so the 133-wide concat is never built.
@@ -112,10 +116,7 @@ impl DenseStage {
             .broadcast_matmul(&w_xyz.t()?)?
             .add(&local.broadcast_matmul(&w_loc.t()?)?)?
             .broadcast_add(&global.matmul(&w_glob.t()?)?.unsqueeze(1)?)?; // [B, N, 64]
-        let per_point = match first.bias() {
-            Some(bias) => per_point.broadcast_add(bias)?,
-            None => per_point,
-        };
+        let per_point = per_point.broadcast_add(first.bias())?;
         let per_copy = self.grid.matmul(&w_grid.t()?)?; // [4, 64]
         let up = self.upsample;
         let h = per_point
@@ -123,11 +124,7 @@ impl DenseStage {
             .broadcast_add(&per_copy.reshape((1, 1, up, c1))?)?
             .relu()?
             .reshape((b, n * up, c1))?; // output j = up·i + g
-        let h = relu_mlp(&self.decoder[1..self.decoder.len() - 1], &h)?;
-        match self.decoder.last() {
-            Some(last) => last.forward(&h), // [B, 4N, 3], absolute xyz
-            None => Ok(h),
-        }
+        run_mlp(&self.decoder[1..], &h) // [B, 4N, 3], absolute xyz (no ReLU on the last layer)
     }
 
     pub fn spec(&self) -> &DenseSpec {

@@ -5,6 +5,7 @@ pub mod config;
 pub mod conv;
 pub mod dense;
 pub mod encoder;
+pub mod linear;
 pub mod losses;
 pub mod params;
 pub mod pyramid;
