@@ -73,17 +73,44 @@ fn shipped_model_on_the_sample_bag_gives_the_golden_clouds() {
     replay(&out, None, "2");
     let (want, got) = (clouds(&golden), clouds(&out));
     assert_eq!(want.keys().collect::<Vec<_>>(), got.keys().collect::<Vec<_>>(), "topics and stamps");
-    let mut worst = 0f32;
+    // The network is continuous but for the dense stages' ball query (strict `<` on the
+    // distance): an input point 1e-6 away on another GEMM kernel (AVX-512 vs AVX2, another
+    // blocking) can enter or leave a ball, which moves that centre's 4 children by up to the
+    // fold's size. So every point must match to 1e-4 unless its centre's ball group differs
+    // between the two input clouds, or a member of that group itself moved by more than 1e-4
+    // (checked level by level, with the model's own radii); and such points must be rare.
+    let cfg = densepcr_model::net::Config::paper();
+    let mut by_stamp: BTreeMap<(i32, u32), BTreeMap<usize, (&Vec<[f32; 3]>, &Vec<[f32; 3]>)>> = BTreeMap::new();
     for (k, w) in &want {
         let g = &got[k];
         assert_eq!(w.len(), g.len(), "{k:?}");
-        for (p, q) in w.iter().zip(g) {
-            for i in 0..3 {
-                worst = worst.max((p[i] - q[i]).abs());
+        by_stamp.entry((k.1, k.2)).or_default().insert(w.len(), (w, g));
+    }
+    let moved = |a: &[f32; 3], b: &[f32; 3]| (0..3).any(|i| (a[i] - b[i]).abs() > 1e-4);
+    let (mut over, mut total) = (0usize, 0usize);
+    for (stamp, levels) in &by_stamp {
+        for (&n, &(w, g)) in levels {
+            let bad: Vec<usize> = (0..n).filter(|&j| moved(&w[j], &g[j])).collect();
+            over += bad.len();
+            total += n;
+            if bad.is_empty() {
+                continue;
+            }
+            let stage = (n / cfg.coarse_points).trailing_zeros() as usize / 2; // 4096 → 1, 16384 → 2
+            assert!(stage >= 1, "{stamp:?}: level {n} (the FC output) moved at {} points", bad.len());
+            let spec = &cfg.dense[stage - 1];
+            let (wi, gi) = levels[&(n / 4)];
+            let gw = densepcr_model::ops::ball_query::ball_query(wi, wi, spec.radius, spec.k).expect("ball query");
+            let gg = densepcr_model::ops::ball_query::ball_query(gi, gi, spec.radius, spec.k).expect("ball query");
+            for j in bad {
+                let c = j / 4;
+                let (mw, mg) = (&gw.idx[c * spec.k..(c + 1) * spec.k], &gg.idx[c * spec.k..(c + 1) * spec.k]);
+                let explained = mw != mg || std::iter::once(c as u32).chain(mw.iter().copied()).any(|i| moved(&wi[i as usize], &gi[i as usize]));
+                assert!(explained, "{stamp:?} level {n} point {j}: {:?} vs golden {:?}, and its ball group did not change", g[j], w[j]);
             }
         }
     }
-    // The points are O(0.5); 1e-4 allows for another CPU's instruction set, not a changed model.
-    assert!(worst <= 1e-4, "largest difference from the golden clouds: {worst}");
+    eprintln!("{over} of {total} points differ from the golden clouds by more than 1e-4, each from a changed ball group");
+    assert!(over * 1000 <= total, "{over} of {total} points differ: more than ball-query boundary cases");
     let _ = std::fs::remove_dir_all(&dir);
 }
