@@ -80,7 +80,8 @@ fn shipped_model_on_the_sample_bag_gives_the_golden_clouds() {
     // between the two input clouds, or a member of that group itself moved by more than 1e-4
     // (checked level by level, with the model's own radii); and such points must be rare.
     let cfg = densepcr_model::net::Config::paper();
-    let mut by_stamp: BTreeMap<(i32, u32), BTreeMap<usize, (&Vec<[f32; 3]>, &Vec<[f32; 3]>)>> = BTreeMap::new();
+    type Pair<'a> = (&'a Vec<[f32; 3]>, &'a Vec<[f32; 3]>);
+    let mut by_stamp: BTreeMap<(i32, u32), BTreeMap<usize, Pair>> = BTreeMap::new();
     for (k, w) in &want {
         let g = &got[k];
         assert_eq!(w.len(), g.len(), "{k:?}");
