@@ -224,11 +224,11 @@ fn conv_input_grad_in(g: &ConvGeom, dy: &[f32], w: &[f32], n: usize, by_image: b
     }
     let image_len = g.height * g.width * g.channels;
     let mut dx = vec![0f32; g.batch * image_len];
+    let one = ConvGeom { batch: 1, ..*g };
     dx.par_chunks_mut(image_len).zip(dy.par_chunks(per_image * n)).try_for_each_init(
         || vec![0f32; per_image * k],
         |dcol, (image, dy)| {
             sgemm::matmul_into_serial(dcol, Mat::row_major(dy, per_image, n)?, wt, false)?;
-            let one = ConvGeom { batch: 1, ..*g };
             col2im_into(&one, dcol, image);
             Ok(())
         },

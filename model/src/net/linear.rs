@@ -310,9 +310,10 @@ impl CustomOp2 for MiddleMaxGrad {
         }
         let c1 = c.max(1);
         let mut dx = vec![0f32; r * k * c];
-        dx.par_chunks_mut((k * c).max(1)).zip(x.par_chunks((k * c).max(1))).zip(max.par_chunks(c1).zip(grad.par_chunks(c1))).for_each(
-            |((dx, x), (m, g))| {
-                let mut ties = vec![0u32; c];
+        dx.par_chunks_mut((k * c).max(1)).zip(x.par_chunks((k * c).max(1))).zip(max.par_chunks(c1).zip(grad.par_chunks(c1))).for_each_init(
+            || vec![0u32; c],
+            |ties, ((dx, x), (m, g))| {
+                ties.fill(0);
                 for row in x.chunks_exact(c1) {
                     ties.iter_mut().zip(row.iter().zip(m)).for_each(|(t, (v, m))| *t += u32::from(v == m));
                 }

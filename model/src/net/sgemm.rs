@@ -70,19 +70,10 @@ impl<'a> Mat<'a> {
 
 /// `dst = a·b` (or `dst += a·b` with `accumulate`), `dst` row-major `[a.rows, b.cols]`.
 pub fn matmul_into(dst: &mut [f32], a: Mat, b: Mat, accumulate: bool) -> Result<(), GemmError> {
+    if !checked_work(dst, a, b, accumulate)? {
+        return Ok(());
+    }
     let (m, k, n) = (a.rows, a.cols, b.cols);
-    if b.rows != k || m.checked_mul(n) != Some(dst.len()) {
-        return Err(GemmError::Shapes { m, k, k2: b.rows, n, len: dst.len() });
-    }
-    if m == 0 || n == 0 {
-        return Ok(());
-    }
-    if k == 0 {
-        if !accumulate {
-            dst.fill(0.0);
-        }
-        return Ok(());
-    }
     let threads = rayon::current_num_threads();
     let block = n.div_ceil(threads).next_multiple_of(COLUMN_ALIGN);
     if threads > 1 && m < SPLIT_COLUMNS_BELOW_ROWS && block < n {
@@ -111,22 +102,26 @@ pub fn matmul_into(dst: &mut [f32], a: Mat, b: Mat, accumulate: bool) -> Result<
 /// [`matmul_into`] on the calling thread only: for callers that already split the work
 /// over the threads (the conv's row chunks).
 pub fn matmul_into_serial(dst: &mut [f32], a: Mat, b: Mat, accumulate: bool) -> Result<(), GemmError> {
+    if !checked_work(dst, a, b, accumulate)? {
+        return Ok(());
+    }
+    let (m, k, n) = (a.rows, a.cols, b.cols);
+    // SAFETY: `a`, `b` are checked views, `dst` holds m·n values (checked), one writer.
+    unsafe { raw(dst.as_mut_ptr(), n, a, b.data.as_ptr(), b.rs, b.cs, (m, k, n), accumulate, Parallelism::None) }
+    Ok(())
+}
+
+/// The shape checks both products share: `Ok(false)` when there is nothing left to multiply
+/// (an empty output, or an empty inner dimension, whose product is zero and was written).
+fn checked_work(dst: &mut [f32], a: Mat, b: Mat, accumulate: bool) -> Result<bool, GemmError> {
     let (m, k, n) = (a.rows, a.cols, b.cols);
     if b.rows != k || m.checked_mul(n) != Some(dst.len()) {
         return Err(GemmError::Shapes { m, k, k2: b.rows, n, len: dst.len() });
     }
-    if m == 0 || n == 0 {
-        return Ok(());
+    if k == 0 && !accumulate {
+        dst.fill(0.0);
     }
-    if k == 0 {
-        if !accumulate {
-            dst.fill(0.0);
-        }
-        return Ok(());
-    }
-    // SAFETY: `a`, `b` are checked views, `dst` holds m·n values (checked), one writer.
-    unsafe { raw(dst.as_mut_ptr(), n, a, b.data.as_ptr(), b.rs, b.cs, (m, k, n), accumulate, Parallelism::None) }
-    Ok(())
+    Ok(m > 0 && n > 0 && k > 0)
 }
 
 /// `a·b` into a new row-major `[a.rows, b.cols]` buffer.
