@@ -174,3 +174,33 @@ fn finite_difference_weight_gradient() {
         assert!((fd - f64::from(analytic[i])).abs() < 2e-3, "w[{i}]: fd {fd} vs analytic {}", analytic[i]);
     }
 }
+
+/// A loaded (constant-weight) 3×3 stride-1 layer at least `WINOGRAD_MIN_CHANNELS` wide runs
+/// Winograd at inference; it must give candle's conv2d, on the paper's even maps and an odd one.
+#[test]
+fn inference_winograd_layers_match_candle_conv2d() {
+    use densepcr_model::net::conv::WINOGRAD_MIN_CHANNELS;
+    let c = WINOGRAD_MIN_CHANNELS;
+    for &(b, h, w, c_in, c_out) in &[(4, 8, 8, c, 2 * c), (2, 16, 16, c, c), (1, 17, 15, c + 3, 5)] {
+        let (trained, vm) = layer(c_in, c_out, 3, 1, true, 5);
+        let tensors = vm.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+        let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
+        let loaded = Conv2dSame::new(c_in, c_out, 3, 1, true, vb).expect("conv");
+        assert!(loaded.winograd_suits(&ConvGeom::same(b, h, w, c_in, 3, 1)), "{b}×{h}×{w}×{c_in} should run Winograd");
+        let x = rand(&[b, h, w, c_in], 9);
+        let theirs = reference(&x, trained.weight(), &conv_bias(&vm), 3, 1, true);
+        let scale: f32 = theirs.abs().and_then(|t| t.max_all()).and_then(|t| t.to_scalar()).expect("scale");
+        for run in 0..2 {
+            // The second call reuses the cached transformed kernel.
+            let d = max_abs_diff(&loaded.forward(&x).expect("winograd"), &theirs);
+            assert!(d <= 2e-5 * scale.max(1.0), "{b}×{h}×{w}×{c_in}→{c_out} (call {run}): max diff {d}, scale {scale}");
+        }
+        let d = max_abs_diff(&loaded.forward_im2col(&x).expect("im2col"), &theirs);
+        assert!(d <= 2e-5 * scale.max(1.0), "im2col reference: {d}");
+    }
+    // Too few tiles (the 8×8 maps at batch 1), too narrow, strided: im2col.
+    let (conv, _vm) = layer(c, c, 3, 1, true, 5);
+    assert!(!conv.winograd_suits(&ConvGeom::same(1, 8, 8, c, 3, 1)));
+    assert!(!conv.winograd_suits(&ConvGeom::same(1, 64, 64, c - 1, 3, 1)));
+    assert!(!conv.winograd_suits(&ConvGeom::same(1, 64, 64, c, 3, 2)));
+}

@@ -101,6 +101,82 @@ fn batch_items_are_independent() {
     assert!(r <= 1e-4, "dense level leaks: {r}");
 }
 
+/// A dense stage with `vm`'s values as constants, as a checkpoint loads them for inference.
+fn constant_stage(cfg: &Config, vm: &VarMap) -> densepcr_model::net::dense::DenseStage {
+    let tensors = vm.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+    let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
+    densepcr_model::net::dense::DenseStage::new(cfg, &cfg.dense[0], vb.pp("dense.0")).expect("stage")
+}
+
+/// Clouds that exercise the fused path's edges: a ragged last block of centres (1000 is 15
+/// blocks of 64 and 40), three batch items, a dense cluster with duplicated points (full
+/// balls), isolated points (groups of one, padded) and a uniform part.
+fn awkward_clouds(b: usize, n: usize) -> Tensor {
+    let mut v = Vec::with_capacity(b * n * 3);
+    for bi in 0..b {
+        for i in 0..n {
+            let h = |s: u32| ((((bi * n + i) as u32).wrapping_mul(2654435761).wrapping_add(s)) >> 8) as f32 / (1u32 << 24) as f32 - 0.5;
+            let p = match i % 5 {
+                0 => [0.01 * h(1), 0.01 * h(2), 0.01 * h(3)],
+                1 if i % 2 == 0 => [0.1, 0.2, 0.3],
+                2 => [3.0 * h(4), 3.0 * h(5), 3.0 * h(6)],
+                _ => [h(7), h(8), h(9)],
+            };
+            v.extend_from_slice(&p);
+        }
+    }
+    Tensor::from_vec(v, (b, n, 3), &Device::Cpu).expect("clouds")
+}
+
+#[test]
+fn fused_dense_inference_matches_the_tensor_path() {
+    for order in [densepcr_model::net::CentreOrder::Aligned, densepcr_model::net::CentreOrder::Fps] {
+        let cfg = Config { centre_order: order, ..Config::paper_div(8) };
+        let (_model, vm) = tiny_model(&cfg);
+        let stage = constant_stage(&cfg, &vm);
+        for (b, n) in [(3, 1000), (1, 64), (2, 7)] {
+            let pts = awkward_clouds(b, n);
+            let groups = stage.groups(&pts).expect("groups");
+            let fused = stage.forward_with(&pts, &groups).expect("fused");
+            let reference = stage.forward_autograd(&pts, &groups).expect("tensor path");
+            assert_eq!(fused.dims(), &[b, 4 * n, 3]);
+            let r = rel_diff(&fused, &reference);
+            assert!(r <= 1e-5, "{order:?} B={b} N={n}: fused vs tensor path {r}");
+        }
+    }
+}
+
+/// The paper encoder with f16-exact constant weights (as the shipped checkpoint loads) runs
+/// Winograd for the 3×3 stride-1 layers and f16 kernels for the batch-1 tail (8×8, 4×4, FC);
+/// both must give the plain f32 im2col forward. With weights that are not exact f16 the tail
+/// keeps f32, and batch 2 exercises the other side of the row limit.
+#[test]
+fn encoder_inference_paths_match_the_f32_reference() {
+    let cfg = Config::paper();
+    let (_model, vm) = tiny_model(&cfg);
+    for round_to_f16 in [true, false] {
+        let tensors = vm
+            .data()
+            .lock()
+            .expect("lock")
+            .iter()
+            .map(|(k, v)| {
+                let t = v.as_tensor().detach();
+                (k.clone(), if round_to_f16 { t.to_dtype(DType::F16).and_then(|t| t.to_dtype(DType::F32)).expect("f16") } else { t })
+            })
+            .collect();
+        let enc = densepcr_model::net::encoder::ImageEncoder::new(&cfg, VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu).pp("encoder"))
+            .expect("encoder");
+        for b in [1, 2] {
+            let img = image(b);
+            let reference = enc.forward_reference(&img).expect("reference");
+            let fast = enc.forward(&img).expect("inference");
+            let r = rel_diff(&fast, &reference);
+            assert!(r <= 1e-5, "f16 weights {round_to_f16}, B={b}: inference paths vs f32 im2col {r}");
+        }
+    }
+}
+
 #[test]
 fn psgn_fc_outputs_16384_points() {
     let (model, _vm) = tiny_model(&Config::psgn_fc_div(8));

@@ -14,10 +14,14 @@
 //! (BENCHMARKS.md, "The conv backward as one op"). Constant weights (inference) run the same
 //! forward with no backward recorded.
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, Layout, Module, Result, Shape, Tensor};
+use std::sync::{Arc, OnceLock};
+
+use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::{Init, VarBuilder};
 
 use super::sgemm::{self, GemmError, Mat};
+use super::half_weights::HalfColumns;
+use super::winograd::WinogradWeights;
 
 /// TF `SAME` padding for one axis: (before, after) so that out = ceil(size / stride).
 pub fn same_padding(size: usize, kernel: usize, stride: usize) -> (usize, usize) {
@@ -470,6 +474,52 @@ impl CustomOp3 for ConvOp {
     }
 }
 
+/// The Winograd forward for constant weights: `(x [B, H, W, C_in], bias [C_out])`.
+struct WinogradOp<'a> {
+    g: ConvGeom,
+    w: &'a WinogradWeights,
+    relu: bool,
+}
+
+impl CustomOp2 for WinogradOp<'_> {
+    fn name(&self) -> &'static str {
+        "conv3x3-winograd"
+    }
+
+    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, bs: &CpuStorage, bl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let x = contiguous_f32(xs, xl, self.name())?;
+        let bias = contiguous_f32(bs, bl, self.name())?;
+        let y = super::winograd::conv3x3(&self.g, x, self.w, bias, self.relu).map_err(gemm_err)?;
+        Ok((CpuStorage::F32(y), Shape::from((self.g.batch, self.g.out_h, self.g.out_w, bias.len()))))
+    }
+}
+
+/// The f16-kernel forward for constant weights: `(x [B, H, W, C_in], bias [C_out])`.
+struct HalfConvOp<'a> {
+    g: ConvGeom,
+    w: &'a HalfColumns,
+    relu: bool,
+}
+
+impl CustomOp2 for HalfConvOp<'_> {
+    fn name(&self) -> &'static str {
+        "conv2d-same-nhwc-f16-kernel"
+    }
+
+    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, bs: &CpuStorage, bl: &Layout) -> Result<(CpuStorage, Shape)> {
+        let g = &self.g;
+        let x = contiguous_f32(xs, xl, self.name())?;
+        let bias = contiguous_f32(bs, bl, self.name())?;
+        if x.len() != g.batch * g.height * g.width * g.channels {
+            return Err(candle_core::Error::Msg(format!("{}: input {:?} does not match {g:?}", self.name(), xl.dims())));
+        }
+        let col = im2col(g, x);
+        let mut y = self.w.matmul(Mat::row_major(&col, g.rows(), g.cols()).map_err(gemm_err)?).map_err(gemm_err)?;
+        bias_act(&mut y, bias, self.relu);
+        Ok((CpuStorage::F32(y), Shape::from((g.batch, g.out_h, g.out_w, bias.len()))))
+    }
+}
+
 /// dW = im2col(x)ᵀ·dY' for [`ConvOp`]: `(x [B, H, W, C_in], dY' [M, C_out])` → `[k·k·C_in, C_out]`.
 /// The transpose is read in place (a strided view), never copied.
 struct WeightGrad(ConvGeom);
@@ -577,7 +627,25 @@ pub struct Conv2dSame {
     kernel: usize,
     stride: usize,
     relu: bool,
+    /// The Winograd-transformed kernel, built on the first inference call of a layer it
+    /// suits (constant weights, 3×3, stride 1, wide input); shared by clones.
+    winograd: Arc<OnceLock<std::result::Result<WinogradWeights, GemmError>>>,
+    /// The kernel as f16 for the batch-1 layers that are bound by reading it, if its values
+    /// are all exact f16 (the shipped checkpoint); built on first use, shared by clones.
+    half: Arc<OnceLock<Option<HalfColumns>>>,
 }
+
+/// The most output rows (over the batch) for which a constant-weight layer whose kernel is
+/// exactly f16 reads it as f16: batch 1's 8×8 and 4×4 maps. Above it the layer is bound by
+/// arithmetic, and f16 would only add the widening (BENCHMARKS.md, "f16 kernels").
+pub const HALF_MAX_ROWS: usize = 64;
+
+/// The narrowest input for which a 3×3 stride-1 layer runs Winograd at inference: below it
+/// the transformed GEMMs (K = C) are too thin to beat im2col's K = 9·C (BENCHMARKS.md).
+pub const WINOGRAD_MIN_CHANNELS: usize = 32;
+/// The fewest 2×2 output tiles (over the batch) for Winograd: with fewer, the layer is bound
+/// by reading its kernel, and the transformed one is 16/9 as large (the 8×8 maps at batch 1).
+pub const WINOGRAD_MIN_TILES: usize = 64;
 
 impl Conv2dSame {
     pub fn new(c_in: usize, c_out: usize, kernel: usize, stride: usize, relu: bool, vb: VarBuilder) -> Result<Self> {
@@ -600,7 +668,7 @@ impl Conv2dSame {
         let bound = scale * (6.0 / fan_in).sqrt();
         let weight = vb.get_with_hints((kernel, kernel, c_in, c_out), "weight", Init::Uniform { lo: -bound, up: bound })?;
         let bias = vb.get_with_hints(c_out, "bias", Init::Const(0.0))?;
-        Ok(Self { weight, bias, kernel, stride, relu })
+        Ok(Self { weight, bias, kernel, stride, relu, winograd: Arc::default(), half: Arc::default() })
     }
 
     pub fn weight(&self) -> &Tensor {
@@ -628,6 +696,16 @@ impl Module for Conv2dSame {
         let op = ConvOp { g, relu: self.relu };
         if self.weight.is_variable() {
             xs.contiguous()?.apply_op3(&self.weight, &self.bias, op)
+        } else if self.winograd_suits(&g) && xs.dtype() == DType::F32 && self.weight.dtype() == DType::F32 {
+            let w = self.winograd.get_or_init(|| {
+                let (_, _, c_in, c_out) = self.weight.dims4().map_err(|_| GemmError::Shapes { m: 0, k: 0, k2: 0, n: 0, len: 0 })?;
+                let w: Vec<f32> = self.weight.flatten_all().and_then(|t| t.to_vec1()).map_err(|_| GemmError::Shapes { m: 0, k: c_in, k2: c_in, n: c_out, len: 0 })?;
+                WinogradWeights::new(&w, c_in, c_out)
+            });
+            let w = w.as_ref().map_err(|e| gemm_err(e.clone()))?;
+            xs.contiguous()?.apply_op2_no_bwd(&self.bias.contiguous()?, &WinogradOp { g, w, relu: self.relu })
+        } else if let Some(w) = self.half_kernel(&g, xs)? {
+            xs.contiguous()?.apply_op2_no_bwd(&self.bias.contiguous()?, &HalfConvOp { g, w, relu: self.relu })
         } else {
             // Constant weights (inference): the same forward, no backward to record.
             xs.contiguous()?.apply_op3_no_bwd(&self.weight.contiguous()?, &self.bias.contiguous()?, &op)
@@ -636,6 +714,35 @@ impl Module for Conv2dSame {
 }
 
 impl Conv2dSame {
+    /// The im2col forward with no backward recorded, whatever the layer (the Winograd
+    /// layers' reference in tests and benchmarks).
+    pub fn forward_im2col(&self, xs: &Tensor) -> Result<Tensor> {
+        let (b, h, w, c) = xs.dims4()?;
+        let (k, _, _, _) = self.weight.dims4()?;
+        let op = ConvOp { g: ConvGeom::same(b, h, w, c, self.kernel.max(k), self.stride), relu: self.relu };
+        xs.contiguous()?.apply_op3_no_bwd(&self.weight.detach().contiguous()?, &self.bias.detach().contiguous()?, &op)
+    }
+}
+
+impl Conv2dSame {
+    /// The f16 kernel, where a batch-1 layer reads it so (see [`HALF_MAX_ROWS`]).
+    fn half_kernel(&self, g: &ConvGeom, xs: &Tensor) -> Result<Option<&HalfColumns>> {
+        if g.rows() > HALF_MAX_ROWS || xs.dtype() != DType::F32 || self.weight.dtype() != DType::F32 {
+            return Ok(None);
+        }
+        if self.half.get().is_none() {
+            let w: Vec<f32> = self.weight.flatten_all()?.to_vec1()?;
+            let n = self.bias.dim(0)?;
+            let _ = self.half.set(HalfColumns::from_kn(&w, g.cols(), n));
+        }
+        Ok(self.half.get().and_then(Option::as_ref))
+    }
+
+    /// Whether inference with constant weights takes the Winograd path for input geometry `g`.
+    pub fn winograd_suits(&self, g: &ConvGeom) -> bool {
+        g.kernel == 3 && g.stride == 1 && g.channels >= WINOGRAD_MIN_CHANNELS && g.batch * g.out_h.div_ceil(2) * g.out_w.div_ceil(2) >= WINOGRAD_MIN_TILES
+    }
+
     /// The plain tensor path under candle's autograd: im2col, candle's matmul, bias + ReLU —
     /// the reference the fused op is tested against.
     fn forward_unfused(&self, xs: &Tensor, g: ConvGeom) -> Result<Tensor> {

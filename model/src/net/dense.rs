@@ -7,6 +7,7 @@ use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
 use super::config::{CentreOrder, Config, DenseSpec};
+use super::dense_infer::{Dense, StageWeights};
 use super::linear::{FusedLinear, max_over_middle};
 
 /// Widths of the released code: global [32, 64, 64], local [32, 32, 64], decoder [64, 128, 128, 3].
@@ -82,8 +83,43 @@ impl DenseStage {
         Ok(Groups { centres, members })
     }
 
-    /// `[B, N, 3]` → `[B, 4N, 3]`.
+    /// `[B, N, 3]` → `[B, 4N, 3]`: the fused inference path for constant f32 weights on the
+    /// CPU with no gradient to track, the tensor path otherwise.
     pub fn forward_with(&self, pts: &Tensor, groups: &Groups) -> Result<Tensor> {
+        match self.inference_weights(pts)? {
+            Some(w) => {
+                let (b, n, _) = pts.dims3()?;
+                let flat: Vec<f32> = pts.flatten_all()?.to_vec1()?;
+                let out = w.forward(&flat, b, &groups.centres, &groups.members).map_err(super::conv::gemm_err)?;
+                Tensor::from_vec(out, (b, n * self.upsample, 3), pts.device())
+            }
+            None => self.forward_autograd(pts, groups),
+        }
+    }
+
+    /// The weights as plain values when the fused inference path applies.
+    fn inference_weights(&self, pts: &Tensor) -> Result<Option<StageWeights>> {
+        let layers = || self.global.iter().chain(&self.local).chain(&self.decoder);
+        let constant_f32 = |t: &Tensor| !t.is_variable() && t.dtype() == DType::F32 && t.device().is_cpu();
+        if pts.dtype() != DType::F32 || !pts.device().is_cpu() || pts.track_op() || !layers().all(|l| constant_f32(l.weight()) && constant_f32(l.bias())) {
+            return Ok(None);
+        }
+        let plain = |ls: &[FusedLinear]| -> Result<Vec<Dense>> {
+            ls.iter().map(|l| Ok(Dense::new(l.weight().flatten_all()?.to_vec1()?, l.bias().to_vec1()?, l.relu()))).collect()
+        };
+        Ok(Some(StageWeights {
+            global: plain(&self.global)?,
+            local: plain(&self.local)?,
+            decoder: plain(&self.decoder)?,
+            grid: self.grid.flatten_all()?.to_vec1()?,
+            upsample: self.upsample,
+            k: self.spec.k,
+        }))
+    }
+
+    /// `[B, N, 3]` → `[B, 4N, 3]` as tensor ops under candle's autograd (training, and the
+    /// reference the fused path is tested against).
+    pub fn forward_autograd(&self, pts: &Tensor, groups: &Groups) -> Result<Tensor> {
         let (b, n, _) = pts.dims3()?;
         let k = self.spec.k;
         let dev = pts.device();

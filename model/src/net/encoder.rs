@@ -1,16 +1,22 @@
 //! Stage 1: the image encoder (16 convs + FC latent) and the FC point decoder.
 
-use candle_core::{Module, Result, Tensor};
+use std::sync::{Arc, OnceLock};
+
+use candle_core::{DType, Module, Result, Tensor};
 use candle_nn::{Linear, VarBuilder, linear};
 
 use super::config::Config;
-use super::conv::Conv2dSame;
+use super::conv::{Conv2dSame, HALF_MAX_ROWS};
+use super::half_weights::{HalfColumns, HalfLinearOp};
 
 /// 16 convs (ReLU each) → NHWC flatten → FC to the latent (ReLU).
 #[derive(Debug, Clone)]
 pub struct ImageEncoder {
     convs: Vec<Conv2dSame>,
     fc: Linear,
+    /// The FC weight as f16 for small batches, if its values are all exact f16 (see
+    /// `half_weights`); built on first use.
+    fc_half: Arc<OnceLock<Option<HalfColumns>>>,
 }
 
 impl ImageEncoder {
@@ -34,7 +40,7 @@ impl ImageEncoder {
             c_in = spec.out_channels;
         }
         let fc = linear(cfg.flat_features(), cfg.bottleneck, vb.pp("fc"))?;
-        Ok(Self { convs, fc })
+        Ok(Self { convs, fc, fc_half: Arc::default() })
     }
 
     pub fn convs(&self) -> &[Conv2dSame] {
@@ -51,7 +57,38 @@ impl Module for ImageEncoder {
         }
         // tflearn flattens NHWC: flat[b, (h·W + w)·C + c].
         let xs = xs.flatten_from(1)?; // [B, H'·W'·C']
-        self.fc.forward(&xs)?.relu()
+        match self.fc_half(&xs)? {
+            Some(w) => {
+                let bias = self.fc.bias().ok_or_else(|| candle_core::Error::Msg("encoder fc: no bias".into()))?;
+                xs.contiguous()?.apply_op2_no_bwd(&bias.contiguous()?, &HalfLinearOp { w, relu: true })
+            }
+            None => self.fc.forward(&xs)?.relu(),
+        }
+    }
+}
+
+impl ImageEncoder {
+    /// The forward with im2col convs and candle's `Linear`, all in f32, whatever the weights
+    /// and batch: the reference the inference paths (Winograd, f16 kernels) are held to.
+    pub fn forward_reference(&self, img: &Tensor) -> Result<Tensor> {
+        let mut xs = img.clone();
+        for conv in &self.convs {
+            xs = if conv.weight().is_variable() { conv.forward(&xs)? } else { conv.forward_im2col(&xs)? };
+        }
+        self.fc.forward(&xs.flatten_from(1)?)?.relu()
+    }
+
+    /// The f16 FC weight, where a small constant-weight batch reads it so.
+    fn fc_half(&self, xs: &Tensor) -> Result<Option<&HalfColumns>> {
+        let w = self.fc.weight();
+        if xs.dim(0)? > HALF_MAX_ROWS || w.is_variable() || w.dtype() != DType::F32 || xs.dtype() != DType::F32 || xs.track_op() || !xs.device().is_cpu() {
+            return Ok(None);
+        }
+        if self.fc_half.get().is_none() {
+            let (n, k) = w.dims2()?;
+            let _ = self.fc_half.set(HalfColumns::from_nk(&w.flatten_all()?.to_vec1()?, n, k));
+        }
+        Ok(self.fc_half.get().and_then(Option::as_ref))
     }
 }
 

@@ -42,6 +42,11 @@ impl FusedLinear {
         &self.bias
     }
 
+    /// Whether a ReLU follows.
+    pub fn relu(&self) -> bool {
+        self.relu
+    }
+
     /// candle's `Linear` then ReLU, under candle's autograd: the reference this op is tested
     /// against.
     pub fn forward_reference(&self, xs: &Tensor) -> Result<Tensor> {

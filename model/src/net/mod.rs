@@ -4,12 +4,15 @@ pub mod checkpoint;
 pub mod config;
 pub mod conv;
 pub mod dense;
+mod dense_infer;
 pub mod encoder;
+pub mod half_weights;
 pub mod linear;
 pub mod losses;
 pub mod params;
 pub mod pyramid;
 pub mod sgemm;
+pub mod winograd;
 
 pub use config::{Arch, CentreOrder, Config, ConvSpec, DenseSpec};
 pub use params::ParamCounts;

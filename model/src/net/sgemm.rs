@@ -18,7 +18,7 @@ const SPLIT_COLUMNS_BELOW_ROWS: usize = 512;
 /// Column blocks are multiples of this (one AVX-512 register of f32).
 const COLUMN_ALIGN: usize = 16;
 
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[derive(Debug, Clone, thiserror::Error, PartialEq, Eq)]
 pub enum GemmError {
     #[error("matmul: {what} is {rows}×{cols} with strides ({rs}, {cs}), which does not fit in its {len} values")]
     OutOfBounds { what: &'static str, rows: usize, cols: usize, rs: usize, cs: usize, len: usize },
