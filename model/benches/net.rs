@@ -66,10 +66,12 @@ fn model(cfg: &Config) -> (DensePcr, VarMap) {
     (m, vm)
 }
 
-/// A model with constant weights, as inference loads one from a checkpoint.
+/// A model with constant weights, as inference loads the shipped f16 checkpoint: values
+/// rounded to f16, held as f32.
 fn inference_model(cfg: &Config) -> DensePcr {
     let (_, vm) = model(cfg);
-    let tensors = vm.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+    let f16 = |t: &Tensor| t.detach().to_dtype(DType::F16).and_then(|t| t.to_dtype(DType::F32)).expect("f16");
+    let tensors = vm.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), f16(v.as_tensor()))).collect();
     DensePcr::new(cfg, VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu)).expect("model")
 }
 
@@ -102,6 +104,95 @@ fn inference(reps: usize) {
     reset_peak();
     m.forward_levels(&img).expect("forward");
     println!("peak RSS over a batch-1 inference: {:.0} MiB", peak_mib());
+}
+
+/// Batch-1 latency of the pyramid's parts only: the quick partner of
+/// `scripts/torch_latency.py`, so the two can alternate many times in one window.
+fn latency(reps: usize) {
+    let m = inference_model(&Config::paper());
+    let img = image(1);
+    let z = Tensor::rand(0f32, 1.0, (1, 512), &Device::Cpu).expect("z");
+    let (p1, p2) = (shell(1, 1024), shell(1, 4096));
+    let parts: [(&str, &dyn Fn()); 4] = [
+        ("encoder", &|| {
+            std::hint::black_box(m.encode(&img).expect("encode"));
+        }),
+        ("decoder", &|| {
+            std::hint::black_box(m.coarse(&z).expect("coarse"));
+        }),
+        ("dense 1024->4096", &|| {
+            std::hint::black_box(m.densify(0, &p1).expect("d0"));
+        }),
+        ("dense 4096->16384", &|| {
+            std::hint::black_box(m.densify(1, &p2).expect("d1"));
+        }),
+    ];
+    println!("ours, threads {}, B=1, median of {reps}", candle_core::utils::get_num_threads());
+    let mut sum = 0.0;
+    for (name, f) in parts {
+        let t = median_ms(reps, f);
+        sum += t;
+        println!("| {name} | {t:.2} |");
+    }
+    println!("| sum of parts | {sum:.2} |");
+}
+
+/// The encoder at batch 1 with its inference paths (Winograd, f16 kernels where they apply)
+/// and with im2col + f32 everywhere, alternating rep by rep in one process so that drift in
+/// a shared machine's speed hits both alike; then the 4096 → 16384 stage fused against its
+/// tensor path.
+fn ab(reps: usize) {
+    let m = inference_model(&Config::paper());
+    let img = image(1);
+    let run = |fast: bool| {
+        let s = Instant::now();
+        std::hint::black_box(if fast { m.encode(&img) } else { m.encoder().forward_reference(&img) }.expect("encode"));
+        s.elapsed().as_secs_f64() * 1e3
+    };
+    let pts = shell(1, 4096);
+    let stage = &m.stages()[1];
+    let groups = stage.groups(&pts).expect("groups");
+    let dense = |fused: bool| {
+        let s = Instant::now();
+        std::hint::black_box(if fused { stage.forward_with(&pts, &groups) } else { stage.forward_autograd(&pts, &groups) }.expect("dense"));
+        s.elapsed().as_secs_f64() * 1e3
+    };
+    for _ in 0..3 {
+        run(true);
+        run(false);
+        dense(true);
+        dense(false);
+    }
+    let (mut w, mut c, mut f, mut t) = (vec![], vec![], vec![], vec![]);
+    for _ in 0..reps {
+        w.push(run(true));
+        c.push(run(false));
+        f.push(dense(true));
+        t.push(dense(false));
+    }
+    let med = |v: &mut Vec<f64>| {
+        v.sort_by(|a, b| a.total_cmp(b));
+        (v[v.len() / 2], v[v.len() / 10])
+    };
+    let ((wm, wp), (cm, cp), (fm, fp), (tm, tp)) = (med(&mut w), med(&mut c), med(&mut f), med(&mut t));
+    println!("A/B, alternating, {reps} reps each: median (10th percentile) ms");
+    println!("| encoder, inference paths (Winograd, f16 kernels) | {wm:.2} ({wp:.2}) |");
+    println!("| encoder, im2col + f32 everywhere | {cm:.2} ({cp:.2}) |");
+    println!("| dense 4096→16384 after ball query, fused | {fm:.2} ({fp:.2}) |");
+    println!("| dense 4096→16384 after ball query, tensor path | {tm:.2} ({tp:.2}) |");
+    // The same stage with its random f32 weights not rounded to f16.
+    let (_, vm32) = model(&Config::paper());
+    let tensors = vm32.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+    let m32 = DensePcr::new(&Config::paper(), VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu)).expect("model");
+    let _ = m32.densify(1, &pts);
+    let s32 = &m32.stages()[1];
+    let f32_fused = median_ms(reps, || {
+        std::hint::black_box(s32.forward_with(&pts, &groups).expect("d"));
+    });
+    let f32_tensor = median_ms(reps, || {
+        std::hint::black_box(s32.forward_autograd(&pts, &groups).expect("d"));
+    });
+    println!("| same, f32 weights: fused / tensor path | {f32_fused:.2} / {f32_tensor:.2} |");
 }
 
 fn train(reps: usize) {
@@ -139,8 +230,8 @@ fn layers(reps: usize) {
     let m = inference_model(&cfg);
     let convs = m.encoder().convs().to_vec();
     let mut xs = image(1);
-    println!("| layer | out | im2col ms | gemm ms | layer ms | GFLOP/s (layer) |");
-    println!("|---|---|---:|---:|---:|---:|");
+    println!("| layer | out | im2col ms | gemm ms | im2col layer ms | layer ms | GFLOP/s (layer, im2col-equivalent) |");
+    println!("|---|---|---:|---:|---:|---:|---:|");
     for (i, conv) in convs.iter().enumerate() {
         let (b, h, w, c) = xs.dims4().expect("dims");
         let spec = cfg.convs[i];
@@ -154,11 +245,21 @@ fn layers(reps: usize) {
         let t_mm = median_ms(reps, || {
             std::hint::black_box(col.matmul(&w2).expect("mm"));
         });
+        let t_im2col = median_ms(reps, || {
+            std::hint::black_box(conv.forward_im2col(&xs).expect("conv"));
+        });
         let t_layer = median_ms(reps, || {
             std::hint::black_box(conv.forward(&xs).expect("conv"));
         });
         let flops = 2.0 * g.rows() as f64 * g.cols() as f64 * spec.out_channels as f64;
-        println!("| conv{:02} | {}×{}×{} | {t_col:.2} | {t_mm:.2} | {t_layer:.2} | {:.0} |", i + 1, g.out_h, g.out_w, spec.out_channels, flops / t_layer / 1e6);
+        println!(
+            "| conv{:02} | {}×{}×{} | {t_col:.2} | {t_mm:.2} | {t_im2col:.2} | {t_layer:.2} | {:.0} |",
+            i + 1,
+            g.out_h,
+            g.out_w,
+            spec.out_channels,
+            flops / t_layer / 1e6
+        );
         xs = conv.forward(&xs).expect("conv");
     }
     // The FC latent at batch 1 is a matrix-vector product over a 16 MiB weight.
@@ -336,7 +437,13 @@ fn main() {
         }
         return;
     }
-    let what = args.iter().find(|a| ["encoder", "pyramid", "train", "layers", "backward", "gemm", "all"].contains(&a.as_str())).map_or("all", String::as_str);
+    let what = args.iter().find(|a| ["encoder", "pyramid", "latency", "ab", "train", "layers", "backward", "gemm", "all"].contains(&a.as_str())).map_or("all", String::as_str);
+    if what == "latency" {
+        latency(reps);
+    }
+    if what == "ab" {
+        ab(reps);
+    }
     if matches!(what, "encoder" | "pyramid" | "all") {
         inference(reps);
     }
