@@ -279,10 +279,17 @@ fn dense_stage_finite_difference_gradient() {
     let vb = VarBuilder::from_varmap(&vm, DType::F64, &Device::Cpu);
     let stage = densepcr_model::net::dense::DenseStage::new(&cfg, &cfg.dense[0], vb).expect("stage");
     // Fixed weights of the init's magnitude: candle's CPU RNG cannot be seeded, and a rare random
-    // draw put a ReLU kink or a ball boundary within ε of a probed point (a flaky failure).
+    // draw put a ReLU kink or a ball boundary within ε of a probed point (a flaky failure). The
+    // scale is fixed too (candle's linear bound 1/√fan_in; 0.1 for biases): taking it from the
+    // random init still failed about one run in ten.
     let mut state = 0x9E37_79B9_7F4A_7C15u64;
-    for var in vm.all_vars() {
-        let bound: f64 = var.as_tensor().abs().and_then(|t| t.flatten_all()).and_then(|t| t.max(0)).and_then(|t| t.to_scalar()).expect("max");
+    let mut vars: Vec<(String, Var)> = vm.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    vars.sort_by(|a, b| a.0.cmp(&b.0));
+    for (_, var) in vars {
+        let bound = match var.dims() {
+            [_, fan_in] => 1.0 / (*fan_in as f64).sqrt(),
+            _ => 0.1,
+        };
         let v: Vec<f64> = (0..var.elem_count())
             .map(|_| {
                 state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);

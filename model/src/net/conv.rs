@@ -489,7 +489,7 @@ impl CustomOp2 for WinogradOp<'_> {
     fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, bs: &CpuStorage, bl: &Layout) -> Result<(CpuStorage, Shape)> {
         let x = contiguous_f32(xs, xl, self.name())?;
         let bias = contiguous_f32(bs, bl, self.name())?;
-        let y = super::winograd::conv3x3(&self.g, x, self.w, bias, self.relu).map_err(gemm_err)?;
+        let y = super::winograd::conv3x3(&self.g, x, self.w, bias, self.relu).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
         Ok((CpuStorage::F32(y), Shape::from((self.g.batch, self.g.out_h, self.g.out_w, bias.len()))))
     }
 }
@@ -629,7 +629,7 @@ pub struct Conv2dSame {
     relu: bool,
     /// The Winograd-transformed kernel, built on the first inference call of a layer it
     /// suits (constant weights, 3×3, stride 1, wide input); shared by clones.
-    winograd: Arc<OnceLock<std::result::Result<WinogradWeights, GemmError>>>,
+    winograd: Arc<OnceLock<std::result::Result<WinogradWeights, String>>>,
     /// The kernel as f16 for the batch-1 layers that are bound by reading it, if its values
     /// are all exact f16 (the shipped checkpoint); built on first use, shared by clones.
     half: Arc<OnceLock<Option<HalfColumns>>>,
@@ -698,11 +698,13 @@ impl Module for Conv2dSame {
             xs.contiguous()?.apply_op3(&self.weight, &self.bias, op)
         } else if self.winograd_suits(&g) && xs.dtype() == DType::F32 && self.weight.dtype() == DType::F32 {
             let w = self.winograd.get_or_init(|| {
-                let (_, _, c_in, c_out) = self.weight.dims4().map_err(|_| GemmError::Shapes { m: 0, k: 0, k2: 0, n: 0, len: 0 })?;
-                let w: Vec<f32> = self.weight.flatten_all().and_then(|t| t.to_vec1()).map_err(|_| GemmError::Shapes { m: 0, k: c_in, k2: c_in, n: c_out, len: 0 })?;
-                WinogradWeights::new(&w, c_in, c_out)
+                let build = || -> Result<WinogradWeights> {
+                    let (_, _, c_in, c_out) = self.weight.dims4()?;
+                    WinogradWeights::new(&self.weight.flatten_all()?.to_vec1()?, c_in, c_out).map_err(|e| candle_core::Error::Msg(e.to_string()))
+                };
+                build().map_err(|e| e.to_string())
             });
-            let w = w.as_ref().map_err(|e| gemm_err(e.clone()))?;
+            let w = w.as_ref().map_err(|e| candle_core::Error::Msg(e.clone()))?;
             xs.contiguous()?.apply_op2_no_bwd(&self.bias.contiguous()?, &WinogradOp { g, w, relu: self.relu })
         } else if let Some(w) = self.half_kernel(&g, xs)? {
             xs.contiguous()?.apply_op2_no_bwd(&self.bias.contiguous()?, &HalfConvOp { g, w, relu: self.relu })

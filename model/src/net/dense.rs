@@ -90,7 +90,7 @@ impl DenseStage {
             Some(w) => {
                 let (b, n, _) = pts.dims3()?;
                 let flat: Vec<f32> = pts.flatten_all()?.to_vec1()?;
-                let out = w.forward(&flat, b, &groups.centres, &groups.members).map_err(super::conv::gemm_err)?;
+                let out = w.forward(&flat, b, &groups.centres, &groups.members).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
                 Tensor::from_vec(out, (b, n * self.upsample, 3), pts.device())
             }
             None => self.forward_autograd(pts, groups),

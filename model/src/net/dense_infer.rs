@@ -14,6 +14,15 @@ use rayon::prelude::*;
 
 use super::sgemm::{self, GemmError, Mat};
 
+/// Weights or groups that do not fit the stage, or a product that failed.
+#[derive(Debug, thiserror::Error)]
+pub enum FusedError {
+    #[error("fused dense stage: {0}")]
+    Layout(String),
+    #[error(transparent)]
+    Gemm(#[from] GemmError),
+}
+
 /// Centres per task: 512 group rows at k = 8, 256 output rows at 4 copies.
 const CENTRES_PER_BLOCK: usize = 64;
 /// Rows per task of the global PointNet.
@@ -146,30 +155,41 @@ fn run_layers<'s>(layers: &[Dense], x: &[f32], rows: usize, a: &'s mut Vec<f32>,
 }
 
 impl StageWeights {
-    fn check(&self) -> Result<(usize, usize, usize), GemmError> {
-        let bad = |what| GemmError::Shapes { m: 0, k: 0, k2: 0, n: 0, len: what };
+    /// (global width, local width, first decoder width), checked against each other.
+    fn check(&self) -> Result<(usize, usize, usize), FusedError> {
         let g = self.global.last().map_or(0, Dense::c_out);
         let l = self.local.last().map_or(0, Dense::c_out);
-        let first = self.decoder.first().ok_or(bad(0))?;
+        let first = self.decoder.first().ok_or_else(|| FusedError::Layout("no decoder layers".into()))?;
         if first.c_in() != 3 + g + 2 + l || self.grid.len() != self.upsample * 2 || self.decoder.last().map(Dense::c_out) != Some(3) {
-            return Err(bad(first.c_in()));
+            return Err(FusedError::Layout(format!(
+                "decoder input {} for xyz 3 + global {g} + grid 2 + local {l}, grid of {} values for {} copies, output {:?}",
+                first.c_in(),
+                self.grid.len(),
+                self.upsample,
+                self.decoder.last().map(Dense::c_out)
+            )));
         }
         Ok((g, l, first.c_out()))
     }
 
     /// `pts` `[B·N, 3]` (batch-major), the ball-query groups (`centres` `[B·N]`, `members`
     /// `[B·N·k]`, indices into the flat cloud) → `[B·N·upsample, 3]`, output `upsample·i + g`.
-    pub fn forward(&self, pts: &[f32], batch: usize, centres: &[u32], members: &[u32]) -> Result<Vec<f32>, GemmError> {
+    pub fn forward(&self, pts: &[f32], batch: usize, centres: &[u32], members: &[u32]) -> Result<Vec<f32>, FusedError> {
         let (gw, lw, c1) = self.check()?;
         let (k, up) = (self.k, self.upsample);
         let total = pts.len() / 3;
         let n = total / batch.max(1);
-        if centres.len() != total || members.len() != total * k || n * batch != total {
-            return Err(GemmError::Shapes { m: total, k, k2: centres.len(), n: members.len(), len: pts.len() });
+        if centres.len() != total || members.len() != total * k || n * batch != total || pts.len() != total * 3 {
+            return Err(FusedError::Layout(format!(
+                "{} values for {batch} clouds, {} centres, {} group members (k = {k})",
+                pts.len(),
+                centres.len(),
+                members.len()
+            )));
         }
         // Every index is checked once here, so the block loop can index freely.
         if let Some(&bad) = centres.iter().chain(members).find(|&&i| i as usize >= total) {
-            return Err(GemmError::OutOfBounds { what: "a group index", rows: bad as usize, cols: 1, rs: 1, cs: 1, len: total });
+            return Err(FusedError::Layout(format!("group index {bad} outside the {total} points")));
         }
         let first = &self.decoder[0];
         let cin1 = first.c_in();
@@ -234,7 +254,7 @@ impl StageWeights {
                 }
                 let xyz = run_layers(&self.decoder[1..], &s.input[..cn * up * c1], cn * up, &mut s.a, &mut s.b)?;
                 out_blk.copy_from_slice(xyz);
-                Ok::<_, GemmError>(())
+                Ok::<_, FusedError>(())
             })
         })?;
         Ok(out)
@@ -263,5 +283,41 @@ impl StageWeights {
                     Ok(a)
                 },
             )
+    }
+}
+
+#[cfg(test)]
+#[allow(clippy::unwrap_used, clippy::expect_used)]
+mod tests {
+    use super::*;
+
+    fn layer(c_in: usize, c_out: usize, relu: bool) -> Dense {
+        Dense::new((0..c_in * c_out).map(|i| (i as f32 * 0.37).sin()).collect(), vec![0.1; c_out], relu)
+    }
+
+    fn stage() -> StageWeights {
+        StageWeights {
+            global: vec![layer(3, 4, true)],
+            local: vec![layer(3, 4, true)],
+            decoder: vec![layer(3 + 4 + 2 + 4, 5, true), layer(5, 3, false)],
+            grid: vec![-0.1, -0.1, 0.1, -0.1, -0.1, 0.1, 0.1, 0.1],
+            upsample: 4,
+            k: 2,
+        }
+    }
+
+    #[test]
+    fn groups_and_weights_that_do_not_fit_are_errors() {
+        let s = stage();
+        let pts = [0.0, 0.0, 0.0, 0.1, 0.0, 0.0];
+        assert_eq!(s.forward(&pts, 1, &[0, 1], &[0, 1, 1, 0]).unwrap().len(), 2 * 4 * 3);
+        let err = s.forward(&pts, 1, &[0, 1], &[0, 1, 1, 5]).unwrap_err().to_string();
+        assert!(err.contains("group index 5"), "{err}");
+        assert!(s.forward(&pts, 1, &[0, 1], &[0, 1, 1]).is_err());
+        assert!(s.forward(&pts[..5], 1, &[0, 1], &[0, 1, 1, 0]).is_err());
+        assert!(s.forward(&pts, 2, &[0, 1], &[0, 1, 1, 0]).is_ok(), "two clouds of one point");
+        assert!(s.forward(&pts, 3, &[0, 1], &[0, 1, 1, 0]).is_err());
+        let bad = StageWeights { decoder: vec![layer(12, 5, true), layer(5, 3, false)], ..stage() };
+        assert!(bad.forward(&pts, 1, &[0, 1], &[0, 1, 1, 0]).unwrap_err().to_string().contains("decoder input 12"));
     }
 }

@@ -17,6 +17,15 @@ use rayon::prelude::*;
 use super::conv::ConvGeom;
 use super::sgemm::{self, GemmError, Mat};
 
+/// A kernel or input that does not fit the transform, or a product that failed.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum WinogradError {
+    #[error("winograd: {0}")]
+    Shape(String),
+    #[error(transparent)]
+    Gemm(#[from] GemmError),
+}
+
 /// Transformed positions per tile.
 const POS: usize = 16;
 /// Roughly the values of one tile block's transformed input and products (1 MiB), so a block
@@ -39,9 +48,9 @@ impl std::fmt::Debug for WinogradWeights {
 }
 
 impl WinogradWeights {
-    pub fn new(w: &[f32], c: usize, n: usize) -> Result<Self, GemmError> {
+    pub fn new(w: &[f32], c: usize, n: usize) -> Result<Self, WinogradError> {
         if w.len() != 9 * c * n {
-            return Err(GemmError::Shapes { m: 9, k: c, k2: c, n, len: w.len() });
+            return Err(WinogradError::Shape(format!("a 3×3×{c}×{n} kernel has {} values, not {}", w.len(), 9 * c * n)));
         }
         let mut u = vec![0f32; POS * c * n];
         let tap = |ky: usize, kx: usize, ci: usize| &w[((ky * 3 + kx) * c + ci) * n..((ky * 3 + kx) * c + ci + 1) * n];
@@ -216,10 +225,14 @@ fn block_tiles(tl: &Tiling, c: usize, n: usize) -> usize {
 }
 
 /// Conv 3×3, stride 1, TF SAME, NHWC `x` `[B, H, W, C]` → `[B, H, W, N]`, with bias and ReLU.
-pub fn conv3x3(g: &ConvGeom, x: &[f32], w: &WinogradWeights, bias: &[f32], relu: bool) -> Result<Vec<f32>, GemmError> {
+pub fn conv3x3(g: &ConvGeom, x: &[f32], w: &WinogradWeights, bias: &[f32], relu: bool) -> Result<Vec<f32>, WinogradError> {
     let (c, n) = (w.c, w.n);
     if g.kernel != 3 || g.stride != 1 || g.channels != c || bias.len() != n || x.len() != g.batch * g.height * g.width * c {
-        return Err(GemmError::Shapes { m: g.rows(), k: g.channels, k2: c, n, len: x.len() });
+        return Err(WinogradError::Shape(format!(
+            "{g:?} with {} input values and {} biases does not fit a 3×3 stride-1 {c}→{n} kernel",
+            x.len(),
+            bias.len()
+        )));
     }
     let tl = Tiling::of(g);
     let mut y = vec![0f32; g.batch * g.out_h * g.out_w * n];
@@ -253,7 +266,7 @@ pub fn conv3x3(g: &ConvGeom, x: &[f32], w: &WinogradWeights, bias: &[f32], relu:
                 }
                 let offset = (b * image_rows + k * rows_per_block) * row_len;
                 output_transform(g, &tl, m, first, tiles, bias, relu, &mut OutRows { data: out, offset, g: *g, n });
-                Ok::<_, GemmError>(())
+                Ok::<_, WinogradError>(())
             },
         )?;
     } else {
