@@ -191,6 +191,23 @@ fn ball_centres_not_in_cloud() {
     assert!(bq.row(far).iter().all(|&v| v == 0), "an empty ball gives zeros, as the TF op");
 }
 
+/// Many centres, so the runs of centres are split into several parallel tasks (≥ 256 centres
+/// each) on a 3-thread pool: inside and outside the grid, sparse and dense balls.
+#[test]
+fn ball_query_over_threads_is_the_brute_force() {
+    let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
+    pool.install(|| {
+        let mut rng = Rng::new(11);
+        let xyz = shape_like(&mut rng, 3000);
+        let mut centres = xyz.clone();
+        centres.extend(cube(&mut rng, 1200, 1.5));
+        centres.push([50.0, 0.0, 0.0]);
+        for r in [0.05f32, 0.1, 0.6] {
+            check_ball(&xyz, &centres, r, 8);
+        }
+    });
+}
+
 #[test]
 fn ball_odd_radii_and_offsets() {
     let mut rng = Rng::new(7);

@@ -15,7 +15,10 @@
 //! clouds, huge radii), each centre instead scans the cells in index order and stops at the current
 //! k-th smallest hit, so a dense ball (all points within `radius`) costs O(k) per centre, not O(N).
 //! Centres outside the grid (not points of the cloud) are handled one by one the same way.
-//! Cost: O(N + M·candidates), no N×M work.
+//! Cost: O(N + M·candidates), no N×M work. The runs of centres (one cell's, or one outside
+//! centre) are spread over the threads, each centre computed exactly as on one.
+
+use rayon::prelude::*;
 
 use crate::Point;
 use crate::error::{PointError, check_finite, check_u32_len};
@@ -318,6 +321,9 @@ fn scan_all(c: &Point, radius: f32, k: usize, cand: &[u32], cx: &[f32], cy: &[f3
     hits.len()
 }
 
+/// Centres `order[start..end]`, all in one grid cell (`Some`) or one centre outside the grid.
+type Run = (usize, usize, Option<usize>);
+
 /// Above this many candidates per cell neighbourhood the per-centre scan with early termination
 /// (cells in index order, stop at the k-th smallest hit) is used instead: dense balls stay O(k).
 const DENSE_CANDIDATES: usize = 512;
@@ -336,41 +342,69 @@ pub fn ball_query(xyz: &[Point], centres: &[Point], radius: f32, nsample: usize)
         return Ok(BallQuery { nsample, idx, count });
     }
     let grid = Grid::new(xyz, radius);
-    let mut best = vec![0u32; nsample];
     // Centres inside the grid, grouped by cell: the centres of one cell share one candidate list
     // (the points of the 27 cells around it). Centres outside the grid go one by one.
     let order = grid.visit_order(centres);
-    let mut cand: Vec<u32> = Vec::new();
-    let (mut cx, mut cy, mut cz): (Vec<f32>, Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new(), Vec::new());
-    let (mut flags, mut hits): (Vec<bool>, Vec<u32>) = (Vec::new(), Vec::new());
+    let mut runs: Vec<Run> = Vec::new();
     let mut s = 0usize;
     while s < order.len() {
-        let j0 = order[s] as usize;
-        let Some(cell) = grid.inside_cell(&centres[j0]) else {
-            let len = grid.query(&centres[j0], radius, nsample, &mut best);
-            emit(&best[..len], &mut idx[j0 * nsample..(j0 + 1) * nsample]);
-            count[j0] = len as u32;
-            s += 1;
-            continue;
-        };
+        let cell = grid.inside_cell(&centres[order[s] as usize]);
         let mut e = s + 1;
-        while e < order.len() && grid.inside_cell(&centres[order[e] as usize]) == Some(cell) {
-            e += 1;
+        if cell.is_some() {
+            while e < order.len() && grid.inside_cell(&centres[order[e] as usize]) == cell {
+                e += 1;
+            }
         }
-        grid.gather(cell, &mut cand, &mut cx, &mut cy, &mut cz);
-        let dense = cand.len() > DENSE_CANDIDATES;
-        for &j in &order[s..e] {
-            let j = j as usize;
-            let c = centres[j];
-            let len = if dense {
-                grid.query(&c, radius, nsample, &mut best)
-            } else {
-                scan_all(&c, radius, nsample, &cand, &cx, &cy, &cz, &mut flags, &mut hits, &mut best)
-            };
-            emit(&best[..len], &mut idx[j * nsample..(j + 1) * nsample]);
-            count[j] = len as u32;
-        }
+        runs.push((s, e, cell));
         s = e;
+    }
+    // Runs in parallel, each writing its centres' rows in visit order; then one scatter to the
+    // centres' own rows. Every centre's row is computed exactly as on one thread.
+    let mut rows = vec![0u32; order.len() * nsample];
+    let mut counts = vec![0u32; order.len()];
+    let per_task = order.len().div_ceil(4 * rayon::current_num_threads().max(1)).max(256);
+    let mut tasks: Vec<(&[Run], &mut [u32], &mut [u32])> = Vec::new();
+    let (mut rest_runs, mut rest_rows, mut rest_counts) = (&runs[..], &mut rows[..], &mut counts[..]);
+    while let Some(&(first, _, _)) = rest_runs.first() {
+        let take = rest_runs.iter().position(|&(_, e, _)| e - first >= per_task).map_or(rest_runs.len(), |i| i + 1);
+        let centres_in = rest_runs[take - 1].1 - first;
+        let (r, rr) = rest_runs.split_at(take);
+        let (o, ro) = std::mem::take(&mut rest_rows).split_at_mut(centres_in * nsample);
+        let (c, rc) = std::mem::take(&mut rest_counts).split_at_mut(centres_in);
+        tasks.push((r, o, c));
+        (rest_runs, rest_rows, rest_counts) = (rr, ro, rc);
+    }
+    tasks.into_par_iter().for_each(|(runs, out, cnt)| {
+        let base = runs.first().map_or(0, |r| r.0);
+        let mut best = vec![0u32; nsample];
+        let mut cand: Vec<u32> = Vec::new();
+        let (mut cx, mut cy, mut cz): (Vec<f32>, Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut flags, mut hits): (Vec<bool>, Vec<u32>) = (Vec::new(), Vec::new());
+        for &(s, e, cell) in runs {
+            let dense = match cell {
+                Some(cell) => {
+                    grid.gather(cell, &mut cand, &mut cx, &mut cy, &mut cz);
+                    cand.len() > DENSE_CANDIDATES
+                }
+                None => true,
+            };
+            for (pos, &j) in (s..e).zip(&order[s..e]) {
+                let c = centres[j as usize];
+                let len = if dense {
+                    grid.query(&c, radius, nsample, &mut best)
+                } else {
+                    scan_all(&c, radius, nsample, &cand, &cx, &cy, &cz, &mut flags, &mut hits, &mut best)
+                };
+                let at = pos - base;
+                emit(&best[..len], &mut out[at * nsample..(at + 1) * nsample]);
+                cnt[at] = len as u32;
+            }
+        }
+    });
+    for (pos, &j) in order.iter().enumerate() {
+        let j = j as usize;
+        idx[j * nsample..(j + 1) * nsample].copy_from_slice(&rows[pos * nsample..(pos + 1) * nsample]);
+        count[j] = counts[pos];
     }
     Ok(BallQuery { nsample, idx, count })
 }
