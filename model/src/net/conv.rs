@@ -474,48 +474,45 @@ impl CustomOp3 for ConvOp {
     }
 }
 
-/// The Winograd forward for constant weights: `(x [B, H, W, C_in], bias [C_out])`.
-struct WinogradOp<'a> {
+/// A constant-weight layer's kernel in one of its inference forms.
+enum InferenceKernel<'a> {
+    Winograd(&'a WinogradWeights),
+    Half(&'a HalfColumns),
+}
+
+/// The inference forward for constant weights: `(x [B, H, W, C_in], bias [C_out])`.
+struct InferenceConvOp<'a> {
     g: ConvGeom,
-    w: &'a WinogradWeights,
+    kernel: InferenceKernel<'a>,
     relu: bool,
 }
 
-impl CustomOp2 for WinogradOp<'_> {
+impl CustomOp2 for InferenceConvOp<'_> {
     fn name(&self) -> &'static str {
-        "conv3x3-winograd"
-    }
-
-    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, bs: &CpuStorage, bl: &Layout) -> Result<(CpuStorage, Shape)> {
-        let x = contiguous_f32(xs, xl, self.name())?;
-        let bias = contiguous_f32(bs, bl, self.name())?;
-        let y = super::winograd::conv3x3(&self.g, x, self.w, bias, self.relu).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
-        Ok((CpuStorage::F32(y), Shape::from((self.g.batch, self.g.out_h, self.g.out_w, bias.len()))))
-    }
-}
-
-/// The f16-kernel forward for constant weights: `(x [B, H, W, C_in], bias [C_out])`.
-struct HalfConvOp<'a> {
-    g: ConvGeom,
-    w: &'a HalfColumns,
-    relu: bool,
-}
-
-impl CustomOp2 for HalfConvOp<'_> {
-    fn name(&self) -> &'static str {
-        "conv2d-same-nhwc-f16-kernel"
+        match self.kernel {
+            InferenceKernel::Winograd(_) => "conv3x3-winograd",
+            InferenceKernel::Half(_) => "conv2d-same-nhwc-f16-kernel",
+        }
     }
 
     fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, bs: &CpuStorage, bl: &Layout) -> Result<(CpuStorage, Shape)> {
         let g = &self.g;
         let x = contiguous_f32(xs, xl, self.name())?;
         let bias = contiguous_f32(bs, bl, self.name())?;
-        if x.len() != g.batch * g.height * g.width * g.channels {
-            return Err(candle_core::Error::Msg(format!("{}: input {:?} does not match {g:?}", self.name(), xl.dims())));
-        }
-        let col = im2col(g, x);
-        let mut y = self.w.matmul(Mat::row_major(&col, g.rows(), g.cols()).map_err(gemm_err)?).map_err(gemm_err)?;
-        bias_act(&mut y, bias, self.relu);
+        let y = match self.kernel {
+            InferenceKernel::Winograd(w) => {
+                super::winograd::conv3x3(g, x, w, bias, self.relu).map_err(|e| candle_core::Error::Msg(e.to_string()))?
+            }
+            InferenceKernel::Half(w) => {
+                if x.len() != g.batch * g.height * g.width * g.channels {
+                    return Err(candle_core::Error::Msg(format!("{}: input {:?} does not match {g:?}", self.name(), xl.dims())));
+                }
+                let col = im2col(g, x);
+                let mut y = w.matmul(Mat::row_major(&col, g.rows(), g.cols()).map_err(gemm_err)?).map_err(gemm_err)?;
+                bias_act(&mut y, bias, self.relu);
+                y
+            }
+        };
         Ok((CpuStorage::F32(y), Shape::from((g.batch, g.out_h, g.out_w, bias.len()))))
     }
 }
@@ -696,18 +693,8 @@ impl Module for Conv2dSame {
         let op = ConvOp { g, relu: self.relu };
         if self.weight.is_variable() {
             xs.contiguous()?.apply_op3(&self.weight, &self.bias, op)
-        } else if self.winograd_suits(&g) && xs.dtype() == DType::F32 && self.weight.dtype() == DType::F32 {
-            let w = self.winograd.get_or_init(|| {
-                let build = || -> Result<WinogradWeights> {
-                    let (_, _, c_in, c_out) = self.weight.dims4()?;
-                    WinogradWeights::new(&self.weight.flatten_all()?.to_vec1()?, c_in, c_out).map_err(|e| candle_core::Error::Msg(e.to_string()))
-                };
-                build().map_err(|e| e.to_string())
-            });
-            let w = w.as_ref().map_err(|e| candle_core::Error::Msg(e.clone()))?;
-            xs.contiguous()?.apply_op2_no_bwd(&self.bias.contiguous()?, &WinogradOp { g, w, relu: self.relu })
-        } else if let Some(w) = self.half_kernel(&g, xs)? {
-            xs.contiguous()?.apply_op2_no_bwd(&self.bias.contiguous()?, &HalfConvOp { g, w, relu: self.relu })
+        } else if let Some(kernel) = self.inference_kernel(&g, xs)? {
+            xs.contiguous()?.apply_op2_no_bwd(&self.bias.contiguous()?, &InferenceConvOp { g, kernel, relu: self.relu })
         } else {
             // Constant weights (inference): the same forward, no backward to record.
             xs.contiguous()?.apply_op3_no_bwd(&self.weight.contiguous()?, &self.bias.contiguous()?, &op)
@@ -724,20 +711,34 @@ impl Conv2dSame {
         let op = ConvOp { g: ConvGeom::same(b, h, w, c, self.kernel.max(k), self.stride), relu: self.relu };
         xs.contiguous()?.apply_op3_no_bwd(&self.weight.detach().contiguous()?, &self.bias.detach().contiguous()?, &op)
     }
-}
 
-impl Conv2dSame {
-    /// The f16 kernel, where a batch-1 layer reads it so (see [`HALF_MAX_ROWS`]).
-    fn half_kernel(&self, g: &ConvGeom, xs: &Tensor) -> Result<Option<&HalfColumns>> {
-        if g.rows() > HALF_MAX_ROWS || xs.dtype() != DType::F32 || self.weight.dtype() != DType::F32 {
+    /// The kernel in the inference form that suits geometry `g` (Winograd, or f16 for the
+    /// batch-1 layers bound by reading it: [`HALF_MAX_ROWS`]), each built on first use; `None`:
+    /// plain im2col.
+    fn inference_kernel(&self, g: &ConvGeom, xs: &Tensor) -> Result<Option<InferenceKernel<'_>>> {
+        if xs.dtype() != DType::F32 || self.weight.dtype() != DType::F32 {
+            return Ok(None);
+        }
+        if self.winograd_suits(g) {
+            if self.winograd.get().is_none() {
+                let (_, _, c_in, c_out) = self.weight.dims4()?;
+                let built = WinogradWeights::new(&self.weight.flatten_all()?.to_vec1()?, c_in, c_out).map_err(|e| e.to_string());
+                let _ = self.winograd.set(built);
+            }
+            return match self.winograd.get() {
+                Some(Ok(w)) => Ok(Some(InferenceKernel::Winograd(w))),
+                Some(Err(e)) => Err(candle_core::Error::Msg(e.clone())),
+                None => Ok(None),
+            };
+        }
+        if g.rows() > HALF_MAX_ROWS {
             return Ok(None);
         }
         if self.half.get().is_none() {
             let w: Vec<f32> = self.weight.flatten_all()?.to_vec1()?;
-            let n = self.bias.dim(0)?;
-            let _ = self.half.set(HalfColumns::from_kn(&w, g.cols(), n));
+            let _ = self.half.set(HalfColumns::from_kn(&w, g.cols(), self.bias.dim(0)?));
         }
-        Ok(self.half.get().and_then(Option::as_ref))
+        Ok(self.half.get().and_then(Option::as_ref).map(InferenceKernel::Half))
     }
 
     /// Whether inference with constant weights takes the Winograd path for input geometry `g`.

@@ -3,6 +3,8 @@
 //! Global PointNet feature, per-point local feature from a ball-query group, a 2-D folding
 //! grid per copy, and an MLP to absolute xyz. Written by hand: no crate has this stage.
 
+use std::sync::{Arc, OnceLock};
+
 use candle_core::{DType, Device, Module, Result, Tensor};
 use candle_nn::VarBuilder;
 
@@ -48,6 +50,9 @@ pub struct DenseStage {
     order: CentreOrder,
     upsample: usize,
     grid: Tensor,
+    /// The weights as plain values for the fused inference path, copied once: `None` when they
+    /// are trained variables (or not f32 on the CPU), which they stay for the stage's life.
+    inference: Arc<OnceLock<Option<StageWeights>>>,
 }
 
 impl DenseStage {
@@ -56,7 +61,16 @@ impl DenseStage {
         let local = mlp(&LOCAL, 3, true, vb.pp("local"))?;
         let decoder = mlp(&DECODER, 3 + GLOBAL[2] + 2 + LOCAL[2], false, vb.pp("decoder"))?;
         let grid = fold_grid(cfg.grid_half_side, cfg.upsample, vb.device())?.to_dtype(vb.dtype())?;
-        Ok(Self { global, local, decoder, spec: spec.clone(), order: cfg.centre_order, upsample: cfg.upsample, grid })
+        Ok(Self {
+            global,
+            local,
+            decoder,
+            spec: spec.clone(),
+            order: cfg.centre_order,
+            upsample: cfg.upsample,
+            grid,
+            inference: Arc::default(),
+        })
     }
 
     /// Ball-query groups of `pts` `[B, N, 3]`, computed on the CPU values (no gradient).
@@ -98,23 +112,31 @@ impl DenseStage {
     }
 
     /// The weights as plain values when the fused inference path applies.
-    fn inference_weights(&self, pts: &Tensor) -> Result<Option<StageWeights>> {
-        let layers = || self.global.iter().chain(&self.local).chain(&self.decoder);
-        let constant_f32 = |t: &Tensor| !t.is_variable() && t.dtype() == DType::F32 && t.device().is_cpu();
-        if pts.dtype() != DType::F32 || !pts.device().is_cpu() || pts.track_op() || !layers().all(|l| constant_f32(l.weight()) && constant_f32(l.bias())) {
+    fn inference_weights(&self, pts: &Tensor) -> Result<Option<&StageWeights>> {
+        if pts.dtype() != DType::F32 || !pts.device().is_cpu() || pts.track_op() {
             return Ok(None);
         }
-        let plain = |ls: &[FusedLinear]| -> Result<Vec<Dense>> {
-            ls.iter().map(|l| Ok(Dense::new(l.weight().flatten_all()?.to_vec1()?, l.bias().to_vec1()?, l.relu()))).collect()
-        };
-        Ok(Some(StageWeights {
-            global: plain(&self.global)?,
-            local: plain(&self.local)?,
-            decoder: plain(&self.decoder)?,
-            grid: self.grid.flatten_all()?.to_vec1()?,
-            upsample: self.upsample,
-            k: self.spec.k,
-        }))
+        if self.inference.get().is_none() {
+            let layers = || self.global.iter().chain(&self.local).chain(&self.decoder);
+            let constant_f32 = |t: &Tensor| !t.is_variable() && t.dtype() == DType::F32 && t.device().is_cpu();
+            let weights = if layers().all(|l| constant_f32(l.weight()) && constant_f32(l.bias())) {
+                let plain = |ls: &[FusedLinear]| -> Result<Vec<Dense>> {
+                    ls.iter().map(|l| Ok(Dense::new(l.weight().flatten_all()?.to_vec1()?, l.bias().to_vec1()?, l.relu()))).collect()
+                };
+                Some(StageWeights {
+                    global: plain(&self.global)?,
+                    local: plain(&self.local)?,
+                    decoder: plain(&self.decoder)?,
+                    grid: self.grid.flatten_all()?.to_vec1()?,
+                    upsample: self.upsample,
+                    k: self.spec.k,
+                })
+            } else {
+                None
+            };
+            let _ = self.inference.set(weights);
+        }
+        Ok(self.inference.get().and_then(Option::as_ref))
     }
 
     /// `[B, N, 3]` → `[B, 4N, 3]` as tensor ops under candle's autograd (training, and the

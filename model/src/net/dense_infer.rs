@@ -135,19 +135,17 @@ fn grow(v: &mut Vec<f32>, len: usize) -> &mut [f32] {
 /// Runs `layers` over `x` (`rows` rows) through the two ping-pong buffers; the result is in
 /// the returned buffer.
 fn run_layers<'s>(layers: &[Dense], x: &[f32], rows: usize, a: &'s mut Vec<f32>, b: &'s mut Vec<f32>) -> Result<&'s [f32], GemmError> {
-    let widest = layers.iter().map(Dense::c_out).max().unwrap_or(0);
+    let widest = layers.iter().map(Dense::c_out).max().unwrap_or(0).max(x.len() / rows.max(1));
     grow(a, rows * widest);
     grow(b, rows * widest);
-    let (mut src, mut dst) = (a, b);
-    let mut first = true;
-    let mut width = layers.first().map_or(0, Dense::c_in);
-    for l in layers {
-        if first {
-            l.apply(x, rows, dst)?;
-            first = false;
-        } else {
-            l.apply(&src[..rows * width], rows, dst)?;
-        }
+    let Some((first, rest)) = layers.split_first() else {
+        a[..x.len()].copy_from_slice(x);
+        return Ok(&a[..x.len()]);
+    };
+    first.apply(x, rows, a)?;
+    let (mut src, mut dst, mut width) = (a, b, first.c_out());
+    for l in rest {
+        l.apply(&src[..rows * width], rows, dst)?;
         width = l.c_out();
         std::mem::swap(&mut src, &mut dst);
     }
