@@ -16,6 +16,10 @@
 //! | 4096 | 94–123 | 2.73935 / 2.84337 | 2.73809 / 2.84226 | 4.6e-4 / 3.9e-4 | 9.6e-3 / 8.7e-3 |
 //! | 16384 | 810–910 | 2.06511 (seed 11) | 2.063781 (259 s) | 6.4e-4 | 8.7e-3 |
 //!
+//! 2026-12-17, AMD EPYC 2 vCPU, with the dense f32 bids at n ≤ 1024 (the two tests of this file
+//! running side by side): n = 1024 seeds 11 / 12: 17.1 / 14.7 ms, 24051 / 28278 bids, EMD×100
+//! 5.45745 / 5.37878, certified 6.0e-3 / 6.3e-3, actual 1.5e-4 / 2.1e-4 (exact 5.45664 / 5.37766).
+//!
 //! With `rel_gap = 0.002`: certified 1.2–1.6e-3, actual 3.0e-5 at 16384 (seed 11), 1.1–1.3 s.
 //! The POT fixture (l1024 unit clouds): auction 5.1403 vs POT exact 5.1395 ×100 (actual gap 1.6e-4,
 //! certified 8.7e-3, 18460 bids).

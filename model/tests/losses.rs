@@ -264,6 +264,36 @@ fn auction_tight_gap_reaches_exact() {
 }
 
 #[test]
+fn auction_dense_and_tree_bids_are_both_certified() {
+    // The dense-matrix bids (n <= dense_max_points) and the tree bids must each end inside their
+    // certificate of the exact optimum; odd sizes exercise the scan's tail, duplicates its ties.
+    let mut rng = Rng::new(29);
+    for &n in &[2usize, 9, 101, 400] {
+        let a = shape_like(&mut rng, n);
+        let mut b = cube(&mut rng, n, 0.5);
+        for i in (0..n).step_by(7) {
+            b[i] = b[0];
+        }
+        let ex = emd_exact(&a, &b).unwrap();
+        for rel_gap in [0.01, 1e-4] {
+            for dense_max_points in [0, 1024] {
+                let opts = AuctionOptions { rel_gap, max_phases: 60, dense_max_points, ..AuctionOptions::default() };
+                let au = emd_auction(&a, &b, &opts).unwrap();
+                let actual = (au.total - ex.total) / ex.total;
+                assert!(actual >= -1e-12, "n {n} dense {dense_max_points}: below the optimum");
+                assert!(au.certified_gap() <= rel_gap, "n {n} dense {dense_max_points}: certified {} > {rel_gap}", au.certified_gap());
+                assert!(actual <= au.certified_gap() + 1e-12, "n {n} dense {dense_max_points}: certificate broken");
+                assert!(au.lower_bound <= ex.total * (1.0 + 1e-12));
+                let mut seen = vec![false; n];
+                for &j in &au.assignment {
+                    assert!(!std::mem::replace(&mut seen[j as usize], true), "not a bijection");
+                }
+            }
+        }
+    }
+}
+
+#[test]
 fn loss_errors() {
     let a = vec![[0.0f32; 3]; 3];
     assert!(chamfer_squared(&[], &a).is_err());

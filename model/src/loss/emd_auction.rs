@@ -14,6 +14,14 @@
 //! objects tie within ε; the early stop is what keeps a bid cheap there. Persons are served
 //! last-in first-out (a displaced person bids again at once, while its neighbourhood is in cache).
 //!
+//! Small problems (`n ≤ dense_max_points`, 1024 by default: the coarse level of the evaluation)
+//! skip the tree while f32 resolves ε: the f32 cost matrix (4 MiB at 1024) is built once, a bid is
+//! one branch-free scan of a row for the exact best and second-best value (the standard auction
+//! raise, `second − best + ε`), and the certificate's `u_i` is the row minimum scaled down by
+//! `1 − 2⁻²⁰`, a rigorous lower bound on the f64 value (see [`F32_LOWER`]). Once prices spread, a
+//! tree descent visits many leaves per bid; the row scan does a fixed 1024 adds, and is 2× faster
+//! overall at n = 1024 (BENCHMARKS.md).
+//!
 //! After each ε phase, with the **exact** f64 search:
 //!
 //! - **upper bound** `UB = Σ_i c_{i,σ(i)}`, the cost of the bijection found;
@@ -46,11 +54,14 @@ pub struct AuctionOptions {
     pub eps_scale: f64,
     /// Give up after this many phases (the result still carries its certified gap).
     pub max_phases: usize,
+    /// Up to this many points the bids and certificates scan a dense f32 cost matrix
+    /// (`n² × 4` bytes, 4 MiB at 1024) instead of descending the tree; 0 disables it.
+    pub dense_max_points: usize,
 }
 
 impl Default for AuctionOptions {
     fn default() -> Self {
-        AuctionOptions { rel_gap: 0.01, eps0_factor: 2.0, eps_scale: 6.0, max_phases: 40 }
+        AuctionOptions { rel_gap: 0.01, eps0_factor: 2.0, eps_scale: 6.0, max_phases: 40, dense_max_points: 1024 }
     }
 }
 
@@ -265,6 +276,29 @@ impl PriceTree {
         }
     }
 
+    /// Sets the price at position `p` without repairing the node minima (dense bids do not read
+    /// them); [`Self::refresh_minima`] must run before the next tree search.
+    #[inline(always)]
+    fn set_price_flat(&mut self, p: usize, v: f64) {
+        self.price[p] = v;
+        self.price32[p] = f32_down(v);
+    }
+
+    /// Recomputes every node's minimum price (f64 and f32) from the prices, bottom-up.
+    fn refresh_minima(&mut self) {
+        let nodes = self.n64.len();
+        for node in (1..nodes).rev() {
+            let (m, m32) = if node >= nodes / 2 {
+                let (lo, hi) = (self.lo_pos[node] as usize, self.hi_pos[node] as usize);
+                (self.price[lo..hi].iter().copied().fold(f64::INFINITY, f64::min), self.price32[lo..hi].iter().copied().fold(f32::INFINITY, f32::min))
+            } else {
+                (self.n64[2 * node].minp.min(self.n64[2 * node + 1].minp), self.n32[2 * node].minp.min(self.n32[2 * node + 1].minp))
+            };
+            self.n64[node].minp = m;
+            self.n32[node].minp = m32;
+        }
+    }
+
     #[inline(always)]
     fn bound32(&self, q: &[f32; 3], node: usize) -> f32 {
         let d = &self.n32[node];
@@ -376,6 +410,91 @@ impl PriceTree {
     }
 }
 
+/// Lanes of the dense row scans: independent per-lane minima that the compiler keeps in vector
+/// registers (the crate has no `unsafe`, so no intrinsics).
+const LANES: usize = 8;
+
+/// `1 − 2⁻²⁰`: an f32 value `c32 + p32` (cost computed in f32: ≤ 3.5·2⁻²⁴ relative error; price
+/// rounded down; one more rounding in the sum) is at most ≈ 4.5·2⁻²⁴ relative above the f64
+/// `c + p` it stands for; scaled by this factor (16·2⁻²⁴) it is a lower bound with a margin over
+/// 3×, which is all the certificate needs (a dual `u_i` may be low, never high).
+const F32_LOWER: f64 = 1.0 - 1.0 / (1u64 << 20) as f64;
+
+/// The cost matrix of a small problem in f32, row `i` = person `i`, column = tree position: a bid
+/// is one branch-free scan of a row (4 KiB at n = 1024) instead of a tree descent whose bounds are
+/// weak once prices spread. Written by hand: a lane-wise best/second-best scan has no crate.
+struct DenseCosts {
+    n: usize,
+    c: Vec<f32>,
+}
+
+impl DenseCosts {
+    fn new(a: &[Point], tree: &PriceTree) -> DenseCosts {
+        let n = a.len();
+        let mut c = vec![0.0f32; n * n];
+        for (row, q) in c.chunks_exact_mut(n).zip(a) {
+            for (((v, &x), &y), &z) in row.iter_mut().zip(&tree.xs32).zip(&tree.ys32).zip(&tree.zs32) {
+                let (dx, dy, dz) = (q[0] - x, q[1] - y, q[2] - z);
+                *v = (dx * dx + dy * dy + dz * dz).sqrt();
+            }
+        }
+        DenseCosts { n, c }
+    }
+
+    /// `(position of the best value, best value, second-best value)` of `c_ip + price_p` over
+    /// every position `p` (n ≥ 2).
+    #[inline]
+    fn best_two(&self, i: usize, price: &[f32]) -> (usize, f32, f32) {
+        let row = &self.c[i * self.n..(i + 1) * self.n];
+        let mut b1 = [f32::INFINITY; LANES];
+        let mut b2 = [f32::INFINITY; LANES];
+        let mut i1 = [0u32; LANES];
+        let (rc, pc) = (row.chunks_exact(LANES), price.chunks_exact(LANES));
+        let (tail_c, tail_p) = (rc.remainder(), pc.remainder());
+        for (k, (cr, pr)) in rc.zip(pc).enumerate() {
+            for l in 0..LANES {
+                let v = cr[l] + pr[l];
+                let lt = v < b1[l];
+                // b2 = min(b2, max(b1, v)); b1 = min(b1, v), as selects.
+                let hi = if lt { b1[l] } else { v };
+                b2[l] = if hi < b2[l] { hi } else { b2[l] };
+                i1[l] = if lt { (k * LANES + l) as u32 } else { i1[l] };
+                b1[l] = if lt { v } else { b1[l] };
+            }
+        }
+        let (mut bp, mut bv, mut sv) = (0usize, f32::INFINITY, f32::INFINITY);
+        let base = self.n - tail_c.len();
+        let lanes = (0..LANES).map(|l| (i1[l] as usize, b1[l], b2[l]));
+        let tail = tail_c.iter().zip(tail_p).enumerate().map(|(t, (&c, &p))| (base + t, c + p, f32::INFINITY));
+        for (p, v, second) in lanes.chain(tail) {
+            if v < bv {
+                sv = bv.min(second);
+                bv = v;
+                bp = p;
+            } else {
+                sv = sv.min(v);
+                sv = sv.min(second);
+            }
+        }
+        (bp, bv, sv)
+    }
+
+    /// A lower bound on `min_p (c_ip + price_p)` in f64 terms (see [`F32_LOWER`]).
+    fn row_min_lower(&self, i: usize, price: &[f32]) -> f64 {
+        let row = &self.c[i * self.n..(i + 1) * self.n];
+        let mut m = [f32::INFINITY; LANES];
+        let (rc, pc) = (row.chunks_exact(LANES), price.chunks_exact(LANES));
+        let tail = rc.remainder().iter().zip(pc.remainder()).fold(f32::INFINITY, |m, (&c, &p)| m.min(c + p));
+        for (cr, pr) in rc.zip(pc) {
+            for l in 0..LANES {
+                let v = cr[l] + pr[l];
+                m[l] = if v < m[l] { v } else { m[l] };
+            }
+        }
+        m.iter().copied().fold(tail, f32::min) as f64 * F32_LOWER
+    }
+}
+
 const NONE: u32 = u32::MAX;
 
 /// `u[i] = min_j (c_ij + p_j)` for every person, exactly, on `threads` threads (the tree is only read).
@@ -424,9 +543,12 @@ pub fn emd_auction(a: &[Point], b: &[Point], opts: &AuctionOptions) -> Result<Au
     let qs32: &[Point] = a;
     let mut stack32: Vec<(u32, f32)> = Vec::with_capacity(64);
     let mut stack = Vec::with_capacity(64);
+    let dense = (n <= opts.dense_max_points).then(|| DenseCosts::new(a, &tree));
     // u_i with all prices 0 is the nearest-neighbour distance: the scale of ε.
-    let nn: Vec<f64> = qs.iter().map(|q| tree.query(q, None, &mut stack).1).collect();
-    let mean_nn = nn.iter().sum::<f64>() / n as f64;
+    let mean_nn = match &dense {
+        Some(d) => (0..n).map(|i| d.row_min_lower(i, &tree.price32)).sum::<f64>() / n as f64,
+        None => qs.iter().map(|q| tree.query(q, None, &mut stack).1).sum::<f64>() / n as f64,
+    };
     let scale = a.iter().chain(b).fold(0.0f64, |m, p| m.max(p[0].abs().max(p[1].abs()).max(p[2].abs()) as f64));
     let eps_floor = (scale * 1e-12).max(1e-300);
     let mut eps = (mean_nn * opts.eps0_factor).max(eps_floor);
@@ -446,6 +568,9 @@ pub fn emd_auction(a: &[Point], b: &[Point], opts: &AuctionOptions) -> Result<Au
         // f32 bids while ε is far above f32 resolution of the values, f64 below.
         let value_scale = scale + tree.price.iter().copied().fold(0.0f64, f64::max);
         let use_f32 = eps > 1e-4 * value_scale;
+        // Dense bids and certificates while f32 values resolve ε; the tree's minima are only
+        // repaired when a tree search follows.
+        let dense_phase = dense.as_ref().filter(|_| use_f32);
         // Keep the pairs that satisfy ε-CS for the new ε.
         queue.clear();
         for i in 0..n {
@@ -463,7 +588,11 @@ pub fn emd_auction(a: &[Point], b: &[Point], opts: &AuctionOptions) -> Result<Au
         while let Some(i) = queue.pop_back() {
             let i = i as usize;
             // p is within ε/2 of the best; every other object is worth at least w.
-            let (p, inc) = if use_f32 {
+            let (p, inc) = if let Some(d) = dense_phase {
+                // The exact best and second best over every object: the standard auction raise.
+                let (p, bv, sv) = d.best_two(i, &tree.price32);
+                (p, (sv - bv) as f64 + eps)
+            } else if use_f32 {
                 let (p, bv, w) = tree.query32(&qs32[i], (0.5 * eps) as f32, &mut stack32);
                 (p, (w - bv) as f64 + eps)
             } else {
@@ -473,7 +602,12 @@ pub fn emd_auction(a: &[Point], b: &[Point], opts: &AuctionOptions) -> Result<Au
             bids += 1;
             // Person i's value for p becomes w + ε, at least ε/2 above its old value (the floor
             // only guards against f32 rounding): ε-CS holds and every bid makes progress.
-            tree.set_price(p, tree.price[p] + inc.max(0.5 * eps));
+            let raised = tree.price[p] + inc.max(0.5 * eps);
+            if dense_phase.is_some() {
+                tree.set_price_flat(p, raised);
+            } else {
+                tree.set_price(p, raised);
+            }
             let prev = owner[p];
             if prev != NONE {
                 assigned[prev as usize] = NONE;
@@ -485,7 +619,15 @@ pub fn emd_auction(a: &[Point], b: &[Point], opts: &AuctionOptions) -> Result<Au
         phase_bids.push(bids - phase_bids.iter().sum::<u64>());
         // Certificate.
         let total: f64 = (0..n).map(|i| tree.cost(&qs[i], assigned[i] as usize)).sum();
-        certify(&tree, &qs, &mut u, threads);
+        match dense_phase {
+            Some(d) => {
+                for (i, ui) in u.iter_mut().enumerate() {
+                    *ui = d.row_min_lower(i, &tree.price32);
+                }
+                tree.refresh_minima();
+            }
+            None => certify(&tree, &qs, &mut u, threads),
+        }
         let sum_u: f64 = u.iter().sum();
         let lower_bound = (sum_u - tree.price.iter().sum::<f64>()).min(total);
         best_lb = best_lb.max(lower_bound);

@@ -9,11 +9,12 @@
 //! The fast path buckets the points on a uniform grid with cells a hair larger than `radius`
 //! (counting sort, so each cell lists its points in index order), so a ball only touches the
 //! 3×3×3 cells around its centre. Centres are visited cell by cell; the centres of one cell share
-//! one gathered candidate list, test every candidate with the very same f32 expression as the
-//! brute force ([`cuda_ball_hit`], vectorised), and keep the k smallest hit indices, in order: the
-//! result is exactly the brute force's. When a neighbourhood holds more than 512 candidates (dense
-//! clouds, huge radii), each centre instead scans the cells in index order and stops at the current
-//! k-th smallest hit, so a dense ball (all points within `radius`) costs O(k) per centre, not O(N).
+//! one gathered candidate list, sorted by index once, and each scans it in index order with the
+//! very same f32 expression as the brute force ([`cuda_ball_hit`]), stopping at its k-th hit: the
+//! brute force's loop over a superset of the centre's hits, so exactly its result. When a
+//! neighbourhood holds more than 512 candidates (dense clouds, huge radii), each centre instead
+//! scans the cells in index order and stops at the current k-th smallest hit, so a dense ball (all
+//! points within `radius`) costs O(k) per centre, not O(N).
 //! Centres outside the grid (not points of the cloud) are handled one by one the same way.
 //! Cost: O(N + M·candidates), no N×M work. The runs of centres (one cell's, or one outside
 //! centre) are spread over the threads, each centre computed exactly as on one.
@@ -180,15 +181,11 @@ impl Grid {
         Some((c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0])
     }
 
-    /// The points of the 3×3×3 cells around `cell` (bucket order, not index order), with their
-    /// coordinates split per axis.
-    fn gather(&self, cell: usize, cand: &mut Vec<u32>, cx: &mut Vec<f32>, cy: &mut Vec<f32>, cz: &mut Vec<f32>) {
+    /// The ids of the points in the 3×3×3 cells around `cell`, sorted (index order).
+    fn gather(&self, cell: usize, cand: &mut Vec<u32>) {
         let [nx, ny, nz] = self.dims;
         let (x, y, z) = (cell % nx, (cell / nx) % ny, cell / (nx * ny));
         cand.clear();
-        cx.clear();
-        cy.clear();
-        cz.clear();
         for zz in z.saturating_sub(1)..=(z + 1).min(nz - 1) {
             for yy in y.saturating_sub(1)..=(y + 1).min(ny - 1) {
                 let row = (zz * ny + yy) * nx;
@@ -196,38 +193,38 @@ impl Grid {
                 // Cells x0..=x1 of one row are contiguous in the bucket arrays.
                 let (s, e) = (self.starts[row + x0] as usize, self.starts[row + x1 + 1] as usize);
                 cand.extend_from_slice(&self.ids[s..e]);
-                for p in &self.pts[s..e] {
-                    cx.push(p[0]);
-                    cy.push(p[1]);
-                    cz.push(p[2]);
-                }
             }
+        }
+        // One sort per cell, shared by its centres: each then scans in index order and stops at
+        // its k-th hit, exactly the brute force's loop over a superset of its hits. (A dense
+        // neighbourhood is not sorted: its centres take the per-cell scan instead.)
+        if cand.len() <= DENSE_CANDIDATES {
+            cand.sort_unstable();
         }
     }
 
-    /// Centre indices sorted by the grid cell they fall in (clamped), by a counting sort.
-    fn visit_order(&self, centres: &[Point]) -> Vec<u32> {
+    /// Centre indices grouped by the grid cell they fall in (counting sort), with that cell, or
+    /// `None` for a centre outside the grid (those come last, one run each).
+    fn visit_order(&self, centres: &[Point]) -> (Vec<u32>, Vec<Option<usize>>) {
         let ncell = self.starts.len() - 1;
-        let cell: Vec<u32> = centres
-            .iter()
-            .map(|p| {
-                let c = [0, 1, 2].map(|a| (self.coord(p[a], a).max(0) as usize).min(self.dims[a] - 1));
-                ((c[2] * self.dims[1] + c[1]) * self.dims[0] + c[0]) as u32
-            })
-            .collect();
-        let mut start = vec![0u32; ncell + 1];
+        let cell: Vec<Option<usize>> = centres.iter().map(|p| self.inside_cell(p)).collect();
+        let slot = |c: Option<usize>| c.unwrap_or(ncell);
+        let mut start = vec![0u32; ncell + 2];
         for &c in &cell {
-            start[c as usize + 1] += 1;
+            start[slot(c) + 1] += 1;
         }
-        for c in 0..ncell {
+        for c in 0..=ncell {
             start[c + 1] += start[c];
         }
         let mut order = vec![0u32; centres.len()];
+        let mut cells = vec![None; centres.len()];
         for (j, &c) in cell.iter().enumerate() {
-            order[start[c as usize] as usize] = j as u32;
-            start[c as usize] += 1;
+            let at = &mut start[slot(c)];
+            order[*at as usize] = j as u32;
+            cells[*at as usize] = c;
+            *at += 1;
         }
-        order
+        (order, cells)
     }
 
     #[inline(always)]
@@ -301,24 +298,53 @@ impl Grid {
     }
 }
 
-/// Tests every candidate (vectorised), then keeps the `k` smallest hit indices in order.
-#[allow(clippy::too_many_arguments)]
-fn scan_all(c: &Point, radius: f32, k: usize, cand: &[u32], cx: &[f32], cy: &[f32], cz: &[f32], flags: &mut Vec<bool>, hits: &mut Vec<u32>, best: &mut [u32]) -> usize {
-    flags.clear();
-    flags.extend(cx.iter().zip(cy).zip(cz).map(|((&x, &y), &z)| cuda_ball_hit(c, &[x, y, z], radius)));
-    // Branch-free compaction of the hit indices, then the k smallest in order.
-    hits.clear();
-    hits.resize(cand.len(), 0);
-    let mut nh = 0usize;
-    for (&i, &f) in cand.iter().zip(flags.iter()) {
-        hits[nh] = i;
-        nh += f as usize;
+/// Candidates of one cell neighbourhood in index order, coordinates split per axis so the hit
+/// test vectorises.
+#[derive(Default)]
+struct Candidates {
+    ids: Vec<u32>,
+    x: Vec<f32>,
+    y: Vec<f32>,
+    z: Vec<f32>,
+    out: Vec<u32>,
+}
+
+impl Candidates {
+    fn load(&mut self, xyz: &[Point]) {
+        for (axis, v) in [&mut self.x, &mut self.y, &mut self.z].into_iter().enumerate() {
+            v.clear();
+            v.extend(self.ids.iter().map(|&id| xyz[id as usize][axis]));
+        }
+        if self.out.len() <= self.ids.len() {
+            self.out.resize(self.ids.len() + 1, 0);
+        }
     }
-    hits.truncate(nh);
-    hits.sort_unstable();
-    hits.truncate(k);
-    best[..hits.len()].copy_from_slice(hits);
-    hits.len()
+
+    /// The first `k` hits (in index order) of centre `c`: candidates tested branch-free
+    /// (vectorised) 8 at a time and the hits compacted in order, stopping after the chunk that
+    /// reaches `k` (index order puts a full ball's k-th hit about halfway down the list).
+    #[inline]
+    fn scan(&mut self, c: &Point, radius: f32, k: usize, best: &mut [u32]) -> usize {
+        const CHUNK: usize = 8;
+        let mut len = 0usize;
+        let n = self.ids.len();
+        let mut at = 0usize;
+        while at < n && len < k {
+            let end = (at + CHUNK).min(n);
+            let mut hit = [false; CHUNK];
+            for (((h, &x), &y), &z) in hit.iter_mut().zip(&self.x[at..end]).zip(&self.y[at..end]).zip(&self.z[at..end]) {
+                *h = cuda_ball_hit(c, &[x, y, z], radius);
+            }
+            for (&id, &h) in self.ids[at..end].iter().zip(&hit) {
+                self.out[len] = id;
+                len += h as usize;
+            }
+            at = end;
+        }
+        let len = len.min(k);
+        best[..len].copy_from_slice(&self.out[..len]);
+        len
+    }
 }
 
 /// Centres `order[start..end]`, all in one grid cell (`Some`) or one centre outside the grid.
@@ -344,14 +370,14 @@ pub fn ball_query(xyz: &[Point], centres: &[Point], radius: f32, nsample: usize)
     let grid = Grid::new(xyz, radius);
     // Centres inside the grid, grouped by cell: the centres of one cell share one candidate list
     // (the points of the 27 cells around it). Centres outside the grid go one by one.
-    let order = grid.visit_order(centres);
+    let (order, cells) = grid.visit_order(centres);
     let mut runs: Vec<Run> = Vec::new();
     let mut s = 0usize;
     while s < order.len() {
-        let cell = grid.inside_cell(&centres[order[s] as usize]);
+        let cell = cells[s];
         let mut e = s + 1;
         if cell.is_some() {
-            while e < order.len() && grid.inside_cell(&centres[order[e] as usize]) == cell {
+            while e < order.len() && cells[e] == cell {
                 e += 1;
             }
         }
@@ -377,14 +403,16 @@ pub fn ball_query(xyz: &[Point], centres: &[Point], radius: f32, nsample: usize)
     tasks.into_par_iter().for_each(|(runs, out, cnt)| {
         let base = runs.first().map_or(0, |r| r.0);
         let mut best = vec![0u32; nsample];
-        let mut cand: Vec<u32> = Vec::new();
-        let (mut cx, mut cy, mut cz): (Vec<f32>, Vec<f32>, Vec<f32>) = (Vec::new(), Vec::new(), Vec::new());
-        let (mut flags, mut hits): (Vec<bool>, Vec<u32>) = (Vec::new(), Vec::new());
+        let mut cand = Candidates::default();
         for &(s, e, cell) in runs {
             let dense = match cell {
                 Some(cell) => {
-                    grid.gather(cell, &mut cand, &mut cx, &mut cy, &mut cz);
-                    cand.len() > DENSE_CANDIDATES
+                    grid.gather(cell, &mut cand.ids);
+                    let dense = cand.ids.len() > DENSE_CANDIDATES;
+                    if !dense {
+                        cand.load(xyz);
+                    }
+                    dense
                 }
                 None => true,
             };
@@ -393,7 +421,7 @@ pub fn ball_query(xyz: &[Point], centres: &[Point], radius: f32, nsample: usize)
                 let len = if dense {
                     grid.query(&c, radius, nsample, &mut best)
                 } else {
-                    scan_all(&c, radius, nsample, &cand, &cx, &cy, &cz, &mut flags, &mut hits, &mut best)
+                    cand.scan(&c, radius, nsample, &mut best)
                 };
                 let at = pos - base;
                 emit(&best[..len], &mut out[at * nsample..(at + 1) * nsample]);
