@@ -146,6 +146,31 @@ fn significant(v: f64) -> String {
     if s.contains('.') { s.trim_end_matches('0').trim_end_matches('.').to_owned() } else { s }
 }
 
+/// Tick values for a log axis over `[lo, hi]`: plotters' own log key points are the powers of
+/// ten only, so a stage whose loss spans less than a decade (EMD 150–250) got no labelled tick.
+/// Takes the coarsest of 1-2-5, 1-1.5-2-3-5-7 and 1…9 per decade that gives at least four ticks
+/// inside the range, else evenly spaced round values (a range narrower than a factor of ~2).
+fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
+    if !(lo > 0.0 && hi > lo && hi.is_finite()) {
+        return Vec::new();
+    }
+    let sets: [&[f64]; 3] = [&[1.0, 2.0, 5.0], &[1.0, 1.5, 2.0, 3.0, 5.0, 7.0], &[1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]];
+    let (e0, e1) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
+    for set in sets {
+        let ticks: Vec<f64> = (e0..=e1).flat_map(|e| set.iter().map(move |m| m * 10f64.powi(e))).filter(|&t| t >= lo && t <= hi).collect();
+        if ticks.len() >= 4 {
+            return ticks;
+        }
+    }
+    // Round linear steps: 1, 2 or 5 × 10^k, about five of them.
+    let raw = (hi - lo) / 5.0;
+    let mag = 10f64.powf(raw.log10().floor());
+    let step = [1.0, 2.0, 5.0, 10.0].into_iter().map(|m| m * mag).find(|&s| s >= raw).unwrap_or(10.0 * mag);
+    let first = (lo / step).ceil() as i64;
+    let last = (hi / step).floor() as i64;
+    (first..=last).map(|i| i as f64 * step).collect()
+}
+
 const PANEL: (u32, u32) = (640, 400);
 
 /// Draws every curve in its own panel (two per row) and writes the PNG.
@@ -188,7 +213,7 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, plotters::coord::Shift>
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(64)
-        .build_cartesian_2d(first..last.max(first + 1.0), (lo..hi).log_scale())?;
+        .build_cartesian_2d(first..last.max(first + 1.0), (lo..hi).log_scale().with_key_points(log_ticks(lo, hi)))?;
     chart
         .configure_mesh()
         .x_desc("step")
@@ -196,7 +221,7 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, plotters::coord::Shift>
         .label_style(("sans-serif", 13))
         .x_label_formatter(&|x| format!("{x:.0}"))
         .y_label_formatter(&|y| significant(*y))
-        .y_labels(6)
+        .y_labels(12)
         .light_line_style(WHITE)
         .draw()?;
     let raw = RGBColor(170, 195, 235);
@@ -238,6 +263,21 @@ base,2,32,3.5,emd_1024=191,reg=0.03,loss=191.03
 base,3,48,3.5,emd_1024=186,reg=0.03,loss=186.03,val_emd_1024=180,val_reg=0.03,val_loss=180.03
 dense0,1,64,1.0,cd_4096=0.2,loss=0.2
 ";
+
+    #[test]
+    fn log_axis_ticks_label_narrow_and_wide_ranges() {
+        // EMD 150–250: less than a decade, plotters' own points (powers of ten) label nothing.
+        let t = log_ticks(150.0, 250.0);
+        assert!(t.len() >= 4, "{t:?}");
+        assert!(t.iter().all(|&v| (150.0..=250.0).contains(&v)));
+        assert!(t.windows(2).all(|w| w[0] < w[1]));
+        // Several decades: the coarse 1-2-5 set.
+        assert_eq!(log_ticks(0.009, 1.1), vec![0.01, 0.02, 0.05, 0.1, 0.2, 0.5, 1.0]);
+        // Very narrow: round linear steps.
+        let t = log_ticks(176.0, 184.0);
+        assert!(t.len() >= 4 && t.iter().all(|&v| (176.0..=184.0).contains(&v)), "{t:?}");
+        assert!(log_ticks(0.0, 1.0).is_empty());
+    }
 
     #[test]
     fn parses_stages_and_keeps_the_resumed_steps() {
