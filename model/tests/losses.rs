@@ -122,13 +122,36 @@ fn approxmatch_matches_reference_transcription() {
         let a = cube(&mut rng, n, s);
         let b = cube(&mut rng, m, s);
         let (want, wmt) = approxmatch_ref(&to64(&a), &to64(&b));
-        for opts in [ApproxOptions { threads: 1, max_cache_bytes: 0 }, ApproxOptions { threads: 2, max_cache_bytes: usize::MAX }] {
+        for opts in [ApproxOptions { threads: 1, max_cache_bytes: 0, simd: true }, ApproxOptions { threads: 2, max_cache_bytes: usize::MAX, simd: true }] {
             let got = approxmatch_emd_with(&a, &b, &opts).unwrap() as f64;
             assert!((got - want).abs() <= 2e-5 * want.abs().max(1e-6), "n {n} m {m}: {got} vs {want}");
             let mt = approx_match_with(&a, &b, &opts).unwrap();
             let worst = (0..n).flat_map(|k| (0..m).map(move |l| (k, l))).map(|(k, l)| (mt.data[k * m + l] as f64 - wmt[k][l]).abs()).fold(0.0, f64::max);
             // f32 vs f64: at level -4^7 a 1e-7 error in d2 moves exp() by 0.16 %, hence the looser bound.
             assert!(worst < 2e-4, "n {n} m {m}: match differs by {worst}");
+        }
+    }
+}
+
+#[test]
+fn approxmatch_avx2_build_is_bit_identical() {
+    // The AVX2 build of the loops must be the baseline build bit for bit (same operations, same
+    // order): cost, gradient and match, cached and uncached, 1 and 2 workers, ragged sizes.
+    let mut rng = Rng::new(31);
+    for &(n, m) in &[(1usize, 1usize), (37, 53), (300, 300), (1024, 1024)] {
+        let a = shape_like(&mut rng, n);
+        let b = shape_like(&mut rng, m);
+        for (threads, max_cache_bytes) in [(1, 0), (2, usize::MAX)] {
+            let plain = ApproxOptions { threads, max_cache_bytes, simd: false };
+            let simd = ApproxOptions { simd: true, ..plain };
+            let (g0, g1) = (approxmatch_emd_with_grad_with(&a, &b, &plain).unwrap(), approxmatch_emd_with_grad_with(&a, &b, &simd).unwrap());
+            assert_eq!(g0.cost.to_bits(), g1.cost.to_bits(), "n {n} m {m}: cost {} vs {}", g0.cost, g1.cost);
+            assert!(g0.grad_a.iter().flatten().zip(g1.grad_a.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits()), "n {n}: grad_a");
+            assert!(g0.grad_b.iter().flatten().zip(g1.grad_b.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits()), "n {n}: grad_b");
+            if n <= 300 {
+                let (m0, m1) = (approx_match_with(&a, &b, &plain).unwrap(), approx_match_with(&a, &b, &simd).unwrap());
+                assert!(m0.data.iter().zip(&m1.data).all(|(x, y)| x.to_bits() == y.to_bits()), "n {n}: match");
+            }
         }
     }
 }
@@ -164,7 +187,7 @@ fn approxmatch_gradient_finite_differences() {
     let (ga, gb) = match_cost_grad(&a, &b, &mt).unwrap();
     // The fused pass gives the same gradient as matchcostgrad on the stored match.
     let fused = approxmatch_emd_with_grad(&a, &b).unwrap();
-    let fused1 = approxmatch_emd_with_grad_with(&a, &b, &ApproxOptions { threads: 1, max_cache_bytes: 0 }).unwrap();
+    let fused1 = approxmatch_emd_with_grad_with(&a, &b, &ApproxOptions { threads: 1, max_cache_bytes: 0, simd: true }).unwrap();
     for (x, y) in ga.iter().flatten().zip(fused.grad_a.iter().flatten()).chain(gb.iter().flatten().zip(fused.grad_b.iter().flatten())) {
         assert!((x - y).abs() < 1e-5, "{x} vs {y}");
     }

@@ -97,7 +97,7 @@ fn parity_approxmatch_cost() {
                 // The fused gradient pass and the uncached (recompute) path give the same cost.
                 let g = approxmatch_emd_with_grad_with(&a, &b, &opts).unwrap();
                 assert!(rel(g.cost as f64, got) < 1e-6);
-                let nocache = ApproxOptions { threads: 1, max_cache_bytes: 0 };
+                let nocache = ApproxOptions { threads: 1, max_cache_bytes: 0, simd: true };
                 let c2 = approxmatch_emd_with(&a, &b, &nocache).unwrap() as f64;
                 assert!(rel(c2, got) < 1e-6, "uncached {c2} vs cached {got}");
             }

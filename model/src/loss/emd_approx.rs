@@ -48,11 +48,14 @@ pub struct ApproxOptions {
     pub threads: usize,
     /// Cache one level's `exp` matrix when `4·n·m` bytes fit in this.
     pub max_cache_bytes: usize,
+    /// Run the AVX2 build of the loops when the CPU has AVX2 (the same operations in the same
+    /// order: bit-identical results, about twice the lanes of the baseline SSE2 build).
+    pub simd: bool,
 }
 
 impl Default for ApproxOptions {
     fn default() -> Self {
-        ApproxOptions { threads: default_threads(), max_cache_bytes: 64 << 20 }
+        ApproxOptions { threads: default_threads(), max_cache_bytes: 64 << 20, simd: true }
     }
 }
 
@@ -218,6 +221,7 @@ struct Job<'a> {
     dense: bool,
     multi_l: f32,
     multi_r: f32,
+    simd: bool,
 }
 
 /// What a worker returns: its cost share and, for the gradient, its rows of `grad_a` and its
@@ -228,10 +232,53 @@ struct WorkerOut {
     gb: Vec<f64>,
 }
 
+/// [`worker`] for the CPU at hand: the AVX2 build where there is AVX2 and `simd` is on.
+#[allow(clippy::too_many_arguments)]
+fn run_worker(
+    job: &Job,
+    t: usize,
+    rows: (usize, usize),
+    cols: (usize, usize),
+    cache: Option<&mut [f32]>,
+    mrows: Option<&mut [f32]>,
+    shared: &Shared,
+    barrier: &Barrier,
+) -> WorkerOut {
+    #[cfg(target_arch = "x86_64")]
+    if job.simd && std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the only contract of a `#[target_feature]` function is that the CPU has the
+        // feature, checked on the line above.
+        #[allow(unsafe_code)]
+        return unsafe { worker_avx2(job, t, rows, cols, cache, mrows, shared, barrier) };
+    }
+    worker(job, t, rows, cols, cache, mrows, shared, barrier)
+}
+
+/// [`worker`] (inlined, with every loop it calls) compiled with AVX2: the crate is built for
+/// baseline x86-64, whose 4-lane SSE2 halves the 8-lane loops below. No FMA contraction (Rust
+/// never fuses `a * b + c` by itself), so the results are the baseline build's bit for bit
+/// (test `approxmatch_avx2_build_is_bit_identical`).
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+#[allow(clippy::too_many_arguments)]
+fn worker_avx2(
+    job: &Job,
+    t: usize,
+    rows: (usize, usize),
+    cols: (usize, usize),
+    cache: Option<&mut [f32]>,
+    mrows: Option<&mut [f32]>,
+    shared: &Shared,
+    barrier: &Barrier,
+) -> WorkerOut {
+    worker(job, t, rows, cols, cache, mrows, shared, barrier)
+}
+
 #[allow(clippy::needless_range_loop)]
 /// One worker: owns rows `rows` (their E cache and match rows) and columns `cols` (pass 2's final
 /// step); runs all 10 levels, meeting the others at two barriers per level.
 #[allow(clippy::too_many_arguments)]
+#[inline(always)]
 fn worker(
     job: &Job,
     t: usize,
@@ -465,7 +512,7 @@ fn run(a: &[Point], b: &[Point], opts: &ApproxOptions, sink: Sink) -> Result<Out
         rem_r: SharedF32::new(m, multi_r),
         partial: (0..workers).map(|_| SharedF32::new(m, 0.0)).collect(),
     };
-    let job = Job { a, bs: &bs, m, sink, dense, multi_l, multi_r };
+    let job = Job { a, bs: &bs, m, sink, dense, multi_l, multi_r, simd: opts.simd };
     // Each worker gets its rows of the E cache and of the match.
     fn split<'v>(v: &'v mut [f32], on: bool, row_rs: &[(usize, usize)], m: usize) -> Vec<Option<&'v mut [f32]>> {
         let mut out: Vec<Option<&mut [f32]>> = Vec::new();
@@ -489,10 +536,10 @@ fn run(a: &[Point], b: &[Point], opts: &ApproxOptions, sink: Sink) -> Result<Out
         let mut it = cache_parts.into_iter().zip(match_parts).enumerate();
         let first = it.next();
         let handles: Vec<_> =
-            it.map(|(t, (c, mr))| sc.spawn(move || worker(job, t, row_rs[t], col_rs[t], c, mr, shared, barrier))).collect();
+            it.map(|(t, (c, mr))| sc.spawn(move || run_worker(job, t, row_rs[t], col_rs[t], c, mr, shared, barrier))).collect();
         let mut outs = Vec::with_capacity(workers);
         if let Some((t, (c, mr))) = first {
-            outs.push(worker(job, t, row_rs[t], col_rs[t], c, mr, shared, barrier));
+            outs.push(run_worker(job, t, row_rs[t], col_rs[t], c, mr, shared, barrier));
         }
         for h in handles {
             outs.push(h.join().unwrap_or_else(|p| std::panic::resume_unwind(p)));
