@@ -1,6 +1,8 @@
 //! The training loop: it learns, and a run split by `--resume` retraces an unbroken run.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use candle_core::{DType, Device, Tensor};
@@ -86,6 +88,7 @@ fn opts(stage: Stage, steps: u64, path: &std::path::Path) -> TrainOptions {
         adam: AdamConfig { lr: 1e-3, ..AdamConfig::default() },
         validate_every: None,
         validation_batches: 1,
+        stop: None,
     }
 }
 
@@ -117,6 +120,34 @@ fn resumed_run_retraces_an_unbroken_run() {
         let max = wa.iter().zip(&wc).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
         assert!(max <= 1e-6, "{stage}: resumed weights differ by {max}");
     }
+    std::fs::remove_dir_all(&dir).ok();
+}
+
+#[test]
+fn a_stop_request_ends_after_the_step_and_resumes_exactly() {
+    // The stop flag (what `densepcr train` sets on SIGINT) ends the run after the step in
+    // progress with the state saved: resuming retraces the unbroken run.
+    let dir = std::env::temp_dir().join(format!("densepcr-train-stop-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).expect("dir");
+    let (a, vm_a) = fresh(1);
+    train(&a, &vm_a, &mut Synthetic { pos: 0 }, &opts(Stage::Base, 4, &dir.join("a.safetensors")), |_| {}).expect("unbroken");
+    let path = dir.join("b.safetensors");
+    let flag = Arc::new(AtomicBool::new(false));
+    let (b, vm_b) = fresh(1);
+    let stopping = TrainOptions { stop: Some(flag.clone()), ..opts(Stage::Base, 4, &path) };
+    let meta = train(&b, &vm_b, &mut Synthetic { pos: 0 }, &stopping, |r| {
+        if r.step == 1 {
+            flag.store(true, Ordering::SeqCst);
+        }
+    })
+    .expect("stopped run");
+    assert_eq!(meta.step, 1, "ran past the stop request");
+    assert!(path.exists(), "no state saved on stop");
+    let (c, vm_c) = fresh(99);
+    let meta = train(&c, &vm_c, &mut Synthetic { pos: 0 }, &opts(Stage::Base, 4, &path), |_| {}).expect("resumed");
+    assert_eq!(meta.step, 4);
+    let max = weights(&vm_a).iter().zip(&weights(&vm_c)).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+    assert!(max <= 1e-6, "resumed after a stop, weights differ by {max}");
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -2,6 +2,8 @@
 
 use std::io::Write as _;
 use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
@@ -224,6 +226,19 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     let batches = |set: Set, seed: u64| CacheBatches { set, views, levels: cfg.levels(), seed, pos: 0, order: Vec::new(), order_epoch: 0 };
     let mut source = batches(Set::Train(set), args.seed);
     let mut validation = (!val_set.is_empty() && args.validate_every > 0).then(|| batches(Set::Validation(val_set), 1));
+    // Ctrl-C / SIGTERM: finish the step in progress, save the state, exit 130; a second one quits
+    // at once (losing what the last checkpoint does not hold).
+    let stop = Arc::new(AtomicBool::new(false));
+    {
+        let stop = stop.clone();
+        ctrlc::set_handler(move || {
+            if stop.swap(true, Ordering::SeqCst) {
+                std::process::exit(130);
+            }
+            eprintln!("\ninterrupted: saving the training state after this step (interrupt again to quit without saving)");
+        })
+        .context("installing the SIGINT/SIGTERM handler")?;
+    }
     let opts = TrainOptions {
         stage,
         batch: args.batch,
@@ -234,6 +249,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         adam: AdamConfig { lr: args.lr, ..AdamConfig::default() },
         validate_every: (args.validate_every > 0).then_some(args.validate_every),
         validation_batches: args.validation_batches,
+        stop: Some(stop.clone()),
     };
     let bar = indicatif::ProgressBar::new(if args.steps == u64::MAX { 0 } else { args.steps });
     bar.set_style(
@@ -278,6 +294,12 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         eprintln!("loss curves not drawn: {e:#}");
     }
     eprintln!("stage {stage}: {} steps, {} images seen, {:.2} h of training in total", meta.step, meta.images_seen, meta.train_secs / 3600.0);
+    if stop.load(Ordering::SeqCst) {
+        // Not the end of the budget: no export, and a non-zero status so that scripts running
+        // the schedule (scripts/train-shipped) do not take the stage for done.
+        eprintln!("stopped at step {}: state saved in {}; the same command resumes", meta.step, state_path.display());
+        std::process::exit(130);
+    }
     if let Some(out) = &args.export {
         checkpoint::save(&varmap, &cfg, &state::provenance(&meta), StoredDtype::F16, out)?;
         eprintln!("wrote {}", out.display());

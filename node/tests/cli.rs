@@ -213,6 +213,55 @@ fn train_hours_leave_out_a_suspension() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// Ctrl-C (SIGINT) during `train` saves the state after the step in progress and exits 130
+/// without exporting; the same command then resumes from that step.
+#[test]
+fn train_interrupted_saves_its_state_and_resumes() {
+    let dir = std::env::temp_dir().join(format!("densepcr-cli-sigint-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let data = dir.join("data");
+    let d = data.to_str().expect("utf8");
+    let o = densepcr(&["data", "build", "--source", "procedural", "--limit", "3", "--views", "1", "--surface-samples", "20000", "--out", d]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    let (state, log, export) = (dir.join("s.safetensors"), dir.join("run.csv"), dir.join("out.safetensors"));
+    let args = |steps: &str| {
+        vec![
+            "train".to_owned(), "--data".into(), d.into(), "--config".into(), "paper-div8".into(), "--stage".into(), "base".into(),
+            "--batch".into(), "2".into(), "--validate-every".into(), "0".into(), "--steps".into(), steps.into(),
+            "--state".into(), state.to_str().expect("utf8").into(), "--log".into(), log.to_str().expect("utf8").into(),
+            "--export".into(), export.to_str().expect("utf8").into(),
+        ]
+    };
+    let child = Command::new(env!("CARGO_BIN_EXE_densepcr"))
+        .args(args("100000"))
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .expect("spawn train");
+    // Wait for the first logged step, then interrupt.
+    let t0 = std::time::Instant::now();
+    while std::fs::read_to_string(&log).map_or(0, |l| l.lines().count()) < 1 {
+        assert!(t0.elapsed().as_secs() < 300, "no step logged in 300 s");
+        std::thread::sleep(std::time::Duration::from_millis(100));
+    }
+    assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().expect("kill").success());
+    let o = child.wait_with_output().expect("train");
+    let err = String::from_utf8_lossy(&o.stderr).into_owned();
+    assert_eq!(o.status.code(), Some(130), "{err}");
+    assert!(err.contains("stopped at step"), "{err}");
+    assert!(state.exists(), "no state after the interrupt: {err}");
+    assert!(!export.exists(), "an interrupted run exported a checkpoint");
+    let stopped_at: u64 = std::fs::read_to_string(&log).expect("log").lines().last().and_then(|l| l.split(',').nth(1)).and_then(|s| s.parse().ok()).expect("step");
+    // The same command with a budget just past that step resumes there and finishes.
+    let target = (stopped_at + 1).to_string();
+    let o = densepcr(&args(&target).iter().map(String::as_str).collect::<Vec<_>>());
+    assert!(o.status.success(), "{:?}", text(&o));
+    let steps: Vec<u64> = std::fs::read_to_string(&log).expect("log").lines().filter_map(|l| l.split(',').nth(1)?.parse().ok()).collect();
+    assert_eq!(steps.last(), Some(&(stopped_at + 1)), "resumed run did not continue from step {stopped_at}: {steps:?}");
+    assert!(export.exists(), "the finished run exported nothing");
+    std::fs::remove_dir_all(&dir).ok();
+}
+
 /// The shipped sample bag is what its README command makes: `densepcr data sample-bag -o …`
 /// renders the same 24 messages (topics, schemas, QoS, stamps, bytes). Needs Debian's
 /// `sweethome3d-furniture`, which `.ci/run` installs.

@@ -8,6 +8,8 @@
 
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 use candle_core::{DType, Device, Tensor};
@@ -42,6 +44,9 @@ pub struct TrainOptions {
     pub validate_every: Option<u64>,
     /// Batches per validation pass.
     pub validation_batches: usize,
+    /// Set (e.g. by a SIGINT handler) to stop after the step in progress; the state is saved
+    /// as at any other end, so a resumed run goes on exactly from there.
+    pub stop: Option<Arc<AtomicBool>>,
 }
 
 /// Progress after one step.
@@ -180,7 +185,8 @@ pub fn train_with_validation(
     }
     let clock = ActiveClock::start();
     let mut last_save = Instant::now();
-    while meta.step < opts.max_steps && opts.max_time.is_none_or(|t| clock.elapsed() < t) {
+    let stopped = || opts.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst));
+    while meta.step < opts.max_steps && opts.max_time.is_none_or(|t| clock.elapsed() < t) && !stopped() {
         let t0 = clock.elapsed();
         let batch = source.next_batch(opts.batch)?;
         let (loss, parts) = stage_loss(model, opts.stage, &batch, &vars)?;
