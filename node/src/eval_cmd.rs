@@ -9,6 +9,7 @@ use clap::Args;
 use densepcr_model::data::Dataset;
 use densepcr_model::metrics::{self, CloudMetrics, EvalOptions, IcpMode, IcpOptions, MeanMetrics};
 use densepcr_model::net::checkpoint::Checkpoint;
+use rayon::prelude::*;
 
 #[derive(Debug, Args)]
 pub struct EvalArgs {
@@ -63,23 +64,38 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         emd: if args.no_emd { None } else { EvalOptions::default().emd },
         ..EvalOptions::default()
     };
-    let bar = indicatif::ProgressBar::new((count * args.views) as u64);
     // Per level: (category, metrics) of every evaluated view.
     let mut records: Vec<Vec<(String, CloudMetrics)>> = vec![Vec::new(); levels.len()];
-    for i in 0..count {
-        let item = &set.items()[i];
-        let views = args.views.min(item.views());
-        for v in 0..views {
+    let views: Vec<(usize, usize)> = (0..count).flat_map(|i| (0..args.views.min(set.items()[i].views())).map(move |v| (i, v))).collect();
+    let bar = indicatif::ProgressBar::new((views.len() * levels.len()) as u64);
+    // The metrics (the EMD solver is serial per cloud) take far longer than the network: the
+    // views of a chunk are reconstructed one by one (the network uses every thread), then their
+    // clouds are scored in parallel, finest level first, and recorded in view order.
+    for chunk in views.chunks(4 * rayon::current_num_threads().max(1)) {
+        let mut jobs = Vec::new();
+        for &(i, v) in chunk {
             let input = set.view(i, v)?;
             let img = Tensor::from_vec(input, (1, 128, 128, 3), &Device::Cpu)?;
             for (l, pred) in model.forward_levels(&img)?.iter().enumerate() {
                 let flat: Vec<f32> = pred.flatten_all()?.to_vec1()?;
                 let pred: Vec<[f32; 3]> = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
-                let gt = set.points(i, levels[l])?;
-                let m = metrics::evaluate(&gt, &pred, &opts).with_context(|| format!("{} view {v}", item.id()))?;
-                records[l].push((item.category().to_owned(), m));
+                jobs.push((i, v, l, set.points(i, levels[l])?, pred));
             }
-            bar.inc(1);
+        }
+        let mut order: Vec<usize> = (0..jobs.len()).collect();
+        order.sort_by_key(|&j| std::cmp::Reverse(jobs[j].3.len()));
+        let mut scored: Vec<(usize, Result<CloudMetrics>)> = order
+            .into_par_iter()
+            .map(|j| {
+                let (i, v, _, gt, pred) = &jobs[j];
+                let m = metrics::evaluate(gt, pred, &opts).with_context(|| format!("{} view {v}", set.items()[*i].id()));
+                bar.inc(1);
+                (j, m)
+            })
+            .collect();
+        scored.sort_by_key(|(j, _)| *j);
+        for ((i, _, l, _, _), (_, m)) in jobs.iter().zip(scored) {
+            records[*l].push((set.items()[*i].category().to_owned(), m?));
         }
     }
     bar.finish_and_clear();

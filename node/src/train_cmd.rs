@@ -35,7 +35,8 @@ pub struct TrainArgs {
     /// suspended, e.g. by SIGSTOP or Ctrl-Z, does not count).
     #[arg(long)]
     pub hours: Option<f64>,
-    /// Training state (weights, Adam moments, data position); resumed if it exists.
+    /// Training state (weights, Adam moments, data position); resumed if it exists, saved every
+    /// `--checkpoint-minutes`, at the end and on Ctrl-C / SIGTERM (which then exits 130).
     #[arg(long)]
     pub state: Option<PathBuf>,
     /// Start from the weights of this checkpoint (e.g. the shipped model) when there is no state
