@@ -165,16 +165,22 @@ fn data_build_train_export_info_end_to_end() {
     std::fs::remove_dir_all(&dir).ok();
 }
 
+/// A fresh temp dir for `test` holding a 3-model, 1-view procedural cache in `data/`.
+fn tiny_cache(test: &str) -> (std::path::PathBuf, String) {
+    let dir = std::env::temp_dir().join(format!("densepcr-cli-{test}-{}", std::process::id()));
+    std::fs::remove_dir_all(&dir).ok();
+    let data = dir.join("data").to_str().expect("utf8").to_owned();
+    let o = densepcr(&["data", "build", "--source", "procedural", "--limit", "3", "--views", "1", "--surface-samples", "20000", "--out", &data]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    (dir, data)
+}
+
 /// `--hours` counts training time: a run suspended with SIGSTOP goes on after SIGCONT for the
 /// rest of its budget instead of stopping at once, and the pause is not logged as step time.
 #[test]
 fn train_hours_leave_out_a_suspension() {
-    let dir = std::env::temp_dir().join(format!("densepcr-cli-hours-{}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
-    let data = dir.join("data");
-    let d = data.to_str().expect("utf8");
-    let o = densepcr(&["data", "build", "--source", "procedural", "--limit", "3", "--views", "1", "--surface-samples", "20000", "--out", d]);
-    assert!(o.status.success(), "{:?}", text(&o));
+    let (dir, data) = tiny_cache("hours");
+    let d = data.as_str();
     let log = dir.join("hours.csv");
     let budget = 6.0; // seconds of training
     let started = std::time::Instant::now();
@@ -217,12 +223,8 @@ fn train_hours_leave_out_a_suspension() {
 /// without exporting; the same command then resumes from that step.
 #[test]
 fn train_interrupted_saves_its_state_and_resumes() {
-    let dir = std::env::temp_dir().join(format!("densepcr-cli-sigint-{}", std::process::id()));
-    std::fs::remove_dir_all(&dir).ok();
-    let data = dir.join("data");
-    let d = data.to_str().expect("utf8");
-    let o = densepcr(&["data", "build", "--source", "procedural", "--limit", "3", "--views", "1", "--surface-samples", "20000", "--out", d]);
-    assert!(o.status.success(), "{:?}", text(&o));
+    let (dir, data) = tiny_cache("sigint");
+    let d = data.as_str();
     let (state, log, export) = (dir.join("s.safetensors"), dir.join("run.csv"), dir.join("out.safetensors"));
     let args = |steps: &str| {
         vec![

@@ -411,7 +411,7 @@ impl PriceTree {
 }
 
 /// Lanes of the dense row scans: independent per-lane minima that the compiler keeps in vector
-/// registers (the crate has no `unsafe`, so no intrinsics).
+/// registers, without intrinsics.
 const LANES: usize = 8;
 
 /// `1 − 2⁻²⁰`: an f32 value `c32 + p32` (cost computed in f32: ≤ 3.5·2⁻²⁴ relative error; price
