@@ -72,7 +72,7 @@ pub enum DataError {
         source: tobj::LoadError,
     },
     /// A mesh format this version does not read.
-    #[error("{path}: unsupported mesh format (OBJ only in this version)")]
+    #[error("{path}: not an OBJ file")]
     UnsupportedFormat {
         /// The mesh path.
         path: String,

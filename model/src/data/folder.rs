@@ -1,19 +1,24 @@
-//! Any folder of meshes: every `*.obj` below it, the category being the first sub-folder
-//! (`chairs/ikea/a.obj` → `chairs`; files at the top → `uncategorized`), the id the path relative
-//! to the folder with `/` separators. Meshes are taken as already y up, front towards +z.
+//! Any folder of meshes: every OBJ, STL and PLY file below it, the category being the first
+//! sub-folder (`chairs/ikea/a.obj` → `chairs`; files at the top → `uncategorized`), the id the
+//! path relative to the folder with `/` separators. Meshes are taken as already y up, front
+//! towards +z.
 //!
-//! OBJ only in this version; PLY, STL, OFF and glTF files are listed as skipped.
+//! OFF, glTF and the other formats of [`UNSUPPORTED_MESH_EXTENSIONS`] are listed as skipped.
 
 use std::path::{Path, PathBuf};
 
 use super::error::DataError;
-use super::obj::{DirReader, load_obj};
+use super::meshfile::{load_ply, load_stl};
+use super::obj::{DirReader, FileReader, load_obj};
 use super::source::{LoadedModel, MeshSource, ModelInfo};
 
-/// Extensions recognised as meshes that this version cannot read yet.
-pub const UNSUPPORTED_MESH_EXTENSIONS: &[&str] = &["ply", "stl", "off", "gltf", "glb", "fbx", "dae", "3ds"];
+/// Mesh file extensions this version reads (lower case).
+pub const MESH_EXTENSIONS: &[&str] = &["obj", "stl", "ply"];
 
-/// A folder of OBJ meshes.
+/// Extensions recognised as meshes that this version cannot read yet.
+pub const UNSUPPORTED_MESH_EXTENSIONS: &[&str] = &["off", "gltf", "glb", "fbx", "dae", "3ds"];
+
+/// A folder of OBJ, STL and PLY meshes.
 pub struct FolderSource {
     root: PathBuf,
     infos: Vec<ModelInfo>,
@@ -49,9 +54,9 @@ impl FolderSource {
             let parts: Vec<String> = rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
             let id = parts.join("/");
             let ext = f.extension().map(|e| e.to_string_lossy().to_lowercase()).unwrap_or_default();
-            if ext != "obj" {
+            if !MESH_EXTENSIONS.contains(&ext.as_str()) {
                 if UNSUPPORTED_MESH_EXTENSIONS.contains(&ext.as_str()) {
-                    warnings.push(format!("{id}: .{ext} meshes are not read in this version (OBJ only); skipped"));
+                    warnings.push(format!("{id}: .{ext} meshes are not read in this version (OBJ, STL, PLY); skipped"));
                 }
                 continue;
             }
@@ -92,7 +97,12 @@ impl MeshSource for FolderSource {
             .ok_or(DataError::InvalidOption { name: "index", reason: format!("no model {index}") })?;
         let mut reader = DirReader::new(&self.root);
         let mut warnings = Vec::new();
-        let mesh = load_obj(&mut reader, &info.id, &mut warnings)?;
+        let ext = info.id.rsplit('.').next().unwrap_or_default().to_lowercase();
+        let mesh = match ext.as_str() {
+            "stl" => load_stl(&reader.read(&info.id)?, &info.id)?,
+            "ply" => load_ply(&reader.read(&info.id)?, &info.id)?,
+            _ => load_obj(&mut reader, &info.id, &mut warnings)?,
+        };
         Ok(LoadedModel { mesh, warnings })
     }
 

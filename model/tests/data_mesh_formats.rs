@@ -1,0 +1,117 @@
+//! STL and PLY meshes read against files another implementation wrote (PyPI trimesh:
+//! `tests/fixtures/meshes/make.py`): the same triangles, corner order included, as the OBJ it
+//! wrote of the same shape; and the folder source reading them.
+#![allow(clippy::unwrap_used, clippy::expect_used)]
+
+use std::path::{Path, PathBuf};
+
+use densepcr_model::data::meshfile::{load_ply, load_stl};
+use densepcr_model::data::mesh::TriMesh;
+use densepcr_model::data::obj::{DirReader, load_obj};
+use densepcr_model::data::{FolderSource, MeshSource};
+
+fn fixtures() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/meshes")
+}
+
+fn read(name: &str) -> Vec<u8> {
+    std::fs::read(fixtures().join(name)).unwrap()
+}
+
+/// Each triangle as its three corners' coordinates, rotated to start at the smallest corner (so
+/// the winding is kept), the list sorted: equal for two readers of one shape whatever their
+/// vertex numbering.
+fn triangles(m: &TriMesh) -> Vec<[[i64; 3]; 3]> {
+    let key = |i: u32| m.positions[i as usize].map(|c| (c as f64 * 1e6).round() as i64);
+    let mut out: Vec<[[i64; 3]; 3]> = m
+        .faces
+        .iter()
+        .map(|f| {
+            let c = f.v.map(key);
+            let r = (0..3).min_by_key(|&k| c[k]).unwrap();
+            [c[r], c[(r + 1) % 3], c[(r + 2) % 3]]
+        })
+        .collect();
+    out.sort();
+    out
+}
+
+fn reference() -> TriMesh {
+    let mut w = Vec::new();
+    load_obj(&mut DirReader::new(&fixtures()), "shape.obj", &mut w).unwrap()
+}
+
+#[test]
+fn stl_and_ply_from_trimesh_hold_the_obj_triangles() {
+    let want = reference();
+    assert_eq!(want.faces.len(), 16);
+    let area = want.area();
+    assert!((area - 10.172604).abs() < 1e-5, "trimesh's area of the shape: {area}");
+    for (name, mesh) in [
+        ("shape-binary.stl", load_stl(&read("shape-binary.stl"), "shape-binary.stl").unwrap()),
+        ("shape-ascii.stl", load_stl(&read("shape-ascii.stl"), "shape-ascii.stl").unwrap()),
+        ("shape-binary.ply", load_ply(&read("shape-binary.ply"), "shape-binary.ply").unwrap()),
+        ("shape-ascii.ply", load_ply(&read("shape-ascii.ply"), "shape-ascii.ply").unwrap()),
+    ] {
+        assert_eq!(triangles(&mesh), triangles(&want), "{name}");
+        assert!((mesh.area() - area).abs() < 1e-6, "{name}");
+        // Shared vertices: STL stores each triangle's corners; stl_io merges equal ones.
+        assert_eq!(mesh.positions.len(), 12, "{name}");
+    }
+}
+
+#[test]
+fn ply_polygons_are_fanned_and_any_numeric_type_is_read() {
+    let ply = "ply\nformat ascii 1.0\nelement vertex 5\nproperty double x\nproperty double y\nproperty double z\n\
+property uchar red\nelement face 2\nproperty list uchar ushort vertex_indices\nend_header\n\
+0 0 0 1\n1 0 0 2\n1 1 0 3\n0 1 0 4\n0.5 0.5 1 5\n4 0 1 2 3\n3 0 1 4\n";
+    let m = load_ply(ply.as_bytes(), "quad.ply").unwrap();
+    let faces: Vec<[u32; 3]> = m.faces.iter().map(|f| f.v).collect();
+    assert_eq!(faces, [[0, 1, 2], [0, 2, 3], [0, 1, 4]]);
+    assert_eq!(m.positions[4], [0.5, 0.5, 1.0]);
+}
+
+#[test]
+fn broken_stl_and_ply_are_refused_with_the_path_and_the_reason() {
+    let err = |e: densepcr_model::data::DataError| e.to_string();
+    // A point cloud PLY: vertices, no faces.
+    let cloud = "ply\nformat ascii 1.0\nelement vertex 1\nproperty float x\nproperty float y\nproperty float z\nend_header\n0 0 0\n";
+    let e = err(load_ply(cloud.as_bytes(), "scan.ply").unwrap_err());
+    assert!(e.contains("scan.ply") && e.contains("no `face` element"), "{e}");
+    // A face pointing past the vertices.
+    let dangling = "ply\nformat ascii 1.0\nelement vertex 3\nproperty float x\nproperty float y\nproperty float z\n\
+element face 1\nproperty list uchar int vertex_indices\nend_header\n0 0 0\n1 0 0\n0 1 0\n3 0 1 7\n";
+    let e = err(load_ply(dangling.as_bytes(), "d.ply").unwrap_err());
+    assert!(e.contains("d.ply") && e.contains("missing vertex"), "{e}");
+    assert!(err(load_ply(b"not a ply", "x.ply").unwrap_err()).contains("x.ply: PLY"));
+    // A binary STL whose header claims 50 million triangles: refused before anything is reserved.
+    let mut stl = read("shape-binary.stl");
+    stl[80..84].copy_from_slice(&50_000_000u32.to_le_bytes());
+    let e = err(load_stl(&stl, "big.stl").unwrap_err());
+    assert!(e.contains("big.stl") && e.contains("claims 50000000 triangles"), "{e}");
+    // Cut mid-triangle.
+    let stl = read("shape-binary.stl");
+    assert!(load_stl(&stl[..stl.len() - 10], "cut.stl").is_err());
+}
+
+#[test]
+fn a_folder_of_stl_and_ply_meshes_is_a_source() {
+    let d = std::env::temp_dir().join(format!("densepcr-meshfmt-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(d.join("boxes")).unwrap();
+    std::fs::create_dir_all(d.join("scans")).unwrap();
+    let copy = |from: &str, to: &Path| std::fs::copy(fixtures().join(from), d.join(to)).unwrap();
+    copy("shape-binary.stl", Path::new("boxes/a.STL"));
+    copy("shape-ascii.ply", Path::new("scans/b.ply"));
+    copy("shape.obj", Path::new("c.obj"));
+    let src = FolderSource::open(&d).unwrap();
+    let got: Vec<(&str, &str)> = src.models().iter().map(|m| (m.id.as_str(), m.category.as_str())).collect();
+    assert_eq!(got, [("boxes/a.STL", "boxes"), ("c.obj", "uncategorized"), ("scans/b.ply", "scans")]);
+    assert!(src.listing_warnings().is_empty());
+    let want = triangles(&reference());
+    for i in 0..3 {
+        let m = src.load(i).unwrap();
+        assert_eq!(triangles(&m.mesh), want, "{}", src.models()[i].id);
+    }
+    let _ = std::fs::remove_dir_all(&d);
+}
