@@ -1,11 +1,12 @@
-//! STL and PLY meshes read against files another implementation wrote (PyPI trimesh:
-//! `tests/fixtures/meshes/make.py`): the same triangles, corner order included, as the OBJ it
-//! wrote of the same shape; and the folder source reading them.
+//! STL, PLY and glTF meshes read against files another implementation wrote (PyPI trimesh:
+//! `tests/fixtures/meshes/make.py`): the same triangles, winding included, as the OBJ it wrote
+//! of the same shape (for glTF, of the same scene with its node transforms applied); and the
+//! folder source reading them.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::path::{Path, PathBuf};
 
-use densepcr_model::data::meshfile::{load_ply, load_stl};
+use densepcr_model::data::meshfile::{load_gltf, load_ply, load_stl};
 use densepcr_model::data::mesh::TriMesh;
 use densepcr_model::data::obj::{DirReader, load_obj};
 use densepcr_model::data::{FolderSource, MeshSource};
@@ -18,22 +19,23 @@ fn read(name: &str) -> Vec<u8> {
     std::fs::read(fixtures().join(name)).unwrap()
 }
 
-/// Each triangle as its three corners' coordinates, rotated to start at the smallest corner (so
-/// the winding is kept), the list sorted: equal for two readers of one shape whatever their
-/// vertex numbering.
-fn triangles(m: &TriMesh) -> Vec<[[i64; 3]; 3]> {
-    let key = |i: u32| m.positions[i as usize].map(|c| (c as f64 * 1e6).round() as i64);
-    let mut out: Vec<[[i64; 3]; 3]> = m
-        .faces
-        .iter()
-        .map(|f| {
-            let c = f.v.map(key);
-            let r = (0..3).min_by_key(|&k| c[k]).unwrap();
-            [c[r], c[(r + 1) % 3], c[(r + 2) % 3]]
-        })
-        .collect();
-    out.sort();
-    out
+/// Asserts that two meshes hold the same triangles, each with the same winding, whatever their
+/// vertex numbering and face order (corners within 1e-5: glTF node transforms are applied in
+/// f32 by us and in f64 by trimesh).
+fn assert_same_triangles(got: &TriMesh, want: &TriMesh, what: &str) {
+    let tri = |m: &TriMesh, f: &densepcr_model::data::Face| f.v.map(|i| m.positions[i as usize]);
+    let close = |a: [f32; 3], b: [f32; 3]| (0..3).all(|k| (a[k] - b[k]).abs() < 1e-5);
+    assert_eq!(got.faces.len(), want.faces.len(), "{what}: triangle count");
+    let mut used = vec![false; got.faces.len()];
+    for f in &want.faces {
+        let w = tri(want, f);
+        let hit = got.faces.iter().enumerate().position(|(j, g)| {
+            let g = tri(got, g);
+            !used[j] && (0..3).any(|r| (0..3).all(|k| close(g[(k + r) % 3], w[k])))
+        });
+        let j = hit.unwrap_or_else(|| panic!("{what}: no triangle {w:?} (same winding)"));
+        used[j] = true;
+    }
 }
 
 fn reference() -> TriMesh {
@@ -53,7 +55,7 @@ fn stl_and_ply_from_trimesh_hold_the_obj_triangles() {
         ("shape-binary.ply", load_ply(&read("shape-binary.ply"), "shape-binary.ply").unwrap()),
         ("shape-ascii.ply", load_ply(&read("shape-ascii.ply"), "shape-ascii.ply").unwrap()),
     ] {
-        assert_eq!(triangles(&mesh), triangles(&want), "{name}");
+        assert_same_triangles(&mesh, &want, name);
         assert!((mesh.area() - area).abs() < 1e-6, "{name}");
         // Shared vertices: STL stores each triangle's corners; stl_io merges equal ones.
         assert_eq!(mesh.positions.len(), 12, "{name}");
@@ -104,14 +106,39 @@ fn a_folder_of_stl_and_ply_meshes_is_a_source() {
     copy("shape-binary.stl", Path::new("boxes/a.STL"));
     copy("shape-ascii.ply", Path::new("scans/b.ply"));
     copy("shape.obj", Path::new("c.obj"));
+    copy("shape.glb", Path::new("boxes/d.glb"));
     let src = FolderSource::open(&d).unwrap();
     let got: Vec<(&str, &str)> = src.models().iter().map(|m| (m.id.as_str(), m.category.as_str())).collect();
-    assert_eq!(got, [("boxes/a.STL", "boxes"), ("c.obj", "uncategorized"), ("scans/b.ply", "scans")]);
+    assert_eq!(
+        got,
+        [("boxes/a.STL", "boxes"), ("boxes/d.glb", "boxes"), ("c.obj", "uncategorized"), ("scans/b.ply", "scans")]
+    );
     assert!(src.listing_warnings().is_empty());
-    let want = triangles(&reference());
-    for i in 0..3 {
+    let want = reference();
+    for i in 0..4 {
         let m = src.load(i).unwrap();
-        assert_eq!(triangles(&m.mesh), want, "{}", src.models()[i].id);
+        assert_same_triangles(&m.mesh, &want, &src.models()[i].id);
     }
+    let _ = std::fs::remove_dir_all(&d);
+}
+
+#[test]
+fn gltf_scenes_are_placed_by_their_node_transforms() {
+    let mut w = Vec::new();
+    let glb = load_gltf(&fixtures().join("shape.glb"), "shape.glb", &mut w).unwrap();
+    assert_same_triangles(&glb, &reference(), "shape.glb");
+    let gltf = load_gltf(&fixtures().join("scene-gltf/model.gltf"), "model.gltf", &mut w).unwrap();
+    let mut flat = Vec::new();
+    let want = load_obj(&mut DirReader::new(&fixtures()), "scene.obj", &mut flat).unwrap();
+    assert_same_triangles(&gltf, &want, "scene-gltf/model.gltf");
+    assert!((gltf.area() - want.area()).abs() < 1e-4);
+    assert!(w.is_empty(), "{w:?}");
+    // A buffer that is not there: the path and glTF's reason.
+    let d = std::env::temp_dir().join(format!("densepcr-gltf-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    std::fs::copy(fixtures().join("scene-gltf/model.gltf"), d.join("m.gltf")).unwrap();
+    let e = load_gltf(&d.join("m.gltf"), "m.gltf", &mut w).unwrap_err().to_string();
+    assert!(e.starts_with("m.gltf: glTF:"), "{e}");
     let _ = std::fs::remove_dir_all(&d);
 }

@@ -16,7 +16,7 @@ use indicatif::{ProgressBar, ProgressStyle};
 pub enum SourceKind {
     /// Sweet Home 3D furniture libraries (`*.sh3f`, Debian's `sweethome3d-furniture`).
     Sh3d,
-    /// Every OBJ, STL and PLY mesh under `--mesh-dir`, the category being the first sub-folder.
+    /// Every OBJ, STL, PLY and glTF mesh under `--mesh-dir`, the category being the first sub-folder.
     Folder,
     /// The procedural set of `--seed` (`--limit` models, default 100).
     Procedural,
@@ -31,7 +31,7 @@ pub struct DataBuildArgs {
     /// ~/.cache/densepcr/sh3d/root/usr/share/sweethome3d/furniture).
     #[arg(long, value_name = "DIR")]
     pub sh3d_dir: Option<PathBuf>,
-    /// Folder of OBJ, STL and PLY meshes (for `--source folder`).
+    /// Folder of OBJ, STL, PLY and glTF meshes (for `--source folder`).
     #[arg(long, value_name = "DIR")]
     pub mesh_dir: Option<PathBuf>,
     /// Cache folder (default: ~/.cache/densepcr/data/<source-name>).

@@ -1,24 +1,24 @@
-//! Any folder of meshes: every OBJ, STL and PLY file below it, the category being the first
+//! Any folder of meshes: every OBJ, STL, PLY and glTF file below it, the category being the first
 //! sub-folder (`chairs/ikea/a.obj` → `chairs`; files at the top → `uncategorized`), the id the
 //! path relative to the folder with `/` separators. Meshes are taken as already y up, front
 //! towards +z.
 //!
-//! OFF, glTF and the other formats of [`UNSUPPORTED_MESH_EXTENSIONS`] are listed as skipped.
+//! OFF and the other formats of [`UNSUPPORTED_MESH_EXTENSIONS`] are listed as skipped.
 
 use std::path::{Path, PathBuf};
 
 use super::error::DataError;
-use super::meshfile::{load_ply, load_stl};
+use super::meshfile::{load_gltf, load_ply, load_stl};
 use super::obj::{DirReader, FileReader, load_obj};
 use super::source::{LoadedModel, MeshSource, ModelInfo};
 
 /// Mesh file extensions this version reads (lower case).
-pub const MESH_EXTENSIONS: &[&str] = &["obj", "stl", "ply"];
+pub const MESH_EXTENSIONS: &[&str] = &["obj", "stl", "ply", "gltf", "glb"];
 
 /// Extensions recognised as meshes that this version cannot read yet.
-pub const UNSUPPORTED_MESH_EXTENSIONS: &[&str] = &["off", "gltf", "glb", "fbx", "dae", "3ds"];
+pub const UNSUPPORTED_MESH_EXTENSIONS: &[&str] = &["off", "fbx", "dae", "3ds"];
 
-/// A folder of OBJ, STL and PLY meshes.
+/// A folder of OBJ, STL, PLY and glTF meshes.
 pub struct FolderSource {
     root: PathBuf,
     infos: Vec<ModelInfo>,
@@ -101,6 +101,7 @@ impl MeshSource for FolderSource {
         let mesh = match ext.as_str() {
             "stl" => load_stl(&reader.read(&info.id)?, &info.id)?,
             "ply" => load_ply(&reader.read(&info.id)?, &info.id)?,
+            "gltf" | "glb" => load_gltf(&self.root.join(&info.id), &info.id, &mut warnings)?,
             _ => load_obj(&mut reader, &info.id, &mut warnings)?,
         };
         Ok(LoadedModel { mesh, warnings })

@@ -1,11 +1,13 @@
-//! STL and PLY meshes (for `--source folder`), read by well-kept crates (`stl_io`, `ply-rs-bw`)
-//! into the same [`TriMesh`] the OBJ reader makes. Neither format carries MTL-style materials,
-//! so these meshes get the default material (PLY vertex colours are not read in this version).
+//! STL, PLY and glTF meshes (for `--source folder`), read by well-kept crates (`stl_io`,
+//! `ply-rs-bw`, `gltf`) into the same [`TriMesh`] the OBJ reader makes. STL and PLY carry no
+//! MTL-style materials, so they get the default material (PLY vertex colours are not read in
+//! this version); glTF materials give their base colour factor (textures are not read).
 
 use std::io::Cursor;
+use std::path::Path;
 
 use super::error::DataError;
-use super::mesh::{Face, TriMesh};
+use super::mesh::{Face, Material, TriMesh};
 
 fn bad(path: &str, reason: String) -> DataError {
     DataError::BadMesh { what: path.to_owned(), reason }
@@ -66,4 +68,80 @@ pub fn load_ply(bytes: &[u8], path: &str) -> Result<TriMesh, DataError> {
     let mesh = TriMesh { positions, faces, materials: Vec::new() };
     mesh.validate(path)?;
     Ok(mesh)
+}
+
+/// Reads glTF 2.0 (`.gltf` with its buffers, or `.glb`): every triangle primitive of the default
+/// scene (or the first), placed by its node's world transform, with its material's base colour.
+pub fn load_gltf(file: &Path, path: &str, warnings: &mut Vec<String>) -> Result<TriMesh, DataError> {
+    let (doc, buffers, _images) = gltf::import(file).map_err(|e| bad(path, format!("glTF: {e}")))?;
+    let scene = doc
+        .default_scene()
+        .or_else(|| doc.scenes().next())
+        .ok_or_else(|| bad(path, "glTF: no scene".into()))?;
+    let mut mesh = TriMesh::default();
+    let mut material_of = std::collections::HashMap::new();
+    let identity = [[1.0f32, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let mut stack: Vec<(gltf::Node, [[f32; 4]; 4])> = scene.nodes().map(|n| (n, identity)).collect();
+    let mut skipped = 0usize;
+    while let Some((node, parent)) = stack.pop() {
+        let world = mat_mul(&parent, &node.transform().matrix());
+        for child in node.children() {
+            stack.push((child, world));
+        }
+        let Some(m) = node.mesh() else { continue };
+        for prim in m.primitives() {
+            if prim.mode() != gltf::mesh::Mode::Triangles {
+                skipped += 1;
+                continue;
+            }
+            let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
+            let Some(pos) = reader.read_positions() else { continue };
+            let base = u32::try_from(mesh.positions.len()).map_err(|_| bad(path, "glTF: too many vertices".into()))?;
+            let start = mesh.positions.len();
+            mesh.positions.extend(pos.map(|p| transform_point(&world, p)));
+            let n = (mesh.positions.len() - start) as u32;
+            let idx: Vec<u32> = match reader.read_indices() {
+                Some(i) => i.into_u32().collect(),
+                None => (0..n).collect(),
+            };
+            let mat = prim.material();
+            let key = mat.index();
+            let material = *material_of.entry(key).or_insert_with(|| {
+                // A primitive without a material would be glTF's default white, unseen on the
+                // white background: it gets the grey every source's default material has.
+                mesh.materials.push(match key {
+                    None => Material::default(),
+                    Some(k) => {
+                        let [r, g, b, a] = mat.pbr_metallic_roughness().base_color_factor();
+                        Material { alpha: a, ..Material::colour(&format!("glTF material {k}"), [r, g, b]) }
+                    }
+                });
+                (mesh.materials.len() - 1) as u32
+            });
+            for t in idx.chunks_exact(3) {
+                mesh.faces.push(Face { v: [base + t[0], base + t[1], base + t[2]], uv: None, material });
+            }
+        }
+    }
+    if skipped > 0 {
+        warnings.push(format!("{path}: {skipped} glTF primitives that are not triangle lists skipped"));
+    }
+    mesh.validate(path)?;
+    Ok(mesh)
+}
+
+/// `a · b` for glTF's column-major 4×4 matrices (`m[column][row]`).
+fn mat_mul(a: &[[f32; 4]; 4], b: &[[f32; 4]; 4]) -> [[f32; 4]; 4] {
+    let mut out = [[0.0f32; 4]; 4];
+    for (c, col) in out.iter_mut().enumerate() {
+        for (r, v) in col.iter_mut().enumerate() {
+            *v = (0..4).map(|k| a[k][r] * b[c][k]).sum();
+        }
+    }
+    out
+}
+
+fn transform_point(m: &[[f32; 4]; 4], p: [f32; 3]) -> [f32; 3] {
+    let row = |r: usize| m[0][r] * p[0] + m[1][r] * p[1] + m[2][r] * p[2] + m[3][r];
+    [row(0), row(1), row(2)]
 }

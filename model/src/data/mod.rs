@@ -1,8 +1,8 @@
 //! Training data: meshes → canonical point clouds and rendered views, cached on disk.
 //!
 //! - Sources ([`source::MeshSource`]): Sweet Home 3D `.sh3f` libraries ([`sh3d`], the main set),
-//!   any folder of OBJ, STL and PLY meshes ([`folder`], [`meshfile`]), and a seeded procedural
-//!   set ([`procedural`]).
+//!   any folder of OBJ, STL, PLY and glTF meshes ([`folder`], [`meshfile`]), and a seeded
+//!   procedural set ([`procedural`]).
 //! - Split ([`split`]): test iff `sha256(id)[0] % 5 == 0`, fixed for the project.
 //! - Per model ([`cache::process_mesh`]): canonical frame (y up, front +z), bbox centred, longest
 //!   side 1; area-weighted surface samples ([`sample`]) reduced by exact FPS, so the first 1024 /
