@@ -312,7 +312,7 @@ impl Scanner<'_> {
                     // A chunk cut by the end of the file: salvage what is complete in it.
                     let body = read_body(r, available, &self.scan.name)?;
                     if let Some((header, data)) = chunk_parts(&body) {
-                        self.chunk(pos, RECORD_PREFIX + body_len, header, data, true);
+                        self.chunk(pos, RECORD_PREFIX.saturating_add(body_len), header, data, true);
                     }
                 }
                 self.scan.stop = Some(Stop {
