@@ -56,7 +56,8 @@ impl FolderSource {
             let ext = f.extension().map(|e| e.to_string_lossy().to_lowercase()).unwrap_or_default();
             if !MESH_EXTENSIONS.contains(&ext.as_str()) {
                 if UNSUPPORTED_MESH_EXTENSIONS.contains(&ext.as_str()) {
-                    warnings.push(format!("{id}: .{ext} meshes are not read in this version (OBJ, STL, PLY); skipped"));
+                    let read = MESH_EXTENSIONS.join(", ");
+                    warnings.push(format!("{id}: .{ext} meshes are not read in this version (only {read}); skipped"));
                 }
                 continue;
             }
