@@ -69,7 +69,7 @@ fn build_resume_and_read_back() {
         let cams = read_cameras(&dir).unwrap();
         assert_eq!(cams.views.len(), 2);
         assert_eq!(cams.views[1].file, "views/01.png");
-        let m = cams.views[0].camera.world_to_camera;
+        let m = cams.views[0].camera.as_ref().unwrap().world_to_camera;
         assert_eq!(m[3], [0.0, 0.0, 0.0, 1.0]);
         assert_eq!(read_points(&dir.join("points.safetensors"), None).unwrap().len(), 4096);
     }

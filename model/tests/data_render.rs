@@ -37,7 +37,7 @@ fn random_views_cover_40_to_95_percent_on_white() {
     let out = process_mesh("box-coverage", mesh, &params).unwrap();
     let verts = out.mesh.used_vertices();
     for (img, rec) in out.views.iter().zip(&out.records) {
-        let cam = &rec.camera;
+        let cam = rec.camera.as_ref().unwrap();
         assert_eq!(img.dimensions(), (128, 128));
         assert!((0.0..360.0).contains(&cam.azimuth_deg) && (0.0..=45.0).contains(&cam.elevation_deg));
         assert!((0.40 - 1e-9..=0.95 + 1e-9).contains(&cam.coverage), "camera coverage {}", cam.coverage);
@@ -173,7 +173,7 @@ fn point_preview_draws_points() {
         BuildParams { views: 1, points: 1024, surface_samples: 4000, supersample: 1, ..BuildParams::default() };
     let out = process_mesh(&info.id, mesh, &params).unwrap();
     let img =
-        render_points_preview(&out.points, &out.records[0].camera, 1.0, &Background::White, &RenderOptions::default());
+        render_points_preview(&out.points, out.records[0].camera.as_ref().unwrap(), 1.0, &Background::White, &RenderOptions::default());
     let n = img.pixels().filter(|p| p.0 != WHITE).count();
     assert!(n > 200, "{n} points drawn");
 }

@@ -1,14 +1,17 @@
 //! `densepcr data build`: the point and image cache from meshes (Sweet Home 3D, a mesh folder,
-//! or the procedural set), with a progress bar, and counts per split and category at the end.
+//! ShapeNetCore with or without the 3D-R2N2 renderings, Pix3D, or the procedural set), with a
+//! progress bar, and counts per split and category at the end.
 
 use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::Duration;
 
-use anyhow::{Context, Result};
+use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use densepcr_model::data::cache::{self, BuildEvent, BuildOptions, BuildParams, ModelOutcome, default_cache_root};
-use densepcr_model::data::{FolderSource, MeshSource, ProceduralSource, Sh3dSource, ViewSampling};
+use densepcr_model::data::{
+    FolderSource, Front, MeshSource, Pix3dSource, ProceduralSource, Sh3dSource, ShapeNetSource, ViewSampling,
+};
 use indicatif::{ProgressBar, ProgressStyle};
 
 /// Which meshes to build from.
@@ -18,6 +21,12 @@ pub enum SourceKind {
     Sh3d,
     /// Every OBJ, STL, PLY and glTF mesh under `--mesh-dir`, the category being the first sub-folder.
     Folder,
+    /// ShapeNetCore (v1 `model.obj` or v2 `models/model_normalized.obj`) under `--shapenet-dir`;
+    /// with `--renderings-dir`, the 3D-R2N2 renderings are the views instead of rendering.
+    Shapenet,
+    /// Pix3D under `--pix3d-dir` (`pix3d.json`, img/, mask/, model/): the photographs of each mesh
+    /// are its views.
+    Pix3d,
     /// The procedural set of `--seed` (`--limit` models, default 100).
     Procedural,
 }
@@ -34,10 +43,27 @@ pub struct DataBuildArgs {
     /// Folder of OBJ, STL, PLY and glTF meshes (for `--source folder`).
     #[arg(long, value_name = "DIR")]
     pub mesh_dir: Option<PathBuf>,
+    /// ShapeNetCore root holding the synset folders (for `--source shapenet`).
+    #[arg(long, value_name = "DIR")]
+    pub shapenet_dir: Option<PathBuf>,
+    /// 3D-R2N2's `ShapeNetRendering` folder (synset/model/rendering/00.png …): use its 24 views
+    /// per model, cropped 137 → 128 as the released code does, instead of rendering.
+    #[arg(long, value_name = "DIR")]
+    pub renderings_dir: Option<PathBuf>,
+    /// Pix3D root holding `pix3d.json` (for `--source pix3d`).
+    #[arg(long, value_name = "DIR")]
+    pub pix3d_dir: Option<PathBuf>,
+    /// Keep Pix3D photographs marked truncated or occluded (left out by default).
+    #[arg(long)]
+    pub pix3d_all_images: bool,
+    /// The axis the meshes' fronts face, up being +y: +x, -x, +z or -z; turned to +z (folder
+    /// default +z; ShapeNetCore v1 +x, v2 -z; Pix3D +z).
+    #[arg(long, value_name = "AXIS", allow_hyphen_values = true)]
+    pub front: Option<Front>,
     /// Cache folder (default: ~/.cache/densepcr/data/<source-name>).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
-    /// Rendered views per model.
+    /// Rendered views per model (for 3D-R2N2 and Pix3D: at most this many of the published views).
     #[arg(long, default_value_t = 24)]
     pub views: usize,
     /// Points stored per model (FPS order; 1024 and 4096 are its prefixes).
@@ -72,6 +98,12 @@ fn fmt_s(s: f64) -> String {
 }
 
 pub fn run(args: &DataBuildArgs) -> Result<()> {
+    if args.front.is_some() && matches!(args.source, SourceKind::Sh3d | SourceKind::Procedural) {
+        bail!("--front applies to --source folder, shapenet and pix3d (Sweet Home 3D has its catalog's modelRotation)");
+    }
+    if args.renderings_dir.is_some() && args.source != SourceKind::Shapenet {
+        bail!("--renderings-dir is for --source shapenet");
+    }
     let source: Box<dyn MeshSource> = match args.source {
         SourceKind::Sh3d => {
             let mut s = Sh3dSource::open(args.sh3d_dir.as_deref()).context("opening the Sweet Home 3D libraries")?;
@@ -81,8 +113,26 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
         }
         SourceKind::Folder => {
             let dir = args.mesh_dir.as_deref().context("--source folder needs --mesh-dir DIR")?;
-            let s = FolderSource::open(dir).with_context(|| format!("listing meshes in {}", dir.display()))?;
+            let mut s = FolderSource::open(dir).with_context(|| format!("listing meshes in {}", dir.display()))?;
+            if let Some(f) = args.front {
+                s.front = f;
+            }
             eprintln!("{}: {} meshes", dir.display(), s.models().len());
+            Box::new(s)
+        }
+        SourceKind::Shapenet => {
+            let dir = args.shapenet_dir.as_deref().context("--source shapenet needs --shapenet-dir DIR")?;
+            let s = ShapeNetSource::open(dir, args.renderings_dir.as_deref(), args.front)
+                .with_context(|| format!("listing ShapeNet models in {}", dir.display()))?;
+            let views = if args.renderings_dir.is_some() { "3D-R2N2 renderings" } else { "rendered views" };
+            eprintln!("{}: {} models ({views})", dir.display(), s.models().len());
+            Box::new(s)
+        }
+        SourceKind::Pix3d => {
+            let dir = args.pix3d_dir.as_deref().context("--source pix3d needs --pix3d-dir DIR")?;
+            let s = Pix3dSource::open(dir, args.pix3d_all_images, args.front)
+                .with_context(|| format!("reading Pix3D in {}", dir.display()))?;
+            eprintln!("{}: {} models", dir.display(), s.models().len());
             Box::new(s)
         }
         SourceKind::Procedural => Box::new(ProceduralSource::new(args.seed, args.limit.unwrap_or(100))),

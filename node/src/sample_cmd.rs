@@ -105,7 +105,7 @@ pub fn run(args: &SampleBagArgs) -> Result<()> {
         image::imageops::overlay(&mut img, view, i64::from(x0), i64::from(y0));
         let stamp = Time::from_nanos(START_NS + frame as i64 * period_ns);
         let header = Header { stamp, frame_id: "camera_optical_frame".into() };
-        let k = record.camera.intrinsics;
+        let k = record.camera.as_ref().context("rendered view without a camera")?.intrinsics;
         let (fx, fy, cx, cy) = (k[0][0], k[1][1], k[0][2] + f64::from(x0), k[1][2] + f64::from(y0));
         let cam_info = CameraInfo {
             header: header.clone(),

@@ -5,9 +5,10 @@
 //! manifest.json                  every model of the last build (id, folder, split, attribution)
 //! <16 hex of sha256(id)>/
 //!     points.safetensors         `points` [N, 3] f32, FPS order: the first 1024 / 4096 are nested FPS subsets
-//!     views/00.png …             RGB renders
+//!     views/00.png …             RGB renders (or a source's published views, framed and laid over the background)
 //!     cameras.json               per view: camera (azimuth, elevation, distance, fov, 4×4 world→camera,
-//!                                intrinsics, coverage), light, background
+//!                                intrinsics, coverage), light, background; for published views instead
+//!                                the source file and the source's own camera record
 //!     meta.json                  id, name, category, creator, licence, source, split, build parameters, timings
 //! ```
 //! A model is written to `<out>/.tmp-<folder>-<pid>/` and renamed into place once complete
@@ -28,6 +29,7 @@ use crate::Point;
 use super::camera::{Camera, ViewSampling, random_camera};
 use super::error::DataError;
 use super::mesh::{Normalization, TriMesh};
+use super::published::{PublishedView, composite};
 use super::render::{Background, Light, RenderOptions, random_background, random_light, render_mesh};
 use super::rng::{Rng, derive_seed};
 use super::sample::{fps_order, sample_surface, write_points};
@@ -108,9 +110,14 @@ impl BuildParams {
 
     /// The file name of view `i` (`00.png`; wider when there are over 100 views).
     pub fn view_file(&self, i: usize) -> String {
-        let width = self.views.saturating_sub(1).to_string().len().max(2);
-        format!("views/{i:0width$}.png")
+        view_file(i, self.views)
     }
+}
+
+/// The file name of view `i` of a model with `count` views (`views/00.png`; wider past 100).
+pub fn view_file(i: usize, count: usize) -> String {
+    let width = count.saturating_sub(1).to_string().len().max(2);
+    format!("views/{i:0width$}.png")
 }
 
 /// What the builder is asked to do.
@@ -131,12 +138,21 @@ pub struct ViewRecord {
     pub index: usize,
     /// Image path relative to the model folder.
     pub file: String,
-    /// The camera.
-    pub camera: Camera,
-    /// The light.
-    pub light: Light,
+    /// The camera (rendered views; a published view has only `source_camera`).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub camera: Option<Camera>,
+    /// The light (rendered views).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub light: Option<Light>,
     /// The background.
     pub background: Background,
+    /// A published view's file, relative to its source's root.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub origin: Option<String>,
+    /// A published view's camera as its source records it, verbatim (3D-R2N2's metadata line,
+    /// Pix3D's pose); in the source's frame and units, not this project's.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub source_camera: Option<serde_json::Value>,
 }
 
 /// `cameras.json`.
@@ -372,17 +388,70 @@ fn seed_for(params: &BuildParams, purpose: &[u8], id: &str, extra: u64) -> u64 {
     derive_seed(&[purpose, &params.seed.to_le_bytes(), id.as_bytes(), &extra.to_le_bytes()])
 }
 
-/// Normalises a canonical mesh and makes its points and views (no files). Deterministic in
-/// `(params, id, mesh)`.
-pub fn process_mesh(id: &str, mut mesh: TriMesh, params: &BuildParams) -> Result<ModelOutput, DataError> {
+/// Validates and normalises a canonical mesh and makes its FPS-ordered points.
+fn mesh_points(
+    id: &str,
+    mesh: &mut TriMesh,
+    params: &BuildParams,
+) -> Result<(Vec<Point>, Normalization, f64), DataError> {
     params.validate()?;
     mesh.validate(id)?;
     let normalization = mesh.normalize(id)?;
     let t0 = Instant::now();
-    let samples = sample_surface(&mesh, params.surface_samples, seed_for(params, b"points", id, 0))?;
+    let samples = sample_surface(mesh, params.surface_samples, seed_for(params, b"points", id, 0))?;
     let points = fps_order(&samples, params.points)?;
-    drop(samples);
-    let points_s = t0.elapsed().as_secs_f64();
+    Ok((points, normalization, t0.elapsed().as_secs_f64()))
+}
+
+/// Normalises a canonical mesh and makes its points, with `views` (a source's published
+/// views) laid over the build's background as the model's views. Deterministic in
+/// `(params, id, mesh, views)`.
+pub fn process_published(
+    id: &str,
+    mut mesh: TriMesh,
+    views: Vec<PublishedView>,
+    params: &BuildParams,
+) -> Result<ModelOutput, DataError> {
+    if views.is_empty() {
+        return Err(DataError::Cache { path: id.into(), reason: "the source published no view of this model".into() });
+    }
+    let (points, normalization, points_s) = mesh_points(id, &mut mesh, params)?;
+    let t1 = Instant::now();
+    let count = views.len();
+    let (views, records) = views
+        .into_par_iter()
+        .enumerate()
+        .map(|(v, pv)| {
+            let mut rng = Rng::new(seed_for(params, b"view", id, v as u64));
+            let background = if params.random_background { random_background(&mut rng) } else { Background::White };
+            let img = composite(&pv.image, params.image_size, &background);
+            let record = ViewRecord {
+                index: v,
+                file: view_file(v, count),
+                camera: None,
+                light: None,
+                background,
+                origin: Some(pv.origin),
+                source_camera: Some(pv.source_camera),
+            };
+            (img, record)
+        })
+        .unzip();
+    let views_s = t1.elapsed().as_secs_f64();
+    Ok(ModelOutput {
+        points,
+        views,
+        records,
+        normalization,
+        timings: Timings { points_s, views_s, ..Default::default() },
+        mesh,
+    })
+}
+
+/// Normalises a canonical mesh and makes its points and views (no files). Deterministic in
+/// `(params, id, mesh)`.
+pub fn process_mesh(id: &str, mut mesh: TriMesh, params: &BuildParams) -> Result<ModelOutput, DataError> {
+    let (points, normalization, points_s) = mesh_points(id, &mut mesh, params)?;
     let t1 = Instant::now();
     let verts = mesh.used_vertices();
     let opts = RenderOptions { supersample: params.supersample };
@@ -394,7 +463,16 @@ pub fn process_mesh(id: &str, mut mesh: TriMesh, params: &BuildParams) -> Result
             let light = random_light(&mut rng, &camera);
             let background = if params.random_background { random_background(&mut rng) } else { Background::White };
             let img = render_mesh(&mesh, &camera, &light, &background, &opts);
-            (img, ViewRecord { index: v, file: params.view_file(v), camera, light, background })
+            let record = ViewRecord {
+                index: v,
+                file: params.view_file(v),
+                camera: Some(camera),
+                light: Some(light),
+                background,
+                origin: None,
+                source_camera: None,
+            };
+            (img, record)
         })
         .collect();
     let views_s = t1.elapsed().as_secs_f64();
@@ -434,14 +512,25 @@ pub fn read_manifest(cache_dir: &Path) -> Result<Manifest, DataError> {
     read_json(&cache_dir.join(MANIFEST_FILE))
 }
 
-/// Whether `model_dir` holds a complete model built with `params` for `id`.
-pub fn is_complete(model_dir: &Path, id: &str, params: &BuildParams) -> bool {
-    let Ok(meta) = read_meta(model_dir) else { return false };
-    meta.info.id == id
+/// Whether `model_dir` holds a complete model built with `params` for `id`: its meta, points,
+/// cameras and every view its cameras list — `params.views` of them for rendered views, one to
+/// `params.views` for a source's published views. Returns the number of views.
+pub fn complete_views(model_dir: &Path, id: &str, params: &BuildParams, published: bool) -> Option<usize> {
+    let meta = read_meta(model_dir).ok()?;
+    let cams = read_cameras(model_dir).ok()?;
+    let n = cams.views.len();
+    let count_ok = if published { (1..=params.views).contains(&n) } else { n == params.views };
+    (meta.info.id == id
         && meta.build == *params
+        && count_ok
         && model_dir.join(POINTS_FILE).is_file()
-        && model_dir.join(CAMERAS_FILE).is_file()
-        && (0..params.views).all(|v| model_dir.join(params.view_file(v)).is_file())
+        && cams.views.iter().enumerate().all(|(i, v)| v.index == i && model_dir.join(&v.file).is_file()))
+    .then_some(n)
+}
+
+/// Whether `model_dir` holds a complete model of rendered views built with `params` for `id`.
+pub fn is_complete(model_dir: &Path, id: &str, params: &BuildParams) -> bool {
+    complete_views(model_dir, id, params, false).is_some()
 }
 
 fn encode_png(img: &image::RgbImage, path: &Path) -> Result<(), DataError> {
@@ -510,13 +599,22 @@ fn build_one(
 ) -> Result<ModelOutcome, DataError> {
     let dir_name = model_dir_name(&info.id);
     let model_dir = opts.out_dir.join(&dir_name);
-    if is_complete(&model_dir, &info.id, &opts.params) {
+    let published = source.publishes_views();
+    if complete_views(&model_dir, &info.id, &opts.params, published).is_some() {
         return Ok(ModelOutcome::Skipped);
     }
     let t0 = Instant::now();
     let loaded = source.load(index)?;
+    let views = if published {
+        Some(source.published_views(index, opts.params.views, opts.params.image_size)?)
+    } else {
+        None
+    };
     let load_s = t0.elapsed().as_secs_f64();
-    let out = process_mesh(&info.id, loaded.mesh, &opts.params)?;
+    let out = match views {
+        Some(views) => process_published(&info.id, loaded.mesh, views, &opts.params)?,
+        None => process_mesh(&info.id, loaded.mesh, &opts.params)?,
+    };
     let timings = Timings { load_s, ..out.timings };
     let timings = write_model(&opts.out_dir, &dir_name, info, &opts.params, &out, timings, loaded.warnings.clone())?;
     Ok(ModelOutcome::Built { timings, warnings: loaded.warnings })
@@ -605,6 +703,7 @@ pub fn build_cache(
     };
     let mut built = Vec::new();
     let mut skipped = 0;
+    let published = source.publishes_views();
     for (info, outcome) in models.iter().zip(&outcomes) {
         match outcome {
             ModelOutcome::Failed { error } => {
@@ -622,7 +721,13 @@ pub fn build_cache(
             split: split_of(&info.id),
             creator: info.creator.clone(),
             license: info.license.clone(),
-            views: opts.params.views,
+            // A published source's models have as many views as it published (up to `views`).
+            views: if published {
+                complete_views(&opts.out_dir.join(model_dir_name(&info.id)), &info.id, &opts.params, true)
+                    .unwrap_or(opts.params.views)
+            } else {
+                opts.params.views
+            },
             points: opts.params.points,
         });
     }

@@ -135,8 +135,12 @@ impl Subset {
         cams.views
             .into_iter()
             .find(|v| v.index == view)
-            .map(|v| v.camera)
-            .ok_or_else(|| DataError::Cache { path: dir, reason: format!("no camera for view {view}") })
+            .ok_or_else(|| DataError::Cache { path: dir.clone(), reason: format!("no camera for view {view}") })?
+            .camera
+            .ok_or_else(|| DataError::Cache {
+                path: dir,
+                reason: format!("view {view} is a published view: only its source's camera record is kept (cameras.json)"),
+            })
     }
 }
 

@@ -1,13 +1,14 @@
 //! Any folder of meshes: every OBJ, STL, PLY and glTF file below it, the category being the first
 //! sub-folder (`chairs/ikea/a.obj` → `chairs`; files at the top → `uncategorized`), the id the
-//! path relative to the folder with `/` separators. Meshes are taken as already y up, front
-//! towards +z.
+//! path relative to the folder with `/` separators. Meshes are taken as y up, front towards +z
+//! unless [`FolderSource::front`] says otherwise.
 //!
 //! OFF and the other formats of [`UNSUPPORTED_MESH_EXTENSIONS`] are listed as skipped.
 
 use std::path::{Path, PathBuf};
 
 use super::error::DataError;
+use super::frame::Front;
 use super::meshfile::{load_gltf, load_ply, load_stl};
 use super::obj::{DirReader, FileReader, load_obj};
 use super::source::{LoadedModel, MeshSource, ModelInfo};
@@ -20,6 +21,8 @@ pub const UNSUPPORTED_MESH_EXTENSIONS: &[&str] = &["off", "fbx", "dae", "3ds"];
 
 /// A folder of OBJ, STL, PLY and glTF meshes.
 pub struct FolderSource {
+    /// The axis the meshes' fronts face (up being +y); turned to +z on load.
+    pub front: Front,
     root: PathBuf,
     infos: Vec<ModelInfo>,
     warnings: Vec<String>,
@@ -75,7 +78,7 @@ impl FolderSource {
                 size_cm: None,
             });
         }
-        Ok(FolderSource { root: root.into(), infos, warnings })
+        Ok(FolderSource { front: Front::PosZ, root: root.into(), infos, warnings })
     }
 }
 
@@ -99,12 +102,15 @@ impl MeshSource for FolderSource {
         let mut reader = DirReader::new(&self.root);
         let mut warnings = Vec::new();
         let ext = info.id.rsplit('.').next().unwrap_or_default().to_lowercase();
-        let mesh = match ext.as_str() {
+        let mut mesh = match ext.as_str() {
             "stl" => load_stl(&reader.read(&info.id)?, &info.id)?,
             "ply" => load_ply(&reader.read(&info.id)?, &info.id)?,
             "gltf" | "glb" => load_gltf(&self.root.join(&info.id), &info.id, &mut warnings)?,
             _ => load_obj(&mut reader, &info.id, &mut warnings)?,
         };
+        if !self.front.is_canonical() {
+            mesh.transform_linear(&self.front.to_canonical());
+        }
         Ok(LoadedModel { mesh, warnings })
     }
 

@@ -1,8 +1,9 @@
 //! Training data: meshes → canonical point clouds and rendered views, cached on disk.
 //!
 //! - Sources ([`source::MeshSource`]): Sweet Home 3D `.sh3f` libraries ([`sh3d`], the main set),
-//!   any folder of OBJ, STL, PLY and glTF meshes ([`folder`], [`meshfile`]), and a seeded
-//!   procedural set ([`procedural`]).
+//!   any folder of OBJ, STL, PLY and glTF meshes ([`folder`], [`meshfile`]), ShapeNetCore with
+//!   the 3D-R2N2 renderings ([`shapenet`]), Pix3D ([`pix3d`]), and a seeded procedural set
+//!   ([`procedural`]). R2N2 and Pix3D publish their own views ([`published`]).
 //! - Split ([`split`]): test iff `sha256(id)[0] % 5 == 0`, fixed for the project.
 //! - Per model ([`cache::process_mesh`]): canonical frame (y up, front +z), bbox centred, longest
 //!   side 1; area-weighted surface samples ([`sample`]) reduced by exact FPS, so the first 1024 /
@@ -16,15 +17,19 @@ pub mod camera;
 pub mod dataset;
 pub mod error;
 pub mod folder;
+pub mod frame;
 pub mod mesh;
 pub mod meshfile;
 pub mod obj;
+pub mod pix3d;
 pub mod procedural;
+pub mod published;
 pub mod properties;
 pub mod render;
 pub mod rng;
 pub mod sample;
 pub mod sh3d;
+pub mod shapenet;
 pub mod source;
 pub mod split;
 
@@ -35,8 +40,12 @@ pub use camera::{Camera, ViewSampling};
 pub use dataset::{Dataset, EvalSet, Item, Part, TrainSet};
 pub use error::DataError;
 pub use folder::FolderSource;
+pub use frame::Front;
 pub use mesh::{Face, Material, Texture, TriMesh};
+pub use pix3d::Pix3dSource;
 pub use procedural::ProceduralSource;
+pub use published::PublishedView;
 pub use sh3d::Sh3dSource;
+pub use shapenet::ShapeNetSource;
 pub use source::{LoadedModel, MeshSource, ModelInfo};
 pub use split::{Split, split_of};

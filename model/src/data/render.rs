@@ -56,7 +56,8 @@ pub enum Background {
 }
 
 impl Background {
-    fn at(&self, y: f32) -> [f32; 3] {
+    /// The background colour at height fraction `y` (0 top, 1 bottom), linear `[0, 1]`.
+    pub fn at(&self, y: f32) -> [f32; 3] {
         let f = |c: [u8; 3]| c.map(|x| x as f32 / 255.0);
         match *self {
             Background::White => [1.0; 3],

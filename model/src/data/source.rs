@@ -4,6 +4,7 @@ use serde::{Deserialize, Serialize};
 
 use super::error::DataError;
 use super::mesh::TriMesh;
+use super::published::PublishedView;
 use super::split::{Split, split_of};
 
 /// One model of a source, with everything attribution needs.
@@ -61,5 +62,17 @@ pub trait MeshSource: Sync {
     /// Problems met while listing (entries skipped, unsupported files); empty by default.
     fn listing_warnings(&self) -> Vec<String> {
         Vec::new()
+    }
+    /// Whether the source publishes its own views ([`MeshSource::published_views`]) rather
+    /// than having the renderer make them; false by default.
+    fn publishes_views(&self) -> bool {
+        false
+    }
+    /// The first `max_views` published views of model `index`, framed for `image_size`-pixel
+    /// images (3D-R2N2 renderings, Pix3D photographs). Only called when
+    /// [`MeshSource::publishes_views`]; a model must have at least one.
+    fn published_views(&self, index: usize, max_views: usize, image_size: u32) -> Result<Vec<PublishedView>, DataError> {
+        let _ = (max_views, image_size);
+        Err(DataError::InvalidOption { name: "index", reason: format!("model {index}: this source publishes no views") })
     }
 }

@@ -1,0 +1,296 @@
+//! ShapeNetCore meshes, with the 3D-R2N2 renderings as views when given (MODEL.md §7).
+//!
+//! Published layouts read:
+//! ```text
+//! <shapenet-dir>/<synset>/<model>/model.obj                   ShapeNetCore v1 (+ model.mtl, images/)
+//! <shapenet-dir>/<synset>/<model>/models/model_normalized.obj ShapeNetCore v2
+//! <renderings-dir>/<synset>/<model>/rendering/00.png … 23.png  3D-R2N2 (ShapeNetRendering.tgz), 137×137 RGBA
+//!                                 rendering/renderings.txt     the view files, in order
+//!                                 rendering/rendering_metadata.txt  per view: azimuth elevation
+//!                                                              in-plane-rotation distance-ratio fov
+//! ```
+//! The category is the synset's name for the 13 categories 3D-R2N2 rendered (the taxonomy of
+//! the released code's `shapenet_taxonomy.py`), else the synset id; the id the split rule
+//! hashes is `shapenet#<synset>/<model>`. Points always come from the mesh (the published
+//! `pointcloud_*.npy` of 3D-LMNet are not read: their sampling is undocumented, MODEL.md §7).
+//!
+//! Orientation: both versions are y up; v1 faces +x and v2 −z (their READMEs), turned to +z
+//! unless `front` overrides it. With renderings, each view is R2N2's image cropped `[4:-5, 4:-5]`
+//! (137 → 128, as the released loaders crop), its alpha the object mask; the camera line of
+//! `rendering_metadata.txt` is kept verbatim with the view.
+
+use std::path::{Path, PathBuf};
+
+use serde_json::json;
+
+use super::error::DataError;
+use super::frame::Front;
+use super::obj::{DirReader, load_obj};
+use super::published::{PublishedView, premultiply};
+use super::source::{LoadedModel, MeshSource, ModelInfo};
+
+/// The 13 synsets 3D-R2N2 rendered and their names (`shapenet_taxonomy.py`).
+pub const R2N2_SYNSETS: &[(&str, &str)] = &[
+    ("02691156", "airplane"),
+    ("02828884", "bench"),
+    ("02933112", "cabinet"),
+    ("02958343", "car"),
+    ("03001627", "chair"),
+    ("03211117", "monitor"),
+    ("03636649", "lamp"),
+    ("03691459", "speaker"),
+    ("04090263", "rifle"),
+    ("04256520", "sofa"),
+    ("04379243", "table"),
+    ("04401088", "telephone"),
+    ("04530566", "vessel"),
+];
+
+/// The licence recorded for ShapeNet models (its terms of use; no per-model licence).
+pub const SHAPENET_LICENSE: &str = "ShapeNet terms of use (non-commercial research and education)";
+
+/// The category name of a synset (the synset id itself outside the 13).
+pub fn synset_name(synset: &str) -> &str {
+    R2N2_SYNSETS.iter().find(|(s, _)| *s == synset).map_or(synset, |(_, n)| n)
+}
+
+/// Which ShapeNetCore release a model's files are laid out as.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Version {
+    V1,
+    V2,
+}
+
+impl Version {
+    const fn mesh_path(self) -> &'static str {
+        match self {
+            Version::V1 => "model.obj",
+            Version::V2 => "models/model_normalized.obj",
+        }
+    }
+    const fn front(self) -> Front {
+        match self {
+            Version::V1 => Front::PosX,
+            Version::V2 => Front::NegZ,
+        }
+    }
+}
+
+struct Entry {
+    model_dir: PathBuf,
+    version: Version,
+    rendering_dir: Option<PathBuf>,
+}
+
+/// ShapeNetCore (v1 or v2 layout), optionally with the 3D-R2N2 renderings.
+pub struct ShapeNetSource {
+    renderings: bool,
+    front: Option<Front>,
+    infos: Vec<ModelInfo>,
+    entries: Vec<Entry>,
+    warnings: Vec<String>,
+}
+
+fn sorted_dirs(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
+    let rd = std::fs::read_dir(dir).map_err(|e| DataError::io(dir, e))?;
+    let mut v: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
+    v.sort();
+    Ok(v)
+}
+
+fn file_name(p: &Path) -> String {
+    p.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default()
+}
+
+impl ShapeNetSource {
+    /// Lists the models under `shapenet_dir` (synset folders of model folders). With
+    /// `renderings_dir`, only models that have R2N2 renderings are listed (the rest are named in
+    /// a listing warning) and their views are those renderings. `front` overrides the layout's
+    /// front axis.
+    pub fn open(shapenet_dir: &Path, renderings_dir: Option<&Path>, front: Option<Front>) -> Result<Self, DataError> {
+        let not_dir = |p: &Path| {
+            DataError::io(p, std::io::Error::new(std::io::ErrorKind::NotFound, "not a folder"))
+        };
+        if !shapenet_dir.is_dir() {
+            return Err(not_dir(shapenet_dir));
+        }
+        if let Some(r) = renderings_dir
+            && !r.is_dir()
+        {
+            return Err(not_dir(r));
+        }
+        let mut infos = Vec::new();
+        let mut entries = Vec::new();
+        let mut warnings = Vec::new();
+        let (mut no_mesh, mut no_render) = (Vec::new(), Vec::new());
+        for synset_dir in sorted_dirs(shapenet_dir)? {
+            let synset = file_name(&synset_dir);
+            for model_dir in sorted_dirs(&synset_dir)? {
+                let model = file_name(&model_dir);
+                let key = format!("{synset}/{model}");
+                let version = if model_dir.join(Version::V1.mesh_path()).is_file() {
+                    Version::V1
+                } else if model_dir.join(Version::V2.mesh_path()).is_file() {
+                    Version::V2
+                } else {
+                    no_mesh.push(key);
+                    continue;
+                };
+                let rendering_dir = match renderings_dir {
+                    Some(r) => {
+                        let d = r.join(&synset).join(&model).join("rendering");
+                        if !d.is_dir() {
+                            no_render.push(key);
+                            continue;
+                        }
+                        Some(d)
+                    }
+                    None => None,
+                };
+                infos.push(ModelInfo {
+                    id: format!("shapenet#{key}"),
+                    name: model.clone(),
+                    category: synset_name(&synset).to_owned(),
+                    creator: String::new(),
+                    license: SHAPENET_LICENSE.into(),
+                    source: "shapenet".into(),
+                    origin: model_dir.join(version.mesh_path()).display().to_string(),
+                    license_files: Vec::new(),
+                    size_cm: None,
+                });
+                entries.push(Entry { model_dir, version, rendering_dir });
+            }
+        }
+        let list = |v: &[String]| {
+            let head: Vec<&str> = v.iter().take(5).map(String::as_str).collect();
+            format!("{}{}", head.join(", "), if v.len() > 5 { format!(" and {} more", v.len() - 5) } else { String::new() })
+        };
+        if !no_mesh.is_empty() {
+            warnings.push(format!(
+                "{} model folders have neither model.obj (v1) nor models/model_normalized.obj (v2); skipped: {}",
+                no_mesh.len(),
+                list(&no_mesh)
+            ));
+        }
+        if !no_render.is_empty() {
+            warnings.push(format!(
+                "{} models have no 3D-R2N2 renderings (<synset>/<model>/rendering/); skipped: {}",
+                no_render.len(),
+                list(&no_render)
+            ));
+        }
+        Ok(ShapeNetSource { renderings: renderings_dir.is_some(), front, infos, entries, warnings })
+    }
+
+    fn entry(&self, index: usize) -> Result<&Entry, DataError> {
+        self.entries.get(index).ok_or(DataError::InvalidOption { name: "index", reason: format!("no model {index}") })
+    }
+}
+
+/// The view files of an R2N2 `rendering/` folder: `renderings.txt` in order, else the sorted PNGs.
+fn rendering_files(dir: &Path) -> Result<Vec<String>, DataError> {
+    let list = dir.join("renderings.txt");
+    let mut files: Vec<String> = if list.is_file() {
+        let text = std::fs::read_to_string(&list).map_err(|e| DataError::io(&list, e))?;
+        text.lines().map(str::trim).filter(|l| !l.is_empty()).map(str::to_owned).collect()
+    } else {
+        let rd = std::fs::read_dir(dir).map_err(|e| DataError::io(dir, e))?;
+        let mut v: Vec<String> = rd
+            .filter_map(|e| e.ok())
+            .map(|e| e.file_name().to_string_lossy().into_owned())
+            .filter(|n| n.to_ascii_lowercase().ends_with(".png"))
+            .collect();
+        v.sort();
+        v
+    };
+    // A listed name is a file in this folder, never a path out of it.
+    files.retain(|f| !f.contains('/') && !f.contains('\\') && f != "..");
+    Ok(files)
+}
+
+/// The `[4:-5, 4:-5]` crop of the released loaders (137 → 128), alpha kept.
+fn r2n2_crop(img: &image::RgbaImage, what: &str) -> Result<image::RgbaImage, DataError> {
+    let (w, h) = img.dimensions();
+    if w <= 9 || h <= 9 {
+        return Err(DataError::Cache { path: what.into(), reason: format!("a {w}×{h} rendering is too small to crop") });
+    }
+    Ok(image::imageops::crop_imm(img, 4, 4, w - 9, h - 9).to_image())
+}
+
+impl MeshSource for ShapeNetSource {
+    fn cache_name(&self) -> String {
+        if self.renderings { "shapenet-r2n2".into() } else { "shapenet".into() }
+    }
+
+    fn models(&self) -> &[ModelInfo] {
+        &self.infos
+    }
+
+    fn load(&self, index: usize) -> Result<LoadedModel, DataError> {
+        let e = self.entry(index)?;
+        let mut reader = DirReader::new(&e.model_dir);
+        let mut warnings = Vec::new();
+        let mut mesh = load_obj(&mut reader, e.version.mesh_path(), &mut warnings)?;
+        let front = self.front.unwrap_or(e.version.front());
+        if !front.is_canonical() {
+            mesh.transform_linear(&front.to_canonical());
+        }
+        Ok(LoadedModel { mesh, warnings })
+    }
+
+    fn listing_warnings(&self) -> Vec<String> {
+        self.warnings.clone()
+    }
+
+    fn publishes_views(&self) -> bool {
+        self.renderings
+    }
+
+    fn published_views(&self, index: usize, max_views: usize, _image_size: u32) -> Result<Vec<PublishedView>, DataError> {
+        let e = self.entry(index)?;
+        let dir = e
+            .rendering_dir
+            .as_ref()
+            .ok_or(DataError::InvalidOption { name: "renderings", reason: "no renderings folder given".into() })?;
+        let files = rendering_files(dir)?;
+        let meta_path = dir.join("rendering_metadata.txt");
+        let meta: Vec<String> = if meta_path.is_file() {
+            let text = std::fs::read_to_string(&meta_path).map_err(|e| DataError::io(&meta_path, e))?;
+            text.lines().map(str::trim).filter(|l| !l.is_empty()).map(str::to_owned).collect()
+        } else {
+            Vec::new()
+        };
+        let rel = |f: &str| {
+            let synset = e.model_dir.parent().map(file_name).unwrap_or_default();
+            format!("{synset}/{}/rendering/{f}", file_name(&e.model_dir))
+        };
+        let mut out = Vec::new();
+        for (i, f) in files.iter().take(max_views).enumerate() {
+            let path = dir.join(f);
+            let img = image::open(&path)
+                .map_err(|source| DataError::Image { path: path.display().to_string(), source })?
+                .to_rgba8();
+            let cropped = r2n2_crop(&img, &path.display().to_string())?;
+            let source_camera = match meta.get(i) {
+                Some(line) => {
+                    let v: Vec<f64> = line.split_whitespace().filter_map(|t| t.parse().ok()).collect();
+                    if v.len() >= 5 {
+                        json!({
+                            "format": "3D-R2N2 rendering_metadata.txt",
+                            "azimuth_deg": v[0], "elevation_deg": v[1], "in_plane_rotation_deg": v[2],
+                            "distance_ratio": v[3], "fov_deg": v[4],
+                        })
+                    } else {
+                        json!({ "format": "3D-R2N2 rendering_metadata.txt", "line": line })
+                    }
+                }
+                None => serde_json::Value::Null,
+            };
+            out.push(PublishedView { image: premultiply(&cropped), origin: rel(f), source_camera });
+        }
+        if out.is_empty() {
+            return Err(DataError::Cache { path: dir.clone(), reason: "no rendering listed".into() });
+        }
+        Ok(out)
+    }
+}
