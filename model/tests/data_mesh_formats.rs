@@ -142,3 +142,33 @@ fn gltf_scenes_are_placed_by_their_node_transforms() {
     assert!(e.starts_with("m.gltf: glTF:"), "{e}");
     let _ = std::fs::remove_dir_all(&d);
 }
+
+/// The colour a face shows: its material's texture at the face's texture-coordinate centroid
+/// (every corner of these fixtures' faces sits on one texel's centre), else its diffuse colour.
+fn face_colours(m: &TriMesh) -> Vec<[u8; 3]> {
+    m.faces
+        .iter()
+        .map(|f| {
+            let mat = m.material_of(f);
+            let c = match (mat.texture.as_deref(), f.uv) {
+                (Some(t), Some(uv)) => t.sample((uv[0][0] + uv[1][0] + uv[2][0]) / 3.0, (uv[0][1] + uv[1][1] + uv[2][1]) / 3.0),
+                _ => mat.diffuse,
+            };
+            c.map(|x| (x * 255.0).round() as u8)
+        })
+        .collect()
+}
+
+#[test]
+fn gltf_base_colour_textures_are_read_as_the_obj_of_the_same_mesh() {
+    let mut w = Vec::new();
+    let glb = load_gltf(&fixtures().join("textured.glb"), "textured.glb", &mut w).unwrap();
+    let obj = load_obj(&mut DirReader::new(&fixtures().join("textured")), "textured.obj", &mut w).unwrap();
+    assert!(w.is_empty(), "{w:?}");
+    assert_same_triangles(&glb, &obj, "textured.glb");
+    // Red, yellow, green: texels (0, 0), (1, 1), (1, 0) of the 2 × 2 image (make.py), so the
+    // v flip between glTF (v = 0 at the top) and OBJ (at the bottom) is right.
+    let want = vec![[255, 0, 0], [255, 255, 0], [0, 255, 0]];
+    assert_eq!(face_colours(&obj), want, "OBJ");
+    assert_eq!(face_colours(&glb), want, "GLB");
+}

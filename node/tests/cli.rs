@@ -27,6 +27,26 @@ fn help_lists_every_subcommand() {
 }
 
 #[test]
+fn data_build_published_sources_say_what_they_need() {
+    let cases: &[(&[&str], &str)] = &[
+        (&["--source", "shapenet"], "--source shapenet needs --shapenet-dir DIR"),
+        (&["--source", "pix3d"], "--source pix3d needs --pix3d-dir DIR"),
+        (&["--source", "pix3d", "--pix3d-dir", "/nonexistent-densepcr"], "pix3d.json"),
+        (&["--source", "shapenet", "--shapenet-dir", "/nonexistent-densepcr"], "not a folder"),
+        (&["--source", "sh3d", "--front", "+x"], "--front applies to --source folder, shapenet and pix3d"),
+        (&["--source", "procedural", "--renderings-dir", "/tmp"], "--renderings-dir is for --source shapenet"),
+        (&["--source", "folder", "--front", "+y"], "not a front axis"),
+    ];
+    for (args, want) in cases {
+        let mut all = vec!["data", "build"];
+        all.extend_from_slice(args);
+        let o = densepcr(&all);
+        let (_, err) = text(&o);
+        assert!(!o.status.success() && err.contains(want), "{args:?}: {err}");
+    }
+}
+
+#[test]
 fn version() {
     let o = densepcr(&["--version"]);
     assert!(o.status.success());

@@ -1,13 +1,15 @@
 //! STL, PLY and glTF meshes (for `--source folder`), read by well-kept crates (`stl_io`,
 //! `ply-rs-bw`, `gltf`) into the same [`TriMesh`] the OBJ reader makes. STL and PLY carry no
 //! MTL-style materials, so they get the default material (PLY vertex colours are not read in
-//! this version); glTF materials give their base colour factor (textures are not read).
+//! this version); glTF materials give their base colour factor, and their base colour texture
+//! where they have one (with the primitive's texture coordinates).
 
 use std::io::Cursor;
 use std::path::Path;
+use std::sync::Arc;
 
 use super::error::DataError;
-use super::mesh::{Face, Material, TriMesh};
+use super::mesh::{Face, Material, Texture, TriMesh};
 
 fn bad(path: &str, reason: String) -> DataError {
     DataError::BadMesh { what: path.to_owned(), reason }
@@ -73,7 +75,7 @@ pub fn load_ply(bytes: &[u8], path: &str) -> Result<TriMesh, DataError> {
 /// Reads glTF 2.0 (`.gltf` with its buffers, or `.glb`): every triangle primitive of the default
 /// scene (or the first), placed by its node's world transform, with its material's base colour.
 pub fn load_gltf(file: &Path, path: &str, warnings: &mut Vec<String>) -> Result<TriMesh, DataError> {
-    let (doc, buffers, _images) = gltf::import(file).map_err(|e| bad(path, format!("glTF: {e}")))?;
+    let (doc, buffers, images) = gltf::import(file).map_err(|e| bad(path, format!("glTF: {e}")))?;
     let scene = doc
         .default_scene()
         .or_else(|| doc.scenes().next())
@@ -106,20 +108,39 @@ pub fn load_gltf(file: &Path, path: &str, warnings: &mut Vec<String>) -> Result<
             };
             let mat = prim.material();
             let key = mat.index();
+            let pbr = mat.pbr_metallic_roughness();
+            let tex_info = pbr.base_color_texture();
             let material = *material_of.entry(key).or_insert_with(|| {
                 // A primitive without a material would be glTF's default white, unseen on the
                 // white background: it gets the grey every source's default material has.
                 mesh.materials.push(match key {
                     None => Material::default(),
                     Some(k) => {
-                        let [r, g, b, a] = mat.pbr_metallic_roughness().base_color_factor();
-                        Material { alpha: a, ..Material::colour(&format!("glTF material {k}"), [r, g, b]) }
+                        let [r, g, b, a] = pbr.base_color_factor();
+                        let texture = tex_info.as_ref().and_then(|info| {
+                            let t = images.get(info.texture().source().index()).and_then(texture_of);
+                            if t.is_none() {
+                                warnings.push(format!("{path}: glTF material {k}: its base colour texture is in a pixel format not read; base colour used"));
+                            }
+                            t
+                        });
+                        Material { alpha: a, texture, ..Material::colour(&format!("glTF material {k}"), [r, g, b]) }
                     }
                 });
                 (mesh.materials.len() - 1) as u32
             });
+            // glTF puts texture v = 0 at the image's top row, OBJ (and `Texture::sample`) at its
+            // bottom: flip v.
+            let uvs: Option<Vec<[f32; 2]>> = tex_info
+                .as_ref()
+                .and_then(|info| reader.read_tex_coords(info.tex_coord()))
+                .map(|t| t.into_f32().map(|[u, v]| [u, 1.0 - v]).collect())
+                .filter(|t: &Vec<[f32; 2]>| t.len() == n as usize);
             for t in idx.chunks_exact(3) {
-                mesh.faces.push(Face { v: [base + t[0], base + t[1], base + t[2]], uv: None, material });
+                let uv = uvs.as_ref().and_then(|uvs| {
+                    Some([*uvs.get(t[0] as usize)?, *uvs.get(t[1] as usize)?, *uvs.get(t[2] as usize)?])
+                });
+                mesh.faces.push(Face { v: [base + t[0], base + t[1], base + t[2]], uv, material });
             }
         }
     }
@@ -128,6 +149,39 @@ pub fn load_gltf(file: &Path, path: &str, warnings: &mut Vec<String>) -> Result<
     }
     mesh.validate(path)?;
     Ok(mesh)
+}
+
+/// A decoded glTF image as an RGB8 texture (8- and 16-bit grey, grey+alpha, RGB and RGBA; alpha
+/// dropped; float images are not read).
+fn texture_of(img: &gltf::image::Data) -> Option<Arc<Texture>> {
+    use gltf::image::Format;
+    let px = img.width as usize * img.height as usize;
+    let (channels, bytes_per) = match img.format {
+        Format::R8 => (1, 1),
+        Format::R8G8 => (2, 1),
+        Format::R8G8B8 => (3, 1),
+        Format::R8G8B8A8 => (4, 1),
+        Format::R16 => (1, 2),
+        Format::R16G16 => (2, 2),
+        Format::R16G16B16 => (3, 2),
+        Format::R16G16B16A16 => (4, 2),
+        _ => return None,
+    };
+    if img.pixels.len() != px * channels * bytes_per {
+        return None;
+    }
+    // The gltf crate lays 16-bit samples out in native byte order (little-endian on every
+    // target this builds for): the high byte is the second.
+    let at = |i: usize, c: usize| img.pixels[(i * channels + c) * bytes_per + bytes_per - 1];
+    let mut rgb = Vec::with_capacity(px * 3);
+    for i in 0..px {
+        if channels < 3 {
+            rgb.extend_from_slice(&[at(i, 0); 3]);
+        } else {
+            rgb.extend_from_slice(&[at(i, 0), at(i, 1), at(i, 2)]);
+        }
+    }
+    Some(Arc::new(Texture { width: img.width, height: img.height, rgb }))
 }
 
 /// `a · b` for glTF's column-major 4×4 matrices (`m[column][row]`).
