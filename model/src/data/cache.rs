@@ -388,55 +388,24 @@ fn seed_for(params: &BuildParams, purpose: &[u8], id: &str, extra: u64) -> u64 {
     derive_seed(&[purpose, &params.seed.to_le_bytes(), id.as_bytes(), &extra.to_le_bytes()])
 }
 
-/// Validates and normalises a canonical mesh and makes its FPS-ordered points.
-fn mesh_points(
+/// Validates and normalises a canonical mesh, makes its FPS-ordered points, then its views
+/// with `views` (given the normalised mesh).
+fn process_with(
     id: &str,
-    mesh: &mut TriMesh,
+    mut mesh: TriMesh,
     params: &BuildParams,
-) -> Result<(Vec<Point>, Normalization, f64), DataError> {
+    views: impl FnOnce(&TriMesh) -> (Vec<image::RgbImage>, Vec<ViewRecord>),
+) -> Result<ModelOutput, DataError> {
     params.validate()?;
     mesh.validate(id)?;
     let normalization = mesh.normalize(id)?;
     let t0 = Instant::now();
-    let samples = sample_surface(mesh, params.surface_samples, seed_for(params, b"points", id, 0))?;
+    let samples = sample_surface(&mesh, params.surface_samples, seed_for(params, b"points", id, 0))?;
     let points = fps_order(&samples, params.points)?;
-    Ok((points, normalization, t0.elapsed().as_secs_f64()))
-}
-
-/// Normalises a canonical mesh and makes its points, with `views` (a source's published
-/// views) laid over the build's background as the model's views. Deterministic in
-/// `(params, id, mesh, views)`.
-pub fn process_published(
-    id: &str,
-    mut mesh: TriMesh,
-    views: Vec<PublishedView>,
-    params: &BuildParams,
-) -> Result<ModelOutput, DataError> {
-    if views.is_empty() {
-        return Err(DataError::Cache { path: id.into(), reason: "the source published no view of this model".into() });
-    }
-    let (points, normalization, points_s) = mesh_points(id, &mut mesh, params)?;
+    drop(samples);
+    let points_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
-    let count = views.len();
-    let (views, records) = views
-        .into_par_iter()
-        .enumerate()
-        .map(|(v, pv)| {
-            let mut rng = Rng::new(seed_for(params, b"view", id, v as u64));
-            let background = if params.random_background { random_background(&mut rng) } else { Background::White };
-            let img = composite(&pv.image, params.image_size, &background);
-            let record = ViewRecord {
-                index: v,
-                file: view_file(v, count),
-                camera: None,
-                light: None,
-                background,
-                origin: Some(pv.origin),
-                source_camera: Some(pv.source_camera),
-            };
-            (img, record)
-        })
-        .unzip();
+    let (views, records) = views(&mesh);
     let views_s = t1.elapsed().as_secs_f64();
     Ok(ModelOutput {
         points,
@@ -448,42 +417,69 @@ pub fn process_published(
     })
 }
 
+/// Normalises a canonical mesh and makes its points, with `views` (a source's published
+/// views) laid over the build's background as the model's views. Deterministic in
+/// `(params, id, mesh, views)`.
+pub fn process_published(
+    id: &str,
+    mesh: TriMesh,
+    views: Vec<PublishedView>,
+    params: &BuildParams,
+) -> Result<ModelOutput, DataError> {
+    if views.is_empty() {
+        return Err(DataError::Cache { path: id.into(), reason: "the source published no view of this model".into() });
+    }
+    let count = views.len();
+    process_with(id, mesh, params, |_| {
+        views
+            .into_par_iter()
+            .enumerate()
+            .map(|(v, pv)| {
+                let mut rng = Rng::new(seed_for(params, b"view", id, v as u64));
+                let background = if params.random_background { random_background(&mut rng) } else { Background::White };
+                let img = composite(&pv.image, params.image_size, &background);
+                let record = ViewRecord {
+                    index: v,
+                    file: view_file(v, count),
+                    camera: None,
+                    light: None,
+                    background,
+                    origin: Some(pv.origin),
+                    source_camera: Some(pv.source_camera),
+                };
+                (img, record)
+            })
+            .unzip()
+    })
+}
+
 /// Normalises a canonical mesh and makes its points and views (no files). Deterministic in
 /// `(params, id, mesh)`.
-pub fn process_mesh(id: &str, mut mesh: TriMesh, params: &BuildParams) -> Result<ModelOutput, DataError> {
-    let (points, normalization, points_s) = mesh_points(id, &mut mesh, params)?;
-    let t1 = Instant::now();
-    let verts = mesh.used_vertices();
-    let opts = RenderOptions { supersample: params.supersample };
-    let rendered: Vec<(image::RgbImage, ViewRecord)> = (0..params.views)
-        .into_par_iter()
-        .map(|v| {
-            let mut rng = Rng::new(seed_for(params, b"view", id, v as u64));
-            let camera = random_camera(&mut rng, &verts, &params.view_sampling, params.image_size, params.image_size);
-            let light = random_light(&mut rng, &camera);
-            let background = if params.random_background { random_background(&mut rng) } else { Background::White };
-            let img = render_mesh(&mesh, &camera, &light, &background, &opts);
-            let record = ViewRecord {
-                index: v,
-                file: params.view_file(v),
-                camera: Some(camera),
-                light: Some(light),
-                background,
-                origin: None,
-                source_camera: None,
-            };
-            (img, record)
-        })
-        .collect();
-    let views_s = t1.elapsed().as_secs_f64();
-    let (views, records) = rendered.into_iter().unzip();
-    Ok(ModelOutput {
-        points,
-        views,
-        records,
-        normalization,
-        timings: Timings { points_s, views_s, ..Default::default() },
-        mesh,
+pub fn process_mesh(id: &str, mesh: TriMesh, params: &BuildParams) -> Result<ModelOutput, DataError> {
+    process_with(id, mesh, params, |mesh| {
+        let verts = mesh.used_vertices();
+        let opts = RenderOptions { supersample: params.supersample };
+        let rendered: Vec<(image::RgbImage, ViewRecord)> = (0..params.views)
+            .into_par_iter()
+            .map(|v| {
+                let mut rng = Rng::new(seed_for(params, b"view", id, v as u64));
+                let camera = random_camera(&mut rng, &verts, &params.view_sampling, params.image_size, params.image_size);
+                let light = random_light(&mut rng, &camera);
+                let background = if params.random_background { random_background(&mut rng) } else { Background::White };
+                let img = render_mesh(mesh, &camera, &light, &background, &opts);
+                let record = ViewRecord {
+                    index: v,
+                    file: params.view_file(v),
+                    camera: Some(camera),
+                    light: Some(light),
+                    background,
+                    origin: None,
+                    source_camera: None,
+                };
+                (img, record)
+            })
+            .collect();
+        rendered.into_iter().unzip()
     })
 }
 
