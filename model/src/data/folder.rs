@@ -108,9 +108,7 @@ impl MeshSource for FolderSource {
             "gltf" | "glb" => load_gltf(&self.root.join(&info.id), &info.id, &mut warnings)?,
             _ => load_obj(&mut reader, &info.id, &mut warnings)?,
         };
-        if !self.front.is_canonical() {
-            mesh.transform_linear(&self.front.to_canonical());
-        }
+        self.front.apply(&mut mesh);
         Ok(LoadedModel { mesh, warnings })
     }
 

@@ -7,6 +7,8 @@ use std::str::FromStr;
 
 use serde::{Deserialize, Serialize};
 
+use super::mesh::TriMesh;
+
 /// The axis a model's front faces in its file (up being +y).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Front {
@@ -37,6 +39,13 @@ impl Front {
     /// Whether the rotation is the identity.
     pub fn is_canonical(self) -> bool {
         self == Front::PosZ
+    }
+
+    /// Turns `mesh` so this front faces +z (nothing to do for +z).
+    pub fn apply(self, mesh: &mut TriMesh) {
+        if !self.is_canonical() {
+            mesh.transform_linear(&self.to_canonical());
+        }
     }
 }
 

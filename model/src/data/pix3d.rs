@@ -204,9 +204,7 @@ impl MeshSource for Pix3dSource {
         let mut reader = DirReader::new(&self.root);
         let mut warnings = Vec::new();
         let mut mesh = load_obj(&mut reader, model, &mut warnings)?;
-        if !self.front.is_canonical() {
-            mesh.transform_linear(&self.front.to_canonical());
-        }
+        self.front.apply(&mut mesh);
         Ok(LoadedModel { mesh, warnings })
     }
 

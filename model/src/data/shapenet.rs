@@ -231,10 +231,7 @@ impl MeshSource for ShapeNetSource {
         let mut reader = DirReader::new(&e.model_dir);
         let mut warnings = Vec::new();
         let mut mesh = load_obj(&mut reader, e.version.mesh_path(), &mut warnings)?;
-        let front = self.front.unwrap_or(e.version.front());
-        if !front.is_canonical() {
-            mesh.transform_linear(&front.to_canonical());
-        }
+        self.front.unwrap_or(e.version.front()).apply(&mut mesh);
         Ok(LoadedModel { mesh, warnings })
     }
 
