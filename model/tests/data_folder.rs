@@ -25,7 +25,7 @@ fn folder_ids_and_categories() {
     std::fs::write(d.join("chairs/ikea/m.mtl"), "newmtl blue\nKd 0 0 1\n").unwrap();
     std::fs::write(d.join("tables/t.OBJ"), TRI).unwrap();
     std::fs::write(d.join("top.obj"), TRI).unwrap();
-    std::fs::write(d.join("tables/scan.off"), "OFF\n").unwrap();
+    std::fs::write(d.join("tables/scan.fbx"), "OFF\n").unwrap();
     std::fs::write(d.join("notes.txt"), "x").unwrap();
     let src = FolderSource::open(&d).unwrap();
     let got: Vec<(&str, &str, &str)> =
@@ -36,7 +36,7 @@ fn folder_ids_and_categories() {
     );
     let w = src.listing_warnings();
     assert_eq!(w.len(), 1, "{w:?}");
-    assert!(w[0].contains("tables/scan.off") && w[0].contains("skipped"), "{w:?}");
+    assert!(w[0].contains("tables/scan.fbx") && w[0].contains("skipped"), "{w:?}");
     let m = src.load(0).unwrap();
     assert_eq!(m.mesh.faces.len(), 1);
     assert_eq!(m.mesh.materials[m.mesh.faces[0].material as usize].diffuse, [0.0, 0.0, 1.0]);

@@ -326,3 +326,134 @@ fn missing_or_broken_layouts_are_clear_errors() {
     assert!(err.contains("pix3d.json"), "{err}");
     let _ = std::fs::remove_dir_all(&root);
 }
+
+/// The committed point-cloud fixtures (written by NumPy: `fixtures/pointclouds/make.py`).
+fn pcl_fixture() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/pointclouds")
+}
+
+#[test]
+fn published_point_clouds_with_renderings_build_without_meshes() {
+    let root = tmp("shapenet-pcl");
+    let pcl = pcl_fixture();
+    let rend = root.join("ShapeNetRendering");
+    for m in ["pclchair", "f8chair", "bechair", "badshape", "nopcl"] {
+        let dir = rend.join("03001627").join(m).join("rendering");
+        for v in 0..2 {
+            r2n2_png(&dir.join(format!("{v:02}.png")));
+        }
+        write(&dir.join("renderings.txt"), "00.png\n01.png\n");
+    }
+    let src = ShapeNetSource::open_point_clouds(&pcl, &rend, None).unwrap();
+    let ids: Vec<&str> = src.models().iter().map(|m| m.id.as_str()).collect();
+    assert_eq!(
+        ids,
+        ["shapenet#03001627/badshape", "shapenet#03001627/bechair", "shapenet#03001627/f8chair", "shapenet#03001627/pclchair"]
+    );
+    assert!(src.publishes_points() && src.publishes_views());
+    assert_eq!(src.cache_name(), "shapenet-pcl-r2n2");
+    let w = src.listing_warnings().join("\n");
+    assert!(w.contains("no pointcloud_16k.npy") && w.contains("03001627/nopcl"), "{w}");
+    assert!(w.contains("no 3D-R2N2 renderings") && w.contains("03001627/norender"), "{w}");
+    assert!(src.load(3).is_err(), "a published cloud has no mesh");
+    assert!(src.models()[3].origin.ends_with("03001627/pclchair/pointcloud_16k.npy"));
+
+    // The reader: float32 C order, float64 Fortran order and big-endian float32 of one cloud
+    // read alike, turned from v1's front (+x) to +z: (x, y, z) → (-z, y, x).
+    let raw = src.published_points(3).unwrap().points;
+    assert_eq!(raw.len(), 300);
+    for i in [1, 2] {
+        assert_eq!(src.published_points(i).unwrap().points, raw, "{}", ids[i]);
+    }
+    let unturned = ShapeNetSource::open_point_clouds(&pcl, &rend, Some(Front::PosZ)).unwrap();
+    let file = unturned.published_points(3).unwrap().points;
+    for (p, q) in raw.iter().zip(&file) {
+        assert_eq!(*p, [-q[2], q[1], q[0]]);
+    }
+    let err = src.published_points(0).unwrap_err().to_string();
+    assert!(err.contains("badshape") && err.contains("expected (N, 3)"), "{err}");
+
+    // The cache: points are the normalised cloud in FPS order, identical for the three copies;
+    // the views are the renderings.
+    let out = root.join("cache");
+    let opts = BuildOptions { out_dir: out.clone(), params: BuildParams { points: 256, ..params(24) }, limit: None };
+    let report = build_cache(&src, &opts, &|_| {}).unwrap();
+    assert_eq!(report.built.len(), 3, "{:?}", report.failed);
+    assert_eq!(report.failed.len(), 1);
+    assert!(report.failed[0].id.ends_with("badshape"));
+    let ds = Dataset::open(&out).unwrap();
+    let all: Vec<(String, Vec<[f32; 3]>)> = {
+        let train = ds.train(0.0).unwrap();
+        let test = ds.test();
+        let mut v: Vec<(String, Vec<[f32; 3]>)> = (0..train.len())
+            .map(|i| (train.items()[i].id().to_owned(), train.points(i, 256).unwrap()))
+            .chain((0..test.len()).map(|i| (test.items()[i].id().to_owned(), test.points(i, 256).unwrap())))
+            .collect();
+        v.sort_by(|a, b| a.0.cmp(&b.0));
+        v
+    };
+    assert_eq!(all.len(), 3);
+    let pts = &all[0].1;
+    assert!(all.iter().all(|(_, p)| p == pts), "the three storage layouts give one cloud");
+    // Normalised like a mesh: the cloud's bbox centred, longest side 1 (z, the bar); the FPS
+    // points keep the extremes and the knob's pull towards +z.
+    let e = extent(pts);
+    assert!(e[2] > 0.97 && e[2] <= 1.0 + 1e-6 && e[0] < 0.7, "extent {e:?}");
+    assert!(centroid(pts)[2] > 0.05, "faces +z: {:?}", centroid(pts));
+    // Each stored point is a published point, moved by the recorded normalisation.
+    let meta = densepcr_model::data::cache::read_meta(&out.join(model_dir_name("shapenet#03001627/pclchair"))).unwrap();
+    assert_eq!((meta.num_vertices, meta.num_faces), (0, 0));
+    let (c, s) = (meta.normalization_center, meta.normalization_scale);
+    for p in pts.iter().take(32) {
+        let hit = raw.iter().any(|q| (0..3).all(|k| ((q[k] - c[k]) * s - p[k]).abs() < 1e-6));
+        assert!(hit, "{p:?} is not a published point");
+    }
+    // Nested FPS: the first point is the file's first; each next one is the farthest from
+    // those before it (checked against a brute-force FPS of the normalised cloud).
+    let norm: Vec<[f32; 3]> = raw.iter().map(|q| [0, 1, 2].map(|k| (q[k] - c[k]) * s)).collect();
+    let d2 = |a: &[f32; 3], b: &[f32; 3]| (0..3).map(|k| (a[k] - b[k]).powi(2)).sum::<f32>();
+    let mut chosen = vec![norm[0]];
+    let mut near: Vec<f32> = norm.iter().map(|q| d2(q, &norm[0])).collect();
+    while chosen.len() < 64 {
+        let (i, _) = near.iter().enumerate().fold((0, -1.0), |b, (i, &d)| if d > b.1 { (i, d) } else { b });
+        chosen.push(norm[i]);
+        for (j, q) in norm.iter().enumerate() {
+            near[j] = near[j].min(d2(q, &norm[i]));
+        }
+    }
+    for (k, (a, b)) in chosen.iter().zip(pts).enumerate() {
+        assert!(d2(a, b) < 1e-10, "FPS point {k}: {a:?} vs {b:?}");
+    }
+    let cams = read_cameras(&out.join(model_dir_name("shapenet#03001627/pclchair"))).unwrap();
+    assert_eq!(cams.views.len(), 2);
+    assert_eq!(cams.views[1].origin.as_deref(), Some("03001627/pclchair/rendering/01.png"));
+    // Resumable, and asking for more points than a cloud has fails that model with a reason.
+    let again = build_cache(&src, &opts, &|_| {}).unwrap();
+    assert_eq!((again.built.len(), again.skipped), (0, 3));
+    let many = BuildOptions { out_dir: root.join("many"), params: BuildParams { points: 1024, ..params(2) }, limit: None };
+    let r = build_cache(&src, &many, &|_| {}).unwrap();
+    assert_eq!(r.built.len(), 0);
+    assert!(r.failed.iter().any(|f| f.error.contains("300 points, fewer than the 1024")), "{:?}", r.failed);
+    let _ = std::fs::remove_dir_all(&root);
+}
+
+#[test]
+fn npy_point_files_that_are_not_clouds_are_refused() {
+    use densepcr_model::data::npy::read_npy_points;
+    let bad = pcl_fixture().join("bad");
+    let err = read_npy_points(&bad.join("ints.npy")).unwrap_err().to_string();
+    assert!(err.contains("expected float32 or float64"), "{err}");
+    let err = read_npy_points(&bad.join("nan.npy")).unwrap_err().to_string();
+    assert!(err.contains("point 2 is not finite"), "{err}");
+    // Truncated: the header's claim is checked against the file's size.
+    let root = tmp("npy-cut");
+    let bytes = std::fs::read(pcl_fixture().join("03001627/pclchair/pointcloud_16k.npy")).unwrap();
+    let cut = root.join("cut.npy");
+    std::fs::write(&cut, &bytes[..bytes.len() - 100]).unwrap();
+    let err = read_npy_points(&cut).unwrap_err().to_string();
+    assert!(err.contains("the header claims 300 points of 12 bytes, the file holds 3500 bytes of data"), "{err}");
+    std::fs::write(&cut, b"not a numpy file at all").unwrap();
+    assert!(read_npy_points(&cut).is_err());
+    assert!(read_npy_points(&root.join("missing.npy")).is_err());
+    let _ = std::fs::remove_dir_all(&root);
+}

@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use densepcr_model::data::cache::{self, BuildEvent, BuildOptions, BuildParams, ModelOutcome, default_cache_root};
 use densepcr_model::data::{
-    FolderSource, Front, MeshSource, Pix3dSource, ProceduralSource, Sh3dSource, ShapeNetSource, ViewSampling,
+    Axis, FolderSource, MeshSource, Orientation, Pix3dSource, ProceduralSource, Sh3dSource, ShapeNetSource, ViewSampling,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -19,10 +19,11 @@ use indicatif::{ProgressBar, ProgressStyle};
 pub enum SourceKind {
     /// Sweet Home 3D furniture libraries (`*.sh3f`, Debian's `sweethome3d-furniture`).
     Sh3d,
-    /// Every OBJ, STL, PLY and glTF mesh under `--mesh-dir`, the category being the first sub-folder.
+    /// Every OBJ, STL, PLY, OFF and glTF mesh under `--mesh-dir`, the category being the first sub-folder.
     Folder,
     /// ShapeNetCore (v1 `model.obj` or v2 `models/model_normalized.obj`) under `--shapenet-dir`;
-    /// with `--renderings-dir`, the 3D-R2N2 renderings are the views instead of rendering.
+    /// with `--renderings-dir`, the 3D-R2N2 renderings are the views instead of rendering. Or the
+    /// authors' published point clouds under `--pointclouds-dir`, with the renderings.
     Shapenet,
     /// Pix3D under `--pix3d-dir` (`pix3d.json`, img/, mask/, model/): the photographs of each mesh
     /// are its views.
@@ -40,12 +41,17 @@ pub struct DataBuildArgs {
     /// ~/.cache/densepcr/sh3d/root/usr/share/sweethome3d/furniture).
     #[arg(long, value_name = "DIR")]
     pub sh3d_dir: Option<PathBuf>,
-    /// Folder of OBJ, STL, PLY and glTF meshes (for `--source folder`).
+    /// Folder of OBJ, STL, PLY, OFF and glTF meshes (for `--source folder`).
     #[arg(long, value_name = "DIR")]
     pub mesh_dir: Option<PathBuf>,
     /// ShapeNetCore root holding the synset folders (for `--source shapenet`).
     #[arg(long, value_name = "DIR")]
     pub shapenet_dir: Option<PathBuf>,
+    /// The published ShapeNet point clouds of DensePCR / 3D-LMNet
+    /// (synset/model/pointcloud_16k.npy), instead of `--shapenet-dir`: their points instead of
+    /// sampling meshes (needs `--renderings-dir`).
+    #[arg(long, value_name = "DIR")]
+    pub pointclouds_dir: Option<PathBuf>,
     /// 3D-R2N2's `ShapeNetRendering` folder (synset/model/rendering/00.png …): use its 24 views
     /// per model, cropped 137 → 128 as the released code does, instead of rendering.
     #[arg(long, value_name = "DIR")]
@@ -56,10 +62,15 @@ pub struct DataBuildArgs {
     /// Keep Pix3D photographs marked truncated or occluded (left out by default).
     #[arg(long)]
     pub pix3d_all_images: bool,
-    /// The axis the meshes' fronts face, up being +y: +x, -x, +z or -z; turned to +z (folder
-    /// default +z; ShapeNetCore v1 +x, v2 -z; Pix3D +z).
+    /// The axis the meshes' fronts face in their files: +x, -x, +z or -z for y-up meshes (with
+    /// `--up`, any axis across it); turned to +z. Default: folder +z (or, with `--up`, the axis
+    /// the up turn takes to +z: -y for z up); ShapeNetCore v1 +x, v2 -z; Pix3D +z.
     #[arg(long, value_name = "AXIS", allow_hyphen_values = true)]
-    pub front: Option<Front>,
+    pub front: Option<Axis>,
+    /// The axis that is up in the mesh files of `--source folder`: +y (default; OBJ, glTF) or
+    /// +z (CAD, STL, ROS, Blender, ModelNet), or any other; turned to +y.
+    #[arg(long, value_name = "AXIS", allow_hyphen_values = true)]
+    pub up: Option<Axis>,
     /// Cache folder (default: ~/.cache/densepcr/data/<source-name>).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -98,11 +109,27 @@ fn fmt_s(s: f64) -> String {
 }
 
 pub fn run(args: &DataBuildArgs) -> Result<()> {
+    if args.up.is_some() && args.source != SourceKind::Folder {
+        bail!("--up applies to --source folder (the other sources' layouts are y up)");
+    }
     if args.front.is_some() && matches!(args.source, SourceKind::Sh3d | SourceKind::Procedural) {
         bail!("--front applies to --source folder, shapenet and pix3d (Sweet Home 3D has its catalog's modelRotation)");
     }
+    // For the y-up layouts, the front is one of the four horizontal axes; a folder's may be any
+    // axis across its `--up`.
+    let front = match args.front {
+        Some(a) if args.source != SourceKind::Folder => Some(
+            a.as_front()
+                .with_context(|| format!("`{a}` is not a front axis: use +x, -x, +z or -z (up is +y)"))?,
+        ),
+        _ => None,
+    };
+    let orientation = Orientation::new(args.up.unwrap_or(Axis::PosY), args.front).map_err(anyhow::Error::msg)?;
     if args.renderings_dir.is_some() && args.source != SourceKind::Shapenet {
         bail!("--renderings-dir is for --source shapenet");
+    }
+    if args.pointclouds_dir.is_some() && args.source != SourceKind::Shapenet {
+        bail!("--pointclouds-dir is for --source shapenet");
     }
     let source: Box<dyn MeshSource> = match args.source {
         SourceKind::Sh3d => {
@@ -114,23 +141,37 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
         SourceKind::Folder => {
             let dir = args.mesh_dir.as_deref().context("--source folder needs --mesh-dir DIR")?;
             let mut s = FolderSource::open(dir).with_context(|| format!("listing meshes in {}", dir.display()))?;
-            if let Some(f) = args.front {
-                s.front = f;
-            }
+            s.orientation = orientation;
             eprintln!("{}: {} meshes", dir.display(), s.models().len());
             Box::new(s)
         }
-        SourceKind::Shapenet => {
-            let dir = args.shapenet_dir.as_deref().context("--source shapenet needs --shapenet-dir DIR")?;
-            let s = ShapeNetSource::open(dir, args.renderings_dir.as_deref(), args.front)
-                .with_context(|| format!("listing ShapeNet models in {}", dir.display()))?;
-            let views = if args.renderings_dir.is_some() { "3D-R2N2 renderings" } else { "rendered views" };
-            eprintln!("{}: {} models ({views})", dir.display(), s.models().len());
-            Box::new(s)
-        }
+        SourceKind::Shapenet => match (&args.shapenet_dir, &args.pointclouds_dir) {
+            (Some(_), Some(_)) => {
+                bail!("give --shapenet-dir (meshes to sample) or --pointclouds-dir (the published clouds), not both")
+            }
+            (None, Some(pcl)) => {
+                let rend = args.renderings_dir.as_deref().context(
+                    "--pointclouds-dir needs --renderings-dir DIR (3D-R2N2's ShapeNetRendering): a published cloud has no mesh to render views of",
+                )?;
+                let s = ShapeNetSource::open_point_clouds(pcl, rend, front)
+                    .with_context(|| format!("listing ShapeNet point clouds in {}", pcl.display()))?;
+                eprintln!("{}: {} point clouds (3D-R2N2 renderings)", pcl.display(), s.models().len());
+                Box::new(s)
+            }
+            (Some(dir), None) => {
+                let s = ShapeNetSource::open(dir, args.renderings_dir.as_deref(), front)
+                    .with_context(|| format!("listing ShapeNet models in {}", dir.display()))?;
+                let views = if args.renderings_dir.is_some() { "3D-R2N2 renderings" } else { "rendered views" };
+                eprintln!("{}: {} models ({views})", dir.display(), s.models().len());
+                Box::new(s)
+            }
+            (None, None) => bail!(
+                "--source shapenet needs --shapenet-dir DIR (ShapeNetCore meshes) or --pointclouds-dir DIR (the published point clouds, with --renderings-dir)"
+            ),
+        },
         SourceKind::Pix3d => {
             let dir = args.pix3d_dir.as_deref().context("--source pix3d needs --pix3d-dir DIR")?;
-            let s = Pix3dSource::open(dir, args.pix3d_all_images, args.front)
+            let s = Pix3dSource::open(dir, args.pix3d_all_images, front)
                 .with_context(|| format!("reading Pix3D in {}", dir.display()))?;
             eprintln!("{}: {} models", dir.display(), s.models().len());
             Box::new(s)

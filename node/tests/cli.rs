@@ -36,6 +36,21 @@ fn data_build_published_sources_say_what_they_need() {
         (&["--source", "sh3d", "--front", "+x"], "--front applies to --source folder, shapenet and pix3d"),
         (&["--source", "procedural", "--renderings-dir", "/tmp"], "--renderings-dir is for --source shapenet"),
         (&["--source", "folder", "--front", "+y"], "not a front axis"),
+        (&["--source", "shapenet"], "or --pointclouds-dir DIR (the published point clouds, with --renderings-dir)"),
+        (&["--source", "folder", "--pointclouds-dir", "/tmp"], "--pointclouds-dir is for --source shapenet"),
+        (&["--source", "pix3d", "--up", "+z"], "--up applies to --source folder"),
+        (&["--source", "folder", "--up", "+z", "--front", "-z"], "`-z` is not a front axis when up is +z"),
+        (&["--source", "folder", "--up", "up"], "is not an axis"),
+        (&["--source", "shapenet", "--shapenet-dir", "/tmp", "--front", "-y"], "`-y` is not a front axis: use +x, -x, +z or -z"),
+        (&["--source", "shapenet", "--pointclouds-dir", "/tmp"], "--pointclouds-dir needs --renderings-dir DIR"),
+        (
+            &["--source", "shapenet", "--pointclouds-dir", "/tmp", "--shapenet-dir", "/tmp", "--renderings-dir", "/tmp"],
+            "not both",
+        ),
+        (
+            &["--source", "shapenet", "--pointclouds-dir", "/nonexistent-densepcr", "--renderings-dir", "/tmp"],
+            "listing ShapeNet point clouds in /nonexistent-densepcr",
+        ),
     ];
     for (args, want) in cases {
         let mut all = vec!["data", "build"];

@@ -201,11 +201,11 @@ pub struct ModelMeta {
     pub split: Split,
     /// Parameters it was built with.
     pub build: BuildParams,
-    /// Vertices of the mesh.
+    /// Vertices of the mesh (0 for a source's published cloud).
     pub num_vertices: usize,
-    /// Triangles of the mesh.
+    /// Triangles of the mesh (0 for a source's published cloud).
     pub num_faces: usize,
-    /// The normalisation applied to the canonical mesh: `(p - center) * scale`.
+    /// The normalisation applied to the canonical mesh (or published cloud): `(p - center) * scale`.
     pub normalization_center: [f32; 3],
     /// See `normalization_center`.
     pub normalization_scale: f32,
@@ -417,6 +417,34 @@ fn process_with(
     })
 }
 
+/// A source's published views laid over the build's background, with their records.
+fn composite_views(id: &str, views: Vec<PublishedView>, params: &BuildParams) -> (Vec<image::RgbImage>, Vec<ViewRecord>) {
+    let count = views.len();
+    views
+        .into_par_iter()
+        .enumerate()
+        .map(|(v, pv)| {
+            let mut rng = Rng::new(seed_for(params, b"view", id, v as u64));
+            let background = if params.random_background { random_background(&mut rng) } else { Background::White };
+            let img = composite(&pv.image, params.image_size, &background);
+            let record = ViewRecord {
+                index: v,
+                file: view_file(v, count),
+                camera: None,
+                light: None,
+                background,
+                origin: Some(pv.origin),
+                source_camera: Some(pv.source_camera),
+            };
+            (img, record)
+        })
+        .unzip()
+}
+
+fn no_published_view(id: &str) -> DataError {
+    DataError::Cache { path: id.into(), reason: "the source published no view of this model".into() }
+}
+
 /// Normalises a canonical mesh and makes its points, with `views` (a source's published
 /// views) laid over the build's background as the model's views. Deterministic in
 /// `(params, id, mesh, views)`.
@@ -427,29 +455,51 @@ pub fn process_published(
     params: &BuildParams,
 ) -> Result<ModelOutput, DataError> {
     if views.is_empty() {
-        return Err(DataError::Cache { path: id.into(), reason: "the source published no view of this model".into() });
+        return Err(no_published_view(id));
     }
-    let count = views.len();
-    process_with(id, mesh, params, |_| {
-        views
-            .into_par_iter()
-            .enumerate()
-            .map(|(v, pv)| {
-                let mut rng = Rng::new(seed_for(params, b"view", id, v as u64));
-                let background = if params.random_background { random_background(&mut rng) } else { Background::White };
-                let img = composite(&pv.image, params.image_size, &background);
-                let record = ViewRecord {
-                    index: v,
-                    file: view_file(v, count),
-                    camera: None,
-                    light: None,
-                    background,
-                    origin: Some(pv.origin),
-                    source_camera: Some(pv.source_camera),
-                };
-                (img, record)
-            })
-            .unzip()
+    process_with(id, mesh, params, |_| composite_views(id, views, params))
+}
+
+/// A source's published cloud (canonical orientation) and views, without a mesh: the cloud is
+/// normalised by its own bounding box (centre at the origin, longest side 1) and put in exact
+/// FPS order from its first point, so its first 1024 / 4096 points are nested FPS levels as
+/// for a mesh. The published views are laid over the build's background. Deterministic in
+/// `(params, id, cloud, views)`.
+pub fn process_published_points(
+    id: &str,
+    mut cloud: Vec<Point>,
+    views: Vec<PublishedView>,
+    params: &BuildParams,
+) -> Result<ModelOutput, DataError> {
+    params.validate()?;
+    if views.is_empty() {
+        return Err(no_published_view(id));
+    }
+    if cloud.len() < params.points {
+        return Err(DataError::Cache {
+            path: id.into(),
+            reason: format!(
+                "the published cloud has {} points, fewer than the {} to store (--points)",
+                cloud.len(),
+                params.points
+            ),
+        });
+    }
+    let t0 = Instant::now();
+    let normalization = Normalization::normalize_points(&mut cloud, id)?;
+    let points = fps_order(&cloud, params.points)?;
+    drop(cloud);
+    let points_s = t0.elapsed().as_secs_f64();
+    let t1 = Instant::now();
+    let (views, records) = composite_views(id, views, params);
+    let views_s = t1.elapsed().as_secs_f64();
+    Ok(ModelOutput {
+        points,
+        views,
+        records,
+        normalization,
+        timings: Timings { points_s, views_s, ..Default::default() },
+        mesh: TriMesh::default(),
     })
 }
 
@@ -600,6 +650,15 @@ fn build_one(
         return Ok(ModelOutcome::Skipped);
     }
     let t0 = Instant::now();
+    if source.publishes_points() {
+        let loaded = source.published_points(index)?;
+        let views = source.published_views(index, opts.params.views, opts.params.image_size)?;
+        let load_s = t0.elapsed().as_secs_f64();
+        let out = process_published_points(&info.id, loaded.points, views, &opts.params)?;
+        let timings = Timings { load_s, ..out.timings };
+        let timings = write_model(&opts.out_dir, &dir_name, info, &opts.params, &out, timings, loaded.warnings.clone())?;
+        return Ok(ModelOutcome::Built { timings, warnings: loaded.warnings });
+    }
     let loaded = source.load(index)?;
     let views = if published {
         Some(source.published_views(index, opts.params.views, opts.params.image_size)?)

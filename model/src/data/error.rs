@@ -111,6 +111,14 @@ pub enum DataError {
         /// What went wrong.
         reason: String,
     },
+    /// A NumPy `.npy` point cloud could not be read.
+    #[error("{path}: npy: {reason}")]
+    Npy {
+        /// The file.
+        path: PathBuf,
+        /// What went wrong.
+        reason: String,
+    },
     /// A point op refused its input.
     #[error("point op: {0}")]
     Point(#[from] crate::PointError),

@@ -1,28 +1,28 @@
-//! Any folder of meshes: every OBJ, STL, PLY and glTF file below it, the category being the first
+//! Any folder of meshes: every OBJ, STL, PLY, OFF and glTF file below it, the category being the first
 //! sub-folder (`chairs/ikea/a.obj` → `chairs`; files at the top → `uncategorized`), the id the
 //! path relative to the folder with `/` separators. Meshes are taken as y up, front towards +z
-//! unless [`FolderSource::front`] says otherwise.
+//! unless [`FolderSource::orientation`] says otherwise.
 //!
-//! OFF and the other formats of [`UNSUPPORTED_MESH_EXTENSIONS`] are listed as skipped.
+//! The formats of [`UNSUPPORTED_MESH_EXTENSIONS`] are listed as skipped.
 
 use std::path::{Path, PathBuf};
 
 use super::error::DataError;
-use super::frame::Front;
-use super::meshfile::{load_gltf, load_ply, load_stl};
+use super::frame::Orientation;
+use super::meshfile::{load_gltf, load_off, load_ply, load_stl};
 use super::obj::{DirReader, FileReader, load_obj};
 use super::source::{LoadedModel, MeshSource, ModelInfo};
 
 /// Mesh file extensions this version reads (lower case).
-pub const MESH_EXTENSIONS: &[&str] = &["obj", "stl", "ply", "gltf", "glb"];
+pub const MESH_EXTENSIONS: &[&str] = &["obj", "stl", "ply", "off", "gltf", "glb"];
 
 /// Extensions recognised as meshes that this version cannot read yet.
-pub const UNSUPPORTED_MESH_EXTENSIONS: &[&str] = &["off", "fbx", "dae", "3ds"];
+pub const UNSUPPORTED_MESH_EXTENSIONS: &[&str] = &["fbx", "dae", "3ds"];
 
-/// A folder of OBJ, STL, PLY and glTF meshes.
+/// A folder of OBJ, STL, PLY, OFF and glTF meshes.
 pub struct FolderSource {
-    /// The axis the meshes' fronts face (up being +y); turned to +z on load.
-    pub front: Front,
+    /// Which file axes are up and front; turned to y up, front +z on load.
+    pub orientation: Orientation,
     root: PathBuf,
     infos: Vec<ModelInfo>,
     warnings: Vec<String>,
@@ -78,7 +78,7 @@ impl FolderSource {
                 size_cm: None,
             });
         }
-        Ok(FolderSource { front: Front::PosZ, root: root.into(), infos, warnings })
+        Ok(FolderSource { orientation: Orientation::default(), root: root.into(), infos, warnings })
     }
 }
 
@@ -105,10 +105,11 @@ impl MeshSource for FolderSource {
         let mut mesh = match ext.as_str() {
             "stl" => load_stl(&reader.read(&info.id)?, &info.id)?,
             "ply" => load_ply(&reader.read(&info.id)?, &info.id)?,
+            "off" => load_off(&reader.read(&info.id)?, &info.id)?,
             "gltf" | "glb" => load_gltf(&self.root.join(&info.id), &info.id, &mut warnings)?,
             _ => load_obj(&mut reader, &info.id, &mut warnings)?,
         };
-        self.front.apply(&mut mesh);
+        self.orientation.apply(&mut mesh);
         Ok(LoadedModel { mesh, warnings })
     }
 

@@ -105,6 +105,47 @@ pub struct Normalization {
     pub extent: [f32; 3],
 }
 
+impl Normalization {
+    /// The normalisation that takes the box `lo..hi` to its centre at the origin and longest
+    /// side 1.
+    pub fn of_bbox(lo: [f32; 3], hi: [f32; 3], what: &str) -> Result<Self, DataError> {
+        let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+        let longest = extent[0].max(extent[1]).max(extent[2]);
+        if !(longest.is_finite() && longest > 0.0) {
+            return Err(DataError::BadMesh { what: what.to_owned(), reason: "zero-size bounding box".into() });
+        }
+        let center = [(lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, (lo[2] + hi[2]) * 0.5];
+        Ok(Normalization { center, scale: 1.0 / longest, extent })
+    }
+
+    /// Applies `p ← (p - center) * scale`.
+    pub fn apply(&self, points: &mut [Point]) {
+        for p in points {
+            for (c, centre) in p.iter_mut().zip(self.center) {
+                *c = (*c - centre) * self.scale;
+            }
+        }
+    }
+
+    /// Normalises a point cloud by its own bounding box (as [`TriMesh::normalize`] a mesh).
+    pub fn normalize_points(points: &mut [Point], what: &str) -> Result<Self, DataError> {
+        let mut it = points.iter();
+        let first = *it
+            .next()
+            .ok_or_else(|| DataError::BadMesh { what: what.to_owned(), reason: "no points".into() })?;
+        let (lo, hi) = it.fold((first, first), |(mut lo, mut hi), p| {
+            for k in 0..3 {
+                lo[k] = lo[k].min(p[k]);
+                hi[k] = hi[k].max(p[k]);
+            }
+            (lo, hi)
+        });
+        let n = Self::of_bbox(lo, hi, what)?;
+        n.apply(points);
+        Ok(n)
+    }
+}
+
 impl TriMesh {
     /// The material of a face (the default material when out of range).
     pub fn material_of(&self, face: &Face) -> Material {
@@ -171,19 +212,9 @@ impl TriMesh {
     pub fn normalize(&mut self, what: &str) -> Result<Normalization, DataError> {
         let (lo, hi) =
             self.bbox().ok_or_else(|| DataError::BadMesh { what: what.to_owned(), reason: "no triangles".into() })?;
-        let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
-        let longest = extent[0].max(extent[1]).max(extent[2]);
-        if !(longest.is_finite() && longest > 0.0) {
-            return Err(DataError::BadMesh { what: what.to_owned(), reason: "zero-size bounding box".into() });
-        }
-        let center = [(lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, (lo[2] + hi[2]) * 0.5];
-        let scale = 1.0 / longest;
-        for p in &mut self.positions {
-            for k in 0..3 {
-                p[k] = (p[k] - center[k]) * scale;
-            }
-        }
-        Ok(Normalization { center, scale, extent })
+        let n = Normalization::of_bbox(lo, hi, what)?;
+        n.apply(&mut self.positions);
+        Ok(n)
     }
 
     /// Area of one face.

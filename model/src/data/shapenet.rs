@@ -9,13 +9,26 @@
 //!                                 rendering/rendering_metadata.txt  per view: azimuth elevation
 //!                                                              in-plane-rotation distance-ratio fov
 //! ```
+//!
+//! Or, instead of the meshes ([`ShapeNetSource::open_point_clouds`]), the authors' published
+//! point clouds (3D-LMNet's ShapeNet point clouds, the `--data_dir_pcl` of DensePCR's scripts),
+//! with the renderings as views — the data the paper trained on, no mesh needed:
+//! ```text
+//! <pointclouds-dir>/<synset>/<model>/pointcloud_16k.npy        (16384, 3) float; pointcloud_1024/4096.npy beside it
+//! ```
+//! Only `pointcloud_16k.npy` is read: the cache keeps one cloud per model whose first 1024 /
+//! 4096 points are its nested FPS levels, so the 16k cloud is put in exact FPS order and its
+//! prefixes stand for the published 1024 and 4096 files (how the authors sampled those, and
+//! whether they nest in the 16k one, is undocumented: MODEL.md §7).
+//!
 //! The category is the synset's name for the 13 categories 3D-R2N2 rendered (the taxonomy of
 //! the released code's `shapenet_taxonomy.py`), else the synset id; the id the split rule
-//! hashes is `shapenet#<synset>/<model>`. Points always come from the mesh (the published
-//! `pointcloud_*.npy` of 3D-LMNet are not read: their sampling is undocumented, MODEL.md §7).
+//! hashes is `shapenet#<synset>/<model>`, whether points come from the mesh or the published
+//! cloud.
 //!
 //! Orientation: both versions are y up; v1 faces +x and v2 −z (their READMEs), turned to +z
-//! unless `front` overrides it. With renderings, each view is R2N2's image cropped `[4:-5, 4:-5]`
+//! unless `front` overrides it. The published clouds are taken to be in v1's frame (the
+//! renderings were made from v1; not verified on the real files: `front` overrides it). With renderings, each view is R2N2's image cropped `[4:-5, 4:-5]`
 //! (137 → 128, as the released loaders crop), its alpha the object mask; the camera line of
 //! `rendering_metadata.txt` is kept verbatim with the view.
 
@@ -27,7 +40,8 @@ use super::error::DataError;
 use super::frame::Front;
 use super::obj::{DirReader, load_obj};
 use super::published::{PublishedView, premultiply};
-use super::source::{LoadedModel, MeshSource, ModelInfo};
+use super::npy::read_npy_points;
+use super::source::{LoadedModel, LoadedPoints, MeshSource, ModelInfo};
 
 /// The 13 synsets 3D-R2N2 rendered and their names (`shapenet_taxonomy.py`).
 pub const R2N2_SYNSETS: &[(&str, &str)] = &[
@@ -54,23 +68,29 @@ pub fn synset_name(synset: &str) -> &str {
     R2N2_SYNSETS.iter().find(|(s, _)| *s == synset).map_or(synset, |(_, n)| n)
 }
 
-/// Which ShapeNetCore release a model's files are laid out as.
+/// Which published layout a model's files are in.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Version {
     V1,
     V2,
+    /// The authors' point clouds, no mesh.
+    PointCloud,
 }
+
+/// The published point cloud of a model folder that [`ShapeNetSource::open_point_clouds`] reads.
+pub const POINT_CLOUD_FILE: &str = "pointcloud_16k.npy";
 
 impl Version {
     const fn mesh_path(self) -> &'static str {
         match self {
             Version::V1 => "model.obj",
             Version::V2 => "models/model_normalized.obj",
+            Version::PointCloud => POINT_CLOUD_FILE,
         }
     }
     const fn front(self) -> Front {
         match self {
-            Version::V1 => Front::PosX,
+            Version::V1 | Version::PointCloud => Front::PosX,
             Version::V2 => Front::NegZ,
         }
     }
@@ -85,6 +105,7 @@ struct Entry {
 /// ShapeNetCore (v1 or v2 layout), optionally with the 3D-R2N2 renderings.
 pub struct ShapeNetSource {
     renderings: bool,
+    point_clouds: bool,
     front: Option<Front>,
     infos: Vec<ModelInfo>,
     entries: Vec<Entry>,
@@ -108,6 +129,23 @@ impl ShapeNetSource {
     /// a listing warning) and their views are those renderings. `front` overrides the layout's
     /// front axis.
     pub fn open(shapenet_dir: &Path, renderings_dir: Option<&Path>, front: Option<Front>) -> Result<Self, DataError> {
+        Self::list(shapenet_dir, renderings_dir, front, false)
+    }
+
+    /// Lists the authors' published point clouds under `pointclouds_dir` (synset folders of
+    /// model folders holding `pointcloud_16k.npy`), with the 3D-R2N2 renderings under
+    /// `renderings_dir` as their views (there is no mesh to render). Models without both are
+    /// named in a listing warning. `front` overrides the clouds' front axis (+x, v1's).
+    pub fn open_point_clouds(pointclouds_dir: &Path, renderings_dir: &Path, front: Option<Front>) -> Result<Self, DataError> {
+        Self::list(pointclouds_dir, Some(renderings_dir), front, true)
+    }
+
+    fn list(
+        shapenet_dir: &Path,
+        renderings_dir: Option<&Path>,
+        front: Option<Front>,
+        point_clouds: bool,
+    ) -> Result<Self, DataError> {
         let not_dir = |p: &Path| {
             DataError::io(p, std::io::Error::new(std::io::ErrorKind::NotFound, "not a folder"))
         };
@@ -128,7 +166,13 @@ impl ShapeNetSource {
             for model_dir in sorted_dirs(&synset_dir)? {
                 let model = file_name(&model_dir);
                 let key = format!("{synset}/{model}");
-                let version = if model_dir.join(Version::V1.mesh_path()).is_file() {
+                let version = if point_clouds {
+                    if !model_dir.join(POINT_CLOUD_FILE).is_file() {
+                        no_mesh.push(key);
+                        continue;
+                    }
+                    Version::PointCloud
+                } else if model_dir.join(Version::V1.mesh_path()).is_file() {
                     Version::V1
                 } else if model_dir.join(Version::V2.mesh_path()).is_file() {
                     Version::V2
@@ -166,11 +210,12 @@ impl ShapeNetSource {
             format!("{}{}", head.join(", "), if v.len() > 5 { format!(" and {} more", v.len() - 5) } else { String::new() })
         };
         if !no_mesh.is_empty() {
-            warnings.push(format!(
-                "{} model folders have neither model.obj (v1) nor models/model_normalized.obj (v2); skipped: {}",
-                no_mesh.len(),
-                list(&no_mesh)
-            ));
+            let what = if point_clouds {
+                format!("no {POINT_CLOUD_FILE}")
+            } else {
+                "neither model.obj (v1) nor models/model_normalized.obj (v2)".to_owned()
+            };
+            warnings.push(format!("{} model folders have {what}; skipped: {}", no_mesh.len(), list(&no_mesh)));
         }
         if !no_render.is_empty() {
             warnings.push(format!(
@@ -179,7 +224,7 @@ impl ShapeNetSource {
                 list(&no_render)
             ));
         }
-        Ok(ShapeNetSource { renderings: renderings_dir.is_some(), front, infos, entries, warnings })
+        Ok(ShapeNetSource { renderings: renderings_dir.is_some(), point_clouds, front, infos, entries, warnings })
     }
 
     fn entry(&self, index: usize) -> Result<&Entry, DataError> {
@@ -219,7 +264,11 @@ fn r2n2_crop(img: &image::RgbaImage, what: &str) -> Result<image::RgbaImage, Dat
 
 impl MeshSource for ShapeNetSource {
     fn cache_name(&self) -> String {
-        if self.renderings { "shapenet-r2n2".into() } else { "shapenet".into() }
+        match (self.point_clouds, self.renderings) {
+            (true, _) => "shapenet-pcl-r2n2".into(),
+            (false, true) => "shapenet-r2n2".into(),
+            (false, false) => "shapenet".into(),
+        }
     }
 
     fn models(&self) -> &[ModelInfo] {
@@ -228,6 +277,12 @@ impl MeshSource for ShapeNetSource {
 
     fn load(&self, index: usize) -> Result<LoadedModel, DataError> {
         let e = self.entry(index)?;
+        if e.version == Version::PointCloud {
+            return Err(DataError::InvalidOption {
+                name: "index",
+                reason: format!("model {index}: a published point cloud has no mesh"),
+            });
+        }
         let mut reader = DirReader::new(&e.model_dir);
         let mut warnings = Vec::new();
         let mut mesh = load_obj(&mut reader, e.version.mesh_path(), &mut warnings)?;
@@ -241,6 +296,17 @@ impl MeshSource for ShapeNetSource {
 
     fn publishes_views(&self) -> bool {
         self.renderings
+    }
+
+    fn publishes_points(&self) -> bool {
+        self.point_clouds
+    }
+
+    fn published_points(&self, index: usize) -> Result<LoadedPoints, DataError> {
+        let e = self.entry(index)?;
+        let mut points = read_npy_points(&e.model_dir.join(POINT_CLOUD_FILE))?;
+        self.front.unwrap_or(e.version.front()).apply_points(&mut points);
+        Ok(LoadedPoints { points, warnings: Vec::new() })
     }
 
     fn published_views(&self, index: usize, max_views: usize, _image_size: u32) -> Result<Vec<PublishedView>, DataError> {

@@ -50,14 +50,25 @@ pub struct LoadedModel {
     pub warnings: Vec<String>,
 }
 
-/// A set of meshes. `load` may be called from several threads at once.
+/// A source's published ground-truth points (3D-LMNet's `pointcloud_16k.npy`) in the canonical
+/// orientation, any position and scale, with the non-fatal problems met while reading them.
+#[derive(Debug, Clone)]
+pub struct LoadedPoints {
+    /// The points, in the file's order.
+    pub points: Vec<crate::Point>,
+    /// Non-fatal problems.
+    pub warnings: Vec<String>,
+}
+
+/// A set of meshes (or of published point clouds). `load` may be called from several threads at once.
 pub trait MeshSource: Sync {
     /// Short name used for the default cache folder and in `meta.json` (`sh3d`, `folder-chairs`,
     /// `procedural-0`).
     fn cache_name(&self) -> String;
     /// The models, in a fixed order.
     fn models(&self) -> &[ModelInfo];
-    /// Loads model `index` (of [`MeshSource::models`]) in the canonical orientation.
+    /// Loads model `index` (of [`MeshSource::models`]) in the canonical orientation. Not called
+    /// for a source that [`MeshSource::publishes_points`].
     fn load(&self, index: usize) -> Result<LoadedModel, DataError>;
     /// Problems met while listing (entries skipped, unsupported files); empty by default.
     fn listing_warnings(&self) -> Vec<String> {
@@ -67,6 +78,17 @@ pub trait MeshSource: Sync {
     /// than having the renderer make them; false by default.
     fn publishes_views(&self) -> bool {
         false
+    }
+    /// Whether the source publishes each model's points ([`MeshSource::published_points`])
+    /// instead of a mesh to sample them from; such a source publishes its views too. False by
+    /// default.
+    fn publishes_points(&self) -> bool {
+        false
+    }
+    /// The published points of model `index` in the canonical orientation. Only called when
+    /// [`MeshSource::publishes_points`].
+    fn published_points(&self, index: usize) -> Result<LoadedPoints, DataError> {
+        Err(DataError::InvalidOption { name: "index", reason: format!("model {index}: this source publishes no points") })
     }
     /// The first `max_views` published views of model `index`, framed for `image_size`-pixel
     /// images (3D-R2N2 renderings, Pix3D photographs). Only called when
