@@ -399,10 +399,23 @@ fn process_with(
     params.validate()?;
     mesh.validate(id)?;
     let normalization = mesh.normalize(id)?;
+    let points = |mesh: &TriMesh| {
+        let samples = sample_surface(mesh, params.surface_samples, seed_for(params, b"points", id, 0))?;
+        fps_order(&samples, params.points)
+    };
+    timed_output(normalization, mesh, points, views)
+}
+
+/// A model's output from its normalised mesh (empty for a published cloud), with how long its
+/// points and its views took.
+fn timed_output(
+    normalization: Normalization,
+    mesh: TriMesh,
+    points: impl FnOnce(&TriMesh) -> Result<Vec<Point>, DataError>,
+    views: impl FnOnce(&TriMesh) -> (Vec<image::RgbImage>, Vec<ViewRecord>),
+) -> Result<ModelOutput, DataError> {
     let t0 = Instant::now();
-    let samples = sample_surface(&mesh, params.surface_samples, seed_for(params, b"points", id, 0))?;
-    let points = fps_order(&samples, params.points)?;
-    drop(samples);
+    let points = points(&mesh)?;
     let points_s = t0.elapsed().as_secs_f64();
     let t1 = Instant::now();
     let (views, records) = views(&mesh);
@@ -485,22 +498,8 @@ pub fn process_published_points(
             ),
         });
     }
-    let t0 = Instant::now();
     let normalization = Normalization::normalize_points(&mut cloud, id)?;
-    let points = fps_order(&cloud, params.points)?;
-    drop(cloud);
-    let points_s = t0.elapsed().as_secs_f64();
-    let t1 = Instant::now();
-    let (views, records) = composite_views(id, views, params);
-    let views_s = t1.elapsed().as_secs_f64();
-    Ok(ModelOutput {
-        points,
-        views,
-        records,
-        normalization,
-        timings: Timings { points_s, views_s, ..Default::default() },
-        mesh: TriMesh::default(),
-    })
+    timed_output(normalization, TriMesh::default(), |_| fps_order(&cloud, params.points), |_| composite_views(id, views, params))
 }
 
 /// Normalises a canonical mesh and makes its points and views (no files). Deterministic in

@@ -64,27 +64,29 @@ impl Front {
     }
 }
 
+impl Front {
+    /// The file axis this front is.
+    pub fn axis(self) -> Axis {
+        match self {
+            Front::PosX => Axis::PosX,
+            Front::NegX => Axis::NegX,
+            Front::PosZ => Axis::PosZ,
+            Front::NegZ => Axis::NegZ,
+        }
+    }
+}
+
 impl fmt::Display for Front {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        f.write_str(match self {
-            Front::PosX => "+x",
-            Front::NegX => "-x",
-            Front::PosZ => "+z",
-            Front::NegZ => "-z",
-        })
+        self.axis().fmt(f)
     }
 }
 
 impl FromStr for Front {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        match s.trim().to_ascii_lowercase().as_str() {
-            "+x" | "x" => Ok(Front::PosX),
-            "-x" => Ok(Front::NegX),
-            "+z" | "z" => Ok(Front::PosZ),
-            "-z" => Ok(Front::NegZ),
-            other => Err(format!("`{other}` is not a front axis: use +x, -x, +z or -z (up is always +y)")),
-        }
+        let not_front = || format!("`{}` is not a front axis: use +x, -x, +z or -z (up is +y)", s.trim());
+        s.parse::<Axis>().ok().and_then(Axis::as_front).ok_or_else(not_front)
     }
 }
 

@@ -124,9 +124,7 @@ pub fn load_ply(bytes: &[u8], path: &str) -> Result<TriMesh, DataError> {
         vertex_colours.push(ply_colour(v));
     }
     let polys = ply.payload.get("face").ok_or_else(|| bad(path, "PLY: no `face` element (a point cloud, not a mesh)".into()))?;
-    let mut faces = Vec::with_capacity(polys.len());
-    let mut colours = FaceColours::default();
-    let mut coloured = false;
+    let mut polygons = Polygons::default();
     for (i, f) in polys.iter().enumerate() {
         let idx = f
             .get("vertex_indices")
@@ -134,45 +132,63 @@ pub fn load_ply(bytes: &[u8], path: &str) -> Result<TriMesh, DataError> {
             .and_then(|p| p.to_u32_list())
             .ok_or_else(|| bad(path, format!("PLY: face {i} has no non-negative integer `vertex_indices` list")))?;
         let corners: Vec<usize> = idx.iter().map(|&v| v as usize).collect();
-        let rgb = ply_colour(f).or_else(|| {
-            FaceColours::mean(&corners, |c| vertex_colours.get(c).copied().flatten())
-        });
-        let material = match rgb {
-            Some(rgb) => {
-                coloured = true;
-                colours.material(rgb)
-            }
-            None => u32::MAX,
-        };
-        // A fan from the first corner, as OBJ readers triangulate convex polygons.
-        for k in 2..idx.len() {
-            faces.push(Face { v: [idx[0], idx[k - 1], idx[k]], uv: None, material });
-        }
+        let rgb = ply_colour(f).or_else(|| FaceColours::mean(&corners, |c| vertex_colours.get(c).copied().flatten()));
+        polygons.push(&idx, rgb);
     }
-    let mesh = with_colours(positions, faces, colours, coloured);
+    let mesh = polygons.into_mesh(positions);
     mesh.validate(path)?;
     Ok(mesh)
 }
 
-/// The mesh with its face colours: faces without one (`material == u32::MAX`) get a default
-/// material appended after the colours; a mesh without any colour keeps an empty material list
-/// (all default), as STL does.
-fn with_colours(positions: Vec<[f32; 3]>, mut faces: Vec<Face>, colours: FaceColours, coloured: bool) -> TriMesh {
-    if !coloured {
-        for f in &mut faces {
-            f.material = 0;
+/// Polygons as triangles with their colours, for the PLY and OFF readers.
+#[derive(Debug, Default)]
+struct Polygons {
+    faces: Vec<Face>,
+    colours: FaceColours,
+    /// Whether any face has a colour.
+    coloured: bool,
+}
+
+/// The material of a face without a colour until [`Polygons::into_mesh`] knows whether others
+/// have one.
+const NO_COLOUR: u32 = u32::MAX;
+
+impl Polygons {
+    /// Adds the polygon `idx` as a fan from its first corner (as OBJ readers triangulate convex
+    /// polygons), in colour `rgb` where it has one.
+    fn push(&mut self, idx: &[u32], rgb: Option<[f32; 3]>) {
+        let material = match rgb {
+            Some(rgb) => {
+                self.coloured = true;
+                self.colours.material(rgb)
+            }
+            None => NO_COLOUR,
+        };
+        for k in 2..idx.len() {
+            self.faces.push(Face { v: [idx[0], idx[k - 1], idx[k]], uv: None, material });
         }
-        return TriMesh { positions, faces, materials: Vec::new() };
     }
-    let mut materials = colours.into_materials();
-    if faces.iter().any(|f| f.material == u32::MAX) {
-        let default = materials.len() as u32;
-        materials.push(Material::default());
-        for f in faces.iter_mut().filter(|f| f.material == u32::MAX) {
-            f.material = default;
+
+    /// The mesh: faces without a colour get a default material appended after the colours; a
+    /// mesh without any colour keeps an empty material list (all default), as STL does.
+    fn into_mesh(self, positions: Vec<[f32; 3]>) -> TriMesh {
+        let Polygons { mut faces, colours, coloured } = self;
+        if !coloured {
+            for f in &mut faces {
+                f.material = 0;
+            }
+            return TriMesh { positions, faces, materials: Vec::new() };
         }
+        let mut materials = colours.into_materials();
+        if faces.iter().any(|f| f.material == NO_COLOUR) {
+            let default = materials.len() as u32;
+            materials.push(Material::default());
+            for f in faces.iter_mut().filter(|f| f.material == NO_COLOUR) {
+                f.material = default;
+            }
+        }
+        TriMesh { positions, faces, materials }
     }
-    TriMesh { positions, faces, materials }
 }
 
 /// Reads ASCII OFF (Princeton Shape Benchmark, ModelNet) with `off-rs`: vertices, then faces
@@ -208,27 +224,16 @@ pub fn load_off(bytes: &[u8], path: &str) -> Result<TriMesh, DataError> {
     }
     let positions: Vec<[f32; 3]> = off.vertices.iter().map(|v| [v.position.x, v.position.y, v.position.z]).collect();
     let vertex_colour = |i: usize| off.vertices.get(i).and_then(|v| v.color).map(|c| [c.red, c.green, c.blue]);
-    let mut faces = Vec::with_capacity(off.faces.len());
-    let mut colours = FaceColours::default();
-    let mut coloured = false;
+    let mut polygons = Polygons::default();
     for (i, f) in off.faces.iter().enumerate() {
         if let Some(&v) = f.vertices.iter().find(|&&v| v >= n) {
             return Err(bad(path, format!("OFF: face {i} refers to vertex {v} of {n}")));
         }
         let idx: Vec<u32> = f.vertices.iter().map(|&v| v as u32).collect();
         let rgb = f.color.map(|c| [c.red, c.green, c.blue]).or_else(|| FaceColours::mean(&f.vertices, vertex_colour));
-        let material = match rgb {
-            Some(rgb) => {
-                coloured = true;
-                colours.material(rgb)
-            }
-            None => u32::MAX,
-        };
-        for k in 2..idx.len() {
-            faces.push(Face { v: [idx[0], idx[k - 1], idx[k]], uv: None, material });
-        }
+        polygons.push(&idx, rgb);
     }
-    let mesh = with_colours(positions, faces, colours, coloured);
+    let mesh = polygons.into_mesh(positions);
     mesh.validate(path)?;
     Ok(mesh)
 }
