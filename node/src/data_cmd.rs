@@ -10,7 +10,7 @@ use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use densepcr_model::data::cache::{self, BuildEvent, BuildOptions, BuildParams, ModelOutcome, default_cache_root};
 use densepcr_model::data::{
-    Axis, FolderSource, MeshSource, Orientation, Pix3dSource, ProceduralSource, Sh3dSource, ShapeNetSource, ViewSampling,
+    Axis, FolderSource, Front, MeshSource, Orientation, Pix3dSource, ProceduralSource, Sh3dSource, ShapeNetSource, ViewSampling,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -118,10 +118,7 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
     // For the y-up layouts, the front is one of the four horizontal axes; a folder's may be any
     // axis across its `--up`.
     let front = match args.front {
-        Some(a) if args.source != SourceKind::Folder => Some(
-            a.as_front()
-                .with_context(|| format!("`{a}` is not a front axis: use +x, -x, +z or -z (up is +y)"))?,
-        ),
+        Some(a) if args.source != SourceKind::Folder => Some(a.to_string().parse::<Front>().map_err(anyhow::Error::msg)?),
         _ => None,
     };
     let orientation = Orientation::new(args.up.unwrap_or(Axis::PosY), args.front).map_err(anyhow::Error::msg)?;
