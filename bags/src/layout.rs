@@ -52,6 +52,20 @@ impl<'a> Cursor<'a> {
         self.skip(n)
     }
 
+    /// `uint32` byte length + entries of `size` bytes each (`Map<uint16, uint64>`, the
+    /// `MessageIndex` entries). The length must hold whole entries: mcap 0.26 reads entries
+    /// while it is short of the length, so a ragged one makes it read past the map and take the
+    /// next field from the wrong place — a `ChunkIndex` whose map claimed 15 bytes made it read
+    /// `compression`'s length from the fields after the map and allocate 2.2 GB
+    /// (`bag_recover`, 2026-12-20).
+    fn entries32(&mut self, size: u64) -> Option<()> {
+        let n = u64::from(self.u32()?);
+        if !n.is_multiple_of(size) {
+            return None;
+        }
+        self.skip(n)
+    }
+
     /// `uint32` byte length + `(string, string)` pairs, each string within the map.
     fn string_map(&mut self) -> Option<()> {
         let n = self.u32()?;
@@ -64,6 +78,11 @@ impl<'a> Cursor<'a> {
     }
 }
 
+/// `Map<uint16, uint64>` entry: channel id + offset or count.
+const ID_OFFSET_ENTRY: u64 = 2 + 8;
+/// `MessageIndex` entry: log time + offset.
+const MESSAGE_INDEX_ENTRY: u64 = 8 + 8;
+
 /// Whether every length prefix of the record `opcode` with `body` fits inside the body.
 /// Unknown opcodes pass (the reader skips them).
 pub fn lengths_fit(opcode: u8, body: &[u8]) -> bool {
@@ -73,11 +92,11 @@ pub fn lengths_fit(opcode: u8, body: &[u8]) -> bool {
         op::SCHEMA => c.skip(2).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()),
         op::CHANNEL => c.skip(4).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()).and_then(|_| c.string_map()),
         op::CHUNK => c.skip(28).and_then(|_| c.bytes32()).and_then(|_| c.bytes64()),
-        op::MESSAGE_INDEX => c.skip(2).and_then(|_| c.bytes32()),
-        op::CHUNK_INDEX => c.skip(32).and_then(|_| c.bytes32()).and_then(|_| c.skip(8)).and_then(|_| c.bytes32()),
+        op::MESSAGE_INDEX => c.skip(2).and_then(|_| c.entries32(MESSAGE_INDEX_ENTRY)),
+        op::CHUNK_INDEX => c.skip(32).and_then(|_| c.entries32(ID_OFFSET_ENTRY)).and_then(|_| c.skip(8)).and_then(|_| c.bytes32()),
         op::ATTACHMENT => c.skip(16).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()).and_then(|_| c.bytes64()),
         op::ATTACHMENT_INDEX => c.skip(40).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()),
-        op::STATISTICS => c.skip(42).and_then(|_| c.bytes32()),
+        op::STATISTICS => c.skip(42).and_then(|_| c.entries32(ID_OFFSET_ENTRY)),
         op::METADATA => c.bytes32().and_then(|_| c.string_map()),
         op::METADATA_INDEX => c.skip(16).and_then(|_| c.bytes32()),
         _ => Some(()),
@@ -123,5 +142,63 @@ mod tests {
         bad.extend(&map);
         assert!(!lengths_fit(op::METADATA, &bad));
         assert!(lengths_fit(0x80, b"anything"), "unknown opcodes are skipped, not refused");
+    }
+
+    /// `ChunkIndex` by the spec: four `uint64`, the `Map<uint16, uint64>` given as its bytes,
+    /// `message_index_length`, `compression`, two sizes.
+    fn chunk_index(map_len: u32, map: &[u8]) -> Vec<u8> {
+        let mut v = Vec::new();
+        for x in [1u64, 2, 43, 1470] {
+            v.extend(x.to_le_bytes());
+        }
+        v.extend(map_len.to_le_bytes());
+        v.extend(map);
+        v.extend(26u64.to_le_bytes());
+        v.extend(string("zstd"));
+        v.extend(1421u64.to_le_bytes());
+        v.extend(5601u64.to_le_bytes());
+        v
+    }
+
+    #[test]
+    fn maps_and_vectors_of_fixed_entries_hold_whole_entries() {
+        let mut entry = 7u16.to_le_bytes().to_vec();
+        entry.extend(1513u64.to_le_bytes());
+        let good = chunk_index(10, &entry);
+        assert!(lengths_fit(op::CHUNK_INDEX, &good));
+        // The layout is the one mcap itself reads.
+        match mcap::read::parse_record(op::CHUNK_INDEX, &good) {
+            Ok(mcap::records::Record::ChunkIndex(ci)) => {
+                assert_eq!(ci.message_index_offsets.into_iter().collect::<Vec<_>>(), [(7, 1513)]);
+                assert_eq!((ci.message_index_length, ci.compression.as_str(), ci.uncompressed_size), (26, "zstd", 5601));
+            }
+            other => panic!("mcap read {other:?}"),
+        }
+        assert!(lengths_fit(op::CHUNK_INDEX, &chunk_index(0, &[])), "an empty map");
+        // The fuzz find's shape: a map claiming half an entry. mcap reads a whole entry, then
+        // `message_index_length` and `compression` from bytes 5 further on, where this body's
+        // "zstd" makes a 1.9 GB string length (so mcap is not run on it here).
+        assert!(!lengths_fit(op::CHUNK_INDEX, &chunk_index(5, &entry[..5])));
+        assert!(!lengths_fit(op::CHUNK_INDEX, &chunk_index(15, &[entry.clone(), entry[..5].to_vec()].concat())));
+
+        let mut index = 3u16.to_le_bytes().to_vec();
+        index.extend(32u32.to_le_bytes());
+        for x in [10u64, 100, 20, 200] {
+            index.extend(x.to_le_bytes());
+        }
+        assert!(lengths_fit(op::MESSAGE_INDEX, &index));
+        match mcap::read::parse_record(op::MESSAGE_INDEX, &index) {
+            Ok(mcap::records::Record::MessageIndex(mi)) => assert_eq!(mi.records.len(), 2),
+            other => panic!("mcap read {other:?}"),
+        }
+        index[2..6].copy_from_slice(&24u32.to_le_bytes());
+        assert!(!lengths_fit(op::MESSAGE_INDEX, &index), "one and a half entries");
+
+        let mut stats = vec![0u8; 42];
+        stats.extend(10u32.to_le_bytes());
+        stats.extend(&entry);
+        assert!(lengths_fit(op::STATISTICS, &stats));
+        stats[42..46].copy_from_slice(&4u32.to_le_bytes());
+        assert!(!lengths_fit(op::STATISTICS, &stats[..50]), "a count map of 4 bytes");
     }
 }
