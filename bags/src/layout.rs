@@ -55,7 +55,7 @@ impl<'a> Cursor<'a> {
     /// `uint32` byte length + entries of `size` bytes each (`Map<uint16, uint64>`, the
     /// `MessageIndex` entries). The length must hold whole entries: mcap 0.26 reads entries
     /// while it is short of the length, so a ragged one makes it read past the map and take the
-    /// next field from the wrong place — a `ChunkIndex` whose map claimed 15 bytes made it read
+    /// next field from the wrong place — a `ChunkIndex` whose map claimed 5 bytes made it read
     /// `compression`'s length from the fields after the map and allocate 2.2 GB
     /// (`bag_recover`, 2026-12-20).
     fn entries32(&mut self, size: u64) -> Option<()> {
@@ -177,7 +177,7 @@ mod tests {
         assert!(lengths_fit(op::CHUNK_INDEX, &chunk_index(0, &[])), "an empty map");
         // The fuzz find's shape: a map claiming half an entry. mcap reads a whole entry, then
         // `message_index_length` and `compression` from bytes 5 further on, where this body's
-        // "zstd" makes a 1.9 GB string length (so mcap is not run on it here).
+        // "std" and the next byte make a 2.4 GB string length (so mcap is not run on it here).
         assert!(!lengths_fit(op::CHUNK_INDEX, &chunk_index(5, &entry[..5])));
         assert!(!lengths_fit(op::CHUNK_INDEX, &chunk_index(15, &[entry.clone(), entry[..5].to_vec()].concat())));
 
