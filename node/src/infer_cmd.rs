@@ -3,7 +3,7 @@
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 
-use anyhow::{Context, Result, bail};
+use anyhow::{Context, Result};
 use clap::Args;
 use densepcr_model::net::checkpoint::Checkpoint;
 use densepcr_msgs::preprocess::{Crop, to_network_input};
@@ -43,7 +43,7 @@ impl Sink for SharedRerun {
     fn level(&mut self, level: &Level<'_>) -> Result<()> {
         match self.0.lock() {
             Ok(mut r) => r.level(level),
-            Err(_) => bail!("rerun sink poisoned"),
+            Err(_) => anyhow::bail!("rerun sink poisoned"),
         }
     }
 }
