@@ -1,6 +1,7 @@
 //! Java `.properties` parsing (escapes, continuations, ISO-8859-1) and a tiny `.sh3f` library
 //! built here: catalog fields, OBJ/MTL colours and textures from the zip, `modelRotation` and the
-//! canonical frame (y up, front +z), and a broken model skipped by the build.
+//! canonical frame (y up, front +z), and a broken model skipped by the build; a tiny Sweet Home
+//! 3D jar's default catalog beside it, and Debian's real jar when it is installed.
 #![allow(clippy::unwrap_used, clippy::expect_used)]
 
 use std::io::{Cursor, Write};
@@ -8,7 +9,9 @@ use std::path::{Path, PathBuf};
 
 use densepcr_model::data::cache::{BuildOptions, BuildParams, ModelOutcome, build_cache};
 use densepcr_model::data::properties::{Properties, decode_text};
-use densepcr_model::data::sh3d::{CATALOG_FILE, Sh3dSource, parse_rotation};
+use densepcr_model::data::sh3d::{
+    CATALOG_FILE, DEFAULT_CATALOG_FILE, DEFAULT_CATALOG_LICENSE, Sh3dSource, find_jar, parse_rotation,
+};
 use densepcr_model::data::{DataError, MeshSource};
 
 #[test]
@@ -281,5 +284,128 @@ fn missing_libraries_say_how_to_install_them() {
     let msg = err.to_string();
     assert!(msg.contains("apt-get install sweethome3d-furniture"), "{msg}");
     assert!(msg.contains("dpkg -x") && msg.contains("--sh3d-dir"), "{msg}");
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// A jar like Sweet Home 3D's: classes, and the default catalog (no `license=`) with #1 a
+/// 2 × 1 × 1 box stretched to 30 × 60 × 90 cm and #2 an id the test library has already.
+fn write_jar(path: &Path) {
+    let catalog: &[u8] = b"id=SweetHome3D#DefaultModels\n\
+name=Default Models catalog\n\
+\n\
+id#1=eTeks#box\n\
+name#1=Box\n\
+category#1=Bedroom\n\
+creator#1=eTeks\n\
+model#1=/com/eteks/sweethome3d/io/resources/box.obj\n\
+width#1=30\n\
+depth#1=90\n\
+height#1=60\n\
+\n\
+id#2=Test#textured\n\
+name#2=Same id as the library's\n\
+model#2=/com/eteks/sweethome3d/io/resources/box.obj\n";
+    let f = std::fs::File::create(path).unwrap();
+    let mut z = zip::ZipWriter::new(f);
+    let o = zip::write::SimpleFileOptions::default();
+    let mut add = |name: &str, data: &[u8]| {
+        z.start_file(name, o).unwrap();
+        z.write_all(data).unwrap();
+    };
+    add("META-INF/MANIFEST.MF", b"Manifest-Version: 1.0\n");
+    add("com/eteks/sweethome3d/SweetHome3D.class", b"\xca\xfe\xba\xbe");
+    add(DEFAULT_CATALOG_FILE, catalog);
+    let mut obj = String::from("mtllib box.mtl\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n");
+    obj.push_str(&obj_box([0.0, 0.0, 0.0], [2.0, 1.0, 1.0], 0, "white"));
+    add("com/eteks/sweethome3d/io/resources/box.obj", obj.as_bytes());
+    add("com/eteks/sweethome3d/io/resources/box.mtl", b"newmtl white\nKd 0.9 0.9 0.9\n");
+    z.finish().unwrap();
+}
+
+#[test]
+fn the_jar_default_catalog_joins_the_libraries_with_its_own_cache() {
+    let dir = tmp("sh3d-jar");
+    let lib_dir = dir.join("furniture");
+    std::fs::create_dir_all(&lib_dir).unwrap();
+    write_library(&lib_dir.join("Test.sh3f"));
+    let jar = dir.join("sweethome3d.jar");
+    write_jar(&jar);
+
+    let plain = Sh3dSource::open(Some(&lib_dir)).unwrap();
+    assert_eq!(plain.cache_name(), "sh3d");
+    let src = Sh3dSource::open_with_jar(Some(&lib_dir), &jar).unwrap();
+    assert_eq!(src.cache_name(), "sh3d-default", "the two sets never share a cache");
+    let models = src.models();
+    assert_eq!(models.len(), 5, "the library's 4, then the jar's new id: {models:?}");
+    assert_eq!(models[..4], plain.models()[..], "the libraries come first, unchanged");
+    let b = &models[4];
+    assert_eq!((b.id.as_str(), b.name.as_str(), b.category.as_str()), ("eTeks#box", "Box", "Bedroom"));
+    assert_eq!(b.license, DEFAULT_CATALOG_LICENSE, "the jar's catalog names no licence");
+    assert_eq!(b.source, "sh3d");
+    assert_eq!(b.origin, "sweethome3d.jar:/com/eteks/sweethome3d/io/resources/box.obj");
+    assert_eq!(b.size_cm, Some([30.0, 60.0, 90.0]));
+    let warnings = src.listing_warnings();
+    assert!(warnings.iter().any(|w| w.contains("duplicate id `Test#textured`")), "{warnings:?}");
+
+    let m = src.load(4).unwrap();
+    let (lo, hi) = m.mesh.bbox().unwrap();
+    let ext = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
+    for (got, want) in ext.iter().zip([30.0, 60.0, 90.0]) {
+        assert!((got - want).abs() < 1e-3, "extent {ext:?}");
+    }
+    assert_eq!(m.mesh.materials.iter().find(|mt| mt.name == "white").unwrap().diffuse, [0.9, 0.9, 0.9]);
+
+    // No libraries: the jar alone, said in a warning.
+    let empty = dir.join("empty");
+    std::fs::create_dir_all(&empty).unwrap();
+    let alone = Sh3dSource::open_with_jar(Some(&empty), &jar).unwrap();
+    let ids: Vec<&str> = alone.models().iter().map(|m| m.id.as_str()).collect();
+    assert_eq!(ids, ["eTeks#box", "Test#textured"]);
+    assert!(alone.listing_warnings()[0].contains("only the jar's default catalog"), "{:?}", alone.listing_warnings());
+
+    // A library given as the jar, or no jar at all, is an error that says what to do.
+    let err = Sh3dSource::open_with_jar(Some(&lib_dir), &lib_dir.join("Test.sh3f")).err().expect("not a jar");
+    assert!(matches!(err, DataError::NotSh3dJar { .. }), "{err}");
+    assert!(err.to_string().contains("pass its folder"), "{err}");
+    let err = find_jar(Some(&dir.join("nowhere.jar"))).expect_err("missing");
+    assert!(matches!(err, DataError::Sh3dJarMissing { .. }));
+    assert!(err.to_string().contains("apt-get download sweethome3d"), "{err}");
+    assert_eq!(find_jar(Some(&jar)).unwrap(), jar);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// Debian's `sweethome3d` jar (installed, or `dpkg -x` under ~/.cache/densepcr/sh3d/root, as
+/// `.ci/run` does): its default catalog's 100 models load, with the catalog's categories.
+#[test]
+fn debian_jar_default_catalog_loads() {
+    let Ok(jar) = find_jar(None) else {
+        assert!(std::env::var_os("CI").is_none(), "no Sweet Home 3D jar ({}); .ci/run extracts it", find_jar(None).unwrap_err());
+        eprintln!("skipped: no Sweet Home 3D jar");
+        return;
+    };
+    let dir = tmp("sh3d-jar-debian");
+    let src = Sh3dSource::open_with_jar(Some(&dir), &jar).unwrap();
+    let models = src.models();
+    assert_eq!(models.len(), 100, "Sweet Home 3D 7.0's default catalog");
+    // The catalog's own `license=` (ISO-8859-1 ©), not the fallback.
+    let license = "GNU GPL / CC-BY 3.0  © Emmanuel Puybaret / eTeks";
+    assert!(models.iter().all(|m| m.id.starts_with("eTeks#") && m.license == license), "{:?}", models[0]);
+    let bed = models.iter().find(|m| m.id == "eTeks#bed140x190").expect("the double bed");
+    assert_eq!((bed.category.as_str(), bed.size_cm), ("Bedroom", Some([158.0, 70.0, 208.0])));
+    let mut failed = Vec::new();
+    for (i, info) in models.iter().enumerate() {
+        match src.load(i) {
+            Ok(m) => {
+                let (lo, hi) = m.mesh.bbox().expect("a mesh with vertices");
+                let size = info.size_cm.unwrap();
+                for k in 0..3 {
+                    let ext = hi[k] - lo[k];
+                    assert!(ext < 1e-3 || (ext - size[k]).abs() < 1e-2 * size[k], "{}: extent {k} {ext} vs {size:?}", info.id);
+                }
+            }
+            Err(e) => failed.push(format!("{}: {e}", info.id)),
+        }
+    }
+    assert!(failed.is_empty(), "{failed:?}");
     let _ = std::fs::remove_dir_all(&dir);
 }

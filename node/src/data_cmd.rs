@@ -9,6 +9,7 @@ use std::time::Duration;
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
 use densepcr_model::data::cache::{self, BuildEvent, BuildOptions, BuildParams, ModelOutcome, default_cache_root};
+use densepcr_model::data::sh3d;
 use densepcr_model::data::{
     Axis, FolderSource, Front, MeshSource, Orientation, Pix3dSource, ProceduralSource, Sh3dSource, ShapeNetSource, ViewSampling,
 };
@@ -41,6 +42,13 @@ pub struct DataBuildArgs {
     /// ~/.cache/densepcr/sh3d/root/usr/share/sweethome3d/furniture).
     #[arg(long, value_name = "DIR")]
     pub sh3d_dir: Option<PathBuf>,
+    /// Also read the default furniture catalog inside Sweet Home 3D's own jar (100 eTeks models,
+    /// "GNU GPL / CC-BY 3.0" per the catalog; Debian package `sweethome3d`), after the libraries; an id a library has
+    /// already is skipped. The cache is then ~/.cache/densepcr/data/sh3d-default, never `sh3d`'s.
+    /// Without a value: /usr/share/sweethome3d/sweethome3d.jar, then
+    /// ~/.cache/densepcr/sh3d/root/usr/share/sweethome3d/sweethome3d.jar (a `dpkg -x` there).
+    #[arg(long, value_name = "JAR", num_args = 0..=1)]
+    pub sh3d_default_catalog: Option<Option<PathBuf>>,
     /// Folder of OBJ, STL, PLY, OFF and glTF meshes (for `--source folder`).
     #[arg(long, value_name = "DIR")]
     pub mesh_dir: Option<PathBuf>,
@@ -122,6 +130,9 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
         _ => None,
     };
     let orientation = Orientation::new(args.up.unwrap_or(Axis::PosY), args.front).map_err(anyhow::Error::msg)?;
+    if args.sh3d_default_catalog.is_some() && args.source != SourceKind::Sh3d {
+        bail!("--sh3d-default-catalog is for --source sh3d");
+    }
     if args.renderings_dir.is_some() && args.source != SourceKind::Shapenet {
         bail!("--renderings-dir is for --source shapenet");
     }
@@ -130,7 +141,14 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
     }
     let source: Box<dyn MeshSource> = match args.source {
         SourceKind::Sh3d => {
-            let mut s = Sh3dSource::open(args.sh3d_dir.as_deref()).context("opening the Sweet Home 3D libraries")?;
+            let mut s = match &args.sh3d_default_catalog {
+                None => Sh3dSource::open(args.sh3d_dir.as_deref()).context("opening the Sweet Home 3D libraries")?,
+                Some(jar) => {
+                    let jar = sh3d::find_jar(jar.as_deref())?;
+                    Sh3dSource::open_with_jar(args.sh3d_dir.as_deref(), &jar)
+                        .with_context(|| format!("opening the Sweet Home 3D libraries and {}", jar.display()))?
+                }
+            };
             s.apply_catalog_size = !args.no_catalog_size;
             eprintln!("Sweet Home 3D: {} models in {} libraries", s.models().len(), s.libraries().len());
             Box::new(s)

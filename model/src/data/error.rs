@@ -7,6 +7,12 @@ pub const SH3D_INSTALL_HINT: &str = "install Debian's furniture libraries with `
 (they go to /usr/share/sweethome3d/furniture), or without root: `apt-get download sweethome3d-furniture && \
 dpkg -x sweethome3d-furniture_*.deb ROOT` and pass `--sh3d-dir ROOT/usr/share/sweethome3d/furniture`";
 
+/// How to get Sweet Home 3D's jar (its default furniture catalog).
+pub const SH3D_JAR_HINT: &str = "install it with `apt-get install sweethome3d` (it goes to \
+/usr/share/sweethome3d/sweethome3d.jar), or without root and without its Java dependencies: \
+`apt-get download sweethome3d && dpkg -x sweethome3d_*.deb ~/.cache/densepcr/sh3d/root`, or pass \
+the jar's path";
+
 /// Why reading, building or loading training data failed.
 #[derive(Debug, thiserror::Error)]
 pub enum DataError {
@@ -23,6 +29,12 @@ pub enum DataError {
     #[error("no Sweet Home 3D furniture libraries (*.sh3f) found in {searched}: {hint}", hint = SH3D_INSTALL_HINT)]
     Sh3dMissing {
         /// The folders searched, as text.
+        searched: String,
+    },
+    /// Sweet Home 3D's jar is not where it was looked for.
+    #[error("Sweet Home 3D's jar (its default furniture catalog) not found at {searched}: {hint}", hint = SH3D_JAR_HINT)]
+    Sh3dJarMissing {
+        /// The paths tried, as text.
         searched: String,
     },
     /// A zip archive (`.sh3f`) is unreadable or lacks an entry.
@@ -50,6 +62,14 @@ pub enum DataError {
         /// 1-based line where the logical line starts.
         line: usize,
         /// What is wrong.
+        reason: String,
+    },
+    /// The file given as Sweet Home 3D's jar has no default catalog.
+    #[error("{path}: not Sweet Home 3D's jar (com/eteks/sweethome3d/io/DefaultFurnitureCatalog.properties): {reason}")]
+    NotSh3dJar {
+        /// The file.
+        path: PathBuf,
+        /// Why.
         reason: String,
     },
     /// A catalog entry is unusable.

@@ -1,5 +1,7 @@
 //! Sweet Home 3D furniture libraries (`.sh3f`: zip files holding `PluginFurnitureCatalog.properties`
-//! and OBJ/MTL models with their textures), read directly.
+//! and OBJ/MTL models with their textures), read directly; and, opt-in, the default catalog inside
+//! Sweet Home 3D's own jar (Debian `sweethome3d`: `DefaultFurnitureCatalog.properties`, 100 eTeks
+//! models, `license=GNU GPL / CC-BY 3.0`), which has the same keys.
 //!
 //! The canonical frame is Sweet Home 3D's after `modelRotation`: y up, the front towards +z.
 //! `modelRotation#N` is 9 numbers, a row-major 3×3 matrix applied as `p' = M p`
@@ -19,6 +21,17 @@ pub const CATALOG_FILE: &str = "PluginFurnitureCatalog.properties";
 
 /// Where Debian puts the libraries.
 pub const SYSTEM_DIR: &str = "/usr/share/sweethome3d/furniture";
+
+/// The default catalog inside Sweet Home 3D's jar.
+pub const DEFAULT_CATALOG_FILE: &str = "com/eteks/sweethome3d/io/DefaultFurnitureCatalog.properties";
+
+/// Where Debian's `sweethome3d` puts the jar holding [`DEFAULT_CATALOG_FILE`].
+pub const SYSTEM_JAR: &str = "/usr/share/sweethome3d/sweethome3d.jar";
+
+/// The licence of the default catalog's models should its file name none (7.0's names
+/// `GNU GPL / CC-BY 3.0`): the jar's (Debian's copyright file for `sweethome3d`: `Files: *`,
+/// © eTeks, GPL-2+).
+pub const DEFAULT_CATALOG_LICENSE: &str = "GPL-2+ (Sweet Home 3D default catalog, © eTeks)";
 
 /// One furniture entry of a catalog.
 #[derive(Debug, Clone, PartialEq)]
@@ -44,6 +57,8 @@ pub struct Catalog {
     pub entries: Vec<CatalogEntry>,
     /// Entries skipped, as messages.
     pub skipped: Vec<String>,
+    /// Read from Sweet Home 3D's jar ([`DEFAULT_CATALOG_FILE`]), not from a `.sh3f`.
+    pub default_catalog: bool,
 }
 
 fn parse_floats<const N: usize>(s: &str) -> Option<[f32; N]> {
@@ -122,14 +137,25 @@ pub fn parse_catalog(props: &Properties, library: &str) -> Catalog {
     cat
 }
 
-/// Reads the catalog of one `.sh3f` library, with the licence files beside each model.
+/// Reads the catalog of one `.sh3f` library (or of Sweet Home 3D's jar, whose
+/// [`DEFAULT_CATALOG_FILE`] is read when there is no [`CATALOG_FILE`]), with the licence files
+/// beside each model.
 pub fn read_library(path: &Path) -> Result<Catalog, DataError> {
     let mut zip = ZipReader::open(path)?;
-    let bytes = zip.read(CATALOG_FILE)?;
+    let names = zip.names();
+    let is_jar = !names.iter().any(|n| n == CATALOG_FILE) && names.iter().any(|n| n == DEFAULT_CATALOG_FILE);
+    let bytes = zip.read(if is_jar { DEFAULT_CATALOG_FILE } else { CATALOG_FILE })?;
     let props = Properties::parse_bytes(&bytes)?;
     let lib = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     let mut cat = parse_catalog(&props, &lib);
-    let names = zip.names();
+    cat.default_catalog = is_jar;
+    // The jar's catalog names no licence; its models are the jar's.
+    if is_jar && cat.license.is_empty() {
+        cat.license = DEFAULT_CATALOG_LICENSE.into();
+        for e in cat.entries.iter_mut().filter(|e| e.info.license.is_empty()) {
+            e.info.license = DEFAULT_CATALOG_LICENSE.into();
+        }
+    }
     for e in &mut cat.entries {
         let dir = parent_path(&e.model_path);
         if dir.is_empty() {
@@ -144,6 +170,28 @@ pub fn read_library(path: &Path) -> Result<Catalog, DataError> {
         e.info.license_files.sort();
     }
     Ok(cat)
+}
+
+/// The default places of Sweet Home 3D's jar: [`SYSTEM_JAR`], then
+/// `~/.cache/densepcr/sh3d/root/usr/share/sweethome3d/sweethome3d.jar` (a `dpkg -x` there).
+pub fn default_jars() -> Vec<PathBuf> {
+    let mut v = vec![PathBuf::from(SYSTEM_JAR)];
+    if let Some(home) = std::env::var_os("HOME") {
+        v.push(PathBuf::from(home).join(".cache/densepcr/sh3d/root/usr/share/sweethome3d/sweethome3d.jar"));
+    }
+    v
+}
+
+/// `jar`, or the first of [`default_jars`] that exists when `None`. Errors: none found, with how
+/// to install it.
+pub fn find_jar(jar: Option<&Path>) -> Result<PathBuf, DataError> {
+    let candidates = match jar {
+        Some(j) => vec![j.to_path_buf()],
+        None => default_jars(),
+    };
+    candidates.iter().find(|p| p.is_file()).cloned().ok_or_else(|| DataError::Sh3dJarMissing {
+        searched: candidates.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", "),
+    })
 }
 
 /// The default folders searched for libraries: `/usr/share/sweethome3d/furniture`, then
@@ -172,6 +220,7 @@ pub struct Sh3dSource {
     entries: Vec<(usize, CatalogEntry)>,
     infos: Vec<ModelInfo>,
     warnings: Vec<String>,
+    default_catalog: bool,
     /// Stretch each model to its catalog size as Sweet Home 3D shows it (default true).
     pub apply_catalog_size: bool,
 }
@@ -191,6 +240,29 @@ impl Sh3dSource {
         Self::from_libraries(&libs)
     }
 
+    /// [`Sh3dSource::open`] with Sweet Home 3D's jar after the libraries, for its default
+    /// catalog's models too (an id a library already has is skipped, with a warning). Without
+    /// libraries in `dir` (or in [`default_dirs`] when `None`), the jar's models alone.
+    pub fn open_with_jar(dir: Option<&Path>, jar: &Path) -> Result<Self, DataError> {
+        let candidates: Vec<PathBuf> = match dir {
+            Some(d) => vec![d.to_path_buf()],
+            None => default_dirs(),
+        };
+        let mut libs = candidates.iter().map(|d| sh3f_files(d)).find(|l| !l.is_empty()).unwrap_or_default();
+        let no_libraries = libs.is_empty();
+        libs.push(jar.to_path_buf());
+        let not_jar = |reason: String| DataError::NotSh3dJar { path: jar.to_path_buf(), reason };
+        if !read_library(jar).map_err(|e| not_jar(e.to_string()))?.default_catalog {
+            return Err(not_jar(format!("it has a {CATALOG_FILE}: pass its folder as the libraries' instead")));
+        }
+        let mut src = Self::from_libraries(&libs)?;
+        if no_libraries {
+            let searched = candidates.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
+            src.warnings.insert(0, format!("no .sh3f libraries in {searched}: only the jar's default catalog"));
+        }
+        Ok(src)
+    }
+
     /// A source over given library files.
     pub fn from_libraries(libs: &[PathBuf]) -> Result<Self, DataError> {
         let mut src = Sh3dSource {
@@ -198,6 +270,7 @@ impl Sh3dSource {
             entries: Vec::new(),
             infos: Vec::new(),
             warnings: Vec::new(),
+            default_catalog: false,
             apply_catalog_size: true,
         };
         let mut seen = HashSet::new();
@@ -210,6 +283,7 @@ impl Sh3dSource {
                 }
             };
             src.warnings.extend(cat.skipped);
+            src.default_catalog |= cat.default_catalog;
             for e in cat.entries {
                 if !seen.insert(e.info.id.clone()) {
                     src.warnings.push(format!("{}: duplicate id `{}` skipped", lib.display(), e.info.id));
@@ -241,8 +315,10 @@ impl Sh3dSource {
 }
 
 impl MeshSource for Sh3dSource {
+    /// `sh3d`; `sh3d-default` with the jar's default catalog, so that the two sets never share
+    /// a cache.
     fn cache_name(&self) -> String {
-        "sh3d".into()
+        if self.default_catalog { "sh3d-default".into() } else { "sh3d".into() }
     }
 
     fn models(&self) -> &[ModelInfo] {
