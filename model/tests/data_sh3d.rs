@@ -9,8 +9,10 @@ use std::path::{Path, PathBuf};
 
 use densepcr_model::data::cache::{BuildOptions, BuildParams, ModelOutcome, build_cache};
 use densepcr_model::data::properties::{Properties, decode_text};
+use densepcr_model::data::javaclass::utf8_constants;
 use densepcr_model::data::sh3d::{
-    CATALOG_FILE, DEFAULT_CATALOG_FILE, DEFAULT_CATALOG_LICENSE, Sh3dSource, find_jar, parse_rotation,
+    CATALOG_FILE, DEFAULT_CATALOG_FILE, DEFAULT_CATALOG_LICENSE, OBJ_LOADER_CLASS, Sh3dSource, find_jar, jar_materials,
+    parse_rotation,
 };
 use densepcr_model::data::{DataError, MeshSource};
 
@@ -287,8 +289,42 @@ fn missing_libraries_say_how_to_install_them() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// A jar like Sweet Home 3D's: classes, and the default catalog (no `license=`) with #1 a
-/// 2 × 1 × 1 box stretched to 30 × 60 × 90 cm and #2 an id the test library has already.
+/// A class file whose constant pool holds `strings` as Utf8 entries, with a Long (two slots), a
+/// Class, a String, a Methodref and a MethodHandle between them, as javac would mix them.
+fn class_file(strings: &[&str]) -> Vec<u8> {
+    let mut pool: Vec<u8> = Vec::new();
+    let mut slots = 1u16;
+    for s in strings {
+        pool.push(1);
+        pool.extend((s.len() as u16).to_be_bytes());
+        pool.extend(s.as_bytes());
+        pool.extend([5, 0, 0, 0, 0, 0, 0, 0, 42]); // Long: two slots
+        pool.extend([7, 0, 1, 8, 0, 1, 10, 0, 1, 0, 2, 15, 6, 0, 1]);
+        slots += 1 + 2 + 4;
+    }
+    let mut b = vec![0xca, 0xfe, 0xba, 0xbe, 0, 0, 0, 52];
+    b.extend(slots.to_be_bytes());
+    b.extend(pool);
+    b.extend([0, 0x21, 0, 1, 0, 1]); // access, this, super: not read
+    b
+}
+
+#[test]
+fn class_constants_are_read_across_every_tag() {
+    let mtl = "newmtl white\nKd 0.5 0.5 0.5\n";
+    let class = class_file(&["newmtl", "java/lang/Object", mtl]);
+    assert_eq!(utf8_constants(&class).unwrap(), ["newmtl", "java/lang/Object", mtl]);
+    assert!(utf8_constants(b"PK\x03\x04 not a class").unwrap_err().contains("0xCAFEBABE"));
+    assert!(utf8_constants(&class[..class.len() - 20]).unwrap_err().contains("cut short"));
+    let mut bad = class.clone();
+    bad[10] = 2; // no such tag
+    assert!(utf8_constants(&bad).unwrap_err().contains("unknown constant-pool tag 2"));
+}
+
+/// A jar like Sweet Home 3D's: its OBJ loader's class holding the fallback materials (`white`,
+/// `red`), and the default catalog (no `license=`) with #1 a box of 2 × 1 × 1 (its `white` from
+/// its own MTL, which wins, and a `red` part from the fallback) stretched to 30 × 60 × 90 cm,
+/// and #2 an id the test library has already.
 fn write_jar(path: &Path) {
     let catalog: &[u8] = b"id=SweetHome3D#DefaultModels\n\
 name=Default Models catalog\n\
@@ -304,7 +340,19 @@ height#1=60\n\
 \n\
 id#2=Test#textured\n\
 name#2=Same id as the library's\n\
-model#2=/com/eteks/sweethome3d/io/resources/box.obj\n";
+model#2=/com/eteks/sweethome3d/io/resources/box.obj\n\
+\n\
+id#3=eTeks#sameBox\n\
+model#3=/com/eteks/sweethome3d/io/resources/BOX.obj\n\
+width#3=30\n\
+depth#3=90\n\
+height#3=60\n\
+\n\
+id#4=eTeks#widerBox\n\
+model#4=/com/eteks/sweethome3d/io/resources/box.obj\n\
+width#4=60\n\
+depth#4=90\n\
+height#4=60\n";
     let f = std::fs::File::create(path).unwrap();
     let mut z = zip::ZipWriter::new(f);
     let o = zip::write::SimpleFileOptions::default();
@@ -313,10 +361,14 @@ model#2=/com/eteks/sweethome3d/io/resources/box.obj\n";
         z.write_all(data).unwrap();
     };
     add("META-INF/MANIFEST.MF", b"Manifest-Version: 1.0\n");
-    add("com/eteks/sweethome3d/SweetHome3D.class", b"\xca\xfe\xba\xbe");
+    add(
+        OBJ_LOADER_CLASS,
+        &class_file(&["newmtl", "newmtl white\nKd 0.5 0.5 0.5\n\nnewmtl red\nKd 1.0 0.1 0.0\nillum 1\n", "Kd"]),
+    );
     add(DEFAULT_CATALOG_FILE, catalog);
     let mut obj = String::from("mtllib box.mtl\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n");
-    obj.push_str(&obj_box([0.0, 0.0, 0.0], [2.0, 1.0, 1.0], 0, "white"));
+    obj.push_str(&obj_box([0.0, 0.0, 0.0], [2.0, 0.5, 1.0], 0, "white"));
+    obj.push_str(&obj_box([0.0, 0.5, 0.0], [2.0, 1.0, 1.0], 8, "red"));
     add("com/eteks/sweethome3d/io/resources/box.obj", obj.as_bytes());
     add("com/eteks/sweethome3d/io/resources/box.mtl", b"newmtl white\nKd 0.9 0.9 0.9\n");
     z.finish().unwrap();
@@ -336,7 +388,8 @@ fn the_jar_default_catalog_joins_the_libraries_with_its_own_cache() {
     let src = Sh3dSource::open_with_jar(Some(&lib_dir), &jar).unwrap();
     assert_eq!(src.cache_name(), "sh3d-default", "the two sets never share a cache");
     let models = src.models();
-    assert_eq!(models.len(), 5, "the library's 4, then the jar's new id: {models:?}");
+    assert_eq!(models.len(), 6, "the library's 4, then the jar's new ids: {models:?}");
+    assert_eq!(models[5].id, "eTeks#widerBox", "the same file at another size is another shape");
     assert_eq!(models[..4], plain.models()[..], "the libraries come first, unchanged");
     let b = &models[4];
     assert_eq!((b.id.as_str(), b.name.as_str(), b.category.as_str()), ("eTeks#box", "Box", "Bedroom"));
@@ -346,6 +399,7 @@ fn the_jar_default_catalog_joins_the_libraries_with_its_own_cache() {
     assert_eq!(b.size_cm, Some([30.0, 60.0, 90.0]));
     let warnings = src.listing_warnings();
     assert!(warnings.iter().any(|w| w.contains("duplicate id `Test#textured`")), "{warnings:?}");
+    assert!(warnings.iter().any(|w| w.contains("`eTeks#sameBox` skipped: the same model, size and turn as `eTeks#box`")), "{warnings:?}");
 
     let m = src.load(4).unwrap();
     let (lo, hi) = m.mesh.bbox().unwrap();
@@ -353,14 +407,35 @@ fn the_jar_default_catalog_joins_the_libraries_with_its_own_cache() {
     for (got, want) in ext.iter().zip([30.0, 60.0, 90.0]) {
         assert!((got - want).abs() < 1e-3, "extent {ext:?}");
     }
-    assert_eq!(m.mesh.materials.iter().find(|mt| mt.name == "white").unwrap().diffuse, [0.9, 0.9, 0.9]);
+    // The colours the faces use: a library defines every material it lists, used or not.
+    let mut used: Vec<(String, [f32; 3])> = m
+        .mesh
+        .faces
+        .iter()
+        .map(|f| &m.mesh.materials[f.material as usize])
+        .map(|mt| (mt.name.clone(), mt.diffuse))
+        .collect();
+    used.dedup();
+    assert_eq!(
+        used,
+        [("white".to_owned(), [0.9, 0.9, 0.9]), ("red".to_owned(), [1.0, 0.1, 0.0])],
+        "the OBJ's own MTL wins over the fallback; `red` only the jar's OBJ loader defines"
+    );
+    assert_eq!(m.mesh.faces.len(), 24);
+    let fallback_grey = m.mesh.materials.len() as u32 - 1;
+    assert!(m.mesh.faces.iter().all(|f| f.material != fallback_grey), "every face has its colour");
+    assert!(m.warnings.is_empty(), "{:?}", m.warnings);
+    // The libraries' OBJ files keep their own materials only (the cache of `sh3d` is unchanged).
+    let t = src.load(1).unwrap();
+    assert!(t.mesh.materials.iter().all(|mt| mt.name != "red"));
+    assert!(jar_materials(&jar).unwrap().starts_with("newmtl white\n"));
 
     // No libraries: the jar alone, said in a warning.
     let empty = dir.join("empty");
     std::fs::create_dir_all(&empty).unwrap();
     let alone = Sh3dSource::open_with_jar(Some(&empty), &jar).unwrap();
     let ids: Vec<&str> = alone.models().iter().map(|m| m.id.as_str()).collect();
-    assert_eq!(ids, ["eTeks#box", "Test#textured"]);
+    assert_eq!(ids, ["eTeks#box", "Test#textured", "eTeks#widerBox"]);
     assert!(alone.listing_warnings()[0].contains("only the jar's default catalog"), "{:?}", alone.listing_warnings());
 
     // A library given as the jar, or no jar at all, is an error that says what to do.
@@ -386,16 +461,33 @@ fn debian_jar_default_catalog_loads() {
     let dir = tmp("sh3d-jar-debian");
     let src = Sh3dSource::open_with_jar(Some(&dir), &jar).unwrap();
     let models = src.models();
-    assert_eq!(models.len(), 100, "Sweet Home 3D 7.0's default catalog");
+    assert_eq!(models.len(), 93, "Sweet Home 3D 7.0's default catalog: 100 entries, 8 of them one ball");
     // The catalog's own `license=` (ISO-8859-1 ©), not the fallback.
     let license = "GNU GPL / CC-BY 3.0  © Emmanuel Puybaret / eTeks";
     assert!(models.iter().all(|m| m.id.starts_with("eTeks#") && m.license == license), "{:?}", models[0]);
     let bed = models.iter().find(|m| m.id == "eTeks#bed140x190").expect("the double bed");
     assert_eq!((bed.category.as_str(), bed.size_cm), ("Bedroom", Some([158.0, 70.0, 208.0])));
+    // Sweet Home 3D's OBJ loader's own library: 134 materials (Java 3D's defaults).
+    let mtl = jar_materials(&jar).unwrap();
+    assert_eq!(mtl.matches("newmtl ").count(), 134);
+    assert!(mtl.contains("newmtl dkdkgrey\nKa 0.0000 0.0000 0.0000\nKd 0.0122 0.0122 0.0122\n"), "{}", &mtl[..200]);
+    let piano = models.iter().position(|m| m.id == "eTeks#piano").unwrap();
+    let p = src.load(piano).unwrap();
+    let grey = p.mesh.materials.len() as u32 - 1;
+    assert!(p.mesh.faces.iter().all(|f| f.material != grey), "the piano's `usemtl` names all resolve");
+    let dkdkgrey = p.mesh.faces.iter().map(|f| &p.mesh.materials[f.material as usize]).find(|mt| mt.name == "dkdkgrey");
+    assert_eq!(dkdkgrey.map(|mt| mt.diffuse), Some([0.0122, 0.0122, 0.0122]));
     let mut failed = Vec::new();
+    let mut uncoloured = Vec::new();
+    let dups = src.listing_warnings().iter().filter(|w| w.contains("the same model, size and turn as `eTeks#lightSource`")).count();
+    assert_eq!(dups, 7, "seven more light sources are the same ball: {:?}", src.listing_warnings());
     for (i, info) in models.iter().enumerate() {
         match src.load(i) {
             Ok(m) => {
+                let grey = m.mesh.materials.len() as u32 - 1;
+                if m.mesh.faces.iter().any(|f| f.material == grey) {
+                    uncoloured.push(info.id.clone());
+                }
                 let (lo, hi) = m.mesh.bbox().expect("a mesh with vertices");
                 let size = info.size_cm.unwrap();
                 for k in 0..3 {
@@ -407,5 +499,8 @@ fn debian_jar_default_catalog_loads() {
         }
     }
     assert!(failed.is_empty(), "{failed:?}");
+    // Faces before any `usemtl` keep the default grey, as Sweet Home 3D's own default appearance
+    // does: the light-source ball, the wardrobe's hinges, the spotlight's.
+    assert_eq!(uncoloured, ["eTeks#wardrobe", "eTeks#lightSource", "eTeks#spotlight"], "faces without a material");
     let _ = std::fs::remove_dir_all(&dir);
 }

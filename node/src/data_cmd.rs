@@ -42,9 +42,9 @@ pub struct DataBuildArgs {
     /// ~/.cache/densepcr/sh3d/root/usr/share/sweethome3d/furniture).
     #[arg(long, value_name = "DIR")]
     pub sh3d_dir: Option<PathBuf>,
-    /// Also read the default furniture catalog inside Sweet Home 3D's own jar (100 eTeks models,
-    /// "GNU GPL / CC-BY 3.0" per the catalog; Debian package `sweethome3d`), after the libraries; an id a library has
-    /// already is skipped. The cache is then ~/.cache/densepcr/data/sh3d-default, never `sh3d`'s.
+    /// Also read the default furniture catalog inside Sweet Home 3D's own jar (93 eTeks models,
+    /// "GNU GPL / CC-BY 3.0" per the catalog; Debian package `sweethome3d`), after the libraries,
+    /// with the jar's fallback materials; an id a library has already is skipped. The cache is then ~/.cache/densepcr/data/sh3d-default, never `sh3d`'s.
     /// Without a value: /usr/share/sweethome3d/sweethome3d.jar, then
     /// ~/.cache/densepcr/sh3d/root/usr/share/sweethome3d/sweethome3d.jar (a `dpkg -x` there).
     #[arg(long, value_name = "JAR", num_args = 0..=1)]

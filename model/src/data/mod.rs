@@ -18,6 +18,7 @@ pub mod dataset;
 pub mod error;
 pub mod folder;
 pub mod frame;
+pub mod javaclass;
 pub mod mesh;
 pub mod meshfile;
 pub mod npy;

@@ -208,20 +208,45 @@ fn decode_texture(bytes: &[u8], path: &str) -> Result<Texture, DataError> {
     Ok(Texture { width: rgb.width(), height: rgb.height(), rgb: rgb.into_raw() })
 }
 
+/// The `mtllib` name under which [`load_obj_with_fallback`]'s library reaches tobj (no file has
+/// it: `<` and `>` are not in the libraries' names).
+const FALLBACK_MTLLIB: &str = "<fallback materials>";
+
 /// Loads an OBJ (with its MTL files and diffuse textures) from a container. Problems that still
 /// leave a usable mesh (a missing MTL or texture) go to `warnings`.
 pub fn load_obj(reader: &mut dyn FileReader, obj_path: &str, warnings: &mut Vec<String>) -> Result<TriMesh, DataError> {
+    load_obj_with_fallback(reader, obj_path, None, warnings)
+}
+
+/// [`load_obj`] with a material library (MTL text) that `usemtl` names fall back on when the
+/// OBJ's own MTL files lack them, as Sweet Home 3D's loader does with its built-in one.
+pub fn load_obj_with_fallback(
+    reader: &mut dyn FileReader,
+    obj_path: &str,
+    fallback_mtl: Option<&str>,
+    warnings: &mut Vec<String>,
+) -> Result<TriMesh, DataError> {
     let obj_path = resolve_path("", obj_path);
     if !obj_path.to_lowercase().ends_with(".obj") {
         return Err(DataError::UnsupportedFormat { path: obj_path });
     }
-    let obj_text = decode_text(&reader.read(&obj_path)?);
+    let mut obj_text = decode_text(&reader.read(&obj_path)?);
     let obj_dir = parent_path(&obj_path).to_owned();
 
     // MTL files first (tobj asks for them through a closure that cannot borrow the reader).
     let mut mtl_results: HashMap<String, tobj::MTLLoadResult> = HashMap::new();
     let mut material_dir: HashMap<String, String> = HashMap::new();
-    for lib in mtllib_names(&obj_text) {
+    if let Some(text) = fallback_mtl {
+        // Loaded before the file's own libraries, whose names then win (tobj maps a name to
+        // the last library that defines it).
+        obj_text = format!("mtllib {FALLBACK_MTLLIB}\n{obj_text}");
+        let r = tobj::load_mtl_buf(&mut Cursor::new(text.as_bytes()));
+        if let Err(e) = &r {
+            warnings.push(format!("{FALLBACK_MTLLIB}: MTL: {e}"));
+        }
+        mtl_results.insert(FALLBACK_MTLLIB.into(), r);
+    }
+    for lib in mtllib_names(&obj_text).into_iter().filter(|l| l != FALLBACK_MTLLIB) {
         let mtl_path = resolve_path(&obj_dir, &lib);
         let result = match reader.read(&mtl_path) {
             Ok(bytes) => {

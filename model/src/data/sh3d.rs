@@ -1,18 +1,20 @@
 //! Sweet Home 3D furniture libraries (`.sh3f`: zip files holding `PluginFurnitureCatalog.properties`
 //! and OBJ/MTL models with their textures), read directly; and, opt-in, the default catalog inside
 //! Sweet Home 3D's own jar (Debian `sweethome3d`: `DefaultFurnitureCatalog.properties`, 100 eTeks
-//! models, `license=GNU GPL / CC-BY 3.0`), which has the same keys.
+//! entries, `license=GNU GPL / CC-BY 3.0`), which has the same keys, with the jar's fallback
+//! materials (see [`jar_materials`]).
 //!
 //! The canonical frame is Sweet Home 3D's after `modelRotation`: y up, the front towards +z.
 //! `modelRotation#N` is 9 numbers, a row-major 3×3 matrix applied as `p' = M p`
 //! (`1 0 0 0 0 1 0 -1 0` turns a z-up model y-up). As Sweet Home 3D does, the rotated model is then
 //! stretched per axis to the catalog size (`width` x, `height` y, `depth` z, cm) unless disabled.
 
-use std::collections::{BTreeSet, HashSet};
+use std::collections::{BTreeSet, HashMap, HashSet};
 use std::path::{Path, PathBuf};
 
 use super::error::DataError;
-use super::obj::{FileReader, ZipReader, load_obj, parent_path, resolve_path};
+use super::javaclass::utf8_constants;
+use super::obj::{FileReader, ZipReader, load_obj_with_fallback, parent_path, resolve_path};
 use super::properties::Properties;
 use super::source::{LoadedModel, MeshSource, ModelInfo};
 
@@ -27,6 +29,11 @@ pub const DEFAULT_CATALOG_FILE: &str = "com/eteks/sweethome3d/io/DefaultFurnitur
 
 /// Where Debian's `sweethome3d` puts the jar holding [`DEFAULT_CATALOG_FILE`].
 pub const SYSTEM_JAR: &str = "/usr/share/sweethome3d/sweethome3d.jar";
+
+/// The class of Sweet Home 3D's OBJ loader in its jar: its constants hold the material library
+/// that `usemtl` names fall back on (`flwhite`, `dkdkgrey`…, Java 3D's default materials), which
+/// the default catalog's OBJ files use without any `mtllib`.
+pub const OBJ_LOADER_CLASS: &str = "com/eteks/sweethome3d/j3d/OBJLoader.class";
 
 /// The licence of the default catalog's models should its file name none (7.0's names
 /// `GNU GPL / CC-BY 3.0`): the jar's (Debian's copyright file for `sweethome3d`: `Files: *`,
@@ -182,6 +189,19 @@ pub fn default_jars() -> Vec<PathBuf> {
     v
 }
 
+/// The built-in material library of Sweet Home 3D's OBJ loader, as MTL text, read from
+/// [`OBJ_LOADER_CLASS`] in `jar` (the longest string constant that is a run of `newmtl` blocks).
+pub fn jar_materials(jar: &Path) -> Result<String, DataError> {
+    let bad = |reason: String| DataError::NotSh3dJar { path: jar.to_path_buf(), reason };
+    let class = ZipReader::open(jar)?.read(OBJ_LOADER_CLASS)?;
+    let strings = utf8_constants(&class).map_err(|e| bad(format!("{OBJ_LOADER_CLASS}: {e}")))?;
+    strings
+        .into_iter()
+        .filter(|s| s.starts_with("newmtl ") && s.contains("\nKd "))
+        .max_by_key(String::len)
+        .ok_or_else(|| bad(format!("{OBJ_LOADER_CLASS} holds no material library")))
+}
+
 /// `jar`, or the first of [`default_jars`] that exists when `None`. Errors: none found, with how
 /// to install it.
 pub fn find_jar(jar: Option<&Path>) -> Result<PathBuf, DataError> {
@@ -221,6 +241,8 @@ pub struct Sh3dSource {
     infos: Vec<ModelInfo>,
     warnings: Vec<String>,
     default_catalog: bool,
+    /// Per library: the material library its OBJ files fall back on (the jar's).
+    fallback_mtl: Vec<Option<String>>,
     /// Stretch each model to its catalog size as Sweet Home 3D shows it (default true).
     pub apply_catalog_size: bool,
 }
@@ -271,9 +293,13 @@ impl Sh3dSource {
             infos: Vec::new(),
             warnings: Vec::new(),
             default_catalog: false,
+            fallback_mtl: vec![None; libs.len()],
             apply_catalog_size: true,
         };
         let mut seen = HashSet::new();
+        // The same file at the same size and turn under two ids is one shape: listed twice, it
+        // could land in both splits (the jar's eight light sources share one ball).
+        let mut shapes: HashMap<(usize, String, String), String> = HashMap::new();
         for (li, lib) in libs.iter().enumerate() {
             let cat = match read_library(lib) {
                 Ok(c) => c,
@@ -284,11 +310,27 @@ impl Sh3dSource {
             };
             src.warnings.extend(cat.skipped);
             src.default_catalog |= cat.default_catalog;
+            if cat.default_catalog {
+                match jar_materials(lib) {
+                    Ok(m) => src.fallback_mtl[li] = Some(m),
+                    Err(e) => src.warnings.push(format!("{e}: the default catalog's `usemtl` names render grey")),
+                }
+            }
             for e in cat.entries {
                 if !seen.insert(e.info.id.clone()) {
                     src.warnings.push(format!("{}: duplicate id `{}` skipped", lib.display(), e.info.id));
                     continue;
                 }
+                let shape = (li, e.model_path.to_lowercase(), format!("{:?} {:?}", e.info.size_cm, e.rotation));
+                if let Some(first) = shapes.get(&shape) {
+                    src.warnings.push(format!(
+                        "{}: `{}` skipped: the same model, size and turn as `{first}`",
+                        lib.display(),
+                        e.info.id
+                    ));
+                    continue;
+                }
+                shapes.insert(shape, e.info.id.clone());
                 src.infos.push(e.info.clone());
                 src.entries.push((li, e));
             }
@@ -333,7 +375,7 @@ impl MeshSource for Sh3dSource {
         let lib = &self.libraries[*li];
         let mut zip = ZipReader::open(lib)?;
         let mut warnings = Vec::new();
-        let mut mesh = load_obj(&mut zip, &e.model_path, &mut warnings)?;
+        let mut mesh = load_obj_with_fallback(&mut zip, &e.model_path, self.fallback_mtl[*li].as_deref(), &mut warnings)?;
         if let Some(r) = &e.rotation {
             mesh.transform_linear(r);
         }
