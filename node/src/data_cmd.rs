@@ -2,6 +2,7 @@
 //! ShapeNetCore with or without the 3D-R2N2 renderings, Pix3D, or the procedural set), with a
 //! progress bar, and counts per split and category at the end.
 
+use crate::progress;
 use std::path::PathBuf;
 use std::sync::Mutex;
 use std::time::Duration;
@@ -228,18 +229,18 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
         BuildEvent::Started { total, listing_warnings } => {
             bar.set_length(*total as u64);
             for w in listing_warnings.iter() {
-                bar.println(format!("warning: {w}"));
+                progress::say(&bar, format!("warning: {w}"));
             }
         }
         BuildEvent::Finished { id, outcome, .. } => {
             match outcome {
-                ModelOutcome::Failed { error } => bar.println(format!("warning: skipped `{id}`: {error}")),
+                ModelOutcome::Failed { error } => progress::say(&bar, format!("warning: skipped `{id}`: {error}")),
                 ModelOutcome::Built { warnings, .. } if !warnings.is_empty() => {
                     if let Ok(mut n) = warned.lock() {
                         *n += 1;
                     }
                     for w in warnings {
-                        bar.println(format!("note: `{id}`: {w}"));
+                        progress::say(&bar, format!("note: `{id}`: {w}"));
                     }
                 }
                 _ => {}

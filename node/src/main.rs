@@ -11,6 +11,7 @@ mod eval_cmd;
 mod infer_cmd;
 mod info;
 mod node_cmd;
+mod progress;
 mod sample_cmd;
 mod train_cmd;
 

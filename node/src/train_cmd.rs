@@ -1,5 +1,6 @@
 //! `densepcr train`: one stage of the paper's schedule on a `data build` cache, resumable.
 
+use crate::progress;
 use std::io::Write as _;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -274,7 +275,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         bar.set_message(format!("{} | {:.1} img/s", parts.join(", "), r.images_per_sec));
         if let Some(val) = &r.validation {
             let parts: Vec<String> = val.iter().map(|(k, v)| format!("{k} {v:.5}")).collect();
-            bar.println(format!("step {} validation: {}", r.step, parts.join(", ")));
+            progress::say(&bar, format!("step {} validation: {}", r.step, parts.join(", ")));
         }
         if let Some(f) = log.as_mut() {
             let mut cols: Vec<String> = r.parts.iter().map(|(k, v)| format!("{k}={v}")).collect();
@@ -285,7 +286,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             if r.validation.is_some() {
                 f.flush().ok();
                 if let Err(e) = redraw() {
-                    bar.println(format!("loss curves not drawn: {e:#}"));
+                    progress::say(&bar, format!("loss curves not drawn: {e:#}"));
                 }
             }
         }

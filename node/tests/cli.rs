@@ -51,6 +51,11 @@ fn data_build_published_sources_say_what_they_need() {
             &["--source", "shapenet", "--pointclouds-dir", "/nonexistent-densepcr", "--renderings-dir", "/tmp"],
             "listing ShapeNet point clouds in /nonexistent-densepcr",
         ),
+        (&["--source", "folder", "--sh3d-default-catalog"], "--sh3d-default-catalog is for --source sh3d"),
+        (
+            &["--source", "sh3d", "--sh3d-default-catalog", "/nonexistent-densepcr.jar"],
+            "not found at /nonexistent-densepcr.jar: install it with `apt-get install sweethome3d`",
+        ),
     ];
     for (args, want) in cases {
         let mut all = vec!["data", "build"];
@@ -59,6 +64,41 @@ fn data_build_published_sources_say_what_they_need() {
         let (_, err) = text(&o);
         assert!(!o.status.success() && err.contains(want), "{args:?}: {err}");
     }
+}
+
+/// `data build --sh3d-default-catalog` on Debian's jar alone (no libraries in `--sh3d-dir`): the
+/// first two of its models into a cache, with their licence and the warning that says so.
+#[test]
+fn data_build_reads_the_jar_default_catalog() {
+    let home = std::env::var("HOME").unwrap_or_default();
+    let jars = ["/usr/share/sweethome3d/sweethome3d.jar".to_owned(), format!("{home}/.cache/densepcr/sh3d/root/usr/share/sweethome3d/sweethome3d.jar")];
+    if !jars.iter().any(|j| std::path::Path::new(j).is_file()) {
+        assert!(std::env::var_os("CI").is_none(), "no Sweet Home 3D jar at {jars:?}; .ci/run extracts it");
+        eprintln!("skipped: no Sweet Home 3D jar");
+        return;
+    }
+    let dir = std::env::temp_dir().join(format!("densepcr-jar-cli-{}", std::process::id()));
+    let (empty, out) = (dir.join("empty"), dir.join("cache"));
+    std::fs::create_dir_all(&empty).unwrap();
+    let o = densepcr(&[
+        "data", "build", "--source", "sh3d", "--sh3d-dir", empty.to_str().unwrap(), "--sh3d-default-catalog",
+        "--limit", "2", "--views", "1", "--points", "256", "--surface-samples", "2000", "--supersample", "1",
+        "--out", out.to_str().unwrap(),
+    ]);
+    let (_, err) = text(&o);
+    assert!(o.status.success(), "{err}");
+    assert!(err.contains("Sweet Home 3D: 93 models in 1 libraries"), "{err}");
+    assert!(err.contains("only the jar's default catalog"), "{err}");
+    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+    assert_eq!(m["source"], "sh3d-default");
+    let models = m["models"].as_array().unwrap();
+    assert_eq!(models.len(), 2);
+    for x in models {
+        assert!(x["id"].as_str().unwrap().starts_with("eTeks#"), "{x}");
+        assert!(x["license"].as_str().unwrap().starts_with("GNU GPL / CC-BY 3.0"), "{x}");
+        assert!(out.join(x["dir"].as_str().unwrap()).join("views/00.png").is_file());
+    }
+    let _ = std::fs::remove_dir_all(&dir);
 }
 
 #[test]
@@ -135,6 +175,8 @@ fn data_build_train_export_info_end_to_end() {
     let o = train("4");
     assert!(o.status.success(), "{:?}", text(&o));
     assert!(text(&o).1.contains("4 steps, 8 images seen"), "{:?}", text(&o));
+    // Its validation lines reach stderr though it is not a terminal (the progress bar is hidden).
+    assert!(text(&o).1.contains("step 4 validation: "), "{:?}", text(&o));
     // The log has every step, a validation loss every 2, and its curves beside it as a PNG.
     let rows: Vec<String> = std::fs::read_to_string(&log).expect("log").lines().map(str::to_owned).collect();
     assert_eq!(rows.len(), 4, "{rows:?}");
