@@ -154,13 +154,8 @@ model#3=/test/broken/broken.obj\n\
 id#5=Test#missing\n\
 name#5=Missing\n\
 model#5=/test/missing/missing.obj\n";
-    let f = std::fs::File::create(path).unwrap();
-    let mut z = zip::ZipWriter::new(f);
-    let o = zip::write::SimpleFileOptions::default();
-    let mut add = |name: &str, data: &[u8]| {
-        z.start_file(name, o).unwrap();
-        z.write_all(data).unwrap();
-    };
+    let mut z = ZipOut::create(path);
+    let mut add = |name: &str, data: &[u8]| z.add(name, data);
     add(CATALOG_FILE, catalog);
     // The z-up tall box: x 1, y 2 (depth), z 4 (height); the front is -y (Blender's convention),
     // marked by a thin red slab at y = -1.1…-1.0.
@@ -177,7 +172,25 @@ model#5=/test/missing/missing.obj\n";
     add("test/tex/tex.mtl", b"newmtl checker\nKd 0.5 0.5 0.5\nmap_Kd textures/Checker.PNG\n");
     add("test/tex/textures/checker.png", &png_2x2());
     add("test/broken/broken.obj", b"v 0 0 0\nv 1 0 0\nv 0 1 0\nf 1 2 99\n");
-    z.finish().unwrap();
+    z.finish();
+}
+
+/// A zip archive written entry by entry (stored with the zip crate's default options).
+struct ZipOut(zip::ZipWriter<std::fs::File>);
+
+impl ZipOut {
+    fn create(path: &Path) -> Self {
+        ZipOut(zip::ZipWriter::new(std::fs::File::create(path).unwrap()))
+    }
+
+    fn add(&mut self, name: &str, data: &[u8]) {
+        self.0.start_file(name, zip::write::SimpleFileOptions::default()).unwrap();
+        self.0.write_all(data).unwrap();
+    }
+
+    fn finish(self) {
+        self.0.finish().unwrap();
+    }
 }
 
 fn tmp(name: &str) -> PathBuf {
@@ -344,22 +357,17 @@ model#2=/com/eteks/sweethome3d/io/resources/box.obj\n\
 \n\
 id#3=eTeks#sameBox\n\
 model#3=/com/eteks/sweethome3d/io/resources/BOX.obj\n\
-width#3=30\n\
-depth#3=90\n\
 height#3=60\n\
+depth#3=90\n\
+width#3=30\n\
 \n\
 id#4=eTeks#widerBox\n\
-model#4=/com/eteks/sweethome3d/io/resources/box.obj\n\
+height#4=60\n\
 width#4=60\n\
 depth#4=90\n\
-height#4=60\n";
-    let f = std::fs::File::create(path).unwrap();
-    let mut z = zip::ZipWriter::new(f);
-    let o = zip::write::SimpleFileOptions::default();
-    let mut add = |name: &str, data: &[u8]| {
-        z.start_file(name, o).unwrap();
-        z.write_all(data).unwrap();
-    };
+model#4=/com/eteks/sweethome3d/io/resources/box.obj\n";
+    let mut z = ZipOut::create(path);
+    let mut add = |name: &str, data: &[u8]| z.add(name, data);
     add("META-INF/MANIFEST.MF", b"Manifest-Version: 1.0\n");
     add(
         OBJ_LOADER_CLASS,
@@ -371,7 +379,7 @@ height#4=60\n";
     obj.push_str(&obj_box([0.0, 0.5, 0.0], [2.0, 1.0, 1.0], 8, "red"));
     add("com/eteks/sweethome3d/io/resources/box.obj", obj.as_bytes());
     add("com/eteks/sweethome3d/io/resources/box.mtl", b"newmtl white\nKd 0.9 0.9 0.9\n");
-    z.finish().unwrap();
+    z.finish();
 }
 
 #[test]
