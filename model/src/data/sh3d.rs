@@ -156,7 +156,7 @@ pub fn read_library(path: &Path) -> Result<Catalog, DataError> {
     let lib = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     let mut cat = parse_catalog(&props, &lib);
     cat.default_catalog = is_jar;
-    // The jar's catalog names no licence; its models are the jar's.
+    // Should the jar's catalog name no licence, its models have the jar's.
     if is_jar && cat.license.is_empty() {
         cat.license = DEFAULT_CATALOG_LICENSE.into();
         for e in cat.entries.iter_mut().filter(|e| e.info.license.is_empty()) {
