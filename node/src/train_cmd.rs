@@ -11,7 +11,7 @@ use anyhow::{Context, Result, bail};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use clap::Args;
-use densepcr_model::data::{DataError, Dataset, EvalSet, TrainSet};
+use densepcr_model::data::{DataError, Dataset, EvalSet, TrainSet, augment};
 use densepcr_model::net::checkpoint::{self, StoredDtype};
 use densepcr_model::net::{Config, DensePcr};
 use densepcr_model::train::{AdamConfig, Batch, BatchSource, Stage, TrainOptions, state, train_with_validation};
@@ -71,6 +71,12 @@ pub struct TrainArgs {
     /// Batches per validation pass.
     #[arg(long, default_value_t = 4)]
     pub validation_batches: usize,
+    /// Mirror about half the training pairs left–right (the image flipped, the ground truth's x
+    /// negated: the view of the mirrored object from the mirrored camera), chosen by seed and
+    /// position so a resumed run makes the same choices. Not in the paper; validation pairs are
+    /// never mirrored.
+    #[arg(long)]
+    pub mirror: bool,
 }
 
 /// The training part, or the held-out validation part, of a cache.
@@ -109,6 +115,7 @@ struct CacheBatches {
     pos: u64,
     order: Vec<(usize, usize)>,
     order_epoch: u64,
+    mirror: bool,
 }
 
 fn splitmix(mut x: u64) -> u64 {
@@ -138,6 +145,16 @@ impl CacheBatches {
         }
         self.order[(p % self.total()) as usize]
     }
+
+    fn mirrored(&self, p: u64) -> bool {
+        self.mirror && mirror_choice(self.seed, p)
+    }
+}
+
+/// Whether `--mirror` flips the pair at data position `p`: a hash of seed and position, so the
+/// choice does not follow the batch order and a resumed run repeats it.
+fn mirror_choice(seed: u64, p: u64) -> bool {
+    splitmix(splitmix(seed ^ 0x6D69_7272_6F72) ^ p) & 1 == 1
 }
 
 impl BatchSource for CacheBatches {
@@ -148,8 +165,14 @@ impl BatchSource for CacheBatches {
         let mut points = Vec::with_capacity(batch * finest * 3);
         for k in 0..batch as u64 {
             let (i, v) = self.pair(self.pos + k);
-            images.extend(self.set.view(i, v).map_err(err)?);
-            points.extend(self.set.points(i, finest).map_err(err)?.into_iter().flatten());
+            let mut image = self.set.view(i, v).map_err(err)?;
+            let mut cloud = self.set.points(i, finest).map_err(err)?;
+            if self.mirrored(self.pos + k) {
+                augment::mirror_image(&mut image, 128, 3);
+                augment::mirror_points(&mut cloud);
+            }
+            images.extend(image);
+            points.extend(cloud.into_iter().flatten());
         }
         self.pos += batch as u64;
         let images = Tensor::from_vec(images, (batch, 128, 128, 3), &Device::Cpu)?;
@@ -208,10 +231,11 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     }
     let state_path = args.state.clone().unwrap_or_else(|| cache_root().join(format!("train/{}.state.safetensors", cfg.name)));
     eprintln!(
-        "training {} stage {stage} on {} models × {views} views from {}; state {}",
+        "training {} stage {stage} on {} models × {views} views from {}{}; state {}",
         cfg.name,
         set.len(),
         data_dir.display(),
+        if args.mirror { ", half of them mirrored" } else { "" },
         state_path.display()
     );
     let varmap = VarMap::new();
@@ -225,9 +249,19 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             eprintln!("starting from the weights of {}", init.display());
         }
     }
-    let batches = |set: Set, seed: u64| CacheBatches { set, views, levels: cfg.levels(), seed, pos: 0, order: Vec::new(), order_epoch: 0 };
-    let mut source = batches(Set::Train(set), args.seed);
-    let mut validation = (!val_set.is_empty() && args.validate_every > 0).then(|| batches(Set::Validation(val_set), 1));
+    let batches = |set: Set, seed: u64, mirror: bool| CacheBatches {
+        set,
+        views,
+        levels: cfg.levels(),
+        seed,
+        pos: 0,
+        order: Vec::new(),
+        order_epoch: 0,
+        mirror,
+    };
+    let mut source = batches(Set::Train(set), args.seed, args.mirror);
+    let mut validation =
+        (!val_set.is_empty() && args.validate_every > 0).then(|| batches(Set::Validation(val_set), 1, false));
     // Ctrl-C / SIGTERM: finish the step in progress, save the state, exit 130; a second one quits
     // at once (losing what the last checkpoint does not hold).
     let stop = Arc::new(AtomicBool::new(false));
@@ -307,4 +341,25 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         eprintln!("wrote {}", out.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::mirror_choice;
+
+    #[test]
+    fn mirror_choice_takes_about_half_of_any_run_of_positions() {
+        for seed in [0, 5, 6] {
+            for start in [0u64, 1, 30_000] {
+                let n = (start..start + 4000).filter(|&p| mirror_choice(seed, p)).count();
+                assert!((1800..=2200).contains(&n), "seed {seed}, from {start}: {n} of 4000");
+                // Not tied to the position's parity (a batch of 16 would then always mirror the
+                // same slots).
+                let even = (start..start + 4000).step_by(2).filter(|&p| mirror_choice(seed, p)).count();
+                assert!((850..=1150).contains(&even), "seed {seed}, from {start}: {even} of 2000 even positions");
+            }
+        }
+        let differ = (0..1000u64).filter(|&p| mirror_choice(0, p) != mirror_choice(1, p)).count();
+        assert!((400..=600).contains(&differ), "seeds 0 and 1 agree too often: {differ} of 1000 differ");
+    }
 }

@@ -235,6 +235,14 @@ fn data_build_train_export_info_end_to_end() {
         v
     };
     assert!(tensors(&e) == tensors(&e2), "--init did not carry the weights over");
+    // --mirror trains on left–right mirrored pairs too, and says so.
+    let s3 = dir.join("state3.safetensors");
+    let o = densepcr(&[
+        "train", "--data", d, "--config", "paper-div8", "--stage", "base", "--batch", "2", "--steps", "2", "--mirror",
+        "--state", s3.to_str().expect("utf8"), "--validate-every", "0",
+    ]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(text(&o).1.contains("half of them mirrored") && text(&o).1.contains("2 steps, 4 images seen"), "{:?}", text(&o));
     // A stage that does not fit the config is refused clearly.
     let o = densepcr(&["train", "--data", d, "--config", "paper-div8", "--stage", "psgn", "--steps", "1"]);
     assert_eq!(o.status.code(), Some(1));

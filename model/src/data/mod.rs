@@ -9,9 +9,11 @@
 //!   side 1; area-weighted surface samples ([`sample`]) reduced by exact FPS, so the first 1024 /
 //!   4096 of the 16384 stored points are nested FPS levels; views by a software rasteriser
 //!   ([`render`]) from random cameras ([`camera`]).
+//! - Augmentation ([`augment`]): the left–right mirror `train --mirror` applies to a pair.
 //! - Cache ([`cache::build_cache`]), resumable and parallel; reader ([`dataset::Dataset`]) whose
 //!   types keep test models out of training.
 
+pub mod augment;
 pub mod cache;
 pub mod camera;
 pub mod dataset;
