@@ -43,31 +43,14 @@ mod tests {
     use crate::data::procedural::box_mesh;
     use crate::data::render::{Background, Light, RenderOptions, render_mesh};
 
-    fn merge(parts: Vec<TriMesh>) -> TriMesh {
-        let mut out = TriMesh::default();
-        for m in parts {
-            let base = out.positions.len() as u32;
-            let mbase = out.materials.len() as u32;
-            out.positions.extend(m.positions);
-            out.materials.extend(m.materials);
-            out.faces.extend(m.faces.into_iter().map(|mut f| {
-                f.v = f.v.map(|i| i + base);
-                f.material += mbase;
-                f
-            }));
-        }
-        out
-    }
-
     /// A chair-like object with no left–right symmetry: a seat, a back on one side only, a red
     /// arm on the left (−x) and a blue block under the right front corner.
     fn lopsided() -> TriMesh {
-        merge(vec![
-            box_mesh([0.0, 0.0, 0.0], [0.8, 0.1, 0.6], [0.7, 0.6, 0.4]),
-            box_mesh([0.0, 0.35, -0.28], [0.8, 0.6, 0.05], [0.3, 0.7, 0.3]),
-            box_mesh([-0.38, 0.15, 0.0], [0.05, 0.2, 0.55], [0.9, 0.1, 0.1]),
-            box_mesh([0.3, -0.25, 0.22], [0.15, 0.4, 0.15], [0.1, 0.2, 0.9]),
-        ])
+        let mut m = box_mesh([0.0, 0.0, 0.0], [0.8, 0.1, 0.6], [0.7, 0.6, 0.4]);
+        m.append(&box_mesh([0.0, 0.35, -0.28], [0.8, 0.6, 0.05], [0.3, 0.7, 0.3]));
+        m.append(&box_mesh([-0.38, 0.15, 0.0], [0.05, 0.2, 0.55], [0.9, 0.1, 0.1]));
+        m.append(&box_mesh([0.3, -0.25, 0.22], [0.15, 0.4, 0.15], [0.1, 0.2, 0.9]));
+        m
     }
 
     #[test]
@@ -93,7 +76,8 @@ mod tests {
             let cam_m = Camera::look_at_origin((360.0 - az) % 360.0, el, 2.4, 40.0, 64, 64);
             let light = Light { direction: [0.48, 0.8, 0.36], intensity: 0.7, ambient: 0.3 };
             let light_m = Light { direction: [-0.48, 0.8, 0.36], ..light };
-            let mut flipped = render_mesh(&mesh, &cam, &light, &Background::White, &opts).into_raw();
+            let unflipped = render_mesh(&mesh, &cam, &light, &Background::White, &opts).into_raw();
+            let mut flipped = unflipped.clone();
             mirror_image(&mut flipped, 64, 3);
             let truth = render_mesh(&mirrored, &cam_m, &light_m, &Background::White, &opts).into_raw();
             let diff: Vec<u8> = flipped.iter().zip(&truth).map(|(a, b)| a.abs_diff(*b)).collect();
@@ -104,7 +88,6 @@ mod tests {
             // …and the object is really lopsided: the flip is not the unflipped view. Counted
             // over the values the object covers in either image, since the white background
             // is most of a side view.
-            let unflipped = render_mesh(&mesh, &cam, &light, &Background::White, &opts).into_raw();
             let object = unflipped.iter().zip(&truth).filter(|(a, b)| **a < 255 || **b < 255).count();
             let apart = unflipped.iter().zip(&truth).filter(|(a, b)| a.abs_diff(**b) > 2).count();
             assert!(apart * 4 > object, "azimuth {az}: the test object looks symmetric ({apart} of {object} values differ)");
