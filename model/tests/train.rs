@@ -89,6 +89,7 @@ fn opts(stage: Stage, steps: u64, path: &std::path::Path) -> TrainOptions {
         validate_every: None,
         validation_batches: 1,
         stop: None,
+        snapshot_dir: None,
     }
 }
 
@@ -246,4 +247,74 @@ fn adam_matches_the_textbook_update() {
     adam.step(&loss.backward().expect("grads")).expect("step");
     assert_eq!(saved, m.to_vec1::<f32>().expect("m after"), "a step changed a saved moment");
     assert_ne!(saved, adam.state()[0].1.to_vec1::<f32>().expect("m now"), "the step did not move the moment");
+}
+
+#[test]
+fn snapshots_are_kept_and_their_average_is_the_mean_of_their_weights() {
+    // A run with `snapshot_dir` and a checkpoint at every step keeps one snapshot per step; the
+    // last equals the weights the run ends with, and `average` of a state and two snapshots is
+    // their element-wise mean, computed here independently from the varmaps' own numbers.
+    use densepcr_model::train::average::{self, AVERAGE_COUNT_KEY, AVERAGE_STEPS_KEY};
+    use densepcr_model::train::state::snapshot_path;
+    let dir = std::env::temp_dir().join(format!("densepcr-train-snap-{}", std::process::id()));
+    let snaps = dir.join("snaps");
+    let (m, vm) = fresh(11);
+    let mut o = opts(Stage::Base, 3, &dir.join("s.safetensors"));
+    o.checkpoint_every = Duration::ZERO;
+    o.snapshot_dir = Some(snaps.clone());
+    let mut after_step = Vec::new();
+    train(&m, &vm, &mut Synthetic { pos: 0 }, &o, |_| {}).expect("train");
+    for step in 1..=3 {
+        let path = snapshot_path(&snaps, Stage::Base, step);
+        assert!(path.exists(), "no snapshot {}", path.display());
+        after_step.push(average::load_snapshot(&path).expect("snapshot"));
+    }
+    assert_eq!(after_step[2].step(), Some(3));
+    let flat = |s: &average::Snapshot| -> Vec<f32> {
+        let mut names: Vec<_> = s.tensors.keys().cloned().collect();
+        names.sort();
+        names.iter().flat_map(|n| s.tensors[n].flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("v")).collect()
+    };
+    assert_eq!(flat(&after_step[2]), weights(&vm), "the last snapshot is not the final weights");
+    // The state file reads as a snapshot too (its Adam moments are left out).
+    let state = average::load_snapshot(&dir.join("s.safetensors")).expect("state");
+    assert_eq!(flat(&state), weights(&vm));
+    assert_eq!(state.step(), Some(3));
+    assert_ne!(flat(&after_step[0]), flat(&after_step[1]), "the steps did not move the weights");
+
+    let mean = average::average(&[after_step[0].clone(), after_step[1].clone(), state]).expect("average");
+    let (a, b, c) = (flat(&after_step[0]), flat(&after_step[1]), weights(&vm));
+    let got = flat(&mean);
+    let worst = (0..a.len()).map(|i| (got[i] - (a[i] + b[i] + c[i]) / 3.0).abs()).fold(0f32, f32::max);
+    assert!(worst <= 1e-6, "mean off by {worst}");
+    assert_eq!(mean.provenance[AVERAGE_COUNT_KEY], "3");
+    assert_eq!(mean.provenance[AVERAGE_STEPS_KEY], "1,2,3");
+    assert_eq!(mean.step(), Some(3), "the average takes the latest snapshot's provenance");
+
+    // Written as a release checkpoint, it loads as one, with its provenance.
+    let out = dir.join("mean.safetensors");
+    average::save(&mean, densepcr_model::net::checkpoint::StoredDtype::F32, &out).expect("save");
+    let ck = densepcr_model::net::checkpoint::Checkpoint::load(&out, None).expect("load");
+    assert_eq!(ck.metadata[AVERAGE_STEPS_KEY], "1,2,3");
+    assert_eq!(flat(&average::load_snapshot(&out).expect("reload")), got);
+
+    // One of another config is refused, and so is nothing at all.
+    let (_, other) = {
+        let vm = VarMap::new();
+        let m = DensePcr::new(&Config::paper_div(16), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+        (m, vm)
+    };
+    let other_path = dir.join("other.safetensors");
+    densepcr_model::net::checkpoint::save(&other, &Config::paper_div(16), &Default::default(), densepcr_model::net::checkpoint::StoredDtype::F16, &other_path)
+        .expect("save other");
+    let other = average::load_snapshot(&other_path).expect("other");
+    let err = average::average(&[mean, other]).expect_err("mixed configs averaged");
+    assert!(err.to_string().contains("only snapshots of one configuration"), "{err}");
+    assert!(matches!(average::average(&[]), Err(average::AverageError::Empty)));
+    // A file that is neither is an error naming it, not a panic.
+    let junk = dir.join("junk.safetensors");
+    std::fs::write(&junk, b"not a safetensors file").expect("junk");
+    let err = average::load_snapshot(&junk).expect_err("junk read");
+    assert!(err.to_string().contains("junk.safetensors"), "{err}");
+    std::fs::remove_dir_all(&dir).ok();
 }

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 
 use clap::{Args, Parser, Subcommand, parser::ValueSource};
 
+mod average_cmd;
 mod data_cmd;
 mod demo_cmd;
 mod eval_cmd;
@@ -44,6 +45,9 @@ enum Command {
     Data(DataCommand),
     /// Train DensePCR or the PSGN-FC baseline (one stage of the paper's schedule, resumable).
     Train(train_cmd::TrainArgs),
+    /// Average the weights of a run's snapshots (training states or checkpoints) into one
+    /// checkpoint: `densepcr average snapshots/*.safetensors -o averaged.safetensors`.
+    Average(average_cmd::AverageArgs),
     /// Plot the loss curves of `train --log` CSV files as one PNG (a panel per stage).
     Curves(CurvesArgs),
     /// Evaluate a checkpoint (CD×100, EMD×100 per level and category).
@@ -122,6 +126,7 @@ fn main() -> ExitCode {
         Command::Train(args) => report(train_cmd::run(&args)),
         Command::Eval(args) => report(eval_cmd::run(&args)),
         Command::Curves(args) => report(curves(&args)),
+        Command::Average(args) => report(average_cmd::run(&args)),
         Command::ShmEcho(args) => report_code(densepcr_node::shm_echo::run(args)),
     }
 }

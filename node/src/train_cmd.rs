@@ -77,6 +77,11 @@ pub struct TrainArgs {
     /// never mirrored.
     #[arg(long)]
     pub mirror: bool,
+    /// Also keep the weights at every state checkpoint (`--checkpoint-minutes`) and at the end
+    /// in this folder, one f32 checkpoint each (`STAGE-stepNNNNNNN.safetensors`, 88 MB for
+    /// `paper`), for `densepcr average`.
+    #[arg(long, value_name = "DIR")]
+    pub snapshot_dir: Option<PathBuf>,
 }
 
 /// The training part, or the held-out validation part, of a cache.
@@ -286,6 +291,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         validate_every: (args.validate_every > 0).then_some(args.validate_every),
         validation_batches: args.validation_batches,
         stop: Some(stop.clone()),
+        snapshot_dir: args.snapshot_dir.clone(),
     };
     let bar = indicatif::ProgressBar::new(if args.steps == u64::MAX { 0 } else { args.steps });
     bar.set_style(

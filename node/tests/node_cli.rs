@@ -150,8 +150,9 @@ fn broken_checkpoints_are_refused_clearly_by_every_command() {
         std::fs::write(&ck, &bytes).expect("write");
         let ck_s = ck.to_str().expect("utf8");
         let out_dir = dir.join(format!("out-{name}"));
-        let runs: [Vec<String>; 4] = [
+        let runs: [Vec<String>; 5] = [
             ["node", "--ros-args", "-p"].iter().map(|s| s.to_string()).chain([format!("checkpoint:={ck_s}")]).collect(),
+            ["average", checkpoint().to_str().unwrap(), ck_s, "-o", out_dir.join("a.safetensors").to_str().unwrap()].map(String::from).to_vec(),
             ["replay", sample, "--out", out_dir.join("r.mcap").to_str().unwrap(), "--checkpoint", ck_s].map(String::from).to_vec(),
             ["infer", image.to_str().unwrap(), "--out", out_dir.to_str().unwrap(), "--checkpoint", ck_s].map(String::from).to_vec(),
             ["info", "--checkpoint", ck_s].map(String::from).to_vec(),
@@ -164,6 +165,7 @@ fn broken_checkpoints_are_refused_clearly_by_every_command() {
             assert!(!err.contains("panicked"), "{name}: {args:?}: {err}");
         }
         assert!(!out_dir.join("r.mcap").exists(), "{name}: replay left an output behind");
+        assert!(!out_dir.join("a.safetensors").exists(), "{name}: average left an output behind");
     }
     std::fs::remove_dir_all(&dir).ok();
 }

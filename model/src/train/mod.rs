@@ -1,6 +1,7 @@
 //! Training: the paper's schedule, a resumable Adam, and the loop's state on disk.
 
 pub mod adam;
+pub mod average;
 pub mod clock;
 pub mod schedule;
 

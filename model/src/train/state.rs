@@ -47,6 +47,9 @@ pub struct TrainOptions {
     /// Set (e.g. by a SIGINT handler) to stop after the step in progress; the state is saved
     /// as at any other end, so a resumed run goes on exactly from there.
     pub stop: Option<Arc<AtomicBool>>,
+    /// Also keep the model weights of every state checkpoint here, one f32 checkpoint per save
+    /// named by stage and step ([`snapshot_path`]), for [`super::average`].
+    pub snapshot_dir: Option<PathBuf>,
 }
 
 /// Progress after one step.
@@ -72,7 +75,8 @@ pub struct StateMeta {
     pub config: Option<Config>,
 }
 
-const META_KEY: &str = "densepcr.train_state";
+/// Metadata key of a training state (its [`StateMeta`] as JSON).
+pub const META_KEY: &str = "densepcr.train_state";
 
 /// Writes model variables, Adam moments and `meta` to `path` atomically.
 pub fn save_state(path: &Path, varmap: &VarMap, adam: &Adam, meta: &StateMeta) -> candle_core::Result<()> {
@@ -214,11 +218,26 @@ pub fn train_with_validation(
         });
         if last_save.elapsed() >= opts.checkpoint_every {
             save_state(&opts.state_path, varmap, &adam, &meta)?;
+            save_snapshot(opts, varmap, model.config(), &meta)?;
             last_save = Instant::now();
         }
     }
     save_state(&opts.state_path, varmap, &adam, &meta)?;
+    save_snapshot(opts, varmap, model.config(), &meta)?;
     Ok(meta)
+}
+
+/// Where `train` keeps the snapshot of `stage` at `step` in `dir`.
+pub fn snapshot_path(dir: &Path, stage: Stage, step: u64) -> PathBuf {
+    dir.join(format!("{stage}-step{step:07}.safetensors"))
+}
+
+fn save_snapshot(opts: &TrainOptions, varmap: &VarMap, cfg: &Config, meta: &StateMeta) -> candle_core::Result<()> {
+    let Some(dir) = &opts.snapshot_dir else { return Ok(()) };
+    std::fs::create_dir_all(dir)?;
+    let path = snapshot_path(dir, opts.stage, meta.step);
+    crate::net::checkpoint::save(varmap, cfg, &provenance(meta), crate::net::checkpoint::StoredDtype::F32, &path)
+        .map_err(|e| candle_core::Error::Msg(format!("snapshot {}: {e}", path.display())))
 }
 
 /// Provenance entries for a released checkpoint made from a training state.
