@@ -58,8 +58,8 @@ impl Snapshot {
     }
 }
 
-/// Reads a training state or a released checkpoint, checking its tensors against what its
-/// config builds (names, shapes) either way.
+/// Reads a training state or a released checkpoint, checking that it holds every tensor its
+/// config builds, in the right shape (for a state, as `train` does when it resumes).
 pub fn load_snapshot(path: &Path) -> Result<Snapshot, AverageError> {
     let bytes = std::fs::read(path).map_err(|source| AverageError::Io { path: path.into(), source })?;
     let (_, header) = SafeTensors::read_metadata(&bytes)
@@ -70,23 +70,17 @@ pub fn load_snapshot(path: &Path) -> Result<Snapshot, AverageError> {
         let provenance = ck.metadata.into_iter().filter(|(k, _)| k.starts_with("densepcr.train.")).collect();
         return Ok(Snapshot { path: path.into(), config: ck.config, tensors: ck.tensors, provenance });
     }
-    drop(bytes);
     let bad = |reason: String| AverageError::BadState { path: path.into(), reason };
-    let (meta, tensors) = state::load_state(path).map_err(|e| bad(e.to_string()))?;
+    let (meta, tensors) = state::state_from_bytes(&bytes, path).map_err(|e| bad(e.to_string()))?;
+    drop(bytes);
     let config = meta.config.clone().ok_or_else(|| bad("the training state records no model config".into()))?;
-    let expected = checkpoint::expected_tensors(&config)?;
-    let mut weights = HashMap::with_capacity(expected.len());
-    for (name, shape) in &expected {
-        let t = tensors.get(&format!("model.{name}")).ok_or_else(|| bad(format!("model tensor {name:?} is missing")))?;
-        if t.dims() != shape.as_slice() {
-            return Err(bad(format!("model tensor {name:?} has shape {:?}, config needs {shape:?}", t.dims())));
-        }
-        weights.insert(name.clone(), t.to_dtype(DType::F32)?);
-    }
-    let extra = tensors.keys().filter_map(|k| k.strip_prefix("model.")).find(|k| !expected.contains_key(*k));
-    if let Some(name) = extra {
-        return Err(bad(format!("unexpected model tensor {name:?} (not part of config {:?})", config.name)));
-    }
+    // The weights as `train` resumes them: every variable the config builds, shape-checked.
+    let varmap = model_vars(&config)?;
+    state::restore_model(&varmap, &tensors).map_err(|e| bad(format!("model weights: {e}")))?;
+    let weights = varmap.data().lock().map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?
+        .iter()
+        .map(|(name, var)| (name.clone(), var.as_tensor().clone()))
+        .collect();
     Ok(Snapshot { path: path.into(), config, tensors: weights, provenance: state::provenance(&meta) })
 }
 
@@ -130,15 +124,21 @@ pub fn average(snapshots: &[Snapshot]) -> Result<Snapshot, AverageError> {
 
 /// Writes `snapshot` as a released checkpoint (what `train --export` writes).
 pub fn save(snapshot: &Snapshot, dtype: StoredDtype, path: &Path) -> Result<(), AverageError> {
-    let varmap = VarMap::new();
-    DensePcr::new(&snapshot.config, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu))?;
-    {
-        let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?;
-        for (name, var) in data.iter() {
-            let t = snapshot.tensors.get(name).ok_or_else(|| candle_core::Error::CannotFindTensor { path: name.clone() })?;
-            var.set(t)?;
-        }
-    }
+    let varmap = model_vars(&snapshot.config)?;
+    let ck = Checkpoint {
+        config: snapshot.config.clone(),
+        metadata: snapshot.provenance.clone(),
+        stored: "F32".into(),
+        tensors: snapshot.tensors.clone(),
+    };
+    ck.load_into(&varmap)?;
     checkpoint::save(&varmap, &snapshot.config, &snapshot.provenance, dtype, path)?;
     Ok(())
+}
+
+/// The variables `cfg` builds, freshly initialised.
+fn model_vars(cfg: &Config) -> Result<VarMap, AverageError> {
+    let varmap = VarMap::new();
+    DensePcr::new(cfg, VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu))?;
+    Ok(varmap)
 }

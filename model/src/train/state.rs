@@ -101,8 +101,12 @@ pub fn save_state(path: &Path, varmap: &VarMap, adam: &Adam, meta: &StateMeta) -
 
 /// Reads a state file: the meta, and all tensors by name.
 pub fn load_state(path: &Path) -> candle_core::Result<(StateMeta, HashMap<String, Tensor>)> {
-    let bytes = std::fs::read(path)?;
-    let (_, header) = safetensors::SafeTensors::read_metadata(&bytes).map_err(|e| candle_core::Error::Msg(format!("{}: {e}", path.display())))?;
+    state_from_bytes(&std::fs::read(path)?, path)
+}
+
+/// [`load_state`] of a file already read (`path` only names it in errors).
+pub fn state_from_bytes(bytes: &[u8], path: &Path) -> candle_core::Result<(StateMeta, HashMap<String, Tensor>)> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| candle_core::Error::Msg(format!("{}: {e}", path.display())))?;
     let meta: StateMeta = header
         .metadata()
         .as_ref()
@@ -111,7 +115,7 @@ pub fn load_state(path: &Path) -> candle_core::Result<(StateMeta, HashMap<String
         .transpose()
         .map_err(|e| candle_core::Error::Msg(format!("{}: bad train state: {e}", path.display())))?
         .ok_or_else(|| candle_core::Error::Msg(format!("{} is not a densepcr training state", path.display())))?;
-    let tensors = candle_core::safetensors::load_buffer(&bytes, &Device::Cpu)?;
+    let tensors = candle_core::safetensors::load_buffer(bytes, &Device::Cpu)?;
     Ok((meta, tensors))
 }
 
