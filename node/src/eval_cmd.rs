@@ -104,25 +104,34 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let means: Vec<MeanMetrics> = per_level.iter().map(metrics::mean_over_categories).collect();
 
     println!("{} on {} {} models × {} view(s){}", ck.config.name, count, args.split, args.views, if args.icp { ", ICP" } else { "" });
+    // With --no-emd the table has no EMD columns rather than a column of NaN (the JSON has null).
+    let with_emd = !args.no_emd;
+    let cell = |m: &MeanMetrics| {
+        if with_emd { format!(" {:.3} | {:.3} |", m.chamfer_x100, m.emd_x100) } else { format!(" {:.3} |", m.chamfer_x100) }
+    };
     let mut header = "| category | clouds |".to_owned();
     let mut rule = "|---|---:|".to_owned();
     for n in &levels {
-        header += &format!(" CD×100 @{n} | EMD×100 @{n} |");
-        rule += "---:|---:|";
+        if with_emd {
+            header += &format!(" CD×100 @{n} | EMD×100 @{n} |");
+            rule += "---:|---:|";
+        } else {
+            header += &format!(" CD×100 @{n} |");
+            rule += "---:|";
+        }
     }
     println!("{header}\n{rule}");
     let cats: Vec<&String> = per_level.first().map(|m| m.keys().collect()).unwrap_or_default();
     for cat in cats {
         let mut row = format!("| {cat} | {} |", per_level[0][cat].count);
         for lvl in &per_level {
-            let m = &lvl[cat];
-            row += &format!(" {:.3} | {:.3} |", m.chamfer_x100, m.emd_x100);
+            row += &cell(&lvl[cat]);
         }
         println!("{row}");
     }
     let mut row = format!("| **mean over categories** | {} |", means.first().map_or(0, |m| m.count));
     for m in &means {
-        row += &format!(" {:.3} | {:.3} |", m.chamfer_x100, m.emd_x100);
+        row += &cell(m);
     }
     println!("{row}");
     if let Some(path) = &args.json {

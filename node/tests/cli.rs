@@ -200,6 +200,10 @@ fn data_build_train_export_info_end_to_end() {
     assert!(o.status.success(), "{:?}", text(&o));
     let (out, _) = text(&o);
     assert!(out.contains("CD×100 @1024") && out.contains("CD×100 @16384") && out.contains("mean over categories"), "{out}");
+    // --no-emd: Chamfer columns only, every row as wide as the header (no NaN cells).
+    assert!(!out.contains("EMD") && !out.contains("NaN"), "{out}");
+    let widths: Vec<usize> = out.lines().filter(|l| l.starts_with('|')).map(|l| l.matches('|').count()).collect();
+    assert!(widths.len() >= 3 && widths.iter().all(|&w| w == 6), "{out}");
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
     assert_eq!(v["levels"], serde_json::json!([1024, 4096, 16384]));
     assert!(v["mean"][2]["chamfer_x100"].as_f64().is_some_and(|x| x.is_finite() && x > 0.0));
