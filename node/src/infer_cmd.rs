@@ -25,6 +25,10 @@ pub struct InferArgs {
     /// Model checkpoint.
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
+    /// Also write `OUT/grid.png`: one row per image, the input beside every level seen from the
+    /// front left (the first row of each preview.png), for a model card or a quick look.
+    #[arg(long)]
+    pub grid: bool,
     /// Also log every image and level to Rerun: `spawn`, `connect[=HOST:PORT]` or `save=PATH`.
     #[cfg(feature = "rerun")]
     #[arg(long, value_name = "TARGET")]
@@ -104,6 +108,7 @@ pub fn run(args: &InferArgs) -> Result<()> {
         None => None,
     };
     let sizes = pipeline.level_sizes();
+    let mut grid: Vec<image::RgbImage> = Vec::new();
     for (seq, image) in args.images.iter().enumerate() {
         let rgb = image::open(image).with_context(|| format!("reading {}", image.display()))?.into_rgb8();
         let input = to_network_input(&rgb, Crop::CentreSquare).with_context(|| format!("{}", image.display()))?;
@@ -128,8 +133,21 @@ pub fn run(args: &InferArgs) -> Result<()> {
         }
         let small = densepcr_msgs::preprocess::crop_and_resize(&rgb, Crop::CentreSquare)?;
         let png = dir.join("preview.png");
-        preview(&small, &got).save(&png).with_context(|| format!("writing {}", png.display()))?;
+        let view = preview(&small, &got);
+        view.save(&png).with_context(|| format!("writing {}", png.display()))?;
+        if args.grid {
+            grid.push(image::imageops::crop_imm(&view, 0, 0, view.width(), TILE).to_image());
+        }
         println!("{} → {} ({} levels, preview.png)", image.display(), dir.display(), got.len());
+    }
+    if let Some(first) = grid.first() {
+        let mut canvas = image::RgbImage::from_pixel(first.width(), TILE * grid.len() as u32, image::Rgb([255, 255, 255]));
+        for (i, row) in grid.iter().enumerate() {
+            image::imageops::overlay(&mut canvas, row, 0, i64::from(i as u32 * TILE));
+        }
+        let png = args.out.join("grid.png");
+        canvas.save(&png).with_context(|| format!("writing {}", png.display()))?;
+        println!("grid of {} image(s) → {}", grid.len(), png.display());
     }
     #[cfg(feature = "rerun")]
     if let Some(r) = rerun {

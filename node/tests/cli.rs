@@ -214,8 +214,20 @@ fn data_build_train_export_info_end_to_end() {
         .find(|p| p.exists())
         .expect("a rendered view");
     let out = dir.join("infer");
-    let o = densepcr(&["infer", view.to_str().expect("utf8"), "--out", out.to_str().expect("utf8"), "--checkpoint", e.to_str().expect("utf8"), "--format", "ply"]);
+    let view2 = view.with_file_name("01.png");
+    let o = densepcr(&[
+        "infer", view.to_str().expect("utf8"), view2.to_str().expect("utf8"), "--out", out.to_str().expect("utf8"),
+        "--checkpoint", e.to_str().expect("utf8"), "--format", "ply", "--grid",
+    ]);
     assert!(o.status.success(), "{:?}", text(&o));
+    // --grid: one row per image, each the first row of that image's preview.png.
+    let grid = image::open(out.join("grid.png")).expect("grid.png").into_rgb8();
+    assert_eq!(grid.dimensions(), (4 * 256, 2 * 256));
+    for (i, stem) in ["00", "01"].into_iter().enumerate() {
+        let p = image::open(out.join(stem).join("preview.png")).expect("preview").into_rgb8();
+        let row = image::imageops::crop_imm(&grid, 0, i as u32 * 256, 4 * 256, 256).to_image();
+        assert!(row == image::imageops::crop_imm(&p, 0, 0, 4 * 256, 256).to_image(), "grid row {i} is not {stem}'s preview");
+    }
     for n in [1024, 4096, 16384] {
         let ply = std::fs::read(out.join("00").join(format!("points_{n}.ply"))).expect("ply written");
         let head = String::from_utf8_lossy(&ply[..ply.len().min(200)]).into_owned();
