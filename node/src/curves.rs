@@ -2,7 +2,7 @@
 //!
 //! A log line is `stage,step,images_seen,step_secs,key=value,…`, with `val_key=value` columns on
 //! the steps after which a validation pass ran. Each (file, stage) gets a panel: the raw training
-//! loss, its moving average, and the validation loss, on a log axis (stage losses span from EMD
+//! loss, its moving median, and the validation loss, on a log axis (stage losses span from EMD
 //! sums in the hundreds to squared Chamfer distances of 10⁻²).
 
 use std::path::{Path, PathBuf};
@@ -120,18 +120,21 @@ fn ensure_font() -> Result<()> {
     found.as_ref().map(|_| ()).map_err(|e| anyhow!("{e}"))
 }
 
-/// Moving average with a window of about a fiftieth of the curve (at least 5 steps).
+/// Trailing moving median over a window of about a fiftieth of the curve (at least 5 steps).
+/// A median, not a mean or an exponential average: a run from scratch starts with a loss
+/// hundreds of times its later level, and an average would carry that first step for
+/// hundreds of steps (on a log axis, a slow fall the training never had).
 fn smoothed(rows: &[Row]) -> Vec<(f64, f64)> {
-    let alpha = 2.0 / ((rows.len() / 50).max(5) as f64 + 1.0);
-    let mut ema = None;
+    let window = (rows.len() / 50).max(5);
+    let mut buf = Vec::with_capacity(window);
     rows.iter()
-        .map(|r| {
-            let v = match ema {
-                Some(e) => e + alpha * (r.loss - e),
-                None => r.loss,
-            };
-            ema = Some(v);
-            (r.step as f64, v)
+        .enumerate()
+        .map(|(i, r)| {
+            buf.clear();
+            buf.extend(rows[(i + 1).saturating_sub(window)..=i].iter().map(|r| r.loss));
+            let mid = buf.len() / 2;
+            let (_, m, _) = buf.select_nth_unstable_by(mid, f64::total_cmp);
+            (r.step as f64, *m)
         })
         .collect()
 }
@@ -231,7 +234,7 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, plotters::coord::Shift>
         .legend(move |(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], raw));
     chart
         .draw_series(LineSeries::new(smoothed(&c.rows), BLUE.stroke_width(2)))?
-        .label("train loss, moving average")
+        .label("train loss, moving median")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
     let val: Vec<(f64, f64)> = c.rows.iter().filter_map(|r| r.val_loss.map(|v| (r.step as f64, v.max(lo)))).collect();
     if !val.is_empty() {
@@ -293,6 +296,26 @@ dense0,1,64,1.0,cd_4096=0.2,loss=0.2
     }
 
     #[test]
+    fn the_smoothed_curve_does_not_carry_a_first_outlier() {
+        // A run from scratch: one huge first loss, then a flat 0.01 with noise.
+        let rows: Vec<Row> = (1..=1000u64)
+            .map(|step| Row {
+                step,
+                step_secs: 1.0,
+                loss: if step == 1 { 3.6 } else { 0.01 + 0.002 * ((step % 3) as f64 - 1.0) },
+                val_loss: None,
+            })
+            .collect();
+        let s = smoothed(&rows);
+        assert_eq!(s.len(), rows.len());
+        assert_eq!(s[0], (1.0, 3.6));
+        // From the third step on the median ignores the outlier; an exponential average
+        // with this window (20 steps) would still read 3.6·e^(−i/10.5) above it.
+        assert!(s[2..].iter().all(|&(_, v)| (0.008..=0.012).contains(&v)), "{:?}", &s[..30]);
+        assert!(s[100..].iter().all(|&(_, v)| v == 0.01), "window of 20 holds each residue");
+    }
+
+    #[test]
     fn axis_labels_have_three_significant_digits() {
         assert_eq!(significant(0.30000000000000004), "0.3");
         assert_eq!(significant(0.0123456), "0.0123");
@@ -325,7 +348,7 @@ dense0,1,64,1.0,cd_4096=0.2,loss=0.2
         plot(&parse_log("run", &text).expect("parse"), &out).expect("plot");
         let img = image::open(&out).expect("png").into_rgb8();
         assert_eq!(img.dimensions(), (2 * PANEL.0, PANEL.1));
-        // Both panels hold drawn pixels in the moving-average blue and the validation red.
+        // Both panels hold drawn pixels in the moving-median blue and the validation red.
         for x0 in [0, PANEL.0] {
             let count = |want: [u8; 3]| {
                 (x0..x0 + PANEL.0).flat_map(|x| (0..PANEL.1).map(move |y| (x, y))).filter(|&(x, y)| img.get_pixel(x, y).0 == want).count()
