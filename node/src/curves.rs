@@ -11,6 +11,8 @@ use std::sync::OnceLock;
 use anyhow::{Context, Result, anyhow, bail};
 use plotters::prelude::*;
 
+use crate::diagnostics::percentile;
+
 /// One logged step.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Row {
@@ -126,15 +128,12 @@ fn ensure_font() -> Result<()> {
 /// hundreds of steps (on a log axis, a slow fall the training never had).
 fn smoothed(rows: &[Row]) -> Vec<(f64, f64)> {
     let window = (rows.len() / 50).max(5);
-    let mut buf = Vec::with_capacity(window);
+    let losses: Vec<f64> = rows.iter().map(|r| r.loss).collect();
     rows.iter()
         .enumerate()
         .map(|(i, r)| {
-            buf.clear();
-            buf.extend(rows[(i + 1).saturating_sub(window)..=i].iter().map(|r| r.loss));
-            let mid = buf.len() / 2;
-            let (_, m, _) = buf.select_nth_unstable_by(mid, f64::total_cmp);
-            (r.step as f64, *m)
+            let median = percentile(&losses[(i + 1).saturating_sub(window)..=i], 50.0);
+            (r.step as f64, median.unwrap_or(r.loss))
         })
         .collect()
 }
