@@ -6,6 +6,7 @@ use densepcr_msgs::diagnostic_msgs::DiagnosticArray;
 use densepcr_msgs::rosgraph_msgs::Clock;
 use densepcr_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2};
 use densepcr_msgs::RosMessage;
+use densepcr_msgs::schema::schema_text;
 
 /// A top-level type that can be a topic in our bags.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -35,12 +36,12 @@ impl Kind {
 
     pub fn schema_text(self) -> String {
         match self {
-            Kind::Image => Image::schema_text(),
-            Kind::CompressedImage => CompressedImage::schema_text(),
-            Kind::PointCloud2 => PointCloud2::schema_text(),
-            Kind::CameraInfo => CameraInfo::schema_text(),
-            Kind::DiagnosticArray => DiagnosticArray::schema_text(),
-            Kind::Clock => Clock::schema_text(),
+            Kind::Image => schema_text::<Image>(),
+            Kind::CompressedImage => schema_text::<CompressedImage>(),
+            Kind::PointCloud2 => schema_text::<PointCloud2>(),
+            Kind::CameraInfo => schema_text::<CameraInfo>(),
+            Kind::DiagnosticArray => schema_text::<DiagnosticArray>(),
+            Kind::Clock => schema_text::<Clock>(),
         }
     }
 

@@ -152,7 +152,7 @@ fn schema_body(id: u16, name: &str, encoding: &str, data: &[u8], claimed_len: u3
 
 #[test]
 fn corrupt_schemas_are_reported_not_fatal() {
-    let good_text = <densepcr_msgs::sensor_msgs::Image as densepcr_msgs::RosMessage>::schema_text();
+    let good_text = densepcr_msgs::schema::schema_text::<densepcr_msgs::sensor_msgs::Image>();
     // Sanity: the hand-made file with a good schema reads and decodes.
     let good = handmade(&schema_body(1, "sensor_msgs/msg/Image", "ros2msg", good_text.as_bytes(), good_text.len() as u32));
     assert_eq!(read_all(&good).expect("good").decoded, 1);

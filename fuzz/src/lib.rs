@@ -16,15 +16,17 @@ use densepcr_bags::read::{Bag, ReadOptions};
 use densepcr_msgs::cdr;
 use densepcr_msgs::cloud::{points_from_point_cloud2, to_point_cloud2};
 use densepcr_msgs::pixels::{compressed_to_rgb, image_to_rgb};
-use densepcr_msgs::preprocess::{Crop, to_network_input, INPUT_LEN};
+use densepcr_msgs::preprocess::{Crop, to_network_input};
 use densepcr_msgs::sensor_msgs::{CompressedImage, Image, PointCloud2, RegionOfInterest};
 
-/// node's `--ros-args` / params-file parser, compiled from node's own source file: depending on
-/// densepcr-node would put candle, iceoryx2 and the whole pipeline under the fuzzer's
-/// instrumentation (a far longer build on 2 cores) for code this target never reaches.
-#[path = "../../node/src/ros_args.rs"]
-#[allow(dead_code)]
-pub mod ros_args;
+/// node's `--ros-args` / params-file parser, its own crate so the fuzzer need not build
+/// densepcr-node (candle, iceoryx2 and the whole pipeline) for code this target never reaches.
+pub use densepcr_ros_args as ros_args;
+
+/// The side the node crops to (the paper network's, `densepcr_model::net::INPUT_SIDE`: the fuzzer
+/// does not build the model crate).
+const INPUT_SIDE: u32 = 128;
+const INPUT_LEN: usize = (INPUT_SIDE * INPUT_SIDE * 3) as usize;
 
 /// The largest message the CDR targets accept (the node's own bound is 256 MiB; here a
 /// smaller one keeps the fuzzer on structure rather than on allocation size).
@@ -87,7 +89,7 @@ pub fn image_raw(data: &[u8]) {
     let Ok(msg) = cdr::decode_limited::<Image>(rest, MAX_CDR) else { return };
     if let Ok(rgb) = image_to_rgb(&msg, MAX_PIXELS) {
         assert_eq!((rgb.width(), rgb.height()), (msg.width, msg.height));
-        if let Ok(input) = to_network_input(&rgb, crop) {
+        if let Ok(input) = to_network_input(&rgb, crop, INPUT_SIDE) {
             assert_eq!(input.len(), INPUT_LEN);
         }
     }
@@ -103,7 +105,7 @@ pub fn image_compressed(data: &[u8]) {
     let msg = CompressedImage { format: format.into(), data: bytes.to_vec(), ..CompressedImage::default() };
     if let Ok(rgb) = compressed_to_rgb(&msg, MAX_PIXELS) {
         assert!(u64::from(rgb.width()) * u64::from(rgb.height()) <= MAX_PIXELS, "pixel limit not honoured");
-        if let Ok(input) = to_network_input(&rgb, crop) {
+        if let Ok(input) = to_network_input(&rgb, crop, INPUT_SIDE) {
             assert_eq!(input.len(), INPUT_LEN);
         }
     }

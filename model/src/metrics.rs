@@ -1,4 +1,4 @@
-//! Evaluation metrics (MODEL.md §6, after 3D-LMNet's `metrics.py` / `utils/metrics_utils.py`).
+//! Evaluation metrics (docs/model.md §6, after 3D-LMNet's `metrics.py` / `utils/metrics_utils.py`).
 //!
 //! 1. [`renormalise_unit_box`]: per cloud, bounding box centred at 0, longest side 1.
 //! 2. Optional ICP ([`icp`], point-to-point: nearest neighbour + Horn's closed-form quaternion
@@ -6,7 +6,9 @@
 //! 3. [`chamfer_x100`]: `100·(mean √NN(gt→pred) + mean √NN(pred→gt))`, non-squared.
 //! 4. [`emd_x100`]: `100·mean |gt_i − pred_σ(i)|` over a bijection σ: the certified auction
 //!    ([`crate::loss::emd_auction()`]) by default, or the exact Hungarian.
-//! 5. [`per_category_means`] / [`mean_over_categories`].
+//! 5. [`fscore`]: F-score at a distance threshold τ (Tatarchenko et al., CVPR 2019), reported at
+//!    τ = 1 % and 2 % of the unit box's side.
+//! 6. [`per_category_means`] / [`mean_over_categories`].
 
 use std::collections::BTreeMap;
 
@@ -54,6 +56,29 @@ pub fn chamfer_x100(gt: &[Point], pred: &[Point]) -> Result<f64, PointError> {
     let b = nn.ba_d2.iter().map(|&d| (d as f64).sqrt()).sum::<f64>() / pred.len() as f64;
     Ok(100.0 * (f + b))
 }
+
+/// F-score at threshold `tau` (Tatarchenko et al., "What do single-view 3D reconstruction
+/// networks learn?", CVPR 2019): precision is the share of predicted points within `tau` of the
+/// ground truth, recall the share of ground-truth points within `tau` of the prediction, and
+/// F = 2PR / (P + R) (0 when both are 0). Distances are plain Euclidean, `<= tau` counts.
+pub fn fscore(gt: &[Point], pred: &[Point], tau: f32) -> Result<f64, PointError> {
+    Ok(fscores(&nn_pairs(gt, pred)?, &[tau])[0])
+}
+
+/// F-scores at several thresholds from one nearest-neighbour pass.
+fn fscores(nn: &crate::loss::chamfer::NnPairs, taus: &[f32]) -> Vec<f64> {
+    taus.iter()
+        .map(|&tau| {
+            let t2 = tau * tau;
+            let share = |d2: &[f32]| d2.iter().filter(|&&d| d <= t2).count() as f64 / d2.len().max(1) as f64;
+            let (recall, precision) = (share(&nn.ab_d2), share(&nn.ba_d2));
+            if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 }
+        })
+        .collect()
+}
+
+/// The thresholds of [`CloudMetrics`]' F-scores, as fractions of the unit box's side.
+pub const FSCORE_TAUS: [f32; 2] = [0.01, 0.02];
 
 /// Which EMD solver [`emd_x100`] uses.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -333,6 +358,12 @@ pub struct CloudMetrics {
     pub chamfer_x100: f64,
     /// EMD ×100 per point (NaN when not computed).
     pub emd_x100: f64,
+    /// F-score at τ = 1 % of the unit box's side (F@1%).
+    #[serde(default)]
+    pub f1: f64,
+    /// F-score at τ = 2 % (F@2%).
+    #[serde(default)]
+    pub f2: f64,
 }
 
 /// Renormalise → (ICP) → Chamfer ×100 and EMD ×100 for one GT / prediction pair.
@@ -349,12 +380,16 @@ pub fn evaluate(gt: &[Point], pred: &[Point], opts: &EvalOptions) -> Result<Clou
         Some(IcpMode::Align(o)) => icp_align(&g, &p, o)?,
         Some(IcpMode::Lmnet3dLiteral(o)) => icp_align_3dlmnet_literal(&g, &p, o)?,
     };
-    let chamfer_x100 = chamfer_x100(&g, &p)?;
+    // One nearest-neighbour pass serves the Chamfer and both F-scores.
+    let nn = nn_pairs(&g, &p)?;
+    let mean_dist = |d2: &[f32]| d2.iter().map(|&d| f64::from(d).sqrt()).sum::<f64>() / d2.len() as f64;
+    let chamfer_x100 = 100.0 * (mean_dist(&nn.ab_d2) + mean_dist(&nn.ba_d2));
+    let [f1, f2] = <[f64; 2]>::try_from(fscores(&nn, &FSCORE_TAUS)).unwrap_or([f64::NAN; 2]);
     let emd_x100 = match &opts.emd {
         None => f64::NAN,
         Some(s) => emd_x100(&g, &p, s)?,
     };
-    Ok(CloudMetrics { chamfer_x100, emd_x100 })
+    Ok(CloudMetrics { chamfer_x100, emd_x100, f1, f2 })
 }
 
 /// Mean metrics over a set of clouds.
@@ -366,6 +401,12 @@ pub struct MeanMetrics {
     pub chamfer_x100: f64,
     /// Mean EMD ×100.
     pub emd_x100: f64,
+    /// Mean F@1%.
+    #[serde(default)]
+    pub f1: f64,
+    /// Mean F@2%.
+    #[serde(default)]
+    pub f2: f64,
 }
 
 /// Per-category means of per-cloud metrics (categories sorted by name).
@@ -373,15 +414,19 @@ pub fn per_category_means<'a, I>(records: I) -> BTreeMap<String, MeanMetrics>
 where
     I: IntoIterator<Item = (&'a str, CloudMetrics)>,
 {
-    let mut sums: BTreeMap<String, (usize, f64, f64)> = BTreeMap::new();
+    let mut sums: BTreeMap<String, (usize, [f64; 4])> = BTreeMap::new();
     for (cat, m) in records {
-        let e = sums.entry(cat.to_string()).or_insert((0, 0.0, 0.0));
+        let e = sums.entry(cat.to_string()).or_insert((0, [0.0; 4]));
         e.0 += 1;
-        e.1 += m.chamfer_x100;
-        e.2 += m.emd_x100;
+        for (s, v) in e.1.iter_mut().zip([m.chamfer_x100, m.emd_x100, m.f1, m.f2]) {
+            *s += v;
+        }
     }
     sums.into_iter()
-        .map(|(k, (c, s1, s2))| (k, MeanMetrics { count: c, chamfer_x100: s1 / c as f64, emd_x100: s2 / c as f64 }))
+        .map(|(k, (c, [cd, emd, f1, f2]))| {
+            let n = c as f64;
+            (k, MeanMetrics { count: c, chamfer_x100: cd / n, emd_x100: emd / n, f1: f1 / n, f2: f2 / n })
+        })
         .collect()
 }
 
@@ -392,9 +437,12 @@ pub fn mean_over_categories(per_cat: &BTreeMap<String, MeanMetrics>) -> MeanMetr
     if k == 0 {
         return MeanMetrics::default();
     }
+    let mean = |f: fn(&MeanMetrics) -> f64| per_cat.values().map(f).sum::<f64>() / k as f64;
     MeanMetrics {
         count: per_cat.values().map(|m| m.count).sum(),
-        chamfer_x100: per_cat.values().map(|m| m.chamfer_x100).sum::<f64>() / k as f64,
-        emd_x100: per_cat.values().map(|m| m.emd_x100).sum::<f64>() / k as f64,
+        chamfer_x100: mean(|m| m.chamfer_x100),
+        emd_x100: mean(|m| m.emd_x100),
+        f1: mean(|m| m.f1),
+        f2: mean(|m| m.f2),
     }
 }

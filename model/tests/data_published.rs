@@ -1,4 +1,4 @@
-//! ShapeNetCore + 3D-R2N2 renderings and Pix3D in their published layouts (MODEL.md §7), on tiny
+//! ShapeNetCore + 3D-R2N2 renderings and Pix3D in their published layouts (docs/model.md §7), on tiny
 //! fixtures this test writes in those layouts: listing, categories, orientation per layout,
 //! the R2N2 crop, Pix3D's mask–crop–fit framing, the cache built from them, resumed, and read
 //! back through the dataset API.

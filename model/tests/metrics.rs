@@ -7,7 +7,8 @@ mod common;
 use common::{Fixture, Rng, rel, shape_like};
 use densepcr_model::Point;
 use densepcr_model::metrics::{
-    CloudMetrics, EmdSolver, EvalOptions, IcpMode, IcpOptions, RigidTransform, best_fit_transform, chamfer_x100, evaluate, icp, icp_align,
+    CloudMetrics, EmdSolver, EvalOptions, IcpMode, IcpOptions, RigidTransform, best_fit_transform, chamfer_x100, evaluate, fscore, icp,
+    icp_align,
     jacobi_eigen_sym4, mean_over_categories, per_category_means, renormalise_box, renormalise_unit_box,
 };
 
@@ -164,7 +165,7 @@ fn icp_recovers_small_motion() {
 
 #[test]
 fn category_means() {
-    let m = |c, e| CloudMetrics { chamfer_x100: c, emd_x100: e };
+    let m = |c, e| CloudMetrics { chamfer_x100: c, emd_x100: e, f1: 0.0, f2: 0.0 };
     let recs = [("chair", m(1.0, 2.0)), ("plane", m(3.0, 4.0)), ("chair", m(3.0, 6.0))];
     let per = per_category_means(recs.iter().map(|(k, v)| (*k, *v)));
     assert_eq!(per.len(), 2);
@@ -192,4 +193,34 @@ fn parity_evaluate_on_fixture_clouds() {
     assert!(icp.chamfer_x100 <= exact.chamfer_x100 * 1.001, "ICP CD×100 {} vs {}", icp.chamfer_x100, exact.chamfer_x100);
     let lit = evaluate(&a, &b, &EvalOptions { icp: Some(IcpMode::Lmnet3dLiteral(IcpOptions::default())), emd: None, ..EvalOptions::default() }).unwrap();
     assert!(lit.chamfer_x100.is_finite() && lit.emd_x100.is_nan());
+}
+
+/// F-score against a brute-force count over every pair (Tatarchenko et al.'s definition), on
+/// clouds of unequal size with points at, inside and beyond τ.
+#[test]
+fn fscore_matches_brute_force() {
+    let mut s = 7u64;
+    let mut r = || {
+        s = s.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        ((s >> 40) as f32 / (1u64 << 24) as f32) - 0.5
+    };
+    let gt: Vec<[f32; 3]> = (0..700).map(|_| [r(), r(), r()]).collect();
+    let pred: Vec<[f32; 3]> = (0..500).map(|_| [r(), r(), r()]).collect();
+    let within = |p: &[f32; 3], set: &[[f32; 3]], tau: f32| {
+        set.iter().any(|q| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f32>() <= tau * tau)
+    };
+    for tau in [0.01f32, 0.02, 0.05, 0.2] {
+        let precision = pred.iter().filter(|p| within(p, &gt, tau)).count() as f64 / pred.len() as f64;
+        let recall = gt.iter().filter(|p| within(p, &pred, tau)).count() as f64 / gt.len() as f64;
+        let want = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
+        let got = fscore(&gt, &pred, tau).unwrap();
+        assert!((got - want).abs() < 1e-12, "τ {tau}: {got} vs brute force {want}");
+    }
+    assert_eq!(fscore(&gt, &gt, 1e-6).unwrap(), 1.0);
+    let far: Vec<[f32; 3]> = gt.iter().map(|p| [p[0] + 10.0, p[1], p[2]]).collect();
+    assert_eq!(fscore(&gt, &far, 0.1).unwrap(), 0.0);
+    // evaluate() reports F@1% and F@2% of the renormalised pair.
+    let m = evaluate(&gt, &pred, &EvalOptions { emd: None, ..EvalOptions::default() }).unwrap();
+    let (g, p) = (renormalise_unit_box(&gt).unwrap(), renormalise_unit_box(&pred).unwrap());
+    assert!((m.f1 - fscore(&g, &p, 0.01).unwrap()).abs() < 1e-12 && (m.f2 - fscore(&g, &p, 0.02).unwrap()).abs() < 1e-12);
 }

@@ -130,8 +130,9 @@ fn awkward_clouds(b: usize, n: usize) -> Tensor {
 
 #[test]
 fn fused_dense_inference_matches_the_tensor_path() {
-    for order in [densepcr_model::net::CentreOrder::Aligned, densepcr_model::net::CentreOrder::Fps] {
-        let cfg = Config { centre_order: order, ..Config::paper_div(8) };
+    use densepcr_model::net::CentreOrder::{Aligned, Fps};
+    for (order, residual) in [(Aligned, false), (Fps, false), (Aligned, true)] {
+        let cfg = Config { centre_order: order, residual, ..Config::paper_div(8) };
         let (_model, vm) = tiny_model(&cfg);
         let stage = constant_stage(&cfg, &vm);
         for (b, n) in [(3, 1000), (1, 64), (2, 7)] {
@@ -141,7 +142,28 @@ fn fused_dense_inference_matches_the_tensor_path() {
             let reference = stage.forward_autograd(&pts, &groups).expect("tensor path");
             assert_eq!(fused.dims(), &[b, 4 * n, 3]);
             let r = rel_diff(&fused, &reference);
-            assert!(r <= 1e-5, "{order:?} B={b} N={n}: fused vs tensor path {r}");
+            assert!(r <= 1e-5, "{order:?} residual {residual} B={b} N={n}: fused vs tensor path {r}");
+        }
+    }
+}
+
+/// The residual stage is the plain stage's output plus each copy's input point: the same
+/// weights give outputs that differ by exactly the repeated input.
+#[test]
+fn residual_stage_adds_the_input_point_to_every_copy() {
+    let plain_cfg = Config::paper_div(8);
+    let (_model, vm) = tiny_model(&plain_cfg);
+    let plain = constant_stage(&plain_cfg, &vm);
+    let residual = constant_stage(&Config { residual: true, ..plain_cfg.clone() }, &vm);
+    let pts = awkward_clouds(2, 50);
+    let groups = plain.groups(&pts).expect("groups");
+    let a: Vec<f32> = plain.forward_with(&pts, &groups).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1()).expect("plain");
+    let b: Vec<f32> = residual.forward_with(&pts, &groups).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1()).expect("res");
+    let p: Vec<f32> = pts.flatten_all().and_then(|t| t.to_vec1()).expect("pts");
+    for (j, (a, b)) in a.chunks_exact(3).zip(b.chunks_exact(3)).enumerate() {
+        let i = j / 4; // copy j of point i = j / 4 (within the batch-major flat cloud)
+        for t in 0..3 {
+            assert!((b[t] - a[t] - p[i * 3 + t]).abs() <= 1e-5, "copy {j} axis {t}");
         }
     }
 }

@@ -45,7 +45,7 @@ fn bench(c: &mut Criterion) {
     c.bench_function("bgr8_640x480/to_rgb_and_preprocess", |b| {
         b.iter(|| {
             let rgb = pixels::image_to_rgb(black_box(&img), pixels::DEFAULT_MAX_PIXELS).expect("valid");
-            to_network_input(&rgb, Crop::CentreSquare)
+            to_network_input(&rgb, Crop::CentreSquare, 128)
         })
     });
 
@@ -58,10 +58,10 @@ fn bench(c: &mut Criterion) {
     c.bench_function("jpeg_640x480/decode_and_preprocess", |b| {
         b.iter(|| {
             let rgb = pixels::compressed_to_rgb(black_box(&compressed), pixels::DEFAULT_MAX_PIXELS).expect("valid");
-            to_network_input(&rgb, Crop::CentreSquare)
+            to_network_input(&rgb, Crop::CentreSquare, 128)
         })
     });
-    c.bench_function("rgb_640x480/preprocess_only", |b| b.iter(|| to_network_input(black_box(&rgb), Crop::CentreSquare)));
+    c.bench_function("rgb_640x480/preprocess_only", |b| b.iter(|| to_network_input(black_box(&rgb), Crop::CentreSquare, 128)));
 }
 
 criterion_group!(benches, bench);

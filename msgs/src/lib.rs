@@ -9,7 +9,7 @@
 //! - [`cloud`]: `PointCloud2` ⇄ `[[f32; 3]]`.
 //! - [`pixels`]: `Image` / `CompressedImage` → RGB8, with typed errors for every bad input.
 //! - [`preprocess`]: RGB8 → the network's 128×128 input.
-//! - [`shm`]: the iceoryx2 payload header with its fixed cross-language layout.
+//! - `shm` (feature `shm`): the iceoryx2 payload header with its fixed cross-language layout.
 #![forbid(unsafe_code)]
 
 pub mod builtin_interfaces;
@@ -22,6 +22,7 @@ pub mod preprocess;
 pub mod rosgraph_msgs;
 pub mod schema;
 pub mod sensor_msgs;
+#[cfg(feature = "shm")]
 pub mod shm;
 pub mod std_msgs;
 

@@ -1,4 +1,5 @@
-//! What every message type knows about itself: its ROS name, its DDS name and its schema.
+//! What every message type knows about itself: its ROS name, its DDS name and its `.msg`
+//! text (the full rosbag2 schema, with dependencies, is [`crate::schema::schema_text`]).
 
 use serde::{Serialize, de::DeserializeOwned};
 
@@ -19,13 +20,6 @@ pub trait RosMessage: Serialize + DeserializeOwned + Clone + std::fmt::Debug + P
     /// `sensor_msgs::msg::dds_::PointCloud2_`: the DDS type name that peers match on.
     fn dds_type_name() -> String {
         format!("{}::msg::dds_::{}_", Self::PACKAGE, Self::NAME)
-    }
-
-    /// The rosbag2 `ros2msg` schema: this `.msg` text followed by every dependency.
-    fn schema_text() -> String {
-        crate::schema::ros2msg_text(&format!("{}/{}", Self::PACKAGE, Self::NAME))
-            // Every type of ours has all of its dependencies in the table; a test checks that.
-            .unwrap_or_default()
     }
 }
 

@@ -107,6 +107,13 @@ pub fn dependencies(text: &str, package: &str) -> BTreeSet<String> {
     deps
 }
 
+/// The rosbag2 `ros2msg` schema of `M`: its `.msg` text followed by every dependency.
+pub fn schema_text<M: RosMessage>() -> String {
+    ros2msg_text(&format!("{}/{}", M::PACKAGE, M::NAME))
+        // Every type of ours has all of its dependencies in the table; a test checks that.
+        .unwrap_or_default()
+}
+
 /// The full `ros2msg` schema text for `type_name` (`sensor_msgs/msg/PointCloud2` or
 /// `sensor_msgs/PointCloud2`), exactly as rosbag2 writes it into an MCAP schema record.
 pub fn ros2msg_text(type_name: &str) -> Result<String, SchemaError> {

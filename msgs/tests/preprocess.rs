@@ -1,7 +1,19 @@
 //! Crop and resize to the network input.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
-use densepcr_msgs::preprocess::{Crop, INPUT_LEN, INPUT_SIDE, PreprocessError, crop_and_resize, square_region, to_network_input};
+use densepcr_msgs::preprocess::{Crop, PreprocessError, square_region};
+
+/// The paper network's input side (the model crate's `net::INPUT_SIDE`; msgs does not depend on it).
+const INPUT_SIDE: u32 = 128;
+const INPUT_LEN: usize = (INPUT_SIDE * INPUT_SIDE * 3) as usize;
+
+fn crop_and_resize(img: &image::RgbImage, crop: Crop) -> Result<image::RgbImage, PreprocessError> {
+    densepcr_msgs::preprocess::crop_and_resize(img, crop, INPUT_SIDE)
+}
+
+fn to_network_input(img: &image::RgbImage, crop: Crop) -> Result<Vec<f32>, PreprocessError> {
+    densepcr_msgs::preprocess::to_network_input(img, crop, INPUT_SIDE)
+}
 use densepcr_msgs::sensor_msgs::RegionOfInterest;
 use image::{Rgb, RgbImage};
 

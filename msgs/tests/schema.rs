@@ -83,7 +83,7 @@ fn every_type_matches_rosbags_generated_schema() {
 
 #[test]
 fn point_cloud2_schema_follows_rosbag2_order() {
-    let text = PointCloud2::schema_text();
+    let text = schema::schema_text::<PointCloud2>();
     assert!(text.starts_with(PointCloud2::MSG_TEXT));
     let order: Vec<&str> = text.lines().filter_map(|l| l.strip_prefix("MSG: ")).collect();
     // std::set order at each level, depth first: PointField < Header, then Header's Time.

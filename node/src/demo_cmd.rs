@@ -19,6 +19,7 @@ use densepcr_msgs::cloud::points_from_point_cloud2;
 use densepcr_msgs::sensor_msgs::{CompressedImage, Image, PointCloud2};
 use densepcr_node::dds::{DdsContext, DdsOptions, cloud_qos};
 use densepcr_node::diagnostics::percentile;
+use densepcr_node::input::{InputImage, InputSettings, prepare};
 use densepcr_node::params::{ImageReliability, NodeParams, Transport};
 use densepcr_node::ros_node::{NodeConfig, RunningNode, resolve_checkpoint};
 use ros2_client::{Publisher, Subscription};
@@ -91,137 +92,123 @@ fn stamp_ns(t: &densepcr_msgs::builtin_interfaces::Time) -> i64 {
     i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
 }
 
-pub fn run(args: &DemoArgs) -> Result<ExitCode> {
-    let bag_path = match (&args.bag, shipped_bag()) {
-        (Some(p), _) => p.clone(),
-        (None, Some(p)) => p,
-        (None, None) => bail!("no shipped sample bag (bags/samples/sample.mcap); pass --bag FILE"),
-    };
-    if !(args.rate > 0.0 && args.rate.is_finite()) {
-        bail!("--rate must be a positive number, got {}", args.rate);
-    }
-    let checkpoint = resolve_checkpoint(args.checkpoint.clone())?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let out_bag = args.out.join("demo-out.mcap");
-    let rrd = args.out.join("demo.rrd");
-    let preview_png = args.out.join("preview.png");
-    let started = Instant::now();
+/// The frames to play: one image topic of the input bag.
+struct Input {
+    bag_path: PathBuf,
+    topic_name: String,
+    /// (log time, message) in bag order.
+    frames: Vec<(u64, Payload)>,
+    compressed: bool,
+}
 
-    // The frames to play.
-    let bag = Bag::open(&bag_path).with_context(|| format!("opening {}", bag_path.display()))?;
-    let topic = match &args.topic {
-        Some(t) => bag.topic(t).with_context(|| format!("no topic {t} in {}", bag_path.display()))?,
-        None => bag
-            .topic("/camera/image_raw")
-            .filter(|&i| bag.topics[i].kind.is_some_and(|k| k.is_image()))
-            .or_else(|| bag.topics.iter().position(|t| t.kind.is_some_and(|k| k.is_image())))
-            .with_context(|| format!("no Image or CompressedImage topic in {}", bag_path.display()))?,
-    };
-    let topic_name = bag.topics[topic].name.clone();
-    let mut frames: Vec<(u64, Payload)> = Vec::new();
-    for item in bag.payloads(Some(&[topic])) {
-        let (m, p) = item.with_context(|| format!("reading {}", bag_path.display()))?;
-        frames.push((m.log_time, p));
+impl Input {
+    fn load(args: &DemoArgs) -> Result<Self> {
+        let bag_path = match (&args.bag, shipped_bag()) {
+            (Some(p), _) => p.clone(),
+            (None, Some(p)) => p,
+            (None, None) => bail!("no shipped sample bag (bags/samples/sample.mcap); pass --bag FILE"),
+        };
+        let bag = Bag::open(&bag_path).with_context(|| format!("opening {}", bag_path.display()))?;
+        let topic = match &args.topic {
+            Some(t) => bag.topic(t).with_context(|| format!("no topic {t} in {}", bag_path.display()))?,
+            None => bag
+                .topic("/camera/image_raw")
+                .filter(|&i| bag.topics[i].kind.is_some_and(|k| k.is_image()))
+                .or_else(|| bag.topics.iter().position(|t| t.kind.is_some_and(|k| k.is_image())))
+                .with_context(|| format!("no Image or CompressedImage topic in {}", bag_path.display()))?,
+        };
+        let topic_name = bag.topics[topic].name.clone();
+        let mut frames: Vec<(u64, Payload)> = Vec::new();
+        for item in bag.payloads(Some(&[topic])) {
+            let (m, p) = item.with_context(|| format!("reading {}", bag_path.display()))?;
+            frames.push((m.log_time, p));
+        }
+        if frames.is_empty() {
+            bail!("{topic_name} in {} has no messages", bag_path.display());
+        }
+        let compressed = matches!(frames[0].1, Payload::CompressedImage(_));
+        Ok(Self { bag_path, topic_name, frames, compressed })
     }
-    if frames.is_empty() {
-        bail!("{topic_name} in {} has no messages", bag_path.display());
-    }
-    let compressed = matches!(frames[0].1, Payload::CompressedImage(_));
+}
 
-    let domain = demo_domain()?;
-    let dds = |name: &str| DdsOptions::default().domain_id(domain).localhost_only(true).node_name(name).namespace("/");
-    eprintln!(
-        "densepcr demo: {} frames of {topic_name} from {}, DDS domain {domain} on loopback only",
-        frames.len(),
-        bag_path.display()
-    );
+/// Where the demo writes.
+struct Outputs {
+    bag: PathBuf,
+    rrd: PathBuf,
+    preview: PathBuf,
+}
 
-    // The node, as `densepcr node --ros-args -r image:=<topic> -p image_reliability:=reliable …`.
+/// The node, as `densepcr node --ros-args -r image:=<topic> -p image_reliability:=reliable …`,
+/// with the input settings it frames images by.
+fn start_node(args: &DemoArgs, input: &Input, checkpoint: &Path, out: &Outputs, dds: DdsOptions) -> Result<(RunningNode, InputSettings)> {
     let params = NodeParams {
         checkpoint: checkpoint.display().to_string(),
-        image_transport: if compressed { Transport::Compressed } else { Transport::Raw },
+        image_transport: if input.compressed { Transport::Compressed } else { Transport::Raw },
         image_reliability: ImageReliability::Reliable,
-        record: out_bag.display().to_string(),
-        rerun: if cfg!(feature = "rerun") { format!("save:{}", rrd.display()) } else { String::new() },
+        record: out.bag.display().to_string(),
+        rerun: if cfg!(feature = "rerun") { format!("save:{}", out.rrd.display()) } else { String::new() },
         iceoryx2_prefix: format!("densepcr_demo_{}", std::process::id()),
         lazy: false,
         ..NodeParams::default()
     };
-    let input_fq = if compressed { "/image/compressed" } else { "/image" };
-    let remap_to = topic_name.clone();
-    let remap_from = input_fq.to_owned();
-    let mut cfg = NodeConfig::new(dds("densepcr"), params);
+    let remap_from = if input.compressed { "/image/compressed" } else { "/image" }.to_owned();
+    let remap_to = input.topic_name.clone();
+    let settings = InputSettings::from_params(&params);
+    let mut cfg = NodeConfig::new(dds, params);
     cfg.remap = Arc::new(move |n: &str| if n == remap_from { remap_to.clone() } else { n.to_owned() });
     #[cfg(feature = "rerun")]
-    let viewer = if args.spawn {
+    if args.spawn {
         match densepcr_node::rerun_sink::RerunSink::new(&densepcr_node::rerun_sink::RerunTarget::Spawn, Default::default()) {
-            Ok(s) => Some(s),
-            Err(e) => {
-                eprintln!("densepcr demo: no live viewer: {e}");
-                None
-            }
+            Ok(v) => cfg.extra_sinks.push(Box::new(v)),
+            Err(e) => eprintln!("densepcr demo: no live viewer: {e}"),
         }
-    } else {
-        None
-    };
-    #[cfg(feature = "rerun")]
-    if let Some(v) = viewer {
-        cfg.extra_sinks.push(Box::new(v));
     }
     #[cfg(not(feature = "rerun"))]
     if args.spawn {
         eprintln!("densepcr demo: built without the `rerun` feature; --spawn ignored");
     }
-    let node = RunningNode::start(cfg).context("starting the node")?;
-    let level_topics = node.cloud_topics.clone();
+    Ok((RunningNode::start(cfg).context("starting the node")?, settings))
+}
 
-    // The listener: an ordinary ROS consumer of every level.
-    let listener = DdsContext::new(dds("densepcr_demo_listener"))?;
-    let subs: Vec<(usize, Subscription<PointCloud2>)> = level_topics
-        .iter()
-        .enumerate()
-        .map(|(i, t)| {
-            let topic = listener.topic::<PointCloud2>(t, &cloud_qos(5))?;
-            let sub = listener.node().create_subscription::<PointCloud2>(&topic, Some(cloud_qos(5)))?;
-            Ok((i, sub))
-        })
-        .collect::<Result<_>>()?;
+/// An ordinary ROS consumer of every level; once discovery is done, it collects arrivals on
+/// its own thread.
+struct Listener {
+    ctx: DdsContext,
+    /// The subscriptions until [`Listener::collect`] hands them to the thread.
+    subs: Vec<Subscription<PointCloud2>>,
+    arrivals: Arc<Mutex<Vec<Arrival>>>,
+    /// The newest cloud of each point count.
+    last_clouds: Arc<Mutex<BTreeMap<usize, PointCloud2>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
 
-    // The player: a camera driver's reliable publisher.
-    let player = DdsContext::new(dds("densepcr_demo_player"))?;
-    let qos = cloud_qos(5);
-    let publisher = if compressed {
-        AnyImagePublisher::Compressed(player.publisher::<CompressedImage>(&topic_name, &qos)?)
-    } else {
-        AnyImagePublisher::Raw(player.publisher::<Image>(&topic_name, &qos)?)
-    };
-
-    // Discovery: the node must see the player and the listener must see every level.
-    let deadline = Instant::now() + Duration::from_secs(20);
-    loop {
-        let player_matched = match &publisher {
-            AnyImagePublisher::Raw(p) => p.get_subscription_count(&player.node()),
-            AnyImagePublisher::Compressed(p) => p.get_subscription_count(&player.node()),
-        } > 0;
-        let listener_matched = subs.iter().all(|(_, s)| s.get_publisher_count(&listener.node()) > 0);
-        if player_matched && listener_matched {
-            break;
-        }
-        if Instant::now() > deadline {
-            bail!("DDS discovery on loopback did not complete in 20 s (player matched: {player_matched}, listener matched: {listener_matched})");
-        }
-        std::thread::sleep(Duration::from_millis(50));
+impl Listener {
+    fn new(dds: DdsOptions, topics: &[String]) -> Result<Self> {
+        let ctx = DdsContext::new(dds)?;
+        let subs: Vec<Subscription<PointCloud2>> = topics
+            .iter()
+            .map(|t| {
+                let topic = ctx.topic::<PointCloud2>(t, &cloud_qos(5))?;
+                Ok(ctx.node().create_subscription::<PointCloud2>(&topic, Some(cloud_qos(5)))?)
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self { ctx, subs, arrivals: Arc::default(), last_clouds: Arc::default(), stop: Arc::default(), thread: None })
     }
 
-    let arrivals: Arc<Mutex<Vec<Arrival>>> = Arc::new(Mutex::new(Vec::new()));
-    let last_clouds: Arc<Mutex<BTreeMap<usize, PointCloud2>>> = Arc::default();
-    let stop = Arc::new(AtomicBool::new(false));
-    let collector = {
-        let (arrivals, last_clouds, stop) = (arrivals.clone(), last_clouds.clone(), stop.clone());
-        std::thread::Builder::new().name("listener".into()).spawn(move || {
+    fn all_matched(&self) -> bool {
+        let node = self.ctx.node();
+        self.subs.iter().all(|s| s.get_publisher_count(&node) > 0)
+    }
+
+    /// Starts the thread that takes every cloud as it arrives.
+    fn collect(&mut self) -> Result<()> {
+        let subs = std::mem::take(&mut self.subs);
+        let (arrivals, last_clouds, stop) = (self.arrivals.clone(), self.last_clouds.clone(), self.stop.clone());
+        self.thread = Some(std::thread::Builder::new().name("listener".into()).spawn(move || {
             while !stop.load(std::sync::atomic::Ordering::Relaxed) {
                 let mut any = false;
-                for (_, sub) in &subs {
+                for sub in &subs {
                     while let Ok(Some((c, _))) = sub.take() {
                         let at = Instant::now();
                         any = true;
@@ -235,49 +222,116 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
                 }
             }
             drop(subs);
-        })?
-    };
+        })?);
+        Ok(())
+    }
 
-    // Play at the recorded timing × rate.
-    let sizes: Vec<usize> = lock(&node.stats).levels.iter().map(|l| l.points).collect();
-    let finest = sizes.iter().copied().max().unwrap_or(16384);
-    let t0_log = frames[0].0;
+    fn has(&self, stamp: i64, points: usize) -> bool {
+        lock(&self.arrivals).iter().any(|a| a.stamp_ns == stamp && a.points == points)
+    }
+
+    fn count(&self) -> usize {
+        lock(&self.arrivals).len()
+    }
+
+    /// Stops the thread: every arrival, and the newest cloud of each point count.
+    fn finish(mut self) -> Result<(Vec<Arrival>, BTreeMap<usize, PointCloud2>)> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        if self.thread.take().is_some_and(|t| t.join().is_err()) {
+            bail!("the listener thread panicked");
+        }
+        drop(self.ctx);
+        Ok((std::mem::take(&mut *lock(&self.arrivals)), std::mem::take(&mut *lock(&self.last_clouds))))
+    }
+}
+
+/// A camera driver's reliable publisher of the bag's topic.
+struct Player {
+    ctx: DdsContext,
+    publisher: AnyImagePublisher,
+}
+
+impl Player {
+    fn new(dds: DdsOptions, input: &Input) -> Result<Self> {
+        let ctx = DdsContext::new(dds)?;
+        let qos = cloud_qos(5);
+        let publisher = if input.compressed {
+            AnyImagePublisher::Compressed(ctx.publisher::<CompressedImage>(&input.topic_name, &qos)?)
+        } else {
+            AnyImagePublisher::Raw(ctx.publisher::<Image>(&input.topic_name, &qos)?)
+        };
+        Ok(Self { ctx, publisher })
+    }
+
+    fn matched(&self) -> bool {
+        let node = self.ctx.node();
+        let subscribers = match &self.publisher {
+            AnyImagePublisher::Raw(p) => p.get_subscription_count(&node),
+            AnyImagePublisher::Compressed(p) => p.get_subscription_count(&node),
+        };
+        subscribers > 0
+    }
+
+    /// Publishes one frame, stamped now unless `keep_stamp`; returns its stamp.
+    fn publish(&self, payload: &Payload, keep_stamp: bool) -> Result<Option<i64>> {
+        let mut payload = payload.clone();
+        let header = match &mut payload {
+            Payload::Image(m) => &mut m.header,
+            Payload::CompressedImage(m) => &mut m.header,
+            _ => return Ok(None),
+        };
+        if !keep_stamp {
+            header.stamp = densepcr_msgs::builtin_interfaces::Time::now();
+        }
+        let stamp = stamp_ns(&header.stamp);
+        let r = match (&self.publisher, payload) {
+            (AnyImagePublisher::Raw(p), Payload::Image(m)) => p.publish(m).map_err(|e| e.to_string()),
+            (AnyImagePublisher::Compressed(p), Payload::CompressedImage(m)) => p.publish(m).map_err(|e| e.to_string()),
+            _ => Err("mixed image types on one topic".to_owned()),
+        };
+        r.map_err(|e| anyhow::anyhow!("publishing a frame: {e}"))?;
+        Ok(Some(stamp))
+    }
+}
+
+/// Waits until the node sees the player and the listener sees every level.
+fn discover(player: &Player, listener: &Listener) -> Result<()> {
+    let deadline = Instant::now() + Duration::from_secs(20);
+    loop {
+        let (player_matched, listener_matched) = (player.matched(), listener.all_matched());
+        if player_matched && listener_matched {
+            return Ok(());
+        }
+        if Instant::now() > deadline {
+            bail!("DDS discovery on loopback did not complete in 20 s (player matched: {player_matched}, listener matched: {listener_matched})");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// Plays the frames at the recorded timing × rate (waiting for each frame's finest level unless
+/// `--no-wait`): the stamp and send time of every frame sent.
+fn play(args: &DemoArgs, input: &Input, player: &Player, listener: &Listener, levels: usize, finest: usize) -> Result<Vec<(i64, Instant)>> {
+    let t0_log = input.frames[0].0;
     let t0 = Instant::now();
     let mut sent: Vec<(i64, Instant)> = Vec::new();
-    let bar = indicatif::ProgressBar::new(frames.len() as u64).with_style(
+    let bar = indicatif::ProgressBar::new(input.frames.len() as u64).with_style(
         indicatif::ProgressStyle::with_template("{prefix} [{bar:30}] {pos}/{len} frames {elapsed}")
             .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
             .progress_chars("=> "),
     );
     bar.set_prefix("densepcr demo");
-    for (log_time, payload) in &frames {
+    for (log_time, payload) in &input.frames {
         let due = t0 + Duration::from_secs_f64(log_time.saturating_sub(t0_log) as f64 / 1e9 / args.rate);
         if let Some(wait) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
-        let mut payload = payload.clone();
-        let header = match &mut payload {
-            Payload::Image(m) => &mut m.header,
-            Payload::CompressedImage(m) => &mut m.header,
-            _ => continue,
-        };
-        if !args.keep_stamps {
-            header.stamp = densepcr_msgs::builtin_interfaces::Time::now();
-        }
-        let stamp = stamp_ns(&header.stamp);
         let at = Instant::now();
-        let r = match (&publisher, payload) {
-            (AnyImagePublisher::Raw(p), Payload::Image(m)) => p.publish(m).map_err(|e| e.to_string()),
-            (AnyImagePublisher::Compressed(p), Payload::CompressedImage(m)) => p.publish(m).map_err(|e| e.to_string()),
-            _ => Err("mixed image types on one topic".to_owned()),
-        };
-        if let Err(e) = r {
-            bail!("publishing a frame: {e}");
-        }
+        let Some(stamp) = player.publish(payload, args.keep_stamps)? else { continue };
         sent.push((stamp, at));
         if !args.no_wait {
             let give_up = Instant::now() + Duration::from_secs_f64(args.frame_timeout);
-            while Instant::now() < give_up && !lock(&arrivals).iter().any(|a| a.stamp_ns == stamp && a.points == finest) {
+            while Instant::now() < give_up && !listener.has(stamp, finest) {
                 std::thread::sleep(Duration::from_millis(2));
             }
         }
@@ -286,29 +340,22 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
     bar.finish_and_clear();
     // Let the last frame's levels arrive.
     let give_up = Instant::now() + Duration::from_secs_f64(args.frame_timeout);
-    while Instant::now() < give_up {
-        let n = lock(&arrivals).len();
-        if n >= sent.len() * sizes.len() {
-            break;
-        }
+    while Instant::now() < give_up && listener.count() < sent.len() * levels {
         std::thread::sleep(Duration::from_millis(10));
     }
     std::thread::sleep(Duration::from_millis(200));
-    stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    if collector.join().is_err() {
-        bail!("the listener thread panicked");
-    }
-    let stats = node.shutdown();
-    drop(player);
-    drop(listener);
+    Ok(sent)
+}
 
-    // Latency and completeness per level.
-    let arrivals = std::mem::take(&mut *lock(&arrivals));
+/// One row per level: (points, clouds arrived, latency p50, p99), and what never arrived.
+type Rows = Vec<(usize, usize, Option<f64>, Option<f64>)>;
+
+fn latencies(sizes: &[usize], sent: &[(i64, Instant)], arrivals: &[Arrival]) -> (Rows, Vec<String>) {
     let mut rows = Vec::new();
     let mut missing = Vec::new();
-    for &n in &sizes {
+    for &n in sizes {
         let mut lat: Vec<f64> = Vec::new();
-        for (stamp, at) in &sent {
+        for (stamp, at) in sent {
             match arrivals.iter().find(|a| a.points == n && a.stamp_ns == *stamp) {
                 Some(a) => lat.push(a.at.duration_since(*at).as_secs_f64() * 1e3),
                 None => missing.push(format!("points_{n} of the frame stamped {}.{:09}", stamp / 1_000_000_000, stamp % 1_000_000_000)),
@@ -316,28 +363,63 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
         }
         rows.push((n, lat.len(), percentile(&lat, 50.0), percentile(&lat, 99.0)));
     }
+    (rows, missing)
+}
 
-    // Preview of the last frame: its input beside every level.
-    let last = lock(&last_clouds).clone();
+/// The last frame's crop (through the node's own input path) beside every level it got.
+fn write_preview(input: &Input, settings: &InputSettings, sizes: &[usize], last: &BTreeMap<usize, PointCloud2>, png: &Path) -> Result<bool> {
     let levels: Vec<Vec<[f32; 3]>> = sizes.iter().filter_map(|n| last.get(n)).filter_map(|c| points_from_point_cloud2(c).ok()).collect();
-    let last_rgb = match &frames[frames.len() - 1].1 {
-        Payload::Image(m) => densepcr_msgs::pixels::image_to_rgb(m, densepcr_msgs::pixels::DEFAULT_MAX_PIXELS).ok(),
-        Payload::CompressedImage(m) => densepcr_msgs::pixels::compressed_to_rgb(m, densepcr_msgs::pixels::DEFAULT_MAX_PIXELS).ok(),
-        _ => None,
+    let msg = match &input.frames[input.frames.len() - 1].1 {
+        Payload::Image(m) => InputImage::Raw(m.clone()),
+        Payload::CompressedImage(m) => InputImage::Compressed(m.clone()),
+        _ => return Ok(false),
     };
-    let mut wrote_preview = false;
-    if let Some(rgb) = last_rgb
-        && levels.len() == sizes.len()
-    {
-        let small = densepcr_msgs::preprocess::crop_and_resize(&rgb, densepcr_msgs::preprocess::Crop::CentreSquare)?;
-        crate::infer_cmd::preview(&small, &levels).save(&preview_png).with_context(|| format!("writing {}", preview_png.display()))?;
-        wrote_preview = true;
+    let Ok(prepared) = prepare(&msg, 0, settings) else { return Ok(false) };
+    if levels.len() != sizes.len() {
+        return Ok(false);
     }
+    crate::infer_cmd::preview(&prepared.crop, &levels).save(png).with_context(|| format!("writing {}", png.display()))?;
+    Ok(true)
+}
+
+pub fn run(args: &DemoArgs) -> Result<ExitCode> {
+    if !(args.rate > 0.0 && args.rate.is_finite()) {
+        bail!("--rate must be a positive number, got {}", args.rate);
+    }
+    let input = Input::load(args)?;
+    let checkpoint = resolve_checkpoint(args.checkpoint.clone())?;
+    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
+    let out = Outputs { bag: args.out.join("demo-out.mcap"), rrd: args.out.join("demo.rrd"), preview: args.out.join("preview.png") };
+    let started = Instant::now();
+
+    let domain = demo_domain()?;
+    let dds = |name: &str| DdsOptions::default().domain_id(domain).localhost_only(true).node_name(name).namespace("/");
+    eprintln!(
+        "densepcr demo: {} frames of {} from {}, DDS domain {domain} on loopback only",
+        input.frames.len(),
+        input.topic_name,
+        input.bag_path.display()
+    );
+    let (node, settings) = start_node(args, &input, &checkpoint, &out, dds("densepcr"))?;
+    let mut listener = Listener::new(dds("densepcr_demo_listener"), &node.cloud_topics)?;
+    let player = Player::new(dds("densepcr_demo_player"), &input)?;
+    discover(&player, &listener)?;
+    listener.collect()?;
+
+    let sizes: Vec<usize> = lock(&node.stats).levels.iter().map(|l| l.points).collect();
+    let finest = sizes.iter().copied().max().unwrap_or(16384);
+    let sent = play(args, &input, &player, &listener, sizes.len(), finest)?;
+    let (arrivals, last) = listener.finish()?;
+    let stats = node.shutdown();
+    drop(player);
+
+    let (rows, missing) = latencies(&sizes, &sent, &arrivals);
+    let wrote_preview = write_preview(&input, &settings, &sizes, &last, &out.preview)?;
 
     println!();
     println!("densepcr demo ({:.1} s)", started.elapsed().as_secs_f64());
     println!("  model        {}", checkpoint.canonicalize().unwrap_or_else(|_| checkpoint.clone()).display());
-    println!("  input        {} ({topic_name}, {} frames, rate ×{})", bag_path.display(), frames.len(), args.rate);
+    println!("  input        {} ({}, {} frames, rate ×{})", input.bag_path.display(), input.topic_name, input.frames.len(), args.rate);
     println!("  frames in    {} published, {} received by the node, {} dropped (newest-frame policy), {} rejected", sent.len(), stats.frames_in, stats.dropped, stats.rejected.values().sum::<u64>());
     println!();
     println!("  | level | clouds out | latency p50 | latency p99 |");
@@ -348,12 +430,12 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
     }
     println!();
     println!("  latency: the listener's arrival time − the player's publish time, over DDS on loopback");
-    println!("  wrote        {}", out_bag.display());
+    println!("  wrote        {}", out.bag.display());
     if cfg!(feature = "rerun") {
-        println!("  wrote        {}   (open with: rerun {})", rrd.display(), rrd.display());
+        println!("  wrote        {}   (open with: rerun {})", out.rrd.display(), out.rrd.display());
     }
     if wrote_preview {
-        println!("  wrote        {}", preview_png.display());
+        println!("  wrote        {}", out.preview.display());
     }
     if missing.is_empty() {
         println!("  every level arrived for every frame");

@@ -1,4 +1,5 @@
-//! `densepcr eval`: CD×100 and EMD×100 at every level, per category, with MODEL.md §6's protocol.
+//! `densepcr eval`: CD×100, EMD×100, F@1% and F@2% at every level, per category, with the
+//! protocol of docs/model.md §6.
 
 use std::collections::BTreeMap;
 use std::path::PathBuf;
@@ -40,12 +41,91 @@ pub struct EvalArgs {
     /// Also write the results as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
+    /// What the dense stages are given: `image` (the network end to end, every level) or
+    /// `ground-truth` (each dense stage gets the ground truth's FPS cloud of the level below, so
+    /// it is scored on its own; no image, one cloud per model, dense levels only).
+    #[arg(long, value_enum, default_value_t = DenseInput::Image)]
+    pub dense_input: DenseInput,
+    /// Score the retrieval baseline instead of the network (Tatarchenko et al., CVPR 2019): each
+    /// view is answered with the ground-truth cloud of the train-split model whose view is
+    /// nearest in a 32×32 RGB embedding (the 128×128 input, 4×4 means). The checkpoint only
+    /// gives the levels.
+    #[arg(long, conflicts_with = "dense_input")]
+    pub retrieval: bool,
+    /// With --retrieval: views per train model in the lookup table (from view 0).
+    #[arg(long, default_value_t = 8, requires = "retrieval")]
+    pub retrieval_views: usize,
+}
+
+/// Side of the retrieval embedding.
+const EMBED_SIDE: usize = 32;
+
+/// The 128×128×3 network input as 32×32×3 means of 4×4 blocks.
+fn embed(input: &[f32]) -> Vec<f32> {
+    let (side, f) = (128, 128 / EMBED_SIDE);
+    let mut out = vec![0f32; EMBED_SIDE * EMBED_SIDE * 3];
+    for y in 0..side {
+        for x in 0..side {
+            for c in 0..3 {
+                out[((y / f) * EMBED_SIDE + x / f) * 3 + c] += input[(y * side + x) * 3 + c] / (f * f) as f32;
+            }
+        }
+    }
+    out
+}
+
+/// Train-split views in the embedding, with the model each belongs to.
+struct Lookup {
+    set: densepcr_model::data::TrainSet,
+    keys: Vec<(usize, Vec<f32>)>,
+}
+
+impl Lookup {
+    fn build(dataset: &Dataset, val_fraction: f64, views: usize) -> Result<Self> {
+        let set = dataset.train(val_fraction)?;
+        let pairs: Vec<(usize, usize)> =
+            (0..set.len()).flat_map(|i| (0..views.min(set.items()[i].views())).map(move |v| (i, v))).collect();
+        let bar = indicatif::ProgressBar::new(pairs.len() as u64).with_message("retrieval table");
+        let keys = pairs
+            .into_par_iter()
+            .map(|(i, v)| {
+                bar.inc(1);
+                Ok((i, embed(&set.view(i, v)?)))
+            })
+            .collect::<Result<Vec<_>>>()?;
+        bar.finish_and_clear();
+        if keys.is_empty() {
+            bail!("--retrieval: the train split is empty");
+        }
+        Ok(Self { set, keys })
+    }
+
+    /// The train model whose view is nearest to `input`.
+    fn nearest(&self, input: &[f32]) -> usize {
+        let q = embed(input);
+        let d2 = |k: &[f32]| k.iter().zip(&q).map(|(a, b)| (a - b) * (a - b)).sum::<f32>();
+        self.keys.iter().map(|(i, k)| (*i, d2(k))).min_by(|a, b| a.1.total_cmp(&b.1)).map_or(0, |(i, _)| i)
+    }
+}
+
+/// What `eval` feeds the dense stages.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum DenseInput {
+    Image,
+    GroundTruth,
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
     let ck = Checkpoint::load(&args.checkpoint, None).with_context(|| format!("loading {}", args.checkpoint.display()))?;
     let model = ck.model()?;
-    let levels = model.config().levels();
+    let all_levels = model.config().levels();
+    let gt_input = args.dense_input == DenseInput::GroundTruth;
+    if gt_input && all_levels.len() < 2 {
+        bail!("--dense-input ground-truth: {} has no dense stages", ck.config.name);
+    }
+    // The levels scored: with ground-truth input the coarse level is the input itself.
+    let first = usize::from(gt_input);
+    let levels = all_levels[first..].to_vec();
     let data_dir = args.data.clone().unwrap_or_else(|| {
         std::env::var_os("HOME").map(PathBuf::from).unwrap_or_default().join(".cache/densepcr/data/sh3d")
     });
@@ -66,7 +146,9 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     };
     // Per level: (category, metrics) of every evaluated view.
     let mut records: Vec<Vec<(String, CloudMetrics)>> = vec![Vec::new(); levels.len()];
-    let views: Vec<(usize, usize)> = (0..count).flat_map(|i| (0..args.views.min(set.items()[i].views())).map(move |v| (i, v))).collect();
+    let per_model = if gt_input { 1 } else { args.views };
+    let lookup = if args.retrieval { Some(Lookup::build(&dataset, args.val_fraction, args.retrieval_views)?) } else { None };
+    let views: Vec<(usize, usize)> = (0..count).flat_map(|i| (0..per_model.min(set.items()[i].views())).map(move |v| (i, v))).collect();
     let bar = indicatif::ProgressBar::new((views.len() * levels.len()) as u64);
     // The metrics (the EMD solver is serial per cloud) take far longer than the network: the
     // views of a chunk are reconstructed one by one (the network uses every thread), then their
@@ -74,9 +156,29 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     for chunk in views.chunks(4 * rayon::current_num_threads().max(1)) {
         let mut jobs = Vec::new();
         for &(i, v) in chunk {
-            let input = set.view(i, v)?;
-            let img = Tensor::from_vec(input, (1, 128, 128, 3), &Device::Cpu)?;
-            for (l, pred) in model.forward_levels(&img)?.iter().enumerate() {
+            let preds: Vec<Tensor> = if gt_input {
+                // Stage s gets the first levels[s] points of the FPS-ordered ground truth.
+                (0..all_levels.len() - 1)
+                    .map(|s| {
+                        let below: Vec<f32> = set.points(i, all_levels[s])?.into_iter().flatten().collect();
+                        Ok(model.densify(s, &Tensor::from_vec(below, (1, all_levels[s], 3), &Device::Cpu)?)?)
+                    })
+                    .collect::<Result<_>>()?
+            } else if let Some(lookup) = &lookup {
+                let j = lookup.nearest(&set.view(i, v)?);
+                levels
+                    .iter()
+                    .map(|&n| {
+                        let pts: Vec<f32> = lookup.set.points(j, n)?.into_iter().flatten().collect();
+                        Ok(Tensor::from_vec(pts, (1, n, 3), &Device::Cpu)?)
+                    })
+                    .collect::<Result<_>>()?
+            } else {
+                let input = set.view(i, v)?;
+                let img = Tensor::from_vec(input, (1, 128, 128, 3), &Device::Cpu)?;
+                model.forward_levels(&img)?
+            };
+            for (l, pred) in preds.iter().enumerate() {
                 let flat: Vec<f32> = pred.flatten_all()?.to_vec1()?;
                 let pred: Vec<[f32; 3]> = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
                 jobs.push((i, v, l, set.points(i, levels[l])?, pred));
@@ -103,20 +205,25 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         records.iter().map(|r| metrics::per_category_means(r.iter().map(|(c, m)| (c.as_str(), *m)))).collect();
     let means: Vec<MeanMetrics> = per_level.iter().map(metrics::mean_over_categories).collect();
 
-    println!("{} on {} {} models × {} view(s){}", ck.config.name, count, args.split, args.views, if args.icp { ", ICP" } else { "" });
+    let input = if gt_input { " × ground-truth input to each dense stage".to_owned() } else { format!(" × {} view(s)", args.views) };
+    let what = match &lookup {
+        Some(l) => format!("retrieval baseline ({} train views, 32×32 RGB embedding)", l.keys.len()),
+        None => ck.config.name.clone(),
+    };
+    println!("{what} on {} {} models{input}{}", count, args.split, if args.icp { ", ICP" } else { "" });
     // With --no-emd the table has no EMD columns rather than a column of NaN (the JSON has null).
     let with_emd = !args.no_emd;
     let cell = |m: &MeanMetrics| {
-        if with_emd { format!(" {:.3} | {:.3} |", m.chamfer_x100, m.emd_x100) } else { format!(" {:.3} |", m.chamfer_x100) }
+        let f = format!(" {:.3} | {:.3} |", m.f1, m.f2);
+        if with_emd { format!("{f} {:.3} | {:.3} |", m.chamfer_x100, m.emd_x100) } else { format!("{f} {:.3} |", m.chamfer_x100) }
     };
     let mut header = "| category | clouds |".to_owned();
     let mut rule = "|---|---:|".to_owned();
     for n in &levels {
+        header += &format!(" F@1% @{n} | F@2% @{n} | CD×100 @{n} |");
+        rule += "---:|---:|---:|";
         if with_emd {
-            header += &format!(" CD×100 @{n} | EMD×100 @{n} |");
-            rule += "---:|---:|";
-        } else {
-            header += &format!(" CD×100 @{n} |");
+            header += &format!(" EMD×100 @{n} |");
             rule += "---:|";
         }
     }
@@ -136,7 +243,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     println!("{row}");
     if let Some(path) = &args.json {
         let v = serde_json::json!({
-            "config": ck.config.name, "split": args.split, "models": count, "views": args.views, "icp": args.icp,
+            "config": ck.config.name, "method": if args.retrieval { "retrieval" } else { "network" }, "split": args.split, "models": count, "views": per_model, "icp": args.icp,
+            "dense_input": if gt_input { "ground-truth" } else { "image" }, "fscore_taus": metrics::FSCORE_TAUS,
             "levels": levels, "per_level": per_level, "mean": means,
         });
         std::fs::write(path, serde_json::to_string_pretty(&v)?).with_context(|| format!("writing {}", path.display()))?;

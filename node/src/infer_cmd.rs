@@ -6,14 +6,15 @@ use std::sync::{Arc, Mutex};
 use anyhow::{Context, Result};
 use clap::Args;
 use densepcr_model::net::checkpoint::Checkpoint;
-use densepcr_msgs::preprocess::{Crop, to_network_input};
 use densepcr_msgs::std_msgs::Header;
-use densepcr_node::pipeline::{Frame, Level, Pipeline, Sink};
+use densepcr_node::input::{InputImage, InputSettings, prepare};
+use densepcr_node::launch::Launch;
+use densepcr_node::pipeline::{Level, Pipeline, Sink};
 use densepcr_node::pointfile::{self, Format};
 
 #[derive(Debug, Args)]
 pub struct InferArgs {
-    /// Image files (PNG or JPEG, any size: centre-cropped and resized as the node does).
+    /// Image files (PNG or JPEG, any size: cropped and resized as the node does, by its `roi`).
     #[arg(required = true)]
     pub images: Vec<PathBuf>,
     /// Output directory: one folder per image holding every level (`points_1024.ply`, …).
@@ -33,6 +34,11 @@ pub struct InferArgs {
     #[cfg(feature = "rerun")]
     #[arg(long, value_name = "TARGET")]
     pub rerun: Option<densepcr_node::rerun_sink::RerunTarget>,
+    /// The node's ROS arguments, last on the line: `--ros-args -p roi:=[x,y,w,h] -p
+    /// levels:=[…] -p transform:=[…] -p frame_id:=… --params-file F`. Each image is processed as
+    /// `densepcr node` with these arguments would process it (files per published level).
+    #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true, value_name = "ARGS")]
+    pub ros_args: Option<Vec<String>>,
 }
 
 /// The Rerun sink shared between the pipeline (levels) and the loop (images).
@@ -92,9 +98,12 @@ pub fn preview(input: &image::RgbImage, levels: &[Vec<[f32; 3]>]) -> image::RgbI
 }
 
 pub fn run(args: &InferArgs) -> Result<()> {
-    let path = densepcr_node::ros_node::resolve_checkpoint(args.checkpoint.clone())?;
+    let launch = Launch::from_ros_args(args.ros_args.as_deref().unwrap_or_default())?;
+    let path = densepcr_node::ros_node::resolve_checkpoint(args.checkpoint.clone().or_else(|| launch.params.checkpoint_path()))?;
     let ck = Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
     let mut pipeline = Pipeline::new(ck.model()?);
+    launch.params.configure(&mut pipeline).context("in the node parameters")?;
+    let settings = InputSettings::from_params(&launch.params).for_model(&ck.config);
     let levels = Arc::new(Mutex::new(Vec::new()));
     pipeline.add_sink(Box::new(Collect(levels.clone())));
     #[cfg(feature = "rerun")]
@@ -107,23 +116,28 @@ pub fn run(args: &InferArgs) -> Result<()> {
         }
         None => None,
     };
-    let sizes = pipeline.level_sizes();
+    let sizes: Vec<usize> = {
+        let all = pipeline.level_sizes();
+        launch.params.level_indices(&all)?.into_iter().map(|i| all[i]).collect()
+    };
     let mut grid: Vec<image::RgbImage> = Vec::new();
     for (seq, image) in args.images.iter().enumerate() {
-        let rgb = image::open(image).with_context(|| format!("reading {}", image.display()))?.into_rgb8();
-        let input = to_network_input(&rgb, Crop::CentreSquare).with_context(|| format!("{}", image.display()))?;
         let stem = image.file_stem().map_or_else(|| format!("image{seq}"), |s| s.to_string_lossy().into_owned());
+        let msg = InputImage::from_file(image, Header { frame_id: stem.clone(), ..Header::default() })
+            .with_context(|| format!("reading {}", image.display()))?;
+        let prepared = prepare(&msg, seq as u64, &settings).with_context(|| format!("{}", image.display()))?;
         let dir = args.out.join(&stem);
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         if let Ok(mut v) = levels.lock() {
             v.clear();
         }
-        let frame = Frame { header: Header { frame_id: stem.clone(), ..Header::default() }, sequence: seq as u64, input };
+        let frame = prepared.frame;
         #[cfg(feature = "rerun")]
         if let Some(r) = &rerun
             && let Ok(mut r) = r.lock()
         {
-            r.image(rgb.as_raw(), rgb.width(), rgb.height(), &frame.header, frame.sequence).context("rerun")?;
+            let crop = &prepared.crop;
+            r.image(crop.as_raw(), crop.width(), crop.height(), &frame.header, frame.sequence).context("rerun")?;
         }
         pipeline.process(&frame)?;
         let got = levels.lock().map(|v| v.clone()).unwrap_or_default();
@@ -131,9 +145,8 @@ pub fn run(args: &InferArgs) -> Result<()> {
             let file = dir.join(format!("points_{n}.{}", args.format.extension()));
             pointfile::write(&file, pts, args.format).with_context(|| format!("writing {}", file.display()))?;
         }
-        let small = densepcr_msgs::preprocess::crop_and_resize(&rgb, Crop::CentreSquare)?;
         let png = dir.join("preview.png");
-        let view = preview(&small, &got);
+        let view = preview(&prepared.crop, &got);
         view.save(&png).with_context(|| format!("writing {}", png.display()))?;
         if args.grid {
             grid.push(image::imageops::crop_imm(&view, 0, 0, view.width(), TILE).to_image());

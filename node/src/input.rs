@@ -1,5 +1,10 @@
-//! From an input message to a pipeline [`Frame`]: decode, validate, crop, resize. Every way an
-//! image can be wrong maps to a short reason label that `/diagnostics` counts.
+//! The one door from an input message or image file to a pipeline [`Frame`]: size check,
+//! decode, validate, crop, resize, with the node's input parameters ([`InputSettings`]). The
+//! live node, `replay`, `demo` and `infer` all come through here, so a parameter means the
+//! same everywhere. Every way an image can be wrong maps to a short reason label that
+//! `/diagnostics` counts.
+
+use std::path::Path;
 
 use densepcr_msgs::pixels::{compressed_to_rgb, image_to_rgb};
 use densepcr_msgs::preprocess::{Crop, PreprocessError, crop_and_resize};
@@ -7,7 +12,54 @@ use densepcr_msgs::sensor_msgs::{CompressedImage, Image};
 use densepcr_msgs::std_msgs::Header;
 use image::RgbImage;
 
+use crate::params::NodeParams;
 use crate::pipeline::Frame;
+
+/// The node's parameters that decide how an input becomes a frame.
+#[derive(Debug, Clone, PartialEq)]
+pub struct InputSettings {
+    /// `roi`: the centre square or a region of interest.
+    pub crop: Crop,
+    /// `frame_id`: replaces the image's when not empty.
+    pub frame_id: String,
+    /// `max_pixels`: largest width × height decoded.
+    pub max_pixels: u64,
+    /// `max_message_bytes`: largest payload read at all.
+    pub max_message_bytes: u64,
+    /// Side of the network's input: the loaded model's (`Config::image_side`).
+    pub side: u32,
+}
+
+impl InputSettings {
+    pub fn from_params(p: &NodeParams) -> Self {
+        Self {
+            crop: p.crop(),
+            frame_id: p.frame_id.clone(),
+            max_pixels: p.max_pixels,
+            max_message_bytes: p.max_message_bytes,
+            side: densepcr_model::net::INPUT_SIDE as u32,
+        }
+    }
+
+    /// For the model that will run on the frames.
+    pub fn for_model(mut self, cfg: &densepcr_model::net::Config) -> Self {
+        self.side = u32::try_from(cfg.image_side).unwrap_or(u32::MAX);
+        self
+    }
+
+    /// Rejects a payload over `max_message_bytes`, before anything records or decodes it.
+    pub fn check_size(&self, msg: &impl ImagePayload) -> Result<(), Reject> {
+        let (bytes, limit) = (msg.payload_len(), self.max_message_bytes);
+        if bytes > limit { Err(Reject::TooLarge { bytes, limit }) } else { Ok(()) }
+    }
+}
+
+impl Default for InputSettings {
+    /// The node's defaults: centre square, the image's frame id, the default limits.
+    fn default() -> Self {
+        Self::from_params(&NodeParams::default())
+    }
+}
 
 /// An image as it arrived, raw or compressed.
 #[derive(Debug, Clone)]
@@ -60,7 +112,26 @@ impl Reject {
     }
 }
 
+impl ImagePayload for InputImage {
+    fn payload_len(&self) -> u64 {
+        match self {
+            Self::Raw(m) => m.payload_len(),
+            Self::Compressed(m) => m.payload_len(),
+        }
+    }
+}
+
 impl InputImage {
+    /// An image file (PNG or JPEG) as the `CompressedImage` a camera would send, so it meets the
+    /// node's decoder, limits and crop; `header` is its header (e.g. the file stem as frame id).
+    pub fn from_file(path: &Path, header: Header) -> std::io::Result<Self> {
+        let data = std::fs::read(path)?;
+        let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
+        // The bytes decide the codec (`compressed_to_rgb`); the name is image_transport's label.
+        let format = if matches!(ext.as_str(), "jpg" | "jpeg") { "jpeg" } else { "png" }.to_owned();
+        Ok(Self::Compressed(CompressedImage { header, format, data }))
+    }
+
     pub fn header(&self) -> &Header {
         match self {
             Self::Raw(m) => &m.header,
@@ -85,21 +156,26 @@ pub struct Prepared {
     pub crop: RgbImage,
 }
 
-/// Decodes and preprocesses one image; `frame_id` (if not empty) replaces the image's.
-pub fn prepare(msg: &InputImage, sequence: u64, crop: Crop, frame_id: &str, max_pixels: u64) -> Result<Prepared, Reject> {
-    let rgb = msg.decode(max_pixels)?;
-    let small = crop_and_resize(&rgb, crop)?;
+/// Checks, decodes and preprocesses one image as `settings` say.
+pub fn prepare(msg: &InputImage, sequence: u64, settings: &InputSettings) -> Result<Prepared, Reject> {
+    settings.check_size(msg)?;
+    let rgb = msg.decode(settings.max_pixels)?;
+    let small = crop_and_resize(&rgb, settings.crop, settings.side)?;
     let input = small.pixels().flat_map(|p| p.0).map(f32::from).collect();
     let mut header = msg.header().clone();
-    if !frame_id.is_empty() {
-        frame_id.clone_into(&mut header.frame_id);
+    if !settings.frame_id.is_empty() {
+        settings.frame_id.clone_into(&mut header.frame_id);
     }
     Ok(Prepared { frame: Frame { header, sequence, input }, crop: small })
 }
 
 #[cfg(test)]
 mod tests {
-    use densepcr_msgs::preprocess::{INPUT_LEN, to_network_input};
+    use densepcr_model::net::INPUT_SIDE;
+    use densepcr_msgs::preprocess::to_network_input;
+
+    const INPUT_LEN: usize = INPUT_SIDE * INPUT_SIDE * 3;
+    const SIDE: u32 = INPUT_SIDE as u32;
 
     use super::*;
 
@@ -118,13 +194,14 @@ mod tests {
     #[test]
     fn prepare_matches_the_library_preprocessing() {
         let msg = image(64, 48);
-        let p = prepare(&InputImage::Raw(msg.clone()), 7, Crop::CentreSquare, "", 1 << 20).expect("valid");
+        let s = |frame_id: &str| InputSettings { frame_id: frame_id.into(), max_pixels: 1 << 20, ..InputSettings::default() };
+        let p = prepare(&InputImage::Raw(msg.clone()), 7, &s("")).expect("valid");
         assert_eq!(p.frame.input.len(), INPUT_LEN);
         assert_eq!(p.frame.sequence, 7);
         assert_eq!(p.frame.header.frame_id, "camera");
         let rgb = image_to_rgb(&msg, 1 << 20).expect("decodes");
-        assert_eq!(p.frame.input, to_network_input(&rgb, Crop::CentreSquare).expect("preprocesses"));
-        let q = prepare(&InputImage::Raw(msg), 8, Crop::CentreSquare, "object", 1 << 20).expect("valid");
+        assert_eq!(p.frame.input, to_network_input(&rgb, Crop::CentreSquare, SIDE).expect("preprocesses"));
+        let q = prepare(&InputImage::Raw(msg), 8, &s("object")).expect("valid");
         assert_eq!(q.frame.header.frame_id, "object");
     }
 
@@ -144,9 +221,27 @@ mod tests {
             (InputImage::Compressed(jpeg), Crop::CentreSquare, 1 << 20, "corrupt_codec_data"),
             (InputImage::Raw(big), Crop::Roi(roi), 1 << 20, "roi_outside_image"),
         ];
-        for (msg, crop, max, want) in cases {
-            let e = prepare(&msg, 0, crop, "", max).expect_err(want);
+        for (msg, crop, max_pixels, want) in cases {
+            let e = prepare(&msg, 0, &InputSettings { crop, max_pixels, ..InputSettings::default() }).expect_err(want);
             assert_eq!(e.reason(), want, "{e}");
         }
+        let big = InputImage::Raw(image(64, 64));
+        let e = prepare(&big, 0, &InputSettings { max_message_bytes: 4096, ..InputSettings::default() }).expect_err("too large");
+        assert_eq!(e.reason(), "message_too_large", "{e}");
+    }
+
+    #[test]
+    fn an_image_file_comes_through_the_same_door() {
+        let msg = image(90, 60);
+        let rgb = image_to_rgb(&msg, 1 << 20).expect("decodes");
+        let path = std::env::temp_dir().join(format!("densepcr-input-{}.png", std::process::id()));
+        rgb.save(&path).expect("png");
+        let roi = densepcr_msgs::sensor_msgs::RegionOfInterest { x_offset: 10, y_offset: 5, width: 30, height: 40, do_rectify: false };
+        let settings = InputSettings { crop: Crop::Roi(roi), frame_id: "object".into(), ..InputSettings::default() };
+        let file = InputImage::from_file(&path, Header { frame_id: "stem".into(), ..Header::default() }).expect("reads");
+        let p = prepare(&file, 0, &settings).expect("valid");
+        assert_eq!(p.frame.input, to_network_input(&rgb, Crop::Roi(roi), SIDE).expect("preprocesses"));
+        assert_eq!(p.frame.header.frame_id, "object");
+        std::fs::remove_file(&path).ok();
     }
 }

@@ -12,12 +12,14 @@ pub mod bag_cmd;
 pub mod mcap_sink;
 pub mod replay_cmd;
 pub mod iox2;
-pub mod ros_args;
+/// `--ros-args` with rcl's rules: its own crate (`node/ros-args`), which `fuzz` shares.
+pub use densepcr_ros_args as ros_args;
 pub mod shm_echo;
 #[cfg(feature = "rerun")]
 pub mod rerun_sink;
 pub mod diagnostics;
 pub mod input;
+pub mod launch;
 pub mod params;
 pub mod ros_node;
 pub mod rosout_log;

@@ -259,6 +259,14 @@ mod readme_commands {
                 words(line).into_iter().map(|w| if w == "densepcr.yaml" { params.display().to_string() } else { w }).collect();
             let cli = Cli::try_parse_from(&argv).unwrap_or_else(|e| panic!("README line does not parse: {line}\n{e}"));
             seen.insert(argv[1].clone());
+            let offline_ros_args = match &cli.command {
+                Command::Replay(r) => r.ros_args.clone(),
+                Command::Infer(i) => i.ros_args.clone(),
+                _ => None,
+            };
+            if let Some(args) = offline_ros_args {
+                densepcr_node::launch::Launch::from_ros_args(&args).unwrap_or_else(|e| panic!("{line}: ROS arguments: {e:#}"));
+            }
             if let Command::Node(node) = cli.command {
                 let argv = std::iter::once("densepcr".to_owned()).chain(node.ros_args.iter().cloned());
                 let (rest, ros) = densepcr_node::ros_args::split(argv).unwrap_or_else(|e| panic!("{line}: ROS arguments: {e}"));

@@ -5,12 +5,9 @@ use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
 use densepcr_node::dds::DdsOptions;
-use densepcr_node::params::NodeParams;
+use densepcr_node::launch::Launch;
 use densepcr_node::ros_args::{self, RosArgs, Severity};
-use densepcr_node::ros_node::{NodeConfig, Remap, run_until};
-
-/// The node's name and namespace before `__node`/`__ns` remapping.
-const NODE_NAME: &str = "densepcr";
+use densepcr_node::ros_node::{NodeConfig, run_until};
 
 /// The console filter: `RUST_LOG` wins, else `--log-level`, else info; the DDS stack's own
 /// chatter is kept at warn.
@@ -49,15 +46,10 @@ pub fn config(args: &[String]) -> Result<NodeConfig> {
     for w in ros.warnings() {
         tracing::warn!("{w}");
     }
-    let (ns, name) = ros.resolve_node("/", NODE_NAME)?;
-    let fqn = ros_args::node_fqn(&ns, &name);
-    let values = ros.parameters_for(&fqn);
-    let params = NodeParams::from_values(&values).with_context(|| format!("parameters of {fqn}"))?;
-    let dds = DdsOptions::from_env()?.namespace(&ns).node_name(&name);
-    let mut cfg = NodeConfig::new(dds, params);
-    let rules = Arc::new(ros);
-    let remap: Remap = Arc::new(move |fq: &str| rules.resolve_topic(fq, &ns, &name).unwrap_or_else(|_| fq.to_owned()));
-    cfg.remap = remap;
+    let launch = Launch::new(ros)?;
+    let dds = DdsOptions::from_env()?.namespace(&launch.namespace).node_name(&launch.name);
+    let mut cfg = NodeConfig::new(dds, launch.params.clone());
+    cfg.remap = launch.remap();
     Ok(cfg)
 }
 

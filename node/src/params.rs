@@ -327,6 +327,15 @@ impl NodeParams {
         self.roi.map_or(Crop::CentreSquare, Crop::Roi)
     }
 
+    /// Sets what the pipeline publishes from these parameters (`levels`, `transform`), checked
+    /// against the model's levels; the live node, `replay`, `demo` and `infer` all do this.
+    pub fn configure(&self, pipeline: &mut crate::pipeline::Pipeline) -> Result<(), ParamError> {
+        let publish = self.level_indices(&pipeline.level_sizes())?;
+        pipeline.set_levels(&publish);
+        pipeline.set_transform(self.transform);
+        Ok(())
+    }
+
     /// The checkpoint path, if one was given.
     pub fn checkpoint_path(&self) -> Option<PathBuf> {
         (!self.checkpoint.is_empty()).then(|| PathBuf::from(&self.checkpoint))

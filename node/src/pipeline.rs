@@ -5,7 +5,6 @@ use std::time::{Duration, Instant};
 
 use candle_core::{Device, Tensor};
 use densepcr_model::net::DensePcr;
-use densepcr_msgs::preprocess::{INPUT_LEN, INPUT_SIDE};
 use densepcr_msgs::std_msgs::Header;
 
 /// A preprocessed frame: the network input of one image and where it came from.
@@ -43,8 +42,8 @@ pub trait Sink: Send {
 
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
-    #[error("frame input has {0} values, the network takes {INPUT_LEN} (128×128×3)")]
-    BadInput(usize),
+    #[error("frame input has {got} values, the network takes {want} ({side}×{side}×3)")]
+    BadInput { got: usize, want: usize, side: usize },
     #[error("inference failed: {0}")]
     Model(#[from] candle_core::Error),
 }
@@ -123,11 +122,11 @@ impl Pipeline {
 
     /// Runs the pyramid on one frame, handing each level to the sinks before computing the next.
     pub fn process(&mut self, frame: &Frame) -> Result<(), PipelineError> {
-        if frame.input.len() != INPUT_LEN {
-            return Err(PipelineError::BadInput(frame.input.len()));
+        let side = self.model.config().image_side;
+        if frame.input.len() != self.model.config().input_len() {
+            return Err(PipelineError::BadInput { got: frame.input.len(), want: self.model.config().input_len(), side });
         }
         let start = Instant::now();
-        let side = INPUT_SIDE as usize;
         let img = Tensor::from_slice(&frame.input, (1, side, side, 3), &Device::Cpu)?;
         let last = self.publish.iter().rposition(|&p| p).unwrap_or(0);
         let mut pts = self.model.coarse(&self.model.encode(&img)?)?;
@@ -191,7 +190,7 @@ mod tests {
         Frame {
             header: Header { frame_id: "camera".into(), ..Header::default() },
             sequence: seq,
-            input: (0..INPUT_LEN).map(|i| (i % 251) as f32).collect(),
+            input: (0..Config::paper_div(8).input_len()).map(|i| (i % 251) as f32).collect(),
         }
     }
 
@@ -264,6 +263,6 @@ mod tests {
         let mut p = pipeline();
         let mut f = frame(0);
         f.input.truncate(10);
-        assert!(matches!(p.process(&f), Err(PipelineError::BadInput(10))));
+        assert!(matches!(p.process(&f), Err(PipelineError::BadInput { got: 10, .. })));
     }
 }

@@ -1,6 +1,9 @@
-//! `densepcr replay IN.mcap --out OUT.mcap`: the node's pipeline offline, no DDS. Reads every
-//! `Image`/`CompressedImage` of one topic, reconstructs each, and writes a bag with the input
-//! images and the three `PointCloud2` levels (`/densepcr/points_<n>`, stamps from the images).
+//! `densepcr replay IN.mcap --out OUT.mcap [--ros-args …]`: the node's pipeline offline, no
+//! DDS. Reads every `Image`/`CompressedImage` of one topic, reconstructs each through the node's
+//! own input path and parameters (`roi`, `levels`, `transform`, `frame_id`, `max_pixels`,
+//! `max_message_bytes`, `checkpoint`, the namespace and remaps), and writes a bag with the input
+//! images and the `PointCloud2` levels on the topics the node would publish
+//! (`/densepcr/points_<n>` by default, stamps from the images).
 //!
 //! Deterministic: log times come from the input bag, the model runs on the CPU, so the same
 //! input and checkpoint give the same bytes (tested across runs and thread counts).
@@ -15,11 +18,11 @@ use densepcr_bags::qos::Qos;
 use densepcr_bags::write::Compression;
 use densepcr_bags::{Payload, WriterOptions};
 use densepcr_model::net::checkpoint::Checkpoint;
-use densepcr_msgs::pixels::{DEFAULT_MAX_PIXELS, compressed_to_rgb, image_to_rgb};
-use densepcr_msgs::preprocess::{Crop, to_network_input};
 
+use crate::input::{InputImage, InputSettings, prepare};
+use crate::launch::Launch;
 use crate::mcap_sink::McapRecorder;
-use crate::pipeline::{Frame, Pipeline};
+use crate::pipeline::Pipeline;
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
@@ -39,10 +42,12 @@ pub struct ReplayArgs {
     pub compression: Compression,
     #[command(flatten)]
     pub limits: crate::bag_cmd::ReadLimits,
+    /// The node's ROS arguments, last on the line as rcl takes them: `--ros-args -p roi:=[…]
+    /// -p levels:=[1024] -p transform:=[…] -p frame_id:=… --params-file F -r __ns:=/robot`.
+    /// The frames are processed as `densepcr node` with these arguments would process them.
+    #[arg(long = "ros-args", num_args = 0.., allow_hyphen_values = true, value_name = "ARGS")]
+    pub ros_args: Option<Vec<String>>,
 }
-
-/// The node's private namespace as `densepcr node` names it by default.
-pub const LEVEL_TOPIC_PREFIX: &str = "/densepcr/points_";
 
 /// What a replay did.
 #[derive(Debug, Clone, Default)]
@@ -75,7 +80,16 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
             tracing::warn!("{}: damaged at byte {} ({}); replaying what is before it", f.name, stop.offset, stop.reason);
         }
     }
-    let topic = match &args.topic {
+    let launch = Launch::from_ros_args(args.ros_args.as_deref().unwrap_or_default())?;
+    // The image topic: --topic, else the node's input topic if the bag has it, else (when no
+    // remap names one) the bag's first image topic.
+    let node_input = launch.topic("image");
+    let node_compressed = launch.topic("image/compressed");
+    let remapped = node_input != format!("{}/image", launch.namespace.trim_end_matches('/'));
+    let wanted = args.topic.clone().or_else(|| {
+        [&node_input, &node_compressed].into_iter().find(|t| bag.topic(t).is_some()).cloned().or_else(|| remapped.then(|| node_input.clone()))
+    });
+    let topic = match &wanted {
         Some(t) => {
             let i = bag.topic(t).with_context(|| format!("no topic {t} in {}", args.input.display()))?;
             if !bag.topics[i].kind.is_some_and(|k| k.is_image()) {
@@ -91,13 +105,16 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     };
     let topic_name = bag.topics[topic].name.clone();
     let input_qos = bag.topics[topic].qos.clone().unwrap_or_default();
-    let path = crate::ros_node::resolve_checkpoint(args.checkpoint.clone())?;
+    let path = crate::ros_node::resolve_checkpoint(args.checkpoint.clone().or_else(|| launch.params.checkpoint_path()))?;
     let ck = Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
     let mut pipeline = Pipeline::new(ck.model()?);
-    let level_topics: Vec<String> = pipeline.level_sizes().iter().map(|n| format!("{LEVEL_TOPIC_PREFIX}{n}")).collect();
+    launch.params.configure(&mut pipeline).context("in the node parameters")?;
+    // Every level gets a topic, as the node's recorder gives it; only `levels` get clouds.
+    let level_topics: Vec<String> = pipeline.level_sizes().iter().map(|&n| launch.cloud_topic(n)).collect();
     let options = WriterOptions { compression: args.compression, ..WriterOptions::default() };
     let recorder = McapRecorder::create(&args.out, options, &level_topics, Qos::reliable(5))?;
     pipeline.add_sink(recorder.sink());
+    let settings = InputSettings::from_params(&launch.params).for_model(&ck.config);
     let mut report = ReplayReport::default();
     for item in bag.payloads(Some(&[topic])) {
         let (m, payload) = match item {
@@ -109,26 +126,25 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
             }
         };
         recorder.set_log_time(Some(m.log_time));
-        let (header, rgb) = match &payload {
+        let msg = match payload {
             Payload::Image(img) => {
-                recorder.record_input(&topic_name, img, &input_qos)?;
-                (img.header.clone(), image_to_rgb(img, DEFAULT_MAX_PIXELS))
+                recorder.record_input(&topic_name, &img, &input_qos)?;
+                InputImage::Raw(img)
             }
             Payload::CompressedImage(img) => {
-                recorder.record_input(&topic_name, img, &input_qos)?;
-                (img.header.clone(), compressed_to_rgb(img, DEFAULT_MAX_PIXELS))
+                recorder.record_input(&topic_name, &img, &input_qos)?;
+                InputImage::Compressed(img)
             }
             _ => continue,
         };
-        let input = match rgb.map_err(anyhow::Error::from).and_then(|rgb| Ok(to_network_input(&rgb, Crop::CentreSquare)?)) {
-            Ok(x) => x,
+        let frame = match prepare(&msg, report.frames, &settings) {
+            Ok(p) => p.frame,
             Err(e) => {
-                tracing::warn!("skipping frame at log time {}: {e:#}", m.log_time);
+                tracing::warn!("skipping frame at log time {} ({}): {e}", m.log_time, e.reason());
                 report.skipped += 1;
                 continue;
             }
         };
-        let frame = Frame { header, sequence: report.frames, input };
         let t = Instant::now();
         pipeline.process(&frame)?;
         report.model += t.elapsed();

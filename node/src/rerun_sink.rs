@@ -200,6 +200,8 @@ pub struct RerunOptions {
     pub viewer_executable: Option<String>,
     /// `spawn`: the port the viewer listens on (default 9876).
     pub viewer_port: Option<u16>,
+    /// Point counts of the levels, one 3-D view each; empty: the paper's 1024, 4096, 16384.
+    pub levels: Vec<usize>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -299,7 +301,7 @@ impl RerunSink {
     /// A sink over a stream the caller made (e.g. `RecordingStreamBuilder::memory` in tests);
     /// the blueprint is sent here too.
     pub fn from_stream(rec: RecordingStream, options: RerunOptions) -> Result<Self, RerunError> {
-        blueprint().send(&rec, rerun::blueprint::BlueprintActivation::default())?;
+        blueprint(&options.levels).send(&rec, rerun::blueprint::BlueprintActivation::default())?;
         Self::init(rec, options)
     }
 
@@ -419,8 +421,8 @@ fn millis(d: Duration) -> f64 {
 }
 
 /// A scene-unit radius that makes a cloud of this many points read as a surface, whatever its
-/// scale: about a third of the mean spacing of `n` points on a surface the size of the bounding
-/// box, so denser levels get smaller points.
+/// scale: about half the mean spacing of `n` points on a surface the size of the bounding box,
+/// so neighbouring discs touch and denser levels get smaller points.
 fn point_radius(points: &[[f32; 3]]) -> rerun::Radius {
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
@@ -431,7 +433,7 @@ fn point_radius(points: &[[f32; 3]]) -> rerun::Radius {
         }
     }
     let diag = (0..3).map(|a| (hi[a] - lo[a]).powi(2)).sum::<f32>().sqrt();
-    let radius = 0.35 * diag / (points.len().max(1) as f32).sqrt();
+    let radius = 0.5 * diag / (points.len().max(1) as f32).sqrt();
     if radius.is_finite() && radius > 0.0 {
         rerun::Radius::new_scene_units(radius)
     } else {
@@ -466,12 +468,17 @@ fn ramp(t: f32) -> [u8; 3] {
     [0, 1, 2].map(|c| (f32::from(a[c]) + f * (f32::from(b[c]) - f32::from(a[c]))).round() as u8)
 }
 
-/// Camera image and the 3-D view side by side on top (each cloud a toggleable entity in the
-/// 3-D view's blueprint tree), the latency plots and the drop counter below. No views of its own
-/// beyond these: what else is logged to the stream stays out until the user adds it.
-pub fn blueprint() -> Blueprint {
+/// Camera image and one 3-D view per level side by side on top (each level alone, so none hides
+/// another and each view frames its own cloud), the latency plots and the drop counter below. No
+/// views of its own beyond these: what else is logged stays out until the user adds it.
+pub fn blueprint(levels: &[usize]) -> Blueprint {
+    const PAPER: [usize; 3] = [1024, 4096, 16384];
+    let levels = if levels.is_empty() { &PAPER[..] } else { levels };
     let camera = Spatial2DView::new("camera").with_origin(IMAGE_PATH);
-    let clouds = Spatial3DView::new("point clouds").with_origin("/world").with_contents(["/world/**"]);
+    let mut top: Vec<rerun::blueprint::ContainerLike> = vec![camera.into()];
+    for &n in levels {
+        top.push(Spatial3DView::new(format!("{n} points")).with_origin("/world").with_contents([cloud_path(n)]).into());
+    }
     let inference = TimeSeriesView::new("inference latency per level (ms)")
         .with_origin("/latency/inference_ms")
         .with_contents(["/latency/inference_ms/**"]);
@@ -479,7 +486,7 @@ pub fn blueprint() -> Blueprint {
         .with_origin("/latency/since_stamp_ms")
         .with_contents(["/latency/since_stamp_ms/**"]);
     let drops = TimeSeriesView::new("frames dropped").with_origin(DROPS_PATH).with_contents([DROPS_PATH]);
-    let top = Horizontal::new([camera.into(), clouds.into()]).with_column_shares([1.0, 2.0]);
+    let top = Horizontal::new(top);
     let bottom = Horizontal::new([inference.into(), since_stamp.into(), drops.into()]);
     Blueprint::new(Vertical::new([top.into(), bottom.into()]).with_row_shares([3.0, 1.0]))
         .with_auto_views(false)

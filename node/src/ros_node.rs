@@ -21,7 +21,7 @@ use ros2_client::{ParameterValue, Publisher};
 
 use crate::dds::{CloudPublishers, DdsContext, DdsOptions, InputSubscription};
 use crate::diagnostics::Stats;
-use crate::input::{ImagePayload, InputImage, Prepared, Reject, prepare};
+use crate::input::{ImagePayload, InputImage, InputSettings, Prepared, Reject, prepare};
 use crate::mailbox::{Mailbox, Taken};
 use crate::params::{NodeParams, Transport};
 use crate::mcap_sink::McapRecorder;
@@ -161,31 +161,11 @@ impl RunningNode {
         let model_name = format!("{} ({})", ck.config.name, ck_path.file_name().map_or_else(String::new, |f| f.to_string_lossy().into_owned()));
         let mut pipeline = Pipeline::new(model);
         let sizes = pipeline.level_sizes();
+        params.configure(&mut pipeline)?;
         let publish = params.level_indices(&sizes)?;
-        pipeline.set_levels(&publish);
-        pipeline.set_transform(params.transform);
 
         let shared = Arc::new(Mutex::new(params.clone()));
-        let (validate, apply) = (shared.clone(), shared.clone());
-        let declared = params.declarations();
-        let ctx = DdsContext::with_node_options(dds, move |mut o| {
-            for (name, value) in declared {
-                o = o.declare_parameter(name, value);
-            }
-            o.parameter_validator(Box::new(move |name: &str, value: &ParameterValue| {
-                if name == "use_sim_time" {
-                    return Ok(());
-                }
-                lock(&validate).clone().apply_runtime(name, value).map_err(|e| e.to_string())
-            }))
-            .parameter_set_action(Box::new(move |name: &str, value: &ParameterValue| {
-                if name == "use_sim_time" {
-                    return Ok(());
-                }
-                lock(&apply).apply_runtime(name, value).map_err(|e| e.to_string())
-            }))
-        })?;
-        let ctx = Arc::new(ctx);
+        let ctx = Arc::new(node_context(dds, &params, &shared)?);
         crate::rosout_log::install(ctx.logging_handle());
 
         let private = ctx.private_namespace();
@@ -207,32 +187,17 @@ impl RunningNode {
             tracing::info!("iceoryx2: publishing {}", shm.service_names().join(", "));
             pipeline.add_sink(Box::new(shm));
         }
-        // Every level gets a bag topic (the sink indexes by pyramid level), so a `levels` change
-        // at runtime still records into the right one.
-        let recorder = if params.record.is_empty() {
-            None
-        } else {
-            let path = PathBuf::from(&params.record);
-            let topics: Vec<String> = sizes.iter().map(|n| remap(&format!("{private}/points_{n}"))).collect();
-            let options = WriterOptions { chunk_size: params.record_chunk_bytes, ..WriterOptions::default() };
-            let r = McapRecorder::create(&path, options, &topics, Qos::reliable(2))
-                .with_context(|| format!("record: opening {}", path.display()))?;
+        let topics: Vec<String> = sizes.iter().map(|n| remap(&format!("{private}/points_{n}"))).collect();
+        let recorder = open_recorder(&params, &topics)?;
+        if let Some(r) = &recorder {
             pipeline.add_sink(r.sink());
-            tracing::info!("recording inputs and clouds into {}", path.display());
-            Some(r)
-        };
+        }
         #[cfg(feature = "rerun")]
-        let rerun = if params.rerun.is_empty() {
-            None
-        } else {
-            let target: crate::rerun_sink::RerunTarget = params.rerun.parse().map_err(|e| anyhow::anyhow!("rerun: {e}"))?;
-            let options = crate::rerun_sink::RerunOptions { recording_name: Some(format!("densepcr {private}")), ..Default::default() };
-            let sink = crate::rerun_sink::RerunSink::new(&target, options).context("rerun")?;
-            let shared = Arc::new(Mutex::new(sink));
-            pipeline.add_sink(Box::new(SharedRerun(shared.clone())));
-            tracing::info!("rerun: logging to {target}");
-            Some(shared)
-        };
+        let rerun = open_rerun(&params, &private, &sizes)?;
+        #[cfg(feature = "rerun")]
+        if let Some(r) = &rerun {
+            pipeline.add_sink(Box::new(SharedRerun(r.clone())));
+        }
         #[cfg(not(feature = "rerun"))]
         if !params.rerun.is_empty() {
             bail!("rerun: this densepcr was built without the `rerun` feature");
@@ -257,6 +222,7 @@ impl RunningNode {
             stats: stats.clone(),
             params: shared.clone(),
             wanted: wanted.clone(),
+            side: u32::try_from(ck.config.image_side).unwrap_or(u32::MAX),
             record: recorder.clone().map(|r| (r, input_topic.clone(), input_qos)),
         };
         let receiver: Box<dyn FnOnce() + Send> = match params.image_transport {
@@ -280,57 +246,21 @@ impl RunningNode {
             let rerun = rerun.clone();
             #[cfg(not(feature = "rerun"))]
             let rerun = None;
-            threads.push(
-                thread::Builder::new()
-                    .name("inference".into())
-                    .spawn(move || inference_loop(pipeline, &sizes, &stop, &mailbox, &stats, &shared, &wanted, rerun.as_ref()))
-                    .context("spawning the inference thread")?,
-            );
+            let inference = Inference { pipeline, sizes, stop, mailbox, stats, params: shared, wanted, rerun };
+            threads.push(thread::Builder::new().name("inference".into()).spawn(move || inference.run()).context("spawning the inference thread")?);
         }
-        {
-            let (stop, stats, shared, mailbox) = (stop.clone(), stats.clone(), shared.clone(), mailbox.clone());
-            let node_name = ctx.options().node_name.clone();
-            let (graph_ctx, graph_input, graph_clouds) = (ctx.clone(), input_topic.clone(), cloud_names.clone());
-            let recording = recorder.clone().map(|r| (r, params.record.clone()));
-            threads.push(
-                thread::Builder::new()
-                    .name("diagnostics".into())
-                    .spawn(move || {
-                        let mut next = Instant::now();
-                        while !stop.load(Ordering::Relaxed) {
-                            let period = Duration::from_secs_f64(lock(&shared).diagnostics_period_secs);
-                            next += period;
-                            while Instant::now() < next && !stop.load(Ordering::Relaxed) {
-                                thread::sleep(TICK.min(next.saturating_duration_since(Instant::now())));
-                            }
-                            if stop.load(Ordering::Relaxed) {
-                                break;
-                            }
-                            // Peers come and go (a camera restarts, a viewer closes): the DDS
-                            // graph says who is matched now, and the log says what changed.
-                            let (publishers, subscribers) = {
-                                let node = graph_ctx.node();
-                                let subs: Vec<(usize, usize)> =
-                                    graph_clouds.iter().map(|(n, t)| (*n, node.subscription_count(t))).collect();
-                                (node.publisher_count(&graph_input), subs)
-                            };
-                            let msg = {
-                                let mut s = lock(&stats);
-                                if let Some(change) = s.set_graph(publishers, &subscribers) {
-                                    tracing::info!("{change}");
-                                }
-                                s.recording = recording.as_ref().map(|(r, path)| r.stopped().map_or_else(|| Ok(path.clone()), Err));
-                                s.dropped = mailbox.dropped();
-                                s.report(&node_name, Time::now())
-                            };
-                            if let Err(e) = diagnostics.publish(msg) {
-                                tracing::debug!("diagnostics not sent: {e}");
-                            }
-                        }
-                    })
-                    .context("spawning the diagnostics thread")?,
-            );
-        }
+        let reporter = Reporter {
+            stop: stop.clone(),
+            stats: stats.clone(),
+            params: shared.clone(),
+            mailbox: mailbox.clone(),
+            ctx: ctx.clone(),
+            input: input_topic.clone(),
+            clouds: cloud_names.clone(),
+            recording: recorder.clone().map(|r| (r, params.record.clone())),
+            publisher: diagnostics,
+        };
+        threads.push(thread::Builder::new().name("diagnostics".into()).spawn(move || reporter.run()).context("spawning the diagnostics thread")?);
         tracing::info!(
             "densepcr node {} up: {} → {} (model {model_name})",
             ctx.private_namespace(),
@@ -384,6 +314,107 @@ impl RunningNode {
     }
 }
 
+/// The node's DDS context, its parameters declared and `ros2 param set` wired to `shared`
+/// (validated on a copy first, so a rejected change leaves nothing half-applied).
+fn node_context(dds: DdsOptions, params: &NodeParams, shared: &Arc<Mutex<NodeParams>>) -> Result<DdsContext> {
+    let (validate, apply) = (shared.clone(), shared.clone());
+    let declared = params.declarations();
+    DdsContext::with_node_options(dds, move |mut o| {
+        for (name, value) in declared {
+            o = o.declare_parameter(name, value);
+        }
+        o.parameter_validator(Box::new(move |name: &str, value: &ParameterValue| {
+            if name == "use_sim_time" {
+                return Ok(());
+            }
+            lock(&validate).clone().apply_runtime(name, value).map_err(|e| e.to_string())
+        }))
+        .parameter_set_action(Box::new(move |name: &str, value: &ParameterValue| {
+            if name == "use_sim_time" {
+                return Ok(());
+            }
+            lock(&apply).apply_runtime(name, value).map_err(|e| e.to_string())
+        }))
+    })
+}
+
+/// The `record` bag, if asked for. Every level gets a topic (the sink indexes by pyramid level),
+/// so a `levels` change at runtime still records into the right one.
+fn open_recorder(params: &NodeParams, level_topics: &[String]) -> Result<Option<McapRecorder>> {
+    if params.record.is_empty() {
+        return Ok(None);
+    }
+    let path = PathBuf::from(&params.record);
+    let options = WriterOptions { chunk_size: params.record_chunk_bytes, ..WriterOptions::default() };
+    let r = McapRecorder::create(&path, options, level_topics, Qos::reliable(2)).with_context(|| format!("record: opening {}", path.display()))?;
+    tracing::info!("recording inputs and clouds into {}", path.display());
+    Ok(Some(r))
+}
+
+/// The `rerun` sink, if asked for.
+#[cfg(feature = "rerun")]
+fn open_rerun(params: &NodeParams, private: &str, levels: &[usize]) -> Result<Option<SharedRerunSink>> {
+    if params.rerun.is_empty() {
+        return Ok(None);
+    }
+    let target: crate::rerun_sink::RerunTarget = params.rerun.parse().map_err(|e| anyhow::anyhow!("rerun: {e}"))?;
+    let options = crate::rerun_sink::RerunOptions {
+        recording_name: Some(format!("densepcr {private}")),
+        levels: levels.to_vec(),
+        ..Default::default()
+    };
+    let sink = crate::rerun_sink::RerunSink::new(&target, options).context("rerun")?;
+    tracing::info!("rerun: logging to {target}");
+    Ok(Some(Arc::new(Mutex::new(sink))))
+}
+
+/// The diagnostics thread: every `diagnostics_period`, who is matched now (peers come and go:
+/// a camera restarts, a viewer closes), what changed (logged), and the report on `/diagnostics`.
+struct Reporter {
+    stop: Arc<AtomicBool>,
+    stats: Arc<Mutex<Stats>>,
+    params: Arc<Mutex<NodeParams>>,
+    mailbox: Arc<Mailbox<Prepared>>,
+    ctx: Arc<DdsContext>,
+    input: String,
+    clouds: Vec<(usize, String)>,
+    recording: Option<(McapRecorder, String)>,
+    publisher: Publisher<DiagnosticArray>,
+}
+
+impl Reporter {
+    fn run(self) {
+        let node_name = self.ctx.options().node_name.clone();
+        let mut next = Instant::now();
+        while !self.stop.load(Ordering::Relaxed) {
+            next += Duration::from_secs_f64(lock(&self.params).diagnostics_period_secs);
+            while Instant::now() < next && !self.stop.load(Ordering::Relaxed) {
+                thread::sleep(TICK.min(next.saturating_duration_since(Instant::now())));
+            }
+            if self.stop.load(Ordering::Relaxed) {
+                break;
+            }
+            let (publishers, subscribers) = {
+                let node = self.ctx.node();
+                let subs: Vec<(usize, usize)> = self.clouds.iter().map(|(n, t)| (*n, node.subscription_count(t))).collect();
+                (node.publisher_count(&self.input), subs)
+            };
+            let msg = {
+                let mut s = lock(&self.stats);
+                if let Some(change) = s.set_graph(publishers, &subscribers) {
+                    tracing::info!("{change}");
+                }
+                s.recording = self.recording.as_ref().map(|(r, path)| r.stopped().map_or_else(|| Ok(path.clone()), Err));
+                s.dropped = self.mailbox.dropped();
+                s.report(&node_name, Time::now())
+            };
+            if let Err(e) = self.publisher.publish(msg) {
+                tracing::debug!("diagnostics not sent: {e}");
+            }
+        }
+    }
+}
+
 impl Drop for RunningNode {
     fn drop(&mut self) {
         self.stop_now();
@@ -396,11 +427,18 @@ struct ReceiverEnv {
     stats: Arc<Mutex<Stats>>,
     params: Arc<Mutex<NodeParams>>,
     wanted: Arc<AtomicBool>,
+    /// Side of the model's input image.
+    side: u32,
     /// Recorder, the input topic and the QoS the input is subscribed with.
     record: Option<(McapRecorder, String, Qos)>,
 }
 
 impl ReceiverEnv {
+    /// The input parameters as they are now, for this node's model.
+    fn settings(&self) -> InputSettings {
+        InputSettings { side: self.side, ..InputSettings::from_params(&lock(&self.params)) }
+    }
+
     fn run<M>(&self, sub: &InputSubscription<M>, wrap: fn(M) -> InputImage, type_name: &'static str)
     where
         M: densepcr_msgs::message::RosMessage + densepcr_bags::BagMessage + ImagePayload + serde::de::DeserializeOwned + 'static,
@@ -411,10 +449,8 @@ impl ReceiverEnv {
             let msg = match next {
                 Ok((m, _info)) => {
                     // Before recording or decoding: an oversized payload goes no further.
-                    let limit = lock(&self.params).max_message_bytes;
-                    let bytes = m.payload_len();
-                    if bytes > limit {
-                        let r = Reject::TooLarge { bytes, limit };
+                    let settings = self.settings();
+                    if let Err(r) = settings.check_size(&m) {
                         lock(&self.stats).reject(r.reason(), &r.to_string());
                         warn.warn(r.reason(), &r.to_string());
                         continue;
@@ -434,9 +470,9 @@ impl ReceiverEnv {
                     continue;
                 }
             };
-            let (crop, frame_id, max_pixels, lazy) = {
+            let (settings, lazy) = {
                 let p = lock(&self.params);
-                (p.crop(), p.frame_id.clone(), p.max_pixels, p.lazy)
+                (InputSettings { side: self.side, ..InputSettings::from_params(&p) }, p.lazy)
             };
             if lazy && !self.wanted.load(Ordering::Relaxed) {
                 let mut s = lock(&self.stats);
@@ -444,7 +480,7 @@ impl ReceiverEnv {
                 s.skipped_lazy += 1;
                 continue;
             }
-            match prepare(&msg, sequence, crop, &frame_id, max_pixels) {
+            match prepare(&msg, sequence, &settings) {
                 Ok(p) => {
                     sequence += 1;
                     lock(&self.stats).frame_in();
@@ -459,74 +495,83 @@ impl ReceiverEnv {
     }
 }
 
-// The inference thread's whole state, each piece shared with the node under its own lock.
-#[allow(clippy::too_many_arguments)]
-fn inference_loop(
-    mut pipeline: Pipeline,
-    sizes: &[usize],
-    stop: &AtomicBool,
-    mailbox: &Mailbox<Prepared>,
-    stats: &Mutex<Stats>,
-    params: &Mutex<NodeParams>,
-    wanted: &AtomicBool,
-    rerun: Option<&SharedRerunSink>,
-) {
+/// The inference thread's whole state, each piece shared with the node under its own lock.
+struct Inference {
+    pipeline: Pipeline,
+    /// Point counts of every level of the model.
+    sizes: Vec<usize>,
+    stop: Arc<AtomicBool>,
+    mailbox: Arc<Mailbox<Prepared>>,
+    stats: Arc<Mutex<Stats>>,
+    params: Arc<Mutex<NodeParams>>,
+    /// Whether anything consumes the output now (read by the receiver for `lazy`).
+    wanted: Arc<AtomicBool>,
+    rerun: Option<SharedRerunSink>,
+}
+
+impl Inference {
+    /// Takes frames from the mailbox until it closes or `stop` is set, applying runtime
+    /// parameter changes (`levels`, `transform`, `lazy`) between frames.
+    fn run(self) {
+        let Self { mut pipeline, sizes, stop, mailbox, stats, params, wanted, rerun } = self;
+        let (sizes, stop, mailbox, stats, params, wanted, rerun) = (&sizes, &*stop, &*mailbox, &*stats, &*params, &*wanted, rerun.as_ref());
     let mut last_levels = Vec::new();
-    let mut last_transform = None;
-    loop {
-        let (levels, transform, lazy) = {
-            let p = lock(params);
-            (p.levels.clone(), p.transform, p.lazy)
-        };
-        if levels != last_levels {
-            let idx: Vec<usize> = levels.iter().filter_map(|n| sizes.iter().position(|m| m == n)).collect();
-            pipeline.set_levels(&idx);
-            last_levels = levels;
-        }
-        if transform != last_transform {
-            pipeline.set_transform(transform);
-            last_transform = transform;
-        }
-        let want = !lazy || pipeline.wanted();
-        wanted.store(want, Ordering::Relaxed);
-        match mailbox.take(TICK) {
-            Taken::Closed => break,
-            Taken::Timeout => {}
-            Taken::Item(p) => {
-                if !want {
-                    lock(stats).skipped_lazy += 1;
-                    continue;
-                }
-                #[cfg(feature = "rerun")]
-                if let Some(r) = rerun {
-                    let (w, h) = p.crop.dimensions();
-                    if let Err(e) = lock(r).image(p.crop.as_raw(), w, h, &p.frame.header, p.frame.sequence) {
-                        tracing::debug!("rerun image: {e}");
+        let mut last_transform = None;
+        loop {
+            let (levels, transform, lazy) = {
+                let p = lock(params);
+                (p.levels.clone(), p.transform, p.lazy)
+            };
+            if levels != last_levels {
+                let idx: Vec<usize> = levels.iter().filter_map(|n| sizes.iter().position(|m| m == n)).collect();
+                pipeline.set_levels(&idx);
+                last_levels = levels;
+            }
+            if transform != last_transform {
+                pipeline.set_transform(transform);
+                last_transform = transform;
+            }
+            let want = !lazy || pipeline.wanted();
+            wanted.store(want, Ordering::Relaxed);
+            match mailbox.take(TICK) {
+                Taken::Closed => break,
+                Taken::Timeout => {}
+                Taken::Item(p) => {
+                    if !want {
+                        lock(stats).skipped_lazy += 1;
+                        continue;
                     }
-                }
-                #[cfg(not(feature = "rerun"))]
-                let _ = rerun;
-                let result = pipeline.process(&p.frame);
-                let mut s = lock(stats);
-                match result {
-                    Ok(()) => s.processed += 1,
-                    Err(e) => {
-                        s.inference_errors += 1;
-                        s.last_problem = Some(format!("inference failed: {e}"));
-                        tracing::error!("inference failed on frame {}: {e}", p.frame.sequence);
+                    #[cfg(feature = "rerun")]
+                    if let Some(r) = rerun {
+                        let (w, h) = p.crop.dimensions();
+                        if let Err(e) = lock(r).image(p.crop.as_raw(), w, h, &p.frame.header, p.frame.sequence) {
+                            tracing::debug!("rerun image: {e}");
+                        }
                     }
-                }
-                for (sink, n) in &pipeline.sink_errors {
-                    if *n > 0 {
-                        s.sink_errors.insert(sink.clone(), *n);
+                    #[cfg(not(feature = "rerun"))]
+                    let _ = rerun;
+                    let result = pipeline.process(&p.frame);
+                    let mut s = lock(stats);
+                    match result {
+                        Ok(()) => s.processed += 1,
+                        Err(e) => {
+                            s.inference_errors += 1;
+                            s.last_problem = Some(format!("inference failed: {e}"));
+                            tracing::error!("inference failed on frame {}: {e}", p.frame.sequence);
+                        }
+                    }
+                    for (sink, n) in &pipeline.sink_errors {
+                        if *n > 0 {
+                            s.sink_errors.insert(sink.clone(), *n);
+                        }
                     }
                 }
             }
+            if stop.load(Ordering::Relaxed) {
+                break;
+            }
         }
-        if stop.load(Ordering::Relaxed) {
-            break;
-        }
-    }
+}
 }
 
 /// Runs the node until `stop` is set (Ctrl-C), then shuts it down.

@@ -21,7 +21,7 @@ pub struct TrainArgs {
     /// A cache made by `densepcr data build` (default: the Sweet Home 3D cache).
     #[arg(long)]
     pub data: Option<PathBuf>,
-    /// Model preset: paper, paper-literal, psgn-fc, paper-divN, psgn-fc-divN.
+    /// Model preset: paper, paper-literal, residual, psgn-fc, paper-divN, psgn-fc-divN.
     #[arg(long, default_value = "paper")]
     pub config: String,
     /// Stage: base (EMD at 1024), dense0, dense1 (Chamfer on ground-truth input), finetune, psgn.
@@ -44,6 +44,11 @@ pub struct TrainArgs {
     /// to resume; the Adam moments start from zero. Ignored when the state exists.
     #[arg(long, value_name = "CHECKPOINT")]
     pub init: Option<PathBuf>,
+    /// With --init: variables whose name starts with PREFIX keep their fresh initialisation
+    /// (repeatable; e.g. `dense.` to train the dense stages of `--config residual` anew on the
+    /// shipped encoder).
+    #[arg(long, value_name = "PREFIX", requires = "init")]
+    pub init_skip: Vec<String>,
     /// Minutes between state checkpoints.
     #[arg(long, default_value_t = 5.0)]
     pub checkpoint_minutes: f64,
@@ -250,7 +255,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             eprintln!("--init {} ignored: resuming {}", init.display(), state_path.display());
         } else {
             let ck = checkpoint::Checkpoint::load(init, Some(&cfg)).with_context(|| format!("--init {}", init.display()))?;
-            ck.load_into(&varmap).with_context(|| format!("loading the weights of {}", init.display()))?;
+            ck.load_into_except(&varmap, &args.init_skip).with_context(|| format!("loading the weights of {}", init.display()))?;
             eprintln!("starting from the weights of {}", init.display());
         }
     }

@@ -200,13 +200,32 @@ fn data_build_train_export_info_end_to_end() {
     assert!(o.status.success(), "{:?}", text(&o));
     let (out, _) = text(&o);
     assert!(out.contains("CD×100 @1024") && out.contains("CD×100 @16384") && out.contains("mean over categories"), "{out}");
-    // --no-emd: Chamfer columns only, every row as wide as the header (no NaN cells).
+    assert!(out.contains("F@1% @1024") && out.contains("F@2% @16384"), "{out}");
+    // --no-emd: F-score and Chamfer columns only, every row as wide as the header (no NaN cells).
     assert!(!out.contains("EMD") && !out.contains("NaN"), "{out}");
     let widths: Vec<usize> = out.lines().filter(|l| l.starts_with('|')).map(|l| l.matches('|').count()).collect();
-    assert!(widths.len() >= 3 && widths.iter().all(|&w| w == 6), "{out}");
+    assert!(widths.len() >= 3 && widths.iter().all(|&w| w == 12), "{out}");
     let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
     assert_eq!(v["levels"], serde_json::json!([1024, 4096, 16384]));
     assert!(v["mean"][2]["chamfer_x100"].as_f64().is_some_and(|x| x.is_finite() && x > 0.0));
+    assert!(v["mean"][2]["f1"].as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)), "{v}");
+    // The dense stages alone: each given the ground truth's level below, the dense levels scored.
+    let o = densepcr(&[
+        "eval", "--checkpoint", e.to_str().expect("utf8"), "--data", d, "--no-emd", "--dense-input", "ground-truth", "--json",
+        json.to_str().expect("utf8"),
+    ]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    let (out, _) = text(&o);
+    assert!(out.contains("ground-truth input") && out.contains("F@1% @4096") && !out.contains("@1024"), "{out}");
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
+    assert_eq!(v["levels"], serde_json::json!([4096, 16384]));
+    assert_eq!(v["dense_input"], "ground-truth");
+    // The retrieval baseline: every level of the nearest train model's ground truth.
+    let o = densepcr(&["eval", "--checkpoint", e.to_str().expect("utf8"), "--data", d, "--no-emd", "--retrieval", "--json", json.to_str().expect("utf8")]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(text(&o).0.contains("retrieval baseline") && text(&o).0.contains("F@1% @16384"), "{:?}", text(&o));
+    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
+    assert_eq!(v["method"], "retrieval");
     // Inference on a rendered view writes every level in the asked format.
     let view = std::fs::read_dir(&data)
         .expect("cache")

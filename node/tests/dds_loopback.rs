@@ -178,7 +178,7 @@ fn pipeline_publishes_every_level_coarse_to_fine() {
     use candle_core::{DType, Device};
     use candle_nn::{VarBuilder, VarMap};
     use densepcr_model::net::{Config, DensePcr};
-    use densepcr_msgs::preprocess::INPUT_LEN;
+    const INPUT_LEN: usize = densepcr_model::net::INPUT_SIDE * densepcr_model::net::INPUT_SIDE * 3;
     use densepcr_node::pipeline::{Frame, Pipeline};
 
     let d = domain(2);

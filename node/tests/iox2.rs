@@ -7,7 +7,7 @@
 //! by what the parent published.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
-mod common;
+use densepcr_tests as common;
 
 use std::collections::HashMap;
 use std::io::{BufRead, BufReader};

@@ -4,7 +4,7 @@
 //! nothing subscribed the node does no inference.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test helpers: a panic is a failed test
 
-mod common;
+use densepcr_tests as common;
 
 use std::collections::HashMap;
 use std::path::PathBuf;

@@ -6,7 +6,7 @@
 
 #![cfg(feature = "rerun")]
 
-mod common;
+use densepcr_tests as common;
 
 use std::collections::{BTreeMap, BTreeSet};
 use std::io::BufReader;
@@ -223,13 +223,16 @@ fn pypi_reader_sees_entities_counts_points_and_timelines() {
     let drop_rows = timed(&d, "/drops", "Scalars:scalars");
     assert_eq!(drop_rows.iter().map(|(&f, r)| (f, scalar(r) as u64)).collect::<Vec<_>>(), vec![(0, drops(0)), (1, drops(1))]);
 
-    // The blueprint: image view, one 3-D view over all clouds, the latency plots.
+    // The blueprint: image view, one 3-D view per level, the latency plots.
     let mut views = BTreeSet::new();
     let mut queries = BTreeSet::new();
+    let mut views_3d = 0;
     for row in d["blueprint"].as_array().expect("blueprint rows") {
         if let Some(class) = row["data"].get("ViewBlueprint:class_identifier") {
             let origin = &row["data"]["ViewBlueprint:space_origin"]["values"][0];
-            views.insert(format!("{} {}", class["values"][0].as_str().expect("class"), origin.as_str().expect("origin")));
+            let class = class["values"][0].as_str().expect("class");
+            views_3d += usize::from(class == "3D");
+            views.insert(format!("{class} {}", origin.as_str().expect("origin")));
         }
         if let Some(q) = row["data"].get("ViewContents:query") {
             queries.insert(q["values"][0].as_str().expect("query").to_owned());
@@ -239,7 +242,10 @@ fn pypi_reader_sees_entities_counts_points_and_timelines() {
         .map(String::from)
         .into();
     assert_eq!(views, want);
-    assert!(queries.contains("/world/**"), "{queries:?}");
+    assert_eq!(views_3d, 3, "one 3-D view per level");
+    for n in [1024, 4096, 16384] {
+        assert!(queries.contains(&format!("/world/cloud_{n}")), "{queries:?}");
+    }
 }
 
 #[test]

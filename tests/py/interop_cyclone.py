@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""Cyclone DDS peer of node/tests/interop.rs: an independent DDS implementation (PyPI
+"""Cyclone DDS peer of tests/tests/interop.rs: an independent DDS implementation (PyPI
 `cyclonedds`, its own C library) drives the densepcr node in both directions.
 
 * publishes `sensor_msgs/Image` on `rt/<ns>/image` (best effort, like a camera driver),

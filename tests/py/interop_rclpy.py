@@ -1,5 +1,5 @@
 #!/usr/bin/env python3
-"""rclpy peer of node/tests/interop.rs: a real ROS 2 Jazzy client (PyPI ros-jazzy-rclpy over
+"""rclpy peer of tests/tests/interop.rs: a real ROS 2 Jazzy client (PyPI ros-jazzy-rclpy over
 rmw_fastrtps_cpp, i.e. Fast DDS) looks at the densepcr node the way `ros2 node list`,
 `ros2 topic info`, `ros2 param get/set` would, then drives it with images.
 

@@ -1,7 +1,7 @@
 #!/usr/bin/env python3
 """Summarise a Rerun .rrd with the PyPI rerun-sdk reader (independent of the crate that wrote
 it): per entity path, the number of timed rows, the component names, the point count of every
-Points3D row, and the timelines. Used by node/tests/demo.rs.
+Points3D row, and the timelines. Used by tests/tests/demo.rs.
 
 Usage: rrd_summary.py FILE.rrd  ->  JSON on stdout.
 """

@@ -1,5 +1,5 @@
 //! NumPy `.npy` point clouds: the `pointcloud_{1024,4096,16k}.npy` files the DensePCR and
-//! 3D-LMNet authors publish for ShapeNet (MODEL.md §7), read by `npyz`. Accepted: shape `(N, 3)`,
+//! 3D-LMNet authors publish for ShapeNet (docs/model.md §7), read by `npyz`. Accepted: shape `(N, 3)`,
 //! float32 or float64 of either byte order, C or Fortran order — what `np.save` writes for a
 //! float cloud.
 

@@ -1,4 +1,4 @@
-//! Pix3D: real photographs of IKEA furniture with the mesh of each object (MODEL.md §7), in its
+//! Pix3D: real photographs of IKEA furniture with the mesh of each object (docs/model.md §7), in its
 //! published layout:
 //! ```text
 //! <pix3d-dir>/pix3d.json   one record per photograph: img, mask, category, model, bbox

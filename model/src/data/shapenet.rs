@@ -1,4 +1,4 @@
-//! ShapeNetCore meshes, with the 3D-R2N2 renderings as views when given (MODEL.md §7).
+//! ShapeNetCore meshes, with the 3D-R2N2 renderings as views when given (docs/model.md §7).
 //!
 //! Published layouts read:
 //! ```text
@@ -19,7 +19,7 @@
 //! Only `pointcloud_16k.npy` is read: the cache keeps one cloud per model whose first 1024 /
 //! 4096 points are its nested FPS levels, so the 16k cloud is put in exact FPS order and its
 //! prefixes stand for the published 1024 and 4096 files (how the authors sampled those, and
-//! whether they nest in the 16k one, is undocumented: MODEL.md §7).
+//! whether they nest in the 16k one, is undocumented: docs/model.md §7).
 //!
 //! The category is the synset's name for the 13 categories 3D-R2N2 rendered (the taxonomy of
 //! the released code's `shapenet_taxonomy.py`), else the synset id; the id the split rule

@@ -1,9 +1,9 @@
 //! Chamfer distance, exact, on k-d trees (no N×M matrix).
 //!
-//! - Training loss (`tf_nndistance` + `reduce_mean` both ways, MODEL.md §5):
+//! - Training loss (`tf_nndistance` + `reduce_mean` both ways, docs/model.md §5):
 //!   `mean_i min_j |a_i - b_j|^2 + mean_j min_i |b_j - a_i|^2`, with its exact (sub)gradient: the
 //!   nearest neighbours are held fixed, as the TF op's gradient does.
-//! - Metric (MODEL.md §6): `mean_i sqrt(min_j |a_i - b_j|^2) + mean_j sqrt(...)`, non-squared
+//! - Metric (docs/model.md §6): `mean_i sqrt(min_j |a_i - b_j|^2) + mean_j sqrt(...)`, non-squared
 //!   (multiply by 100 for the reported figure; see `metrics`).
 //!
 //! Squared distances are `(dx*dx + dy*dy) + dz*dz` in f32; the means are accumulated in f64.

@@ -1,5 +1,5 @@
 //! Fan et al.'s `approxmatch` + `matchcost` (PSGN / latent_3d_points `tf_approxmatch_g.cu`), the EMD
-//! DensePCR trains with (MODEL.md §5), reproducing the kernel's schedule:
+//! DensePCR trains with (docs/model.md §5), reproducing the kernel's schedule:
 //!
 //! - remaining masses `remL = multiL`, `remR = multiR` (1 and n/m, or m/n and 1);
 //! - 10 levels `-4^j`, j = 7..-1, then 0; per level, with `E_kl = exp(level · d2_kl)` and

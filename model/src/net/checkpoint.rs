@@ -179,8 +179,14 @@ impl Checkpoint {
 
     /// Copies the weights into a `VarMap` (to continue training from them).
     pub fn load_into(&self, varmap: &VarMap) -> candle_core::Result<()> {
+        self.load_into_except(varmap, &[])
+    }
+
+    /// As `load_into`, but variables whose name starts with one of `skip` keep their value (a
+    /// fresh initialisation, e.g. `dense.` for stages whose output means something else now).
+    pub fn load_into_except(&self, varmap: &VarMap, skip: &[String]) -> candle_core::Result<()> {
         let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?;
-        for (name, var) in data.iter() {
+        for (name, var) in data.iter().filter(|(name, _)| !skip.iter().any(|p| name.starts_with(p.as_str()))) {
             let t = self.tensors.get(name).ok_or_else(|| candle_core::Error::CannotFindTensor { path: name.clone() })?;
             var.set(t)?;
         }

@@ -1,6 +1,6 @@
 //! Network configuration with named presets, in the candle-transformers manner.
 //!
-//! The `paper` preset is the network of the authors' released code (MODEL.md §1–2): 16 convs,
+//! The `paper` preset is the network of the authors' released code (docs/model.md §1–2): 16 convs,
 //! FC-512, FC decoder [256, 256, 1024·3], then two dense stages ×4 with radii 0.1 and 0.05.
 
 use serde::{Deserialize, Serialize};
@@ -21,7 +21,7 @@ pub enum CentreOrder {
     #[default]
     Aligned,
     /// The released code: rows come out in farthest-point-sampling order but are concatenated
-    /// with the input points in their own order (MODEL.md §2 step 5).
+    /// with the input points in their own order (docs/model.md §2 step 5).
     Fps,
 }
 
@@ -64,7 +64,15 @@ pub struct Config {
     /// Half the side of the 2-D folding grid (the grid is linspace(-g, g, 2)²).
     pub grid_half_side: f32,
     pub centre_order: CentreOrder,
+    /// Dense stages output their input point plus the decoder's value (PCN's `fine = mlp + center`)
+    /// instead of absolute xyz. Not in the released code (docs/model.md §2 step 7); the `residual`
+    /// preset. Absent from older checkpoints' JSON, which read as `false`.
+    #[serde(default)]
+    pub residual: bool,
 }
+
+/// Side of the paper network's square input image (`Config::image_side` of every preset).
+pub const INPUT_SIDE: usize = 128;
 
 /// The 16 convs of the released code (and of PSGN's 128×128 R2N2 model).
 fn paper_convs(div: usize) -> Vec<ConvSpec> {
@@ -107,7 +115,7 @@ impl Config {
         Self {
             name: if div == 1 { "paper".into() } else { format!("paper-div{div}") },
             arch: Arch::DensePcr,
-            image_side: 128,
+            image_side: INPUT_SIDE,
             convs: paper_convs(div),
             bottleneck: 512 / div,
             decoder_hidden: vec![256 / div, 256 / div],
@@ -116,7 +124,14 @@ impl Config {
             upsample: 4,
             grid_half_side: 0.1,
             centre_order: CentreOrder::Aligned,
+            residual: false,
         }
+    }
+
+    /// `paper` with residual dense stages: each copy is its input point plus a learned offset,
+    /// so a stage starts near the surface it is given instead of learning xyz through its MLP.
+    pub fn residual() -> Self {
+        Self { name: "residual".into(), residual: true, ..Self::paper() }
     }
 
     /// PSGN-FC as DensePCR compares against it: the same encoder, FC [256, 256, 16384·3].
@@ -135,11 +150,12 @@ impl Config {
         }
     }
 
-    /// A preset by name: `paper`, `paper-literal`, `psgn-fc`, `paper-divN`, `psgn-fc-divN`.
+    /// A preset by name: `paper`, `paper-literal`, `residual`, `psgn-fc`, `paper-divN`, `psgn-fc-divN`.
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
             "paper-literal" => Some(Self::paper_literal()),
+            "residual" => Some(Self::residual()),
             "psgn-fc" => Some(Self::psgn_fc()),
             _ => {
                 if let Some(d) = name.strip_prefix("paper-div") {
@@ -154,8 +170,8 @@ impl Config {
     }
 
     /// The preset names `preset` knows (with example divisors).
-    pub const PRESETS: [&'static str; 6] =
-        ["paper", "paper-literal", "psgn-fc", "paper-div4", "paper-div8", "psgn-fc-div8"];
+    pub const PRESETS: [&'static str; 7] =
+        ["paper", "paper-literal", "residual", "psgn-fc", "paper-div4", "paper-div8", "psgn-fc-div8"];
 
     /// Point count at every level: [1024, 4096, 16384] for the paper.
     pub fn levels(&self) -> Vec<usize> {
@@ -166,6 +182,11 @@ impl Config {
             out.push(n);
         }
         out
+    }
+
+    /// Values of one input image: side × side × 3 (HWC, raw 0..255).
+    pub fn input_len(&self) -> usize {
+        self.image_side * self.image_side * 3
     }
 
     /// Spatial side after the convs (TF SAME: ceil(side / stride) per layer).

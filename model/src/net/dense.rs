@@ -1,4 +1,4 @@
-//! The dense reconstruction stage N → 4N (`densenet()` of the released code, MODEL.md §2).
+//! The dense reconstruction stage N → 4N (`densenet()` of the released code, docs/model.md §2).
 //!
 //! Global PointNet feature, per-point local feature from a ball-query group, a 2-D folding
 //! grid per copy, and an MLP to absolute xyz. Written by hand: no crate has this stage.
@@ -49,6 +49,7 @@ pub struct DenseStage {
     spec: DenseSpec,
     order: CentreOrder,
     upsample: usize,
+    residual: bool,
     grid: Tensor,
     /// The weights as plain values for the fused inference path, copied once: `None` when they
     /// are trained variables (or not f32 on the CPU), which they stay for the stage's life.
@@ -68,6 +69,7 @@ impl DenseStage {
             spec: spec.clone(),
             order: cfg.centre_order,
             upsample: cfg.upsample,
+            residual: cfg.residual,
             grid,
             inference: Arc::default(),
         })
@@ -130,6 +132,7 @@ impl DenseStage {
                     grid: self.grid.flatten_all()?.to_vec1()?,
                     upsample: self.upsample,
                     k: self.spec.k,
+                    residual: self.residual,
                 })
             } else {
                 None
@@ -182,7 +185,12 @@ impl DenseStage {
             .broadcast_add(&per_copy.reshape((1, 1, up, c1))?)?
             .relu()?
             .reshape((b, n * up, c1))?; // output j = up·i + g
-        run_mlp(&self.decoder[1..], &h) // [B, 4N, 3], absolute xyz (no ReLU on the last layer)
+        let xyz = run_mlp(&self.decoder[1..], &h)?; // [B, 4N, 3] (no ReLU on the last layer)
+        if !self.residual {
+            return Ok(xyz); // absolute xyz, as the released code
+        }
+        let centres = pts.unsqueeze(2)?.broadcast_as((b, n, up, 3))?.reshape((b, n * up, 3))?;
+        xyz + centres
     }
 
     pub fn spec(&self) -> &DenseSpec {

@@ -84,7 +84,7 @@ impl Dense {
         }
         let wt = Mat::row_major(&self.weight, c_out, c_in)?.t();
         sgemm::matmul_into_serial(out, Mat::row_major(&x[..rows * c_in], rows, c_in)?, wt, false)?;
-        super::conv::bias_act_rows(out, &self.bias, self.relu);
+        super::conv_geom::bias_act_rows(out, &self.bias, self.relu);
         Ok(())
     }
 }
@@ -113,6 +113,8 @@ pub(crate) struct StageWeights {
     pub grid: Vec<f32>,
     pub upsample: usize,
     pub k: usize,
+    /// Add each copy's input point to the decoder's output (`Config::residual`).
+    pub residual: bool,
 }
 
 /// Scratch buffers of one task, reused across its blocks.
@@ -252,6 +254,12 @@ impl StageWeights {
                 }
                 let xyz = run_layers(&self.decoder[1..], &s.input[..cn * up * c1], cn * up, &mut s.a, &mut s.b)?;
                 out_blk.copy_from_slice(xyz);
+                if self.residual {
+                    for (i, copies) in out_blk.chunks_exact_mut(up * 3).enumerate() {
+                        let p = &pts[(i0 + i) * 3..(i0 + i) * 3 + 3];
+                        copies.chunks_exact_mut(3).for_each(|q| q.iter_mut().zip(p).for_each(|(q, &p)| *q += p));
+                    }
+                }
                 Ok::<_, FusedError>(())
             })
         })?;
@@ -301,6 +309,7 @@ mod tests {
             grid: vec![-0.1, -0.1, 0.1, -0.1, -0.1, 0.1, 0.1, 0.1],
             upsample: 4,
             k: 2,
+            residual: false,
         }
     }
 

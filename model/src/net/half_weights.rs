@@ -111,7 +111,7 @@ impl candle_core::CustomOp2 for HalfLinearOp<'_> {
         bs: &candle_core::CpuStorage,
         bl: &candle_core::Layout,
     ) -> candle_core::Result<(candle_core::CpuStorage, candle_core::Shape)> {
-        use super::conv::{bias_act, contiguous_f32, gemm_err};
+        use super::conv_geom::{bias_act, contiguous_f32, gemm_err};
         let x = contiguous_f32(xs, xl, self.name())?;
         let bias = contiguous_f32(bs, bl, self.name())?;
         let (m, k) = xl.shape().dims2()?;

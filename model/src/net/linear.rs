@@ -11,7 +11,8 @@
 use candle_core::{CpuStorage, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
 use candle_nn::VarBuilder;
 
-use super::conv::{ColumnSum, ReluMask, bias_act, bias_act_rows, contiguous_f32, gemm_err, rows_per_task};
+use super::conv::{ColumnSum, ReluMask};
+use super::conv_geom::{bias_act, bias_act_rows, contiguous_f32, gemm_err, rows_per_task};
 use super::sgemm::{self, GemmError, Mat};
 
 /// Rows per block when a product is split into row blocks (one thread each).

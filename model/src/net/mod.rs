@@ -3,6 +3,7 @@
 pub mod checkpoint;
 pub mod config;
 pub mod conv;
+pub(crate) mod conv_geom;
 pub mod dense;
 mod dense_infer;
 pub mod encoder;
@@ -14,6 +15,6 @@ pub mod pyramid;
 pub mod sgemm;
 pub mod winograd;
 
-pub use config::{Arch, CentreOrder, Config, ConvSpec, DenseSpec};
+pub use config::{Arch, CentreOrder, Config, ConvSpec, DenseSpec, INPUT_SIDE};
 pub use params::ParamCounts;
 pub use pyramid::DensePcr;

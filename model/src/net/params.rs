@@ -45,7 +45,7 @@ impl ParamCounts {
         Self { convs, latent_fc, decoder, dense, total }
     }
 
-    /// What the paper counts: everything after the 16 convs (MODEL.md §4).
+    /// What the paper counts: everything after the 16 convs (docs/model.md §4).
     pub fn without_convs(&self) -> usize {
         self.total - self.convs
     }

@@ -14,7 +14,7 @@
 
 use rayon::prelude::*;
 
-use super::conv::ConvGeom;
+use super::conv_geom::ConvGeom;
 use super::sgemm::{self, GemmError, Mat};
 
 /// A kernel or input that does not fit the transform, or a product that failed.
@@ -287,7 +287,8 @@ pub fn conv3x3(g: &ConvGeom, x: &[f32], w: &WinogradWeights, bias: &[f32], relu:
 #[allow(clippy::unwrap_used, clippy::expect_used)]
 mod tests {
     use super::*;
-    use crate::net::conv::{bias_act_rows, conv_gemm};
+    use crate::net::conv::conv_gemm;
+    use crate::net::conv_geom::bias_act_rows;
 
     fn values(len: usize, seed: u32) -> Vec<f32> {
         (0..len).map(|i| ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32 / (1u32 << 24) as f32 - 0.5).collect()

@@ -3,7 +3,7 @@
 
 use std::collections::HashMap;
 
-use crate::net::conv::{contiguous_f32, contiguous_f32_mut};
+use crate::net::conv_geom::{contiguous_f32, contiguous_f32_mut};
 use candle_core::{CpuStorage, DType, InplaceOp2, InplaceOp3, Layout, Result, Tensor, Var, backprop::GradStore};
 
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -1,4 +1,4 @@
-//! The paper's training schedule (MODEL.md §5): what each stage optimises and on what input.
+//! The paper's training schedule (docs/model.md §5): what each stage optimises and on what input.
 
 use candle_core::{Module as _, Result, Tensor, Var};
 use candle_nn::VarMap;

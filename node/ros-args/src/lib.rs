@@ -26,6 +26,8 @@
 //! `nan(...)` payloads are strings here, not doubles.
 //! Each is covered by a test below.
 
+#![forbid(unsafe_code)]
+
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 

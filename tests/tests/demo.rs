@@ -3,7 +3,7 @@
 //! `mcap-ros2-support`, `rosbags`) and the `.rrd` by the PyPI Rerun reader.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test helpers: a panic is a failed test
 
-mod common;
+use densepcr_tests as common;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -20,7 +20,7 @@ fn repo() -> PathBuf {
 fn demo_reconstructs_every_frame_and_writes_readable_files() {
     let out = std::env::temp_dir().join(format!("densepcr-demo-test-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let run = Command::new(env!("CARGO_BIN_EXE_densepcr"))
+    let run = Command::new(densepcr_tests::densepcr_bin())
         .args(["demo", "--out"])
         .arg(&out)
         .current_dir(repo())
@@ -85,10 +85,9 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
         assert_eq!(topics["/camera/image_raw"]["msgtype"], "sensor_msgs/msg/Image");
     }
 
-    // The Rerun reader: the three level entities with every frame's points, and the image.
-    if cfg!(feature = "rerun")
-        && let Some(py) = common::venv_python("rerun")
-    {
+    // The Rerun reader: the three level entities with every frame's points, and the image (the
+    // binary has the `rerun` feature: this crate's node dependency turns it on).
+    if let Some(py) = common::venv_python("rerun") {
         let r = Command::new(py).arg(repo().join("tests/py/rrd_summary.py")).arg(out.join("demo.rrd")).output().expect("rrd_summary.py");
         assert!(r.status.success(), "rerun reader: {}", String::from_utf8_lossy(&r.stderr));
         let v: Value = serde_json::from_slice(&r.stdout).expect("json");

@@ -23,7 +23,7 @@ fn scratch(tag: &str) -> PathBuf {
 }
 
 fn replay(out: &Path, checkpoint: Option<&Path>, threads: &str) {
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_densepcr"));
+    let mut cmd = Command::new(densepcr_tests::densepcr_bin());
     cmd.arg("replay").arg(repo().join("bags/samples/sample.mcap")).arg("--out").arg(out);
     if let Some(c) = checkpoint {
         cmd.arg("--checkpoint").arg(c);

@@ -7,7 +7,7 @@
 //! Needs root (`ip netns`); outside CI it skips with a SKIPPED line when it cannot make them.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
 
-mod common;
+use densepcr_tests as common;
 
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
@@ -61,7 +61,8 @@ impl Netns {
 
     fn spawn(&self, i: usize, args: &[&str], log: &Path) -> Child {
         Command::new("ip")
-            .args(["netns", "exec", &self.names[i], env!("CARGO_BIN_EXE_densepcr")])
+            .args(["netns", "exec", &self.names[i]])
+            .arg(densepcr_tests::densepcr_bin())
             .args(args)
             // The subnet, not loopback: the only way between the two is the veth.
             .env_remove("ROS_LOCALHOST_ONLY")

@@ -22,7 +22,7 @@
 //! tests skip loudly, or fail under `CI`.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test helpers: a panic is a failed test
 
-mod common;
+use densepcr_tests as common;
 
 use std::io::{BufRead, BufReader, Read};
 use std::path::{Path, PathBuf};
