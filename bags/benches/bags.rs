@@ -20,7 +20,11 @@ fn cloud(i: u64) -> densepcr_msgs::sensor_msgs::PointCloud2 {
             [x, (x * 7.3).sin() * 0.5, (x * 3.1).cos() * 0.5]
         })
         .collect();
-    to_point_cloud2(&pts, Header { stamp: Time::from_nanos(i as i64 * 33_000_000), frame_id: "object".into() }).expect("cloud")
+    to_point_cloud2(
+        &pts,
+        Header { stamp: Time::from_nanos(i as i64 * 33_000_000), frame_id: "object".into() },
+    )
+    .expect("cloud")
 }
 
 fn bench(c: &mut Criterion) {
@@ -31,12 +35,20 @@ fn bench(c: &mut Criterion) {
     let mut g = c.benchmark_group("record_16384");
     g.sample_size(10);
     g.throughput(Throughput::Bytes(bytes));
-    for (name, compression) in [("zstd", Compression::Zstd), ("lz4", Compression::Lz4), ("none", Compression::None)] {
+    for (name, compression) in
+        [("zstd", Compression::Zstd), ("lz4", Compression::Lz4), ("none", Compression::None)]
+    {
         let path = dir.join(format!("{name}.mcap"));
         g.bench_function(name, |b| {
             b.iter(|| {
-                let mut w = BagWriter::create(&path, WriterOptions { compression, ..WriterOptions::default() }).expect("create");
-                let t = w.add_topic("/densepcr/points_16384", Kind::PointCloud2, &[Qos::reliable(5)]).expect("topic");
+                let mut w = BagWriter::create(
+                    &path,
+                    WriterOptions { compression, ..WriterOptions::default() },
+                )
+                .expect("create");
+                let t = w
+                    .add_topic("/densepcr/points_16384", Kind::PointCloud2, &[Qos::reliable(5)])
+                    .expect("topic");
                 for (i, m) in clouds.iter().enumerate() {
                     w.write(t, m, i as u64).expect("write");
                 }

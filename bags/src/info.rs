@@ -21,7 +21,8 @@ pub fn format_time(ns: u64) -> String {
     let day = doy - (153 * mp + 2) / 5 + 1;
     let month = if mp < 10 { mp + 3 } else { mp - 9 };
     let year = yoe + era * 400 + i64::from(month <= 2);
-    const MONTHS: [&str; 12] = ["Jan", "Feb", "Mar", "Apr", "May", "Jun", "Jul", "Aug", "Sep", "Oct", "Nov", "Dec"];
+    const MONTHS: [&str; 12] =
+        ["Jan", "Feb", "Mar", "Apr", "May", "Jun", "Jul", "Aug", "Sep", "Oct", "Nov", "Dec"];
     let name = MONTHS[(month as usize).clamp(1, 12) - 1];
     format!(
         "{name} {day:2} {year} {:02}:{:02}:{:02}.{frac:09} ({secs}.{frac:09})",
@@ -50,12 +51,14 @@ pub fn render(bag: &Bag) -> String {
     let _ = writeln!(o, "Files:             {}", names.join("\n                   "));
     let _ = writeln!(o, "Bag size:          {}", human_size(size));
     let _ = writeln!(o, "Storage id:        mcap");
-    let profile: Vec<String> = bag.files.iter().map(|f| f.profile.clone().unwrap_or_else(|| "?".into())).collect();
+    let profile: Vec<String> =
+        bag.files.iter().map(|f| f.profile.clone().unwrap_or_else(|| "?".into())).collect();
     let _ = writeln!(o, "Profile:           {}", profile.join(", "));
     match bag.time_range() {
         Some((start, end)) => {
             let d = end - start;
-            let _ = writeln!(o, "Duration:          {}.{:09}s", d / 1_000_000_000, d % 1_000_000_000);
+            let _ =
+                writeln!(o, "Duration:          {}.{:09}s", d / 1_000_000_000, d % 1_000_000_000);
             let _ = writeln!(o, "Start:             {}", format_time(start));
             let _ = writeln!(o, "End:               {}", format_time(end));
         }
@@ -69,13 +72,18 @@ pub fn render(bag: &Bag) -> String {
     for f in &bag.files {
         for c in &f.chunks {
             chunks += 1;
-            let name = if c.compression.is_empty() { "none".to_owned() } else { c.compression.clone() };
+            let name =
+                if c.compression.is_empty() { "none".to_owned() } else { c.compression.clone() };
             if !compressions.contains(&name) {
                 compressions.push(name);
             }
         }
     }
-    let comp = if compressions.is_empty() { "none (unchunked)".to_owned() } else { format!("{} ({chunks} chunks)", compressions.join(", ")) };
+    let comp = if compressions.is_empty() {
+        "none (unchunked)".to_owned()
+    } else {
+        format!("{} ({chunks} chunks)", compressions.join(", "))
+    };
     let _ = writeln!(o, "Chunk compression: {comp}");
     let _ = write!(o, "Topic information: ");
     for (i, t) in bag.topics.iter().enumerate() {
@@ -103,7 +111,11 @@ pub fn render(bag: &Bag) -> String {
     }
     for f in &bag.files {
         if let Some(stop) = &f.stop {
-            let _ = writeln!(o, "Damaged:           {}: reading stopped at byte {}: {}", f.name, stop.offset, stop.reason);
+            let _ = writeln!(
+                o,
+                "Damaged:           {}: reading stopped at byte {}: {}",
+                f.name, stop.offset, stop.reason
+            );
         }
     }
     o
@@ -115,8 +127,14 @@ mod tests {
 
     #[test]
     fn times_format_in_utc() {
-        assert_eq!(format_time(1_700_000_000_123_456_789), "Nov 14 2023 22:13:20.123456789 (1700000000.123456789)");
+        assert_eq!(
+            format_time(1_700_000_000_123_456_789),
+            "Nov 14 2023 22:13:20.123456789 (1700000000.123456789)"
+        );
         assert_eq!(format_time(0), "Jan  1 1970 00:00:00.000000000 (0.000000000)");
-        assert_eq!(format_time(951_782_400_000_000_000), "Feb 29 2000 00:00:00.000000000 (951782400.000000000)");
+        assert_eq!(
+            format_time(951_782_400_000_000_000),
+            "Feb 29 2000 00:00:00.000000000 (951782400.000000000)"
+        );
     }
 }

@@ -89,12 +89,24 @@ pub fn lengths_fit(opcode: u8, body: &[u8]) -> bool {
     let mut c = Cursor { rest: body };
     let ok = match opcode {
         op::HEADER => c.bytes32().and_then(|_| c.bytes32()),
-        op::SCHEMA => c.skip(2).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()),
-        op::CHANNEL => c.skip(4).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()).and_then(|_| c.string_map()),
+        op::SCHEMA => {
+            c.skip(2).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()).and_then(|_| c.bytes32())
+        }
+        op::CHANNEL => c
+            .skip(4)
+            .and_then(|_| c.bytes32())
+            .and_then(|_| c.bytes32())
+            .and_then(|_| c.string_map()),
         op::CHUNK => c.skip(28).and_then(|_| c.bytes32()).and_then(|_| c.bytes64()),
         op::MESSAGE_INDEX => c.skip(2).and_then(|_| c.entries32(MESSAGE_INDEX_ENTRY)),
-        op::CHUNK_INDEX => c.skip(32).and_then(|_| c.entries32(ID_OFFSET_ENTRY)).and_then(|_| c.skip(8)).and_then(|_| c.bytes32()),
-        op::ATTACHMENT => c.skip(16).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()).and_then(|_| c.bytes64()),
+        op::CHUNK_INDEX => c
+            .skip(32)
+            .and_then(|_| c.entries32(ID_OFFSET_ENTRY))
+            .and_then(|_| c.skip(8))
+            .and_then(|_| c.bytes32()),
+        op::ATTACHMENT => {
+            c.skip(16).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()).and_then(|_| c.bytes64())
+        }
         op::ATTACHMENT_INDEX => c.skip(40).and_then(|_| c.bytes32()).and_then(|_| c.bytes32()),
         op::STATISTICS => c.skip(42).and_then(|_| c.entries32(ID_OFFSET_ENTRY)),
         op::METADATA => c.bytes32().and_then(|_| c.string_map()),
@@ -170,7 +182,10 @@ mod tests {
         match mcap::read::parse_record(op::CHUNK_INDEX, &good) {
             Ok(mcap::records::Record::ChunkIndex(ci)) => {
                 assert_eq!(ci.message_index_offsets.into_iter().collect::<Vec<_>>(), [(7, 1513)]);
-                assert_eq!((ci.message_index_length, ci.compression.as_str(), ci.uncompressed_size), (26, "zstd", 5601));
+                assert_eq!(
+                    (ci.message_index_length, ci.compression.as_str(), ci.uncompressed_size),
+                    (26, "zstd", 5601)
+                );
             }
             other => panic!("mcap read {other:?}"),
         }
@@ -179,7 +194,10 @@ mod tests {
         // `message_index_length` and `compression` from bytes 5 further on, where this body's
         // "std" and the next byte make a 2.4 GB string length (so mcap is not run on it here).
         assert!(!lengths_fit(op::CHUNK_INDEX, &chunk_index(5, &entry[..5])));
-        assert!(!lengths_fit(op::CHUNK_INDEX, &chunk_index(15, &[entry.clone(), entry[..5].to_vec()].concat())));
+        assert!(!lengths_fit(
+            op::CHUNK_INDEX,
+            &chunk_index(15, &[entry.clone(), entry[..5].to_vec()].concat())
+        ));
 
         let mut index = 3u16.to_le_bytes().to_vec();
         index.extend(32u32.to_le_bytes());

@@ -94,7 +94,10 @@ impl BagMetadata {
         o += &format!("{i}version: {}\n", self.version);
         o += &format!("{i}storage_identifier: {}\n", scalar(&self.storage_identifier));
         o += &format!("{i}duration:\n{i}  nanoseconds: {}\n", self.duration_ns);
-        o += &format!("{i}starting_time:\n{i}  nanoseconds_since_epoch: {}\n", self.starting_time_ns);
+        o += &format!(
+            "{i}starting_time:\n{i}  nanoseconds_since_epoch: {}\n",
+            self.starting_time_ns
+        );
         o += &format!("{i}message_count: {}\n", self.message_count);
         if self.topics.is_empty() {
             o += &format!("{i}topics_with_message_count: []\n");
@@ -125,7 +128,10 @@ impl BagMetadata {
         o += &format!("{i}files:\n");
         for f in &self.files {
             o += &format!("{i}  - path: {}\n", scalar(&f.path));
-            o += &format!("{i}    starting_time:\n{i}      nanoseconds_since_epoch: {}\n", f.starting_time_ns);
+            o += &format!(
+                "{i}    starting_time:\n{i}      nanoseconds_since_epoch: {}\n",
+                f.starting_time_ns
+            );
             o += &format!("{i}    duration:\n{i}      nanoseconds: {}\n", f.duration_ns);
             o += &format!("{i}    message_count: {}\n", f.message_count);
         }
@@ -154,13 +160,17 @@ impl BagMetadata {
             return Err(MetadataError::NoBagInformation);
         }
         let get = |k: &str| info.as_mapping_get(k);
-        let u = |y: Option<&Yaml<'_>>| y.and_then(Yaml::as_integer).and_then(|v| u64::try_from(v).ok());
+        let u =
+            |y: Option<&Yaml<'_>>| y.and_then(Yaml::as_integer).and_then(|v| u64::try_from(v).ok());
         let s = |y: Option<&Yaml<'_>>| y.and_then(Yaml::as_str).map(str::to_owned);
-        let version = get("version").and_then(Yaml::as_integer).ok_or(MetadataError::BadField("version"))?;
+        let version =
+            get("version").and_then(Yaml::as_integer).ok_or(MetadataError::BadField("version"))?;
         let mut topics = Vec::new();
         if let Some(seq) = get("topics_with_message_count").and_then(Yaml::as_sequence) {
             for t in seq {
-                let m = t.as_mapping_get("topic_metadata").ok_or(MetadataError::BadField("topic_metadata"))?;
+                let m = t
+                    .as_mapping_get("topic_metadata")
+                    .ok_or(MetadataError::BadField("topic_metadata"))?;
                 let name = s(m.as_mapping_get("name")).ok_or(MetadataError::BadField("name"))?;
                 let qos_node = m.as_mapping_get("offered_qos_profiles");
                 let offered = match qos_node {
@@ -171,10 +181,13 @@ impl BagMetadata {
                 }
                 .map_err(|source| MetadataError::Qos { topic: name.clone(), source })?;
                 topics.push(TopicMetadata {
-                    type_name: s(m.as_mapping_get("type")).ok_or(MetadataError::BadField("type"))?,
-                    serialization_format: s(m.as_mapping_get("serialization_format")).unwrap_or_else(|| "cdr".into()),
+                    type_name: s(m.as_mapping_get("type"))
+                        .ok_or(MetadataError::BadField("type"))?,
+                    serialization_format: s(m.as_mapping_get("serialization_format"))
+                        .unwrap_or_else(|| "cdr".into()),
                     offered_qos_profiles: offered,
-                    type_description_hash: s(m.as_mapping_get("type_description_hash")).unwrap_or_default(),
+                    type_description_hash: s(m.as_mapping_get("type_description_hash"))
+                        .unwrap_or_default(),
                     message_count: u(t.as_mapping_get("message_count")).unwrap_or(0),
                     name,
                 });
@@ -187,9 +200,12 @@ impl BagMetadata {
         Ok(Self {
             version,
             storage_identifier: s(get("storage_identifier")).unwrap_or_default(),
-            duration_ns: u(get("duration").and_then(|d| d.as_mapping_get("nanoseconds"))).unwrap_or(0),
-            starting_time_ns: u(get("starting_time").and_then(|d| d.as_mapping_get("nanoseconds_since_epoch")))
+            duration_ns: u(get("duration").and_then(|d| d.as_mapping_get("nanoseconds")))
                 .unwrap_or(0),
+            starting_time_ns: u(
+                get("starting_time").and_then(|d| d.as_mapping_get("nanoseconds_since_epoch"))
+            )
+            .unwrap_or(0),
             message_count: u(get("message_count")).unwrap_or(0),
             topics,
             compression_format: s(get("compression_format")).unwrap_or_default(),
@@ -231,7 +247,12 @@ mod tests {
                 message_count: 2,
             }],
             relative_file_paths: vec!["b_0.mcap".into()],
-            files: vec![FileInformation { path: "b_0.mcap".into(), starting_time_ns: 1, duration_ns: 5, message_count: 2 }],
+            files: vec![FileInformation {
+                path: "b_0.mcap".into(),
+                starting_time_ns: 1,
+                duration_ns: 5,
+                message_count: 2,
+            }],
             ros_distro: "jazzy".into(),
             ..Default::default()
         };

@@ -100,7 +100,12 @@ pub struct Qos {
 impl Qos {
     /// What a publisher offers, as rosbag2 records it from the graph: the time policies of
     /// an unset profile come back from the RMW as infinite.
-    pub fn offered(history: History, depth: u64, reliability: Reliability, durability: Durability) -> Self {
+    pub fn offered(
+        history: History,
+        depth: u64,
+        reliability: Reliability,
+        durability: Durability,
+    ) -> Self {
         Self {
             history,
             depth,
@@ -136,7 +141,10 @@ pub enum QosError {
 }
 
 fn dump_duration(out: &mut String, indent: &str, key: &str, d: Duration) {
-    out.push_str(&format!("{indent}{key}:\n{indent}  sec: {}\n{indent}  nsec: {}\n", d.sec, d.nsec));
+    out.push_str(&format!(
+        "{indent}{key}:\n{indent}  sec: {}\n{indent}  nsec: {}\n",
+        d.sec, d.nsec
+    ));
 }
 
 fn dump_profile(out: &mut String, q: &Qos, first: &str, indent: &str) {
@@ -180,7 +188,12 @@ fn int(y: &Yaml<'_>) -> Option<i64> {
     y.as_integer().or_else(|| y.as_str().and_then(|s| s.trim().parse().ok()))
 }
 
-fn policy<T>(y: Option<&Yaml<'_>>, from_int: fn(i64) -> Option<T>, from_str: fn(&str) -> Option<T>, unknown: T) -> Option<T> {
+fn policy<T>(
+    y: Option<&Yaml<'_>>,
+    from_int: fn(i64) -> Option<T>,
+    from_str: fn(&str) -> Option<T>,
+    unknown: T,
+) -> Option<T> {
     let y = y?;
     if let Some(v) = y.as_integer() {
         return Some(from_int(v).unwrap_or(unknown));
@@ -209,15 +222,32 @@ pub(crate) fn from_node(node: &Yaml<'_>) -> Result<Vec<Qos>, QosError> {
         }
         let bad = |field| QosError::BadField { index, field };
         let get = |k: &str| item.as_mapping_get(k);
-        let history = policy(get("history"), History::from_int, History::from_str_name, History::Unknown)
-            .ok_or(bad("history"))?;
-        let depth = get("depth").and_then(int).and_then(|d| u64::try_from(d).ok()).ok_or(bad("depth"))?;
-        let reliability = policy(get("reliability"), Reliability::from_int, Reliability::from_str_name, Reliability::Unknown)
-            .ok_or(bad("reliability"))?;
-        let durability = policy(get("durability"), Durability::from_int, Durability::from_str_name, Durability::Unknown)
-            .ok_or(bad("durability"))?;
-        let liveliness = policy(get("liveliness"), Liveliness::from_int, Liveliness::from_str_name, Liveliness::Unknown)
-            .ok_or(bad("liveliness"))?;
+        let history =
+            policy(get("history"), History::from_int, History::from_str_name, History::Unknown)
+                .ok_or(bad("history"))?;
+        let depth =
+            get("depth").and_then(int).and_then(|d| u64::try_from(d).ok()).ok_or(bad("depth"))?;
+        let reliability = policy(
+            get("reliability"),
+            Reliability::from_int,
+            Reliability::from_str_name,
+            Reliability::Unknown,
+        )
+        .ok_or(bad("reliability"))?;
+        let durability = policy(
+            get("durability"),
+            Durability::from_int,
+            Durability::from_str_name,
+            Durability::Unknown,
+        )
+        .ok_or(bad("durability"))?;
+        let liveliness = policy(
+            get("liveliness"),
+            Liveliness::from_int,
+            Liveliness::from_str_name,
+            Liveliness::Unknown,
+        )
+        .ok_or(bad("liveliness"))?;
         out.push(Qos {
             history,
             depth,

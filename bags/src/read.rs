@@ -33,7 +33,10 @@ pub struct ReadOptions {
 
 impl Default for ReadOptions {
     fn default() -> Self {
-        Self { max_record_bytes: 1 << 30, max_message_bytes: densepcr_msgs::cdr::DEFAULT_MAX_MESSAGE_BYTES }
+        Self {
+            max_record_bytes: 1 << 30,
+            max_message_bytes: densepcr_msgs::cdr::DEFAULT_MAX_MESSAGE_BYTES,
+        }
     }
 }
 
@@ -184,7 +187,13 @@ impl Scanner<'_> {
         let info = SchemaInfo { name: header.name, encoding: header.encoding, data: data.to_vec() };
         match self.scan.schemas.get(&header.id) {
             Some(old) if *old != info => {
-                self.problem(offset, format!("schema {} redefined differently ({:?} vs {:?})", header.id, old.name, info.name));
+                self.problem(
+                    offset,
+                    format!(
+                        "schema {} redefined differently ({:?} vs {:?})",
+                        header.id, old.name, info.name
+                    ),
+                );
             }
             Some(_) => {}
             None => {
@@ -196,12 +205,24 @@ impl Scanner<'_> {
     fn add_channel(&mut self, offset: u64, ch: records::Channel) {
         match self.scan.channels.get(&ch.id) {
             Some(old) if *old != ch => {
-                self.problem(offset, format!("channel {} redefined differently ({:?} vs {:?})", ch.id, old.topic, ch.topic));
+                self.problem(
+                    offset,
+                    format!(
+                        "channel {} redefined differently ({:?} vs {:?})",
+                        ch.id, old.topic, ch.topic
+                    ),
+                );
             }
             Some(_) => {}
             None => {
                 if ch.schema_id != 0 && !self.scan.schemas.contains_key(&ch.schema_id) {
-                    self.problem(offset, format!("channel {:?} refers to schema {} before it is defined", ch.topic, ch.schema_id));
+                    self.problem(
+                        offset,
+                        format!(
+                            "channel {:?} refers to schema {} before it is defined",
+                            ch.topic, ch.schema_id
+                        ),
+                    );
                 }
                 self.scan.channels.insert(ch.id, ch);
             }
@@ -219,7 +240,14 @@ impl Scanner<'_> {
     }
 
     /// Reads the records of a chunk; `cut` when only `data` of it is in the file.
-    fn chunk(&mut self, offset: u64, record_len: u64, mut header: records::ChunkHeader, data: &[u8], cut: bool) {
+    fn chunk(
+        &mut self,
+        offset: u64,
+        record_len: u64,
+        mut header: records::ChunkHeader,
+        data: &[u8],
+        cut: bool,
+    ) {
         let chunk_no = self.scan.chunks.len() as u32;
         let mut info = ChunkInfo {
             offset,
@@ -231,7 +259,13 @@ impl Scanner<'_> {
             partial: cut,
         };
         if header.uncompressed_size > self.options.max_record_bytes {
-            self.problem(offset, format!("chunk claims {} bytes uncompressed, over the limit; skipped", header.uncompressed_size));
+            self.problem(
+                offset,
+                format!(
+                    "chunk claims {} bytes uncompressed, over the limit; skipped",
+                    header.uncompressed_size
+                ),
+            );
             self.scan.chunks.push(info);
             return;
         }
@@ -244,23 +278,29 @@ impl Scanner<'_> {
         let mut schemas = Vec::new();
         let mut channels = Vec::new();
         let mut messages = Vec::new();
-        let failure = chunk_records(&header, data, self.options.max_record_bytes, |opcode, body| {
-            match parse_record(opcode, body) {
-                Ok(records::Record::Schema { header, data }) => schemas.push((header, data.into_owned())),
-                Ok(records::Record::Channel(ch)) => channels.push(ch),
-                Ok(records::Record::Message { header, .. }) => messages.push(header),
-                Ok(_) => {}
-                Err(e) => return Err(e),
-            }
-            Ok(())
-        })
-        .err();
+        let failure =
+            chunk_records(&header, data, self.options.max_record_bytes, |opcode, body| {
+                match parse_record(opcode, body) {
+                    Ok(records::Record::Schema { header, data }) => {
+                        schemas.push((header, data.into_owned()))
+                    }
+                    Ok(records::Record::Channel(ch)) => channels.push(ch),
+                    Ok(records::Record::Message { header, .. }) => messages.push(header),
+                    Ok(_) => {}
+                    Err(e) => return Err(e),
+                }
+                Ok(())
+            })
+            .err();
         let keep = match failure {
             None => true,
             // A cut chunk ends in the middle of something by definition.
             Some(_) if cut => true,
             Some(e) => {
-                self.problem(offset, format!("chunk of {} messages or more dropped: {e}", messages.len()));
+                self.problem(
+                    offset,
+                    format!("chunk of {} messages or more dropped: {e}", messages.len()),
+                );
                 false
             }
         };
@@ -282,12 +322,14 @@ impl Scanner<'_> {
     fn run<R: Read + Seek>(&mut self, r: &mut R, len: u64) -> Result<(), ReadError> {
         self.scan.len = len;
         let mut magic = [0u8; 8];
-        let have = read_up_to(r, &mut magic).map_err(|e| ReadError::Io { path: self.scan.name.clone().into(), source: e })?;
+        let have = read_up_to(r, &mut magic)
+            .map_err(|e| ReadError::Io { path: self.scan.name.clone().into(), source: e })?;
         if magic[..have] != mcap::MAGIC[..have] {
             return Err(ReadError::NotMcap(self.scan.name.clone()));
         }
         if have < 8 {
-            self.scan.stop = Some(Stop { offset: 0, reason: "file ends inside the MCAP magic".into() });
+            self.scan.stop =
+                Some(Stop { offset: 0, reason: "file ends inside the MCAP magic".into() });
             return Ok(());
         }
         let mut pos = 8u64;
@@ -295,17 +337,26 @@ impl Scanner<'_> {
         loop {
             let left = len - pos;
             if left == 0 {
-                self.scan.stop = Some(Stop { offset: pos, reason: "file ends without a footer (not closed)".into() });
+                self.scan.stop = Some(Stop {
+                    offset: pos,
+                    reason: "file ends without a footer (not closed)".into(),
+                });
                 return Ok(());
             }
             if left < RECORD_PREFIX {
-                self.scan.stop = Some(Stop { offset: pos, reason: format!("file ends inside a record header ({left} bytes left)") });
+                self.scan.stop = Some(Stop {
+                    offset: pos,
+                    reason: format!("file ends inside a record header ({left} bytes left)"),
+                });
                 return Ok(());
             }
             let mut prefix = [0u8; 9];
             r.read_exact(&mut prefix).map_err(io(Path::new(&self.scan.name)))?;
             let opcode = prefix[0];
-            let body_len = u64::from_le_bytes([prefix[1], prefix[2], prefix[3], prefix[4], prefix[5], prefix[6], prefix[7], prefix[8]]);
+            let body_len = u64::from_le_bytes([
+                prefix[1], prefix[2], prefix[3], prefix[4], prefix[5], prefix[6], prefix[7],
+                prefix[8],
+            ]);
             let available = left - RECORD_PREFIX;
             if body_len > available {
                 if opcode == op::CHUNK && available <= self.options.max_record_bytes {
@@ -317,12 +368,17 @@ impl Scanner<'_> {
                 }
                 self.scan.stop = Some(Stop {
                     offset: pos,
-                    reason: format!("record 0x{opcode:02x} of {body_len} bytes is cut by the end of the file ({available} bytes left)"),
+                    reason: format!(
+                        "record 0x{opcode:02x} of {body_len} bytes is cut by the end of the file ({available} bytes left)"
+                    ),
                 });
                 return Ok(());
             }
             if body_len > self.options.max_record_bytes {
-                self.scan.stop = Some(Stop { offset: pos, reason: format!("record 0x{opcode:02x} of {body_len} bytes is over the limit") });
+                self.scan.stop = Some(Stop {
+                    offset: pos,
+                    reason: format!("record 0x{opcode:02x} of {body_len} bytes is over the limit"),
+                });
                 return Ok(());
             }
             let at = pos;
@@ -342,7 +398,10 @@ impl Scanner<'_> {
                         r.read_exact(&mut h).map_err(io(Path::new(&self.scan.name)))?;
                         if let Some(header) = parse_message_header(&h) {
                             let offset = at + RECORD_PREFIX + MESSAGE_HEADER as u64;
-                            self.add_message(header, Loc::Loose { offset, len: body_len - MESSAGE_HEADER as u64 });
+                            self.add_message(
+                                header,
+                                Loc::Loose { offset, len: body_len - MESSAGE_HEADER as u64 },
+                            );
                         }
                     }
                     r.seek(SeekFrom::Start(pos)).map_err(io(Path::new(&self.scan.name)))?;
@@ -353,7 +412,9 @@ impl Scanner<'_> {
             let body = read_body(r, body_len, &self.scan.name)?;
             if opcode == op::CHUNK {
                 match chunk_parts(&body) {
-                    Some((header, data)) => self.chunk(at, RECORD_PREFIX + body_len, header, data, false),
+                    Some((header, data)) => {
+                        self.chunk(at, RECORD_PREFIX + body_len, header, data, false)
+                    }
                     None => self.problem(at, "chunk record with a bad header; skipped"),
                 }
                 continue;
@@ -366,7 +427,10 @@ impl Scanner<'_> {
                 let mut end = [0u8; 8];
                 let n = read_up_to(r, &mut end).map_err(io(Path::new(&self.scan.name)))?;
                 if n < 8 || end != mcap::MAGIC[..] {
-                    self.scan.stop = Some(Stop { offset: pos, reason: "footer not followed by the end magic".into() });
+                    self.scan.stop = Some(Stop {
+                        offset: pos,
+                        reason: "footer not followed by the end magic".into(),
+                    });
                 } else if pos + 8 != len {
                     self.problem(pos + 8, format!("{} bytes after the end magic", len - pos - 8));
                 }
@@ -394,7 +458,9 @@ impl Scanner<'_> {
                     in_summary = true;
                 }
                 Ok(_) => {}
-                Err(e) => self.problem(at, format!("record 0x{opcode:02x} unreadable, skipped: {e}")),
+                Err(e) => {
+                    self.problem(at, format!("record 0x{opcode:02x} unreadable, skipped: {e}"))
+                }
             }
         }
     }
@@ -410,7 +476,8 @@ fn chunk_records(
     mut each: impl FnMut(u8, &[u8]) -> Result<(), mcap::McapError>,
 ) -> Result<(), mcap::McapError> {
     use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
-    let limit = if header.compression.is_empty() { data.len() as u64 } else { header.uncompressed_size };
+    let limit =
+        if header.compression.is_empty() { data.len() as u64 } else { header.uncompressed_size };
     let limit = usize::try_from(limit.min(max_bytes)).unwrap_or(usize::MAX).max(data.len()) + 64;
     // One chunk record on its own, as the streaming reader expects to find it in a file.
     let mut body = Vec::with_capacity(data.len() + 64);
@@ -454,7 +521,8 @@ fn chunk_parts(body: &[u8]) -> Option<(records::ChunkHeader, &[u8])> {
     use binrw_free::read_chunk_header;
     let (header, used) = read_chunk_header(body)?;
     let data = body.get(used..)?;
-    let data = &data[..data.len().min(usize::try_from(header.compressed_size).unwrap_or(usize::MAX))];
+    let data =
+        &data[..data.len().min(usize::try_from(header.compressed_size).unwrap_or(usize::MAX))];
     Some((header, data))
 }
 
@@ -463,18 +531,28 @@ mod binrw_free {
     use mcap::records::ChunkHeader;
 
     pub fn read_chunk_header(b: &[u8]) -> Option<(ChunkHeader, usize)> {
-        let u64_at = |i: usize| b.get(i..i + 8).and_then(|s| s.try_into().ok()).map(u64::from_le_bytes);
-        let u32_at = |i: usize| b.get(i..i + 4).and_then(|s| s.try_into().ok()).map(u32::from_le_bytes);
+        let u64_at =
+            |i: usize| b.get(i..i + 8).and_then(|s| s.try_into().ok()).map(u64::from_le_bytes);
+        let u32_at =
+            |i: usize| b.get(i..i + 4).and_then(|s| s.try_into().ok()).map(u32::from_le_bytes);
         let message_start_time = u64_at(0)?;
         let message_end_time = u64_at(8)?;
         let uncompressed_size = u64_at(16)?;
         let uncompressed_crc = u32_at(24)?;
         let clen = usize::try_from(u32_at(28)?).ok()?;
-        let compression = std::str::from_utf8(b.get(32..32usize.checked_add(clen)?)?).ok()?.to_owned();
+        let compression =
+            std::str::from_utf8(b.get(32..32usize.checked_add(clen)?)?).ok()?.to_owned();
         let at = 32 + clen;
         let compressed_size = u64_at(at)?;
         Some((
-            ChunkHeader { message_start_time, message_end_time, uncompressed_size, uncompressed_crc, compression, compressed_size },
+            ChunkHeader {
+                message_start_time,
+                message_end_time,
+                uncompressed_size,
+                uncompressed_crc,
+                compression,
+                compressed_size,
+            },
             at + 8,
         ))
     }
@@ -505,7 +583,8 @@ fn read_body<R: Read>(r: &mut R, len: u64, name: &str) -> Result<Vec<u8>, ReadEr
 
 /// Scans MCAP bytes held in memory.
 pub fn scan_bytes(name: &str, bytes: &[u8], options: &ReadOptions) -> Result<FileScan, ReadError> {
-    let mut s = Scanner { options, scan: FileScan { name: name.to_owned(), ..FileScan::default() } };
+    let mut s =
+        Scanner { options, scan: FileScan { name: name.to_owned(), ..FileScan::default() } };
     s.run(&mut Cursor::new(bytes), bytes.len() as u64)?;
     Ok(s.scan)
 }
@@ -514,7 +593,10 @@ pub fn scan_bytes(name: &str, bytes: &[u8], options: &ReadOptions) -> Result<Fil
 pub fn scan_file(path: &Path, options: &ReadOptions) -> Result<FileScan, ReadError> {
     let file = File::open(path).map_err(io(path))?;
     let len = file.metadata().map_err(io(path))?.len();
-    let mut s = Scanner { options, scan: FileScan { name: path.display().to_string(), ..FileScan::default() } };
+    let mut s = Scanner {
+        options,
+        scan: FileScan { name: path.display().to_string(), ..FileScan::default() },
+    };
     s.run(&mut BufReader::with_capacity(1 << 16, file), len)?;
     Ok(s.scan)
 }
@@ -579,14 +661,20 @@ impl Bag {
             let yaml = path.join("metadata.yaml");
             let metadata = if yaml.exists() {
                 let text = std::fs::read_to_string(&yaml).map_err(io(&yaml))?;
-                Some(BagMetadata::parse(&text).map_err(|source| ReadError::Metadata { path: yaml.clone(), source })?)
+                Some(
+                    BagMetadata::parse(&text)
+                        .map_err(|source| ReadError::Metadata { path: yaml.clone(), source })?,
+                )
             } else {
                 None
             };
             let mut files: Vec<PathBuf> = match &metadata {
-                Some(m) if !m.relative_file_paths.is_empty() => {
-                    m.relative_file_paths.iter().map(|p| path.join(p)).filter(|p| p.exists()).collect()
-                }
+                Some(m) if !m.relative_file_paths.is_empty() => m
+                    .relative_file_paths
+                    .iter()
+                    .map(|p| path.join(p))
+                    .filter(|p| p.exists())
+                    .collect(),
                 _ => Vec::new(),
             };
             if files.is_empty() {
@@ -610,16 +698,34 @@ impl Bag {
         for f in &files {
             scans.push(scan_file(f, &options)?);
         }
-        Ok(Self::assemble(path.to_owned(), scans, files.into_iter().map(Source::File).collect(), metadata, options))
+        Ok(Self::assemble(
+            path.to_owned(),
+            scans,
+            files.into_iter().map(Source::File).collect(),
+            metadata,
+            options,
+        ))
     }
 
     /// A bag from MCAP bytes in memory.
     pub fn from_bytes(bytes: Vec<u8>, options: ReadOptions) -> Result<Bag, ReadError> {
         let scan = scan_bytes("<memory>", &bytes, &options)?;
-        Ok(Self::assemble("<memory>".into(), vec![scan], vec![Source::Bytes(bytes.into())], None, options))
+        Ok(Self::assemble(
+            "<memory>".into(),
+            vec![scan],
+            vec![Source::Bytes(bytes.into())],
+            None,
+            options,
+        ))
     }
 
-    fn assemble(path: PathBuf, mut files: Vec<FileScan>, sources: Vec<Source>, metadata: Option<BagMetadata>, options: ReadOptions) -> Bag {
+    fn assemble(
+        path: PathBuf,
+        mut files: Vec<FileScan>,
+        sources: Vec<Source>,
+        metadata: Option<BagMetadata>,
+        options: ReadOptions,
+    ) -> Bag {
         let mut topics: Vec<TopicInfo> = Vec::new();
         let mut order = Vec::new();
         for (fi, scan) in files.iter_mut().enumerate() {
@@ -627,19 +733,29 @@ impl Bag {
             for (id, ch) in &scan.channels {
                 let schema = scan.schemas.get(&ch.schema_id);
                 let type_name = schema.map_or_else(String::new, |s| s.name.clone());
-                let idx = match topics.iter().position(|t| t.name == ch.topic && t.type_name == type_name) {
+                let idx = match topics
+                    .iter()
+                    .position(|t| t.name == ch.topic && t.type_name == type_name)
+                {
                     Some(i) => i,
                     None => {
-                        let qos_yaml = ch.metadata.get("offered_qos_profiles").cloned().unwrap_or_default();
-                        let kind = Kind::from_type_name(&type_name).filter(|_| ch.message_encoding == "cdr");
+                        let qos_yaml =
+                            ch.metadata.get("offered_qos_profiles").cloned().unwrap_or_default();
+                        let kind = Kind::from_type_name(&type_name)
+                            .filter(|_| ch.message_encoding == "cdr");
                         topics.push(TopicInfo {
                             name: ch.topic.clone(),
-                            schema_encoding: schema.map_or_else(String::new, |s| s.encoding.clone()),
+                            schema_encoding: schema
+                                .map_or_else(String::new, |s| s.encoding.clone()),
                             schema: schema.map_or_else(Vec::new, |s| s.data.clone()),
                             message_encoding: ch.message_encoding.clone(),
                             qos: qos::parse(&qos_yaml),
                             qos_yaml,
-                            type_hash: ch.metadata.get("topic_type_hash").cloned().unwrap_or_default(),
+                            type_hash: ch
+                                .metadata
+                                .get("topic_type_hash")
+                                .cloned()
+                                .unwrap_or_default(),
                             kind,
                             type_name,
                             count: 0,
@@ -699,12 +815,21 @@ impl Bag {
 
     /// Every message of the `topics` (all when `None`) in log-time order.
     pub fn messages(&self, topics: Option<&[usize]>) -> Messages<'_> {
-        Messages { bag: self, next: 0, topics: topics.map(<[usize]>::to_vec), open: None, chunk_cache: None }
+        Messages {
+            bag: self,
+            next: 0,
+            topics: topics.map(<[usize]>::to_vec),
+            open: None,
+            chunk_cache: None,
+        }
     }
 
     /// Typed messages of the topics we can decode, in log-time order; a message that does not
     /// decode is an `Err` item (the iteration goes on).
-    pub fn payloads(&self, topics: Option<&[usize]>) -> impl Iterator<Item = Result<(RawMessage, Payload), ReadError>> + '_ {
+    pub fn payloads(
+        &self,
+        topics: Option<&[usize]>,
+    ) -> impl Iterator<Item = Result<(RawMessage, Payload), ReadError>> + '_ {
         let known: Vec<usize> = (0..self.topics.len())
             .filter(|&t| self.topics[t].kind.is_some() && topics.is_none_or(|ts| ts.contains(&t)))
             .collect();
@@ -721,7 +846,10 @@ impl Bag {
                 Err(e) => Err(ReadError::Message {
                     file: self.path.display().to_string(),
                     offset: m.log_time,
-                    reason: format!("{} on {} at log time {}: {e}", self.topics[m.topic].type_name, self.topics[m.topic].name, m.log_time),
+                    reason: format!(
+                        "{} on {} at log time {}: {e}",
+                        self.topics[m.topic].type_name, self.topics[m.topic].name, m.log_time
+                    ),
                 }),
             }
         })
@@ -787,20 +915,32 @@ impl Messages<'_> {
                     let info = scan.chunks[chunk as usize].clone();
                     let avail = info.record_len.min(scan.len - info.offset);
                     let rec = self.reader(file)?.read_at(info.offset, avail, &name)?;
-                    let bad = |reason: String| ReadError::Message { file: name.clone(), offset: info.offset, reason };
-                    let body = rec.get(RECORD_PREFIX as usize..).ok_or_else(|| bad("chunk vanished".into()))?;
-                    let (mut header, data) = chunk_parts(body).ok_or_else(|| bad("chunk header unreadable".into()))?;
+                    let bad = |reason: String| ReadError::Message {
+                        file: name.clone(),
+                        offset: info.offset,
+                        reason,
+                    };
+                    let body = rec
+                        .get(RECORD_PREFIX as usize..)
+                        .ok_or_else(|| bad("chunk vanished".into()))?;
+                    let (mut header, data) =
+                        chunk_parts(body).ok_or_else(|| bad("chunk header unreadable".into()))?;
                     if info.partial {
                         header.compressed_size = data.len() as u64;
                         header.uncompressed_crc = 0;
                     }
                     let mut datas = Vec::new();
-                    let r = chunk_records(&header, data, self.bag.options.max_record_bytes, |opcode, body| {
-                        if opcode == op::MESSAGE {
-                            datas.push(body.get(MESSAGE_HEADER..).unwrap_or_default().to_vec());
-                        }
-                        Ok(())
-                    });
+                    let r = chunk_records(
+                        &header,
+                        data,
+                        self.bag.options.max_record_bytes,
+                        |opcode, body| {
+                            if opcode == op::MESSAGE {
+                                datas.push(body.get(MESSAGE_HEADER..).unwrap_or_default().to_vec());
+                            }
+                            Ok(())
+                        },
+                    );
                     if let Err(e) = r
                         && !info.partial
                     {
@@ -811,7 +951,11 @@ impl Messages<'_> {
                 self.chunk_cache
                     .as_ref()
                     .and_then(|(_, d)| d.get(ordinal as usize).cloned())
-                    .ok_or_else(|| ReadError::Message { file: name, offset: 0, reason: "message missing from its chunk on re-read".into() })
+                    .ok_or_else(|| ReadError::Message {
+                        file: name,
+                        offset: 0,
+                        reason: "message missing from its chunk on re-read".into(),
+                    })
             }
         }
     }

@@ -57,16 +57,31 @@ fn expected_messages(bag: &Bag) -> Option<u64> {
 
 /// Rewrites every readable message of `input` (a file or a bag directory), in log-time order,
 /// into a new valid bag at `output` with its topics, schemas and QoS as they were.
-pub fn recover(input: &Path, output: &Path, options: WriterOptions) -> Result<RecoverReport, RepairError> {
+pub fn recover(
+    input: &Path,
+    output: &Path,
+    options: WriterOptions,
+) -> Result<RecoverReport, RepairError> {
     recover_bag(&Bag::open(input)?, output, options)
 }
 
 /// As [`recover`], from a bag already scanned (e.g. by [`Bag::from_bytes`]).
-pub fn recover_bag(bag: &Bag, output: &Path, options: WriterOptions) -> Result<RecoverReport, RepairError> {
+pub fn recover_bag(
+    bag: &Bag,
+    output: &Path,
+    options: WriterOptions,
+) -> Result<RecoverReport, RepairError> {
     let mut w = BagWriter::create(output, options)?;
     let mut ids = Vec::with_capacity(bag.topics.len());
     for t in &bag.topics {
-        ids.push(w.add_topic_raw(&t.name, &t.type_name, &t.schema_encoding, &t.schema, &t.qos_yaml, &t.type_hash)?);
+        ids.push(w.add_topic_raw(
+            &t.name,
+            &t.type_name,
+            &t.schema_encoding,
+            &t.schema,
+            &t.qos_yaml,
+            &t.type_hash,
+        )?);
     }
     let mut saved = 0;
     let mut problems = Vec::new();
@@ -80,10 +95,15 @@ pub fn recover_bag(bag: &Bag, output: &Path, options: WriterOptions) -> Result<R
         }
     }
     w.finish()?;
-    let from_cut_chunks = bag.files.iter().flat_map(|f| &f.chunks).filter(|c| c.partial).map(|c| c.messages).sum();
+    let from_cut_chunks =
+        bag.files.iter().flat_map(|f| &f.chunks).filter(|c| c.partial).map(|c| c.messages).sum();
     let orphans = bag.files.iter().map(|f| f.orphans).sum();
     let stops: Vec<Stop> = bag.files.iter().filter_map(|f| f.stop.clone()).collect();
-    let unread_tail_bytes = bag.files.iter().filter_map(|f| f.stop.as_ref().map(|s| f.len.saturating_sub(s.offset))).sum();
+    let unread_tail_bytes = bag
+        .files
+        .iter()
+        .filter_map(|f| f.stop.as_ref().map(|s| f.len.saturating_sub(s.offset)))
+        .sum();
     for f in &bag.files {
         problems.extend(f.problems.iter().map(|p| format!("{} @{}: {}", f.name, p.offset, p.what)));
     }
@@ -126,11 +146,20 @@ pub fn check(bag: &Bag) -> Vec<Finding> {
         let n = &f.name;
         match f.profile.as_deref() {
             Some("ros2") => {}
-            Some(p) => err(&mut out, format!("{n}: header profile is {p:?}, the ros2 profile requires \"ros2\"")),
+            Some(p) => err(
+                &mut out,
+                format!("{n}: header profile is {p:?}, the ros2 profile requires \"ros2\""),
+            ),
             None => err(&mut out, format!("{n}: no header record")),
         }
         if let Some(s) = &f.stop {
-            err(&mut out, format!("{n}: damaged: reading stopped at byte {} of {}: {} (run `densepcr bag recover`)", s.offset, f.len, s.reason));
+            err(
+                &mut out,
+                format!(
+                    "{n}: damaged: reading stopped at byte {} of {}: {} (run `densepcr bag recover`)",
+                    s.offset, f.len, s.reason
+                ),
+            );
         }
         for p in &f.problems {
             err(&mut out, format!("{n} @{}: {}", p.offset, p.what));
@@ -142,25 +171,60 @@ pub fn check(bag: &Bag) -> Vec<Finding> {
             err(&mut out, format!("{n}: no data end record"));
         }
         match &f.statistics {
-            None => warn(&mut out, format!("{n}: no statistics in the summary (readers must scan the whole file)")),
+            None => warn(
+                &mut out,
+                format!("{n}: no statistics in the summary (readers must scan the whole file)"),
+            ),
             Some(s) => {
                 if s.message_count != f.message_count() {
-                    err(&mut out, format!("{n}: statistics say {} messages, the file holds {}", s.message_count, f.message_count()));
+                    err(
+                        &mut out,
+                        format!(
+                            "{n}: statistics say {} messages, the file holds {}",
+                            s.message_count,
+                            f.message_count()
+                        ),
+                    );
                 }
                 if s.chunk_count as usize != f.chunks.len() {
-                    err(&mut out, format!("{n}: statistics say {} chunks, the file holds {}", s.chunk_count, f.chunks.len()));
+                    err(
+                        &mut out,
+                        format!(
+                            "{n}: statistics say {} chunks, the file holds {}",
+                            s.chunk_count,
+                            f.chunks.len()
+                        ),
+                    );
                 }
             }
         }
         if f.complete() && f.chunk_indexes.len() != f.chunks.len() {
-            warn(&mut out, format!("{n}: {} chunk indexes for {} chunks (no fast seeking)", f.chunk_indexes.len(), f.chunks.len()));
+            warn(
+                &mut out,
+                format!(
+                    "{n}: {} chunk indexes for {} chunks (no fast seeking)",
+                    f.chunk_indexes.len(),
+                    f.chunks.len()
+                ),
+            );
         }
         if !f.metadata.iter().any(|m| m.name == "rosbag2") {
-            warn(&mut out, format!("{n}: no `rosbag2` metadata record (rosbag2 rebuilds its metadata from the summary)"));
+            warn(
+                &mut out,
+                format!(
+                    "{n}: no `rosbag2` metadata record (rosbag2 rebuilds its metadata from the summary)"
+                ),
+            );
         }
         for (id, s) in &f.schemas {
             if !matches!(s.encoding.as_str(), "ros2msg" | "ros2idl") {
-                err(&mut out, format!("{n}: schema {id} {:?} has encoding {:?}, the ros2 profile requires ros2msg or ros2idl", s.name, s.encoding));
+                err(
+                    &mut out,
+                    format!(
+                        "{n}: schema {id} {:?} has encoding {:?}, the ros2 profile requires ros2msg or ros2idl",
+                        s.name, s.encoding
+                    ),
+                );
             }
             if s.data.is_empty() {
                 err(&mut out, format!("{n}: schema {id} {:?} is empty", s.name));
@@ -168,19 +232,34 @@ pub fn check(bag: &Bag) -> Vec<Finding> {
                 err(&mut out, format!("{n}: schema {id} {:?} is not UTF-8 text", s.name));
             }
             if !s.name.contains('/') {
-                err(&mut out, format!("{n}: schema {id} name {:?} is not a ROS type name (pkg/msg/Type)", s.name));
+                err(
+                    &mut out,
+                    format!(
+                        "{n}: schema {id} name {:?} is not a ROS type name (pkg/msg/Type)",
+                        s.name
+                    ),
+                );
             }
         }
         for ch in f.channels.values() {
             let t = &ch.topic;
             if ch.message_encoding != "cdr" {
-                err(&mut out, format!("{n}: channel {t:?} message encoding is {:?}, the ros2 profile requires cdr", ch.message_encoding));
+                err(
+                    &mut out,
+                    format!(
+                        "{n}: channel {t:?} message encoding is {:?}, the ros2 profile requires cdr",
+                        ch.message_encoding
+                    ),
+                );
             }
             if ch.schema_id == 0 {
                 err(&mut out, format!("{n}: channel {t:?} has no schema"));
             }
             match ch.metadata.get("offered_qos_profiles") {
-                None => err(&mut out, format!("{n}: channel {t:?} lacks the required offered_qos_profiles metadata")),
+                None => err(
+                    &mut out,
+                    format!("{n}: channel {t:?} lacks the required offered_qos_profiles metadata"),
+                ),
                 Some(y) => {
                     if let Err(e) = crate::qos::parse(y) {
                         err(&mut out, format!("{n}: channel {t:?}: {e}"));
@@ -188,7 +267,12 @@ pub fn check(bag: &Bag) -> Vec<Finding> {
                 }
             }
             if !ch.metadata.contains_key("topic_type_hash") {
-                warn(&mut out, format!("{n}: channel {t:?} has no topic_type_hash (rosbag2 since Jazzy writes one)"));
+                warn(
+                    &mut out,
+                    format!(
+                        "{n}: channel {t:?} has no topic_type_hash (rosbag2 since Jazzy writes one)"
+                    ),
+                );
             }
             if !t.starts_with('/') {
                 warn(&mut out, format!("{n}: topic {t:?} is not an absolute name"));
@@ -232,11 +316,23 @@ pub fn check(bag: &Bag) -> Vec<Finding> {
     }
     for (t, (count, at, first)) in bag.topics.iter().zip(bad) {
         if count > 0 {
-            err(&mut out, format!("topic {:?} ({}): {count} of {} messages do not decode; first at log time {at}: {first}", t.name, t.type_name, t.count));
+            err(
+                &mut out,
+                format!(
+                    "topic {:?} ({}): {count} of {} messages do not decode; first at log time {at}: {first}",
+                    t.name, t.type_name, t.count
+                ),
+            );
         }
     }
     for t in bag.skipped_topics() {
-        warn(&mut out, format!("topic {:?} of type {:?} is not one densepcr decodes (kept, not checked beyond CDR framing)", t.name, t.type_name));
+        warn(
+            &mut out,
+            format!(
+                "topic {:?} of type {:?} is not one densepcr decodes (kept, not checked beyond CDR framing)",
+                t.name, t.type_name
+            ),
+        );
     }
     out
 }

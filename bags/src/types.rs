@@ -1,12 +1,12 @@
 //! The message types a bag of ours may carry, decoded by schema name.
 
+use densepcr_msgs::RosMessage;
 use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::cdr::{self, CdrError};
 use densepcr_msgs::diagnostic_msgs::DiagnosticArray;
 use densepcr_msgs::rosgraph_msgs::Clock;
-use densepcr_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2};
-use densepcr_msgs::RosMessage;
 use densepcr_msgs::schema::schema_text;
+use densepcr_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2};
 
 /// A top-level type that can be a topic in our bags.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -20,8 +20,14 @@ pub enum Kind {
 }
 
 impl Kind {
-    pub const ALL: [Kind; 6] =
-        [Kind::Image, Kind::CompressedImage, Kind::PointCloud2, Kind::CameraInfo, Kind::DiagnosticArray, Kind::Clock];
+    pub const ALL: [Kind; 6] = [
+        Kind::Image,
+        Kind::CompressedImage,
+        Kind::PointCloud2,
+        Kind::CameraInfo,
+        Kind::DiagnosticArray,
+        Kind::Clock,
+    ];
 
     pub fn type_name(self) -> String {
         match self {
@@ -49,12 +55,24 @@ impl Kind {
     /// `share/<pkg>/msg/<Type>.json`; a test checks them against the msgs fixtures).
     pub fn type_hash(self) -> &'static str {
         match self {
-            Kind::Image => "RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47",
-            Kind::CompressedImage => "RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a",
-            Kind::PointCloud2 => "RIHS01_9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5",
-            Kind::CameraInfo => "RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275",
-            Kind::DiagnosticArray => "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e",
-            Kind::Clock => "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564",
+            Kind::Image => {
+                "RIHS01_d31d41a9a4c4bc8eae9be757b0beed306564f7526c88ea6a4588fb9582527d47"
+            }
+            Kind::CompressedImage => {
+                "RIHS01_15640771531571185e2efc8a100baf923961a4d15d5569652e6cb6691e8e371a"
+            }
+            Kind::PointCloud2 => {
+                "RIHS01_9198cabf7da3796ae6fe19c4cb3bdd3525492988c70522628af5daa124bae2b5"
+            }
+            Kind::CameraInfo => {
+                "RIHS01_b3dfd68ff46c9d56c80fd3bd4ed22c7a4ddce8c8348f2f59c299e73118e7e275"
+            }
+            Kind::DiagnosticArray => {
+                "RIHS01_5a8a36efb05fb25070fa0fb3810290c0e6cd4862b54a8fb975a1ee8dc55a333e"
+            }
+            Kind::Clock => {
+                "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564"
+            }
         }
     }
 
@@ -88,10 +106,14 @@ impl Payload {
     pub fn decode(kind: Kind, bytes: &[u8], max_bytes: usize) -> Result<Payload, CdrError> {
         Ok(match kind {
             Kind::Image => Payload::Image(cdr::decode_limited(bytes, max_bytes)?),
-            Kind::CompressedImage => Payload::CompressedImage(cdr::decode_limited(bytes, max_bytes)?),
+            Kind::CompressedImage => {
+                Payload::CompressedImage(cdr::decode_limited(bytes, max_bytes)?)
+            }
             Kind::PointCloud2 => Payload::PointCloud2(cdr::decode_limited(bytes, max_bytes)?),
             Kind::CameraInfo => Payload::CameraInfo(cdr::decode_limited(bytes, max_bytes)?),
-            Kind::DiagnosticArray => Payload::DiagnosticArray(cdr::decode_limited(bytes, max_bytes)?),
+            Kind::DiagnosticArray => {
+                Payload::DiagnosticArray(cdr::decode_limited(bytes, max_bytes)?)
+            }
             Kind::Clock => Payload::Clock(cdr::decode_limited(bytes, max_bytes)?),
         })
     }

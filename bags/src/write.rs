@@ -140,13 +140,20 @@ impl BagWriter {
         if dir.exists() {
             return Err(WriteError::DirExists(dir.to_owned()));
         }
-        std::fs::create_dir_all(dir).map_err(|source| WriteError::Io { path: dir.to_owned(), source })?;
-        let name = dir.file_name().map_or_else(|| "bag".into(), |n| n.to_string_lossy().into_owned());
+        std::fs::create_dir_all(dir)
+            .map_err(|source| WriteError::Io { path: dir.to_owned(), source })?;
+        let name =
+            dir.file_name().map_or_else(|| "bag".into(), |n| n.to_string_lossy().into_owned());
         Self::open(dir.join(format!("{name}_0.mcap")), Some(dir.to_owned()), options)
     }
 
-    fn open(path: PathBuf, dir: Option<PathBuf>, options: WriterOptions) -> Result<Self, WriteError> {
-        let file = File::create(&path).map_err(|source| WriteError::Io { path: path.clone(), source })?;
+    fn open(
+        path: PathBuf,
+        dir: Option<PathBuf>,
+        options: WriterOptions,
+    ) -> Result<Self, WriteError> {
+        let file =
+            File::create(&path).map_err(|source| WriteError::Io { path: path.clone(), source })?;
         let mut opts = mcap::WriteOptions::new()
             .profile("ros2")
             .library(options.library.clone())
@@ -183,8 +190,20 @@ impl BagWriter {
     }
 
     /// Adds (or finds) topic `name` of our message type `kind`, offered with `qos`.
-    pub fn add_topic(&mut self, name: &str, kind: Kind, qos: &[Qos]) -> Result<TopicId, WriteError> {
-        self.add_topic_raw(name, &kind.type_name(), "ros2msg", kind.schema_text().as_bytes(), &qos::to_yaml(qos), kind.type_hash())
+    pub fn add_topic(
+        &mut self,
+        name: &str,
+        kind: Kind,
+        qos: &[Qos],
+    ) -> Result<TopicId, WriteError> {
+        self.add_topic_raw(
+            name,
+            &kind.type_name(),
+            "ros2msg",
+            kind.schema_text().as_bytes(),
+            &qos::to_yaml(qos),
+            kind.type_hash(),
+        )
     }
 
     /// Adds a topic of any type, with its schema and `offered_qos_profiles` YAML as given (to
@@ -237,11 +256,20 @@ impl BagWriter {
     }
 
     /// Writes a typed message received at `log_time_ns`; its stamp becomes `publish_time`.
-    pub fn write<M: BagMessage>(&mut self, topic: TopicId, msg: &M, log_time_ns: u64) -> Result<(), WriteError> {
+    pub fn write<M: BagMessage>(
+        &mut self,
+        topic: TopicId,
+        msg: &M,
+        log_time_ns: u64,
+    ) -> Result<(), WriteError> {
         let t = self.topics.get(topic.0).ok_or(WriteError::UnknownTopic(topic.0))?;
         let requested = M::type_name();
         if t.meta.type_name != requested {
-            return Err(WriteError::TypeClash { topic: t.meta.name.clone(), existing: t.meta.type_name.clone(), requested });
+            return Err(WriteError::TypeClash {
+                topic: t.meta.name.clone(),
+                existing: t.meta.type_name.clone(),
+                requested,
+            });
         }
         let mut buf = std::mem::take(&mut self.scratch);
         cdr::encode_into(msg, &mut buf)?;
@@ -251,7 +279,13 @@ impl BagWriter {
     }
 
     /// Writes serialized CDR (with its encapsulation header) as it is.
-    pub fn write_raw(&mut self, topic: TopicId, cdr: &[u8], log_time_ns: u64, publish_time_ns: u64) -> Result<(), WriteError> {
+    pub fn write_raw(
+        &mut self,
+        topic: TopicId,
+        cdr: &[u8],
+        log_time_ns: u64,
+        publish_time_ns: u64,
+    ) -> Result<(), WriteError> {
         let t = self.topics.get_mut(topic.0).ok_or(WriteError::UnknownTopic(topic.0))?;
         let header = mcap::records::MessageHeader {
             channel_id: t.channel,
@@ -274,7 +308,8 @@ impl BagWriter {
     }
 
     fn bag_metadata(&self) -> BagMetadata {
-        let file_name = self.path.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
+        let file_name =
+            self.path.file_name().map_or_else(String::new, |n| n.to_string_lossy().into_owned());
         let start = self.start_ns.unwrap_or(0);
         let duration = self.end_ns.saturating_sub(start);
         BagMetadata {
@@ -288,7 +323,12 @@ impl BagWriter {
             compression_format: String::new(),
             compression_mode: String::new(),
             relative_file_paths: vec![file_name.clone()],
-            files: vec![FileInformation { path: file_name, starting_time_ns: start, duration_ns: duration, message_count: self.messages }],
+            files: vec![FileInformation {
+                path: file_name,
+                starting_time_ns: start,
+                duration_ns: duration,
+                message_count: self.messages,
+            }],
             ros_distro: self.options.ros_distro.clone(),
         }
     }
@@ -299,7 +339,10 @@ impl BagWriter {
         let metadata = self.bag_metadata();
         let mut record = BTreeMap::new();
         record.insert("serialized_metadata".to_owned(), metadata.to_serialized());
-        self.mcap.write_metadata(&mcap::records::Metadata { name: "rosbag2".into(), metadata: record })?;
+        self.mcap.write_metadata(&mcap::records::Metadata {
+            name: "rosbag2".into(),
+            metadata: record,
+        })?;
         let summary = self.mcap.finish()?;
         let chunks = summary.stats.as_ref().map_or(0, |s| s.chunk_count);
         let file = self.mcap.into_inner();
@@ -307,8 +350,15 @@ impl BagWriter {
         let bytes = file.metadata().map(|m| m.len()).unwrap_or(0);
         if let Some(dir) = &self.dir {
             let yaml = dir.join("metadata.yaml");
-            std::fs::write(&yaml, metadata.to_yaml()).map_err(|source| WriteError::Io { path: yaml, source })?;
+            std::fs::write(&yaml, metadata.to_yaml())
+                .map_err(|source| WriteError::Io { path: yaml, source })?;
         }
-        Ok(WriteSummary { path: self.dir.clone().unwrap_or_else(|| self.path.clone()), messages: self.messages, chunks, bytes, metadata })
+        Ok(WriteSummary {
+            path: self.dir.clone().unwrap_or_else(|| self.path.clone()),
+            messages: self.messages,
+            chunks,
+            bytes,
+            metadata,
+        })
     }
 }

@@ -20,7 +20,11 @@ const FLUSH_EVERY: u64 = 7;
 #[test]
 fn crash_child_recorder() {
     let Some(out) = std::env::var_os(CHILD_ENV) else { return };
-    let mut w = BagWriter::create(std::path::Path::new(&out), WriterOptions { chunk_size: 2048, ..WriterOptions::default() }).expect("create");
+    let mut w = BagWriter::create(
+        std::path::Path::new(&out),
+        WriterOptions { chunk_size: 2048, ..WriterOptions::default() },
+    )
+    .expect("create");
     let t = w.add_topic("/camera/image_raw", Kind::Image, &[Qos::sensor_data()]).expect("topic");
     let mut stdout = std::io::stdout();
     for i in 0.. {
@@ -72,7 +76,8 @@ fn sigkilled_recorder_is_recovered() {
 
     let bag = Bag::open(&fixed).expect("recovered opens");
     assert!(bag.complete());
-    let errors: Vec<_> = check(&bag).into_iter().filter(|f| f.severity == Severity::Error).collect();
+    let errors: Vec<_> =
+        check(&bag).into_iter().filter(|f| f.severity == Severity::Error).collect();
     assert!(errors.is_empty(), "{errors:#?}");
     // Exactly the first `saved` images, in order, intact.
     let mut n = 0;
@@ -84,6 +89,7 @@ fn sigkilled_recorder_is_recovered() {
     }
     assert_eq!(n, report.saved);
     // A second recovery of a good bag loses nothing and says so.
-    let again = recover(&fixed, &dir.join("again.mcap"), WriterOptions::default()).expect("recover again");
+    let again =
+        recover(&fixed, &dir.join("again.mcap"), WriterOptions::default()).expect("recover again");
     assert_eq!((again.saved, again.lost), (report.saved, Some(0)));
 }

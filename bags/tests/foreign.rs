@@ -7,7 +7,7 @@ mod common;
 use std::path::Path;
 
 use common::sha256;
-use densepcr_bags::qos::{Reliability, INFINITE};
+use densepcr_bags::qos::{INFINITE, Reliability};
 use densepcr_bags::repair::{Severity, check};
 use densepcr_bags::{Bag, Kind, Payload};
 
@@ -16,7 +16,8 @@ fn fixture() -> std::path::PathBuf {
 }
 
 fn expected() -> Vec<serde_json::Value> {
-    let text = std::fs::read_to_string(fixture().with_file_name("rosbags_bag.expected.json")).expect("expected json");
+    let text = std::fs::read_to_string(fixture().with_file_name("rosbags_bag.expected.json"))
+        .expect("expected json");
     serde_json::from_str::<Vec<serde_json::Value>>(&text).expect("json")
 }
 
@@ -42,8 +43,14 @@ fn assert_reads_everything(bag: &Bag) {
         match p {
             Payload::Image(img) => {
                 let i = images as u32;
-                assert_eq!((img.width, img.height, img.encoding.as_str(), img.header.frame_id.as_str()), (5, 4, "rgb8", "camera"));
-                assert_eq!(img.data, (0..60u32).map(|k| ((k * 11 + i) % 256) as u8).collect::<Vec<_>>());
+                assert_eq!(
+                    (img.width, img.height, img.encoding.as_str(), img.header.frame_id.as_str()),
+                    (5, 4, "rgb8", "camera")
+                );
+                assert_eq!(
+                    img.data,
+                    (0..60u32).map(|k| ((k * 11 + i) % 256) as u8).collect::<Vec<_>>()
+                );
                 assert_eq!(img.header.stamp.as_nanos() as u64 + 2_000_000, m.log_time);
                 images += 1;
             }
@@ -60,7 +67,10 @@ fn assert_reads_everything(bag: &Bag) {
     let img = &bag.topics[bag.topic("/camera/image_raw").expect("topic")];
     assert_eq!(img.kind, Some(Kind::Image));
     let q = img.qos.as_ref().expect("qos parses");
-    assert_eq!((q[0].reliability, q[0].depth, q[0].deadline), (Reliability::BestEffort, 5, INFINITE));
+    assert_eq!(
+        (q[0].reliability, q[0].depth, q[0].deadline),
+        (Reliability::BestEffort, 5, INFINITE)
+    );
     let pts = &bag.topics[bag.topic("/points").expect("topic")];
     assert_eq!(pts.qos.as_ref().expect("qos")[0].reliability, Reliability::Reliable);
 }
@@ -76,13 +86,17 @@ fn reads_a_rosbags_bag_directory() {
 fn reads_the_rosbags_mcap_file_alone() {
     let bag = Bag::open(&fixture().join("rosbags_bag.mcap")).expect("open");
     assert_eq!(bag.files[0].library.as_deref(), Some("rosbags-0.11.9"));
-    assert_eq!(bag.files[0].chunks.iter().map(|c| c.compression.as_str()).collect::<Vec<_>>(), ["zstd"]);
+    assert_eq!(
+        bag.files[0].chunks.iter().map(|c| c.compression.as_str()).collect::<Vec<_>>(),
+        ["zstd"]
+    );
     assert_reads_everything(&bag);
 }
 
 #[test]
 fn check_finds_no_errors_in_the_rosbags_bag() {
     let bag = Bag::open(&fixture()).expect("open");
-    let errors: Vec<_> = check(&bag).into_iter().filter(|f| f.severity == Severity::Error).collect();
+    let errors: Vec<_> =
+        check(&bag).into_iter().filter(|f| f.severity == Severity::Error).collect();
     assert!(errors.is_empty(), "{errors:#?}");
 }

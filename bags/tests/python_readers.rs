@@ -17,12 +17,37 @@ fn expected(frames: u64, points: usize) -> Vec<(String, u64, u64, String)> {
     let mut v = Vec::new();
     for i in 0..frames {
         let stamp = log_time(i) - 1_500_000;
-        v.push(("/camera/image_raw".into(), log_time(i), stamp, sha256(&cdr::encode(&image(i)).expect("cdr"))));
-        v.push(("/camera/image_raw/compressed".into(), log_time(i) + 1, stamp, sha256(&cdr::encode(&compressed(i)).expect("cdr"))));
-        v.push(("/densepcr/points_1024".into(), log_time(i) + 2, stamp, sha256(&cdr::encode(&cloud(i, points)).expect("cdr"))));
-        v.push(("/diagnostics".into(), log_time(i) + 3, stamp, sha256(&cdr::encode(&diagnostics(i)).expect("cdr"))));
+        v.push((
+            "/camera/image_raw".into(),
+            log_time(i),
+            stamp,
+            sha256(&cdr::encode(&image(i)).expect("cdr")),
+        ));
+        v.push((
+            "/camera/image_raw/compressed".into(),
+            log_time(i) + 1,
+            stamp,
+            sha256(&cdr::encode(&compressed(i)).expect("cdr")),
+        ));
+        v.push((
+            "/densepcr/points_1024".into(),
+            log_time(i) + 2,
+            stamp,
+            sha256(&cdr::encode(&cloud(i, points)).expect("cdr")),
+        ));
+        v.push((
+            "/diagnostics".into(),
+            log_time(i) + 3,
+            stamp,
+            sha256(&cdr::encode(&diagnostics(i)).expect("cdr")),
+        ));
         let clock = densepcr_msgs::rosgraph_msgs::Clock { clock: header(i, "").stamp };
-        v.push(("/clock".into(), log_time(i) + 4, stamp, sha256(&cdr::encode(&clock).expect("cdr"))));
+        v.push((
+            "/clock".into(),
+            log_time(i) + 4,
+            stamp,
+            sha256(&cdr::encode(&clock).expect("cdr")),
+        ));
     }
     v
 }
@@ -38,7 +63,10 @@ fn check(json: &Value, frames: u64, points: usize, compression: &str) {
     // Schemas: the type names and our full ros2msg texts, verbatim.
     let schemas = file["schemas"].as_object().expect("schemas");
     for kind in Kind::ALL.into_iter().filter(|k| *k != Kind::CameraInfo) {
-        let s = schemas.values().find(|s| s["name"] == kind.type_name()).unwrap_or_else(|| panic!("schema {kind:?}"));
+        let s = schemas
+            .values()
+            .find(|s| s["name"] == kind.type_name())
+            .unwrap_or_else(|| panic!("schema {kind:?}"));
         assert_eq!(s["encoding"], "ros2msg");
         assert_eq!(s["data"], kind.schema_text());
     }
@@ -71,8 +99,15 @@ fn check(json: &Value, frames: u64, points: usize, compression: &str) {
     assert_eq!(img["msgtype"], "sensor_msgs/msg/Image");
     assert_eq!(img["count"], frames);
     let q = &img["qos"][0];
-    assert_eq!((q["history"].as_str(), q["depth"].as_u64(), q["reliability"].as_str(), q["durability"].as_str()),
-        (Some("keep_last"), Some(5), Some("best_effort"), Some("volatile")));
+    assert_eq!(
+        (
+            q["history"].as_str(),
+            q["depth"].as_u64(),
+            q["reliability"].as_str(),
+            q["durability"].as_str()
+        ),
+        (Some("keep_last"), Some(5), Some("best_effort"), Some("volatile"))
+    );
     assert_eq!(q["deadline"], serde_json::json!([9_223_372_036u64, 854_775_807u64]));
     assert_eq!(q["liveliness"], "automatic");
     assert_eq!(topics["/densepcr/points_1024"]["qos"][0]["reliability"], "reliable");
@@ -83,9 +118,15 @@ fn check(json: &Value, frames: u64, points: usize, compression: &str) {
 fn single_files_in_every_compression_open_in_rosbags_and_mcap_ros2() {
     let Some(py) = python() else { return };
     let dir = scratch("py-single");
-    for (c, name) in [(Compression::Zstd, "zstd"), (Compression::Lz4, "lz4"), (Compression::None, "")] {
+    for (c, name) in
+        [(Compression::Zstd, "zstd"), (Compression::Lz4, "lz4"), (Compression::None, "")]
+    {
         let path = dir.join(format!("bag-{}.mcap", c.as_str()));
-        let mut w = BagWriter::create(&path, WriterOptions { compression: c, chunk_size: 64 << 10, ..WriterOptions::default() }).expect("create");
+        let mut w = BagWriter::create(
+            &path,
+            WriterOptions { compression: c, chunk_size: 64 << 10, ..WriterOptions::default() },
+        )
+        .expect("create");
         write_sample(&mut w, 6, 1024);
         w.finish().expect("finish");
         check(&read_with_python(&py, &path), 6, 1024, name);

@@ -15,7 +15,11 @@ use proptest::prelude::*;
 fn sample(compression: Compression, frames: u64) -> Vec<u8> {
     let dir = scratch(&format!("sample-{}-{frames}", compression.as_str()));
     let path = dir.join("s.mcap");
-    let mut w = BagWriter::create(&path, WriterOptions { compression, chunk_size: 4096, ..WriterOptions::default() }).expect("create");
+    let mut w = BagWriter::create(
+        &path,
+        WriterOptions { compression, chunk_size: 4096, ..WriterOptions::default() },
+    )
+    .expect("create");
     write_sample(&mut w, frames, 100);
     w.finish().expect("finish");
     std::fs::read(&path).expect("read")
@@ -46,7 +50,15 @@ fn truncation_at_every_chunk_boundary_and_inside_records() {
         let mut cuts = vec![0, 3, 8, 12];
         for c in &chunks {
             let end = c.offset + c.record_len;
-            cuts.extend([c.offset, c.offset + 4, c.offset + 30, c.offset + c.record_len / 2, end - 1, end, end + 5]);
+            cuts.extend([
+                c.offset,
+                c.offset + 4,
+                c.offset + 30,
+                c.offset + c.record_len / 2,
+                end - 1,
+                end,
+                end + 5,
+            ]);
         }
         let len = full.len() as u64;
         cuts.extend((len.saturating_sub(400)..=len).step_by(7));
@@ -55,11 +67,21 @@ fn truncation_at_every_chunk_boundary_and_inside_records() {
             let cut = cut.min(len);
             let (bag, got) = messages(full[..cut as usize].to_vec());
             // Every message of each chunk that ends before the cut, and only messages that were written.
-            let whole: u64 = chunks.iter().filter(|c| c.offset + c.record_len <= cut).map(|c| c.messages).sum();
-            assert!(got.len() as u64 >= whole, "{compression:?} cut {cut}: {} < {whole}", got.len());
-            assert_eq!(got[..], all[..got.len()], "{compression:?} cut {cut}: not a prefix of what was written");
+            let whole: u64 =
+                chunks.iter().filter(|c| c.offset + c.record_len <= cut).map(|c| c.messages).sum();
+            assert!(
+                got.len() as u64 >= whole,
+                "{compression:?} cut {cut}: {} < {whole}",
+                got.len()
+            );
+            assert_eq!(
+                got[..],
+                all[..got.len()],
+                "{compression:?} cut {cut}: not a prefix of what was written"
+            );
             if cut < len {
-                let stop = bag.files[0].stop.as_ref().unwrap_or_else(|| panic!("cut {cut} not reported"));
+                let stop =
+                    bag.files[0].stop.as_ref().unwrap_or_else(|| panic!("cut {cut} not reported"));
                 assert!(stop.offset <= cut);
             }
         }
@@ -88,7 +110,11 @@ fn a_corrupt_chunk_is_dropped_and_the_rest_is_read() {
     bytes[at] ^= 0xff;
     let (bag, got) = messages(bytes);
     assert_eq!(got.len() as u64, all.len() as u64 - c.messages);
-    assert!(bag.files[0].problems.iter().any(|p| p.offset == c.offset), "{:?}", bag.files[0].problems);
+    assert!(
+        bag.files[0].problems.iter().any(|p| p.offset == c.offset),
+        "{:?}",
+        bag.files[0].problems
+    );
     assert!(check(&bag).iter().any(|f| f.severity == Severity::Error));
 }
 
@@ -154,13 +180,20 @@ fn schema_body(id: u16, name: &str, encoding: &str, data: &[u8], claimed_len: u3
 fn corrupt_schemas_are_reported_not_fatal() {
     let good_text = densepcr_msgs::schema::schema_text::<densepcr_msgs::sensor_msgs::Image>();
     // Sanity: the hand-made file with a good schema reads and decodes.
-    let good = handmade(&schema_body(1, "sensor_msgs/msg/Image", "ros2msg", good_text.as_bytes(), good_text.len() as u32));
+    let good = handmade(&schema_body(
+        1,
+        "sensor_msgs/msg/Image",
+        "ros2msg",
+        good_text.as_bytes(),
+        good_text.len() as u32,
+    ));
     assert_eq!(read_all(&good).expect("good").decoded, 1);
     let bag = Bag::from_bytes(good, ReadOptions::default()).expect("bag");
     assert!(check(&bag).iter().all(|f| f.severity != Severity::Error), "{:#?}", check(&bag));
 
     // Schema data length past the record: the schema is skipped, the topic has no type.
-    let bad_len = handmade(&schema_body(1, "sensor_msgs/msg/Image", "ros2msg", b"uint8 x", 1 << 30));
+    let bad_len =
+        handmade(&schema_body(1, "sensor_msgs/msg/Image", "ros2msg", b"uint8 x", 1 << 30));
     let bag = Bag::from_bytes(bad_len.clone(), ReadOptions::default()).expect("bag");
     assert!(!bag.files[0].problems.is_empty());
     assert_eq!(bag.skipped_topics().len(), 1);
@@ -182,7 +215,10 @@ fn corrupt_schemas_are_reported_not_fatal() {
 
 #[test]
 fn not_mcap_is_a_typed_error() {
-    assert!(matches!(read_all(b"hello world, not a bag"), Err(densepcr_bags::ReadError::NotMcap(_))));
+    assert!(matches!(
+        read_all(b"hello world, not a bag"),
+        Err(densepcr_bags::ReadError::NotMcap(_))
+    ));
     let empty = scan_bytes("e", b"", &ReadOptions::default()).expect("empty is a cut file");
     assert!(empty.stop.is_some());
 }

@@ -54,8 +54,10 @@ pub fn cdr_pointcloud2(data: &[u8]) {
     let Ok(m) = cdr::decode_limited::<PointCloud2>(data, MAX_CDR) else { return };
     roundtrip(&m);
     if let Ok(points) = points_from_point_cloud2(&m) {
-        let ours = to_point_cloud2(&points, m.header.clone()).unwrap_or_else(|e| panic!("re-encoding {} points: {e}", points.len()));
-        let back = points_from_point_cloud2(&ours).unwrap_or_else(|e| panic!("reading our own cloud: {e}"));
+        let ours = to_point_cloud2(&points, m.header.clone())
+            .unwrap_or_else(|e| panic!("re-encoding {} points: {e}", points.len()));
+        let back = points_from_point_cloud2(&ours)
+            .unwrap_or_else(|e| panic!("reading our own cloud: {e}"));
         let bits = |p: &[[f32; 3]]| p.iter().flatten().map(|v| v.to_bits()).collect::<Vec<_>>();
         assert_eq!(bits(&points), bits(&back), "points changed through our PointCloud2");
     }
@@ -78,7 +80,13 @@ fn crop_from(data: &[u8]) -> (Crop, &[u8]) {
         return (Crop::CentreSquare, rest);
     }
     let u = |i: usize| u32::from_le_bytes([rest[i], rest[i + 1], rest[i + 2], rest[i + 3]]);
-    let roi = RegionOfInterest { x_offset: u(0), y_offset: u(4), width: u(8), height: u(12), do_rectify: false };
+    let roi = RegionOfInterest {
+        x_offset: u(0),
+        y_offset: u(4),
+        width: u(8),
+        height: u(12),
+        do_rectify: false,
+    };
     (Crop::Roi(roi), &rest[16..])
 }
 
@@ -100,11 +108,25 @@ pub fn image_raw(data: &[u8]) {
 pub fn image_compressed(data: &[u8]) {
     let (crop, rest) = crop_from(data);
     let Some((&f, bytes)) = rest.split_first() else { return };
-    let format = ["jpeg", "png", "", "rgb8; jpeg compressed bgr8", "bgr8; png compressed", "compressedDepth png", "bmp"]
-        [usize::from(f) % 7];
-    let msg = CompressedImage { format: format.into(), data: bytes.to_vec(), ..CompressedImage::default() };
+    let format = [
+        "jpeg",
+        "png",
+        "",
+        "rgb8; jpeg compressed bgr8",
+        "bgr8; png compressed",
+        "compressedDepth png",
+        "bmp",
+    ][usize::from(f) % 7];
+    let msg = CompressedImage {
+        format: format.into(),
+        data: bytes.to_vec(),
+        ..CompressedImage::default()
+    };
     if let Ok(rgb) = compressed_to_rgb(&msg, MAX_PIXELS) {
-        assert!(u64::from(rgb.width()) * u64::from(rgb.height()) <= MAX_PIXELS, "pixel limit not honoured");
+        assert!(
+            u64::from(rgb.width()) * u64::from(rgb.height()) <= MAX_PIXELS,
+            "pixel limit not honoured"
+        );
         if let Ok(input) = to_network_input(&rgb, crop, INPUT_SIDE) {
             assert_eq!(input.len(), INPUT_LEN);
         }
@@ -156,9 +178,12 @@ pub fn bag_read(data: &[u8]) {
 pub fn bag_recover(data: &[u8]) {
     let Ok(bag) = Bag::from_bytes(data.to_vec(), small_read_options()) else { return };
     let out = scratch_file();
-    let Ok(report) = densepcr_bags::repair::recover_bag(&bag, &out, Default::default()) else { return };
+    let Ok(report) = densepcr_bags::repair::recover_bag(&bag, &out, Default::default()) else {
+        return;
+    };
     let bytes = std::fs::read(&out).unwrap_or_else(|e| panic!("reading the recovered bag: {e}"));
-    let back = densepcr_bags::read::read_all(&bytes).unwrap_or_else(|e| panic!("the recovered bag does not read: {e}"));
+    let back = densepcr_bags::read::read_all(&bytes)
+        .unwrap_or_else(|e| panic!("the recovered bag does not read: {e}"));
     assert!(back.complete, "the recovered bag is not complete");
     assert_eq!(back.messages, report.saved, "recover's count differs from what it wrote");
     // tmpfs is memory: leave nothing behind a run that passed.

@@ -33,7 +33,11 @@ fn replay(kind: &str, min_inputs: usize) {
     let mut failures = Vec::new();
     for (name, body) in TARGETS {
         let files = inputs(&root.join(name));
-        assert!(files.len() >= min_inputs, "{kind}/{name}: {} inputs, expected at least {min_inputs}", files.len());
+        assert!(
+            files.len() >= min_inputs,
+            "{kind}/{name}: {} inputs, expected at least {min_inputs}",
+            files.len()
+        );
         for f in files {
             let data = std::fs::read(&f).unwrap_or_else(|e| panic!("{}: {e}", f.display()));
             if catch_unwind(AssertUnwindSafe(|| body(&data))).is_err() {
@@ -59,8 +63,11 @@ fn crash_inputs_stay_fixed() {
 #[test]
 fn every_fuzz_target_has_a_body_here() {
     let bins = inputs(&Path::new(env!("CARGO_MANIFEST_DIR")).join("fuzz_targets"));
-    let mut names: Vec<String> =
-        bins.iter().filter_map(|p| p.file_stem()).map(|s| s.to_string_lossy().into_owned()).collect();
+    let mut names: Vec<String> = bins
+        .iter()
+        .filter_map(|p| p.file_stem())
+        .map(|s| s.to_string_lossy().into_owned())
+        .collect();
     names.sort();
     let mut ours: Vec<String> = TARGETS.iter().map(|(n, _)| (*n).to_owned()).collect();
     ours.sort();

@@ -62,7 +62,8 @@ fn shell(b: usize, n: usize) -> Tensor {
 
 fn model(cfg: &Config) -> (DensePcr, VarMap) {
     let vm = VarMap::new();
-    let m = DensePcr::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+    let m =
+        DensePcr::new(cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
     (m, vm)
 }
 
@@ -70,8 +71,16 @@ fn model(cfg: &Config) -> (DensePcr, VarMap) {
 /// rounded to f16, held as f32.
 fn inference_model(cfg: &Config) -> DensePcr {
     let (_, vm) = model(cfg);
-    let f16 = |t: &Tensor| t.detach().to_dtype(DType::F16).and_then(|t| t.to_dtype(DType::F32)).expect("f16");
-    let tensors = vm.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), f16(v.as_tensor()))).collect();
+    let f16 = |t: &Tensor| {
+        t.detach().to_dtype(DType::F16).and_then(|t| t.to_dtype(DType::F32)).expect("f16")
+    };
+    let tensors = vm
+        .data()
+        .lock()
+        .expect("lock")
+        .iter()
+        .map(|(k, v)| (k.clone(), f16(v.as_tensor())))
+        .collect();
     DensePcr::new(cfg, VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu)).expect("model")
 }
 
@@ -82,14 +91,25 @@ fn inference(reps: usize) {
     println!("| part | B=1 ms | B=8 ms/image |");
     println!("|---|---:|---:|");
     for (name, f) in [
-        ("encoder (16 conv + FC512)", &(|b: usize| { m.encode(&image(b)).expect("encode"); }) as &dyn Fn(usize)),
+        (
+            "encoder (16 conv + FC512)",
+            &(|b: usize| {
+                m.encode(&image(b)).expect("encode");
+            }) as &dyn Fn(usize),
+        ),
         ("decoder FC → 1024", &|b: usize| {
             let z = Tensor::rand(0f32, 1.0, (b, 512), &Device::Cpu).expect("z");
             m.coarse(&z).expect("coarse");
         }),
-        ("dense 1024→4096 (shell)", &|b: usize| { m.densify(0, &shell(b, 1024)).expect("d0"); }),
-        ("dense 4096→16384 (shell)", &|b: usize| { m.densify(1, &shell(b, 4096)).expect("d1"); }),
-        ("PSGN-FC 16384, full", &|b: usize| { psgn.forward(&image(b)).expect("psgn"); }),
+        ("dense 1024→4096 (shell)", &|b: usize| {
+            m.densify(0, &shell(b, 1024)).expect("d0");
+        }),
+        ("dense 4096→16384 (shell)", &|b: usize| {
+            m.densify(1, &shell(b, 4096)).expect("d1");
+        }),
+        ("PSGN-FC 16384, full", &|b: usize| {
+            psgn.forward(&image(b)).expect("psgn");
+        }),
     ] {
         let one = median_ms(reps, || f(1));
         let eight = median_ms(reps.div_ceil(3).max(3), || f(8)) / 8.0;
@@ -146,7 +166,10 @@ fn ab(reps: usize) {
     let img = image(1);
     let run = |fast: bool| {
         let s = Instant::now();
-        std::hint::black_box(if fast { m.encode(&img) } else { m.encoder().forward_reference(&img) }.expect("encode"));
+        std::hint::black_box(
+            if fast { m.encode(&img) } else { m.encoder().forward_reference(&img) }
+                .expect("encode"),
+        );
         s.elapsed().as_secs_f64() * 1e3
     };
     let pts = shell(1, 4096);
@@ -154,7 +177,14 @@ fn ab(reps: usize) {
     let groups = stage.groups(&pts).expect("groups");
     let dense = |fused: bool| {
         let s = Instant::now();
-        std::hint::black_box(if fused { stage.forward_with(&pts, &groups) } else { stage.forward_autograd(&pts, &groups) }.expect("dense"));
+        std::hint::black_box(
+            if fused {
+                stage.forward_with(&pts, &groups)
+            } else {
+                stage.forward_autograd(&pts, &groups)
+            }
+            .expect("dense"),
+        );
         s.elapsed().as_secs_f64() * 1e3
     };
     for _ in 0..3 {
@@ -174,7 +204,8 @@ fn ab(reps: usize) {
         v.sort_by(|a, b| a.total_cmp(b));
         (v[v.len() / 2], v[v.len() / 10])
     };
-    let ((wm, wp), (cm, cp), (fm, fp), (tm, tp)) = (med(&mut w), med(&mut c), med(&mut f), med(&mut t));
+    let ((wm, wp), (cm, cp), (fm, fp), (tm, tp)) =
+        (med(&mut w), med(&mut c), med(&mut f), med(&mut t));
     println!("A/B, alternating, {reps} reps each: median (10th percentile) ms");
     println!("| encoder, inference paths (Winograd, f16 kernels) | {wm:.2} ({wp:.2}) |");
     println!("| encoder, im2col + f32 everywhere | {cm:.2} ({cp:.2}) |");
@@ -182,8 +213,18 @@ fn ab(reps: usize) {
     println!("| dense 4096→16384 after ball query, tensor path | {tm:.2} ({tp:.2}) |");
     // The same stage with its random f32 weights not rounded to f16.
     let (_, vm32) = model(&Config::paper());
-    let tensors = vm32.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
-    let m32 = DensePcr::new(&Config::paper(), VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu)).expect("model");
+    let tensors = vm32
+        .data()
+        .lock()
+        .expect("lock")
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
+        .collect();
+    let m32 = DensePcr::new(
+        &Config::paper(),
+        VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu),
+    )
+    .expect("model");
     let _ = m32.densify(1, &pts);
     let s32 = &m32.stages()[1];
     let f32_fused = median_ms(reps, || {
@@ -200,7 +241,9 @@ fn train(reps: usize) {
     let (m, vm) = model(&cfg);
     // The optimiser `densepcr train` uses (in-place Adam over the stage's variables).
     let vars = densepcr_model::train::trained_vars(&vm, densepcr_model::train::Stage::Base);
-    let mut opt = densepcr_model::train::Adam::new(vars, densepcr_model::train::AdamConfig::default()).expect("adam");
+    let mut opt =
+        densepcr_model::train::Adam::new(vars, densepcr_model::train::AdamConfig::default())
+            .expect("adam");
     let img = image(32);
     let gt = shell(32, 1024);
     let mut parts = Vec::new();
@@ -219,8 +262,16 @@ fn train(reps: usize) {
     });
     let n = parts.len();
     let mean = |i: usize| parts.iter().map(|p| p[i]).sum::<f64>() / n as f64;
-    println!("| train step, stage 1, batch 32 (Chamfer 1024) | {:.2} s | fwd {:.2} s | loss {:.3} s | bwd {:.2} s | adam {:.3} s | {:.1} img/s | peak RSS {:.0} MiB |",
-        step / 1e3, mean(0), mean(1), mean(2), mean(3), 32.0 / (step / 1e3), peak_mib());
+    println!(
+        "| train step, stage 1, batch 32 (Chamfer 1024) | {:.2} s | fwd {:.2} s | loss {:.3} s | bwd {:.2} s | adam {:.3} s | {:.1} img/s | peak RSS {:.0} MiB |",
+        step / 1e3,
+        mean(0),
+        mean(1),
+        mean(2),
+        mean(3),
+        32.0 / (step / 1e3),
+        peak_mib()
+    );
 }
 
 /// Per conv layer at batch 1: im2col alone, the GEMM alone, and the whole layer.
@@ -230,7 +281,9 @@ fn layers(reps: usize) {
     let m = inference_model(&cfg);
     let convs = m.encoder().convs().to_vec();
     let mut xs = image(1);
-    println!("| layer | out | im2col ms | gemm ms | im2col layer ms | layer ms | GFLOP/s (layer, im2col-equivalent) |");
+    println!(
+        "| layer | out | im2col ms | gemm ms | im2col layer ms | layer ms | GFLOP/s (layer, im2col-equivalent) |"
+    );
     println!("|---|---|---:|---:|---:|---:|---:|");
     for (i, conv) in convs.iter().enumerate() {
         let (b, h, w, c) = xs.dims4().expect("dims");
@@ -240,7 +293,8 @@ fn layers(reps: usize) {
         let t_col = median_ms(reps, || {
             std::hint::black_box(im2col(&g, &data));
         });
-        let col = Tensor::from_vec(im2col(&g, &data), (g.rows(), g.cols()), &Device::Cpu).expect("col");
+        let col =
+            Tensor::from_vec(im2col(&g, &data), (g.rows(), g.cols()), &Device::Cpu).expect("col");
         let w2 = conv.weight().reshape((g.cols(), spec.out_channels)).expect("w");
         let t_mm = median_ms(reps, || {
             std::hint::black_box(col.matmul(&w2).expect("mm"));
@@ -264,7 +318,11 @@ fn layers(reps: usize) {
     }
     // The FC latent at batch 1 is a matrix-vector product over a 16 MiB weight.
     let flat = xs.flatten_from(1).expect("flat");
-    let fc = candle_nn::Linear::new(Tensor::rand(0f32, 1.0, (cfg.bottleneck, flat.dim(1).expect("dim")), &Device::Cpu).expect("w"), None);
+    let fc = candle_nn::Linear::new(
+        Tensor::rand(0f32, 1.0, (cfg.bottleneck, flat.dim(1).expect("dim")), &Device::Cpu)
+            .expect("w"),
+        None,
+    );
     let t_fc = median_ms(reps, || {
         std::hint::black_box(fc.forward(&flat).expect("fc"));
     });
@@ -278,7 +336,11 @@ fn layers(reps: usize) {
     let t_enc = median_ms(reps, || {
         std::hint::black_box(m.encode(&image(1)).expect("encode"));
     });
-    println!("FC {} → {} (candle Linear): {t_fc:.2} ms; 16 convs in a row: {t_sum:.2} ms; encoder: {t_enc:.2} ms", flat.dim(1).expect("dim"), cfg.bottleneck);
+    println!(
+        "FC {} → {} (candle Linear): {t_fc:.2} ms; 16 convs in a row: {t_sum:.2} ms; encoder: {t_enc:.2} ms",
+        flat.dim(1).expect("dim"),
+        cfg.bottleneck
+    );
 }
 
 /// Per conv layer at batch `b` with trained (variable) weights: the forward, the whole backward,
@@ -291,7 +353,9 @@ fn layers_backward(reps: usize, b: usize) {
     let convs = m.encoder().convs().to_vec();
     let mut xs = image(b);
     println!("batch {b}, threads {}", candle_core::utils::get_num_threads());
-    println!("| layer | out | fwd ms (autograd path) | bwd ms (autograd path) | dW ms | dcol ms | col2im ms | rest ms |");
+    println!(
+        "| layer | out | fwd ms (autograd path) | bwd ms (autograd path) | dW ms | dcol ms | col2im ms | rest ms |"
+    );
     println!("|---|---|---:|---:|---:|---:|---:|---:|");
     let (mut tf, mut tb, mut tfr, mut tbr) = (0.0, 0.0, 0.0, 0.0);
     for (i, conv) in convs.iter().enumerate() {
@@ -307,7 +371,12 @@ fn layers_backward(reps: usize, b: usize) {
         let backward_ms = |fused: bool| {
             let mut bwd = Vec::new();
             median_ms(reps, || {
-                let y = if fused { conv.forward(x.as_tensor()) } else { conv.forward_reference(x.as_tensor()) }.expect("conv");
+                let y = if fused {
+                    conv.forward(x.as_tensor())
+                } else {
+                    conv.forward_reference(x.as_tensor())
+                }
+                .expect("conv");
                 let l = (y * &r).and_then(|t| t.sum_all()).expect("loss");
                 let s = Instant::now();
                 std::hint::black_box(l.backward().expect("bwd"));
@@ -323,7 +392,8 @@ fn layers_backward(reps: usize, b: usize) {
             std::hint::black_box(conv.forward_reference(x.as_tensor()).expect("conv"));
         });
         let data: Vec<f32> = xs.flatten_all().and_then(|t| t.to_vec1()).expect("data");
-        let col = Tensor::from_vec(im2col(&g, &data), (g.rows(), g.cols()), &Device::Cpu).expect("col");
+        let col =
+            Tensor::from_vec(im2col(&g, &data), (g.rows(), g.cols()), &Device::Cpu).expect("col");
         let w2 = conv.weight().reshape((g.cols(), spec.out_channels)).expect("w");
         let dy = r.reshape((g.rows(), spec.out_channels)).expect("dy");
         let t_dw = median_ms(reps, || {
@@ -355,7 +425,15 @@ fn layers_backward(reps: usize, b: usize) {
 
 /// candle's GEMM alone: a 2048³ product and the encoder's own shapes.
 fn gemm(reps: usize) {
-    for (m, k, n) in [(2048, 2048, 2048), (16384, 288, 32), (4096, 576, 64), (1024, 1152, 128), (256, 2304, 256), (64, 4608, 512), (16, 12800, 512)] {
+    for (m, k, n) in [
+        (2048, 2048, 2048),
+        (16384, 288, 32),
+        (4096, 576, 64),
+        (1024, 1152, 128),
+        (256, 2304, 256),
+        (64, 4608, 512),
+        (16, 12800, 512),
+    ] {
         let a = Tensor::rand(0f32, 1.0, (m, k), &Device::Cpu).expect("a");
         let b = Tensor::rand(0f32, 1.0, (k, n), &Device::Cpu).expect("b");
         let t = median_ms(reps, || {
@@ -365,22 +443,31 @@ fn gemm(reps: usize) {
         // The same product computed transposed, (Bᵀ·Aᵀ)ᵀ, with strided operands.
         let (at, bt) = (a.t().expect("t"), b.t().expect("t"));
         let t2 = median_ms(reps, || {
-            std::hint::black_box(bt.matmul(&at).and_then(|c| c.t()).and_then(|c| c.contiguous()).expect("mm"));
+            std::hint::black_box(
+                bt.matmul(&at).and_then(|c| c.t()).and_then(|c| c.contiguous()).expect("mm"),
+            );
         });
         println!("  transposed: {t2:.3} ms, {:.0} GFLOP/s", 2.0 * (m * k * n) as f64 / t2 / 1e6);
         // Split the output columns in two halves computed side by side.
-        let (b0, b1) = (b.narrow(1, 0, n / 2).expect("n"), b.narrow(1, n / 2, n - n / 2).expect("n"));
+        let (b0, b1) =
+            (b.narrow(1, 0, n / 2).expect("n"), b.narrow(1, n / 2, n - n / 2).expect("n"));
         let t3 = median_ms(reps, || {
-            let (y0, y1) = rayon::join(|| a.matmul(&b0).expect("mm"), || a.matmul(&b1).expect("mm"));
+            let (y0, y1) =
+                rayon::join(|| a.matmul(&b0).expect("mm"), || a.matmul(&b1).expect("mm"));
             std::hint::black_box(Tensor::cat(&[&y0, &y1], 1).expect("cat"));
         });
         println!("  split N: {t3:.3} ms, {:.0} GFLOP/s", 2.0 * (m * k * n) as f64 / t3 / 1e6);
         // Wᵀ kept contiguous (as a cached copy would be), times colᵀ (a strided view).
         let wt = b.t().and_then(|t| t.contiguous()).expect("wt");
         let t4 = median_ms(reps, || {
-            std::hint::black_box(wt.matmul(&at).and_then(|c| c.t()).and_then(|c| c.contiguous()).expect("mm"));
+            std::hint::black_box(
+                wt.matmul(&at).and_then(|c| c.t()).and_then(|c| c.contiguous()).expect("mm"),
+            );
         });
-        println!("  Wᵀ contiguous · colᵀ: {t4:.3} ms, {:.0} GFLOP/s", 2.0 * (m * k * n) as f64 / t4 / 1e6);
+        println!(
+            "  Wᵀ contiguous · colᵀ: {t4:.3} ms, {:.0} GFLOP/s",
+            2.0 * (m * k * n) as f64 / t4 / 1e6
+        );
         // Row-wise dot products: for tiny M, y[i, j] = col[i, :] · Wᵀ[j, :], parallel over j.
         if m <= 64 {
             let av: Vec<f32> = a.flatten_all().and_then(|t| t.to_vec1()).expect("a");
@@ -410,13 +497,20 @@ fn gemm(reps: usize) {
 
 fn main() {
     let args: Vec<String> = std::env::args().skip(1).filter(|a| a != "--bench").collect();
-    let reps = args.iter().position(|a| a == "--reps").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(10);
+    let reps = args
+        .iter()
+        .position(|a| a == "--reps")
+        .and_then(|i| args.get(i + 1))
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(10);
     if args.iter().any(|a| a == "dense-train") {
         // The dense1 training stage's step at batch 16: 4096 → 16384, Chamfer², backward, Adam.
         let cfg = Config::paper();
         let (m, vm) = model(&cfg);
         let vars = densepcr_model::train::trained_vars(&vm, densepcr_model::train::Stage::Dense(1));
-        let mut opt = densepcr_model::train::Adam::new(vars, densepcr_model::train::AdamConfig::default()).expect("adam");
+        let mut opt =
+            densepcr_model::train::Adam::new(vars, densepcr_model::train::AdamConfig::default())
+                .expect("adam");
         let input = shell(16, 4096);
         let gt = shell(16, 16384);
         let t = median_ms(reps.min(5), || {
@@ -437,7 +531,13 @@ fn main() {
         }
         return;
     }
-    let what = args.iter().find(|a| ["encoder", "pyramid", "latency", "ab", "train", "layers", "backward", "gemm", "all"].contains(&a.as_str())).map_or("all", String::as_str);
+    let what = args
+        .iter()
+        .find(|a| {
+            ["encoder", "pyramid", "latency", "ab", "train", "layers", "backward", "gemm", "all"]
+                .contains(&a.as_str())
+        })
+        .map_or("all", String::as_str);
     if what == "latency" {
         latency(reps);
     }
@@ -454,7 +554,12 @@ fn main() {
         layers(reps);
     }
     if what == "backward" {
-        let batch = args.iter().position(|a| a == "--batch").and_then(|i| args.get(i + 1)).and_then(|v| v.parse().ok()).unwrap_or(32);
+        let batch = args
+            .iter()
+            .position(|a| a == "--batch")
+            .and_then(|i| args.get(i + 1))
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(32);
         layers_backward(reps, batch);
     }
     if matches!(what, "train" | "all") {

@@ -7,7 +7,10 @@ use std::time::Duration;
 
 use criterion::{Criterion, criterion_group, criterion_main};
 use densepcr_model::Point;
-use densepcr_model::loss::{AuctionOptions, approxmatch_emd, approxmatch_emd_with_grad, chamfer_squared, chamfer_squared_with_grad, emd_auction};
+use densepcr_model::loss::{
+    AuctionOptions, approxmatch_emd, approxmatch_emd_with_grad, chamfer_squared,
+    chamfer_squared_with_grad, emd_auction,
+};
 use densepcr_model::metrics::renormalise_unit_box;
 use densepcr_model::ops::{ball_query, farthest_point_sample};
 
@@ -47,7 +50,9 @@ fn shape(seed: u64, n: usize, scale: f64, shift: [f64; 3], noise: f64) -> Vec<Po
         let j = ((r.next() * (i + 1) as f64) as usize).min(i);
         v.swap(i, j);
     }
-    v.iter().map(|p| [0, 1, 2].map(|a| (p[a] * scale + shift[a] + noise * r.normal()) as f32)).collect()
+    v.iter()
+        .map(|p| [0, 1, 2].map(|a| (p[a] * scale + shift[a] + noise * r.normal()) as f32))
+        .collect()
 }
 
 fn pair(n: usize) -> (Vec<Point>, Vec<Point>) {
@@ -56,27 +61,47 @@ fn pair(n: usize) -> (Vec<Point>, Vec<Point>) {
 
 fn benches(c: &mut Criterion) {
     let cloud4096 = shape(3, 4096, 1.0, [0.0; 3], 0.0);
-    c.bench_function("ball_query 4096 r0.05 k8", |bch| bch.iter(|| ball_query(black_box(&cloud4096), &cloud4096, 0.05, 8).unwrap()));
+    c.bench_function("ball_query 4096 r0.05 k8", |bch| {
+        bch.iter(|| ball_query(black_box(&cloud4096), &cloud4096, 0.05, 8).unwrap())
+    });
     let cloud1024 = shape(4, 1024, 1.0, [0.0; 3], 0.0);
-    c.bench_function("ball_query 1024 r0.1 k8", |bch| bch.iter(|| ball_query(black_box(&cloud1024), &cloud1024, 0.1, 8).unwrap()));
-    c.bench_function("fps 1024", |bch| bch.iter(|| farthest_point_sample(black_box(&cloud1024), 1024).unwrap()));
-    c.bench_function("fps 4096", |bch| bch.iter(|| farthest_point_sample(black_box(&cloud4096), 4096).unwrap()));
+    c.bench_function("ball_query 1024 r0.1 k8", |bch| {
+        bch.iter(|| ball_query(black_box(&cloud1024), &cloud1024, 0.1, 8).unwrap())
+    });
+    c.bench_function("fps 1024", |bch| {
+        bch.iter(|| farthest_point_sample(black_box(&cloud1024), 1024).unwrap())
+    });
+    c.bench_function("fps 4096", |bch| {
+        bch.iter(|| farthest_point_sample(black_box(&cloud4096), 4096).unwrap())
+    });
 
     let (a16, b16) = pair(16384);
-    c.bench_function("chamfer_sq 16384x16384", |bch| bch.iter(|| chamfer_squared(black_box(&a16), &b16).unwrap()));
-    c.bench_function("chamfer_sq+grad 16384x16384", |bch| bch.iter(|| chamfer_squared_with_grad(black_box(&a16), &b16).unwrap()));
+    c.bench_function("chamfer_sq 16384x16384", |bch| {
+        bch.iter(|| chamfer_squared(black_box(&a16), &b16).unwrap())
+    });
+    c.bench_function("chamfer_sq+grad 16384x16384", |bch| {
+        bch.iter(|| chamfer_squared_with_grad(black_box(&a16), &b16).unwrap())
+    });
 
     let (a1, b1) = pair(1024);
-    c.bench_function("approxmatch 1024 (cost)", |bch| bch.iter(|| approxmatch_emd(black_box(&a1), &b1).unwrap()));
-    c.bench_function("approxmatch 1024 (cost+grad)", |bch| bch.iter(|| approxmatch_emd_with_grad(black_box(&a1), &b1).unwrap()));
+    c.bench_function("approxmatch 1024 (cost)", |bch| {
+        bch.iter(|| approxmatch_emd(black_box(&a1), &b1).unwrap())
+    });
+    c.bench_function("approxmatch 1024 (cost+grad)", |bch| {
+        bch.iter(|| approxmatch_emd_with_grad(black_box(&a1), &b1).unwrap())
+    });
 
     let (au, bu) = (renormalise_unit_box(&a1).unwrap(), renormalise_unit_box(&b1).unwrap());
     let opts = AuctionOptions::default();
-    c.bench_function("eval emd auction 1024 (1% certified)", |bch| bch.iter(|| emd_auction(black_box(&au), &bu, &opts).unwrap()));
+    c.bench_function("eval emd auction 1024 (1% certified)", |bch| {
+        bch.iter(|| emd_auction(black_box(&au), &bu, &opts).unwrap())
+    });
     let (au16, bu16) = (renormalise_unit_box(&a16).unwrap(), renormalise_unit_box(&b16).unwrap());
     let mut g = c.benchmark_group("slow");
     g.sample_size(10).measurement_time(Duration::from_secs(10));
-    g.bench_function("eval emd auction 16384 (1% certified)", |bch| bch.iter(|| emd_auction(black_box(&au16), &bu16, &opts).unwrap()));
+    g.bench_function("eval emd auction 16384 (1% certified)", |bch| {
+        bch.iter(|| emd_auction(black_box(&au16), &bu16, &opts).unwrap())
+    });
     g.finish();
 }
 

@@ -25,7 +25,10 @@ use crate::ops::knn::NnIndex;
 pub fn renormalise_box(pc: &[Point], side: f32) -> Result<Vec<Point>, PointError> {
     check_cloud(pc, "renormalise cloud")?;
     if !(side > 0.0 && side.is_finite()) {
-        return Err(PointError::InvalidParameter { name: "side", reason: format!("must be positive and finite, got {side}") });
+        return Err(PointError::InvalidParameter {
+            name: "side",
+            reason: format!("must be positive and finite, got {side}"),
+        });
     }
     let mut lo = [f32::INFINITY; 3];
     let mut hi = [f32::NEG_INFINITY; 3];
@@ -38,10 +41,16 @@ pub fn renormalise_box(pc: &[Point], side: f32) -> Result<Vec<Point>, PointError
     let centre = [0, 1, 2].map(|a| (lo[a] + hi[a]) / 2.0);
     let size = (0..3).map(|a| hi[a] - lo[a]).fold(0.0f32, f32::max);
     if size.is_nan() || size <= 0.0 {
-        return Err(PointError::InvalidParameter { name: "cloud", reason: "bounding box has zero extent".into() });
+        return Err(PointError::InvalidParameter {
+            name: "cloud",
+            reason: "bounding box has zero extent".into(),
+        });
     }
     let s = side / size;
-    Ok(pc.iter().map(|p| [(p[0] - centre[0]) * s, (p[1] - centre[1]) * s, (p[2] - centre[2]) * s]).collect())
+    Ok(pc
+        .iter()
+        .map(|p| [(p[0] - centre[0]) * s, (p[1] - centre[1]) * s, (p[2] - centre[2]) * s])
+        .collect())
 }
 
 /// [`renormalise_box`] with side 1 (→ [-0.5, 0.5] on the longest axis), as 3D-LMNet's `scale()`.
@@ -70,9 +79,15 @@ fn fscores(nn: &crate::loss::chamfer::NnPairs, taus: &[f32]) -> Vec<f64> {
     taus.iter()
         .map(|&tau| {
             let t2 = tau * tau;
-            let share = |d2: &[f32]| d2.iter().filter(|&&d| d <= t2).count() as f64 / d2.len().max(1) as f64;
+            let share = |d2: &[f32]| {
+                d2.iter().filter(|&&d| d <= t2).count() as f64 / d2.len().max(1) as f64
+            };
             let (recall, precision) = (share(&nn.ab_d2), share(&nn.ba_d2));
-            if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 }
+            if precision + recall > 0.0 {
+                2.0 * precision * recall / (precision + recall)
+            } else {
+                0.0
+            }
         })
         .collect()
 }
@@ -115,7 +130,10 @@ pub struct RigidTransform {
 
 impl Default for RigidTransform {
     fn default() -> Self {
-        RigidTransform { rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]], translation: [0.0; 3] }
+        RigidTransform {
+            rotation: [[1.0, 0.0, 0.0], [0.0, 1.0, 0.0], [0.0, 0.0, 1.0]],
+            translation: [0.0; 3],
+        }
     }
 }
 
@@ -149,7 +167,10 @@ pub fn jacobi_eigen_sym4(mut a: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
     }
     let norm2: f64 = a.iter().flatten().map(|x| x * x).sum();
     for _sweep in 0..64 {
-        let off: f64 = (0..4).flat_map(|p| (p + 1..4).map(move |q| (p, q))).map(|(p, q)| a[p][q] * a[p][q]).sum();
+        let off: f64 = (0..4)
+            .flat_map(|p| (p + 1..4).map(move |q| (p, q)))
+            .map(|(p, q)| a[p][q] * a[p][q])
+            .sum();
         if off <= 1e-32 * norm2 || off == 0.0 {
             break;
         }
@@ -187,12 +208,19 @@ pub fn jacobi_eigen_sym4(mut a: [[f64; 4]; 4]) -> ([f64; 4], [[f64; 4]; 4]) {
 /// Least-squares rigid motion taking `src[i]` onto `dst[i]` (Horn 1987, unit quaternions):
 /// the rotation is the eigenvector of the largest eigenvalue of Horn's 4×4 matrix built from the
 /// cross-covariance, so it is always proper (det +1), like Kabsch with the reflection fix.
-pub fn best_fit_transform(src: &[[f64; 3]], dst: &[[f64; 3]]) -> Result<RigidTransform, PointError> {
+pub fn best_fit_transform(
+    src: &[[f64; 3]],
+    dst: &[[f64; 3]],
+) -> Result<RigidTransform, PointError> {
     if src.is_empty() {
         return Err(PointError::Empty { what: "best_fit_transform src" });
     }
     if src.len() != dst.len() {
-        return Err(PointError::SizeMismatch { what: "best_fit_transform dst", expected: src.len(), got: dst.len() });
+        return Err(PointError::SizeMismatch {
+            what: "best_fit_transform dst",
+            expected: src.len(),
+            got: dst.len(),
+        });
     }
     let n = src.len() as f64;
     let mut cs = [0.0f64; 3];
@@ -238,7 +266,8 @@ pub fn best_fit_transform(src: &[[f64; 3]], dst: &[[f64; 3]]) -> Result<RigidTra
         [2.0 * (x * y + w * z), w * w - x * x + y * y - z * z, 2.0 * (y * z - w * x)],
         [2.0 * (x * z - w * y), 2.0 * (y * z + w * x), w * w - x * x - y * y + z * z],
     ];
-    let rc = [0, 1, 2].map(|i| rotation[i][0] * cs[0] + rotation[i][1] * cs[1] + rotation[i][2] * cs[2]);
+    let rc =
+        [0, 1, 2].map(|i| rotation[i][0] * cs[0] + rotation[i][1] * cs[1] + rotation[i][2] * cs[2]);
     Ok(RigidTransform { rotation, translation: [cd[0] - rc[0], cd[1] - rc[1], cd[2] - rc[2]] })
 }
 
@@ -306,21 +335,31 @@ pub fn icp(source: &[Point], target: &[Point], opts: &IcpOptions) -> Result<IcpR
 }
 
 /// `pred` moved onto `gt` by [`icp`] (the geometrically consistent alignment).
-pub fn icp_align(gt: &[Point], pred: &[Point], opts: &IcpOptions) -> Result<Vec<Point>, PointError> {
+pub fn icp_align(
+    gt: &[Point],
+    pred: &[Point],
+    opts: &IcpOptions,
+) -> Result<Vec<Point>, PointError> {
     Ok(icp(pred, gt, opts)?.transform.apply_all(pred))
 }
 
 /// 3D-LMNet's literal use (`metrics.py`): `T = icp(gt, pred)` (gt onto pred), then
 /// `pred @ T[:3,:3] − T[:3,3]`, i.e. `Rᵀ p − t`. That is the inverse motion only when `t = 0`
 /// (the exact inverse is `Rᵀ (p − t)`); kept for reproducing their numbers.
-pub fn icp_align_3dlmnet_literal(gt: &[Point], pred: &[Point], opts: &IcpOptions) -> Result<Vec<Point>, PointError> {
+pub fn icp_align_3dlmnet_literal(
+    gt: &[Point],
+    pred: &[Point],
+    opts: &IcpOptions,
+) -> Result<Vec<Point>, PointError> {
     let t = icp(gt, pred, opts)?.transform;
     let r = t.rotation;
     Ok(pred
         .iter()
         .map(|p| {
             let p = p.map(|x| x as f64);
-            [0, 1, 2].map(|j| (p[0] * r[0][j] + p[1] * r[1][j] + p[2] * r[2][j] - t.translation[j]) as f32)
+            [0, 1, 2].map(|j| {
+                (p[0] * r[0][j] + p[1] * r[1][j] + p[2] * r[2][j] - t.translation[j]) as f32
+            })
         })
         .collect())
 }
@@ -367,7 +406,11 @@ pub struct CloudMetrics {
 }
 
 /// Renormalise → (ICP) → Chamfer ×100 and EMD ×100 for one GT / prediction pair.
-pub fn evaluate(gt: &[Point], pred: &[Point], opts: &EvalOptions) -> Result<CloudMetrics, PointError> {
+pub fn evaluate(
+    gt: &[Point],
+    pred: &[Point],
+    opts: &EvalOptions,
+) -> Result<CloudMetrics, PointError> {
     let (g, p) = if opts.renormalise {
         (renormalise_unit_box(gt)?, renormalise_unit_box(pred)?)
     } else {
@@ -382,7 +425,8 @@ pub fn evaluate(gt: &[Point], pred: &[Point], opts: &EvalOptions) -> Result<Clou
     };
     // One nearest-neighbour pass serves the Chamfer and both F-scores.
     let nn = nn_pairs(&g, &p)?;
-    let mean_dist = |d2: &[f32]| d2.iter().map(|&d| f64::from(d).sqrt()).sum::<f64>() / d2.len() as f64;
+    let mean_dist =
+        |d2: &[f32]| d2.iter().map(|&d| f64::from(d).sqrt()).sum::<f64>() / d2.len() as f64;
     let chamfer_x100 = 100.0 * (mean_dist(&nn.ab_d2) + mean_dist(&nn.ba_d2));
     let [f1, f2] = <[f64; 2]>::try_from(fscores(&nn, &FSCORE_TAUS)).unwrap_or([f64::NAN; 2]);
     let emd_x100 = match &opts.emd {
@@ -425,7 +469,16 @@ where
     sums.into_iter()
         .map(|(k, (c, [cd, emd, f1, f2]))| {
             let n = c as f64;
-            (k, MeanMetrics { count: c, chamfer_x100: cd / n, emd_x100: emd / n, f1: f1 / n, f2: f2 / n })
+            (
+                k,
+                MeanMetrics {
+                    count: c,
+                    chamfer_x100: cd / n,
+                    emd_x100: emd / n,
+                    f1: f1 / n,
+                    f2: f2 / n,
+                },
+            )
         })
         .collect()
 }

@@ -6,7 +6,8 @@ use std::path::PathBuf;
 use std::sync::Mutex;
 
 use densepcr_model::data::cache::{
-    BuildOptions, BuildParams, MANIFEST_FILE, ModelOutcome, build_cache, read_cameras, read_manifest, read_meta,
+    BuildOptions, BuildParams, MANIFEST_FILE, ModelOutcome, build_cache, read_cameras,
+    read_manifest, read_meta,
 };
 use densepcr_model::data::sample::read_points;
 use densepcr_model::data::split::model_dir_name;
@@ -19,7 +20,13 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn params() -> BuildParams {
-    BuildParams { views: 2, points: 4096, surface_samples: 12_000, supersample: 3, ..BuildParams::default() }
+    BuildParams {
+        views: 2,
+        points: 4096,
+        surface_samples: 12_000,
+        supersample: 3,
+        ..BuildParams::default()
+    }
 }
 
 fn build(

@@ -28,11 +28,18 @@ fn folder_ids_and_categories() {
     std::fs::write(d.join("tables/scan.fbx"), "OFF\n").unwrap();
     std::fs::write(d.join("notes.txt"), "x").unwrap();
     let src = FolderSource::open(&d).unwrap();
-    let got: Vec<(&str, &str, &str)> =
-        src.models().iter().map(|m| (m.id.as_str(), m.category.as_str(), m.name.as_str())).collect();
+    let got: Vec<(&str, &str, &str)> = src
+        .models()
+        .iter()
+        .map(|m| (m.id.as_str(), m.category.as_str(), m.name.as_str()))
+        .collect();
     assert_eq!(
         got,
-        [("chairs/ikea/a.obj", "chairs", "a"), ("tables/t.OBJ", "tables", "t"), ("top.obj", "uncategorized", "top")]
+        [
+            ("chairs/ikea/a.obj", "chairs", "a"),
+            ("tables/t.OBJ", "tables", "t"),
+            ("top.obj", "uncategorized", "top")
+        ]
     );
     let w = src.listing_warnings();
     assert_eq!(w.len(), 1, "{w:?}");
@@ -68,7 +75,10 @@ f 5/1 6/2 7/3\n";
     assert!(warnings.iter().any(|w| w.contains("defined later")), "{warnings:?}");
     let cafe = mesh.materials.iter().find(|m| m.name == "café").expect("Latin-1 material name");
     assert_eq!(cafe.diffuse, [0.5, 0.25, 1.0]);
-    assert_eq!(mesh.faces[0].material as usize, mesh.materials.iter().position(|m| m.name == "café").unwrap());
+    assert_eq!(
+        mesh.faces[0].material as usize,
+        mesh.materials.iter().position(|m| m.name == "café").unwrap()
+    );
     let _ = std::fs::remove_dir_all(&d);
 }
 

@@ -6,8 +6,8 @@
 
 use std::path::{Path, PathBuf};
 
-use densepcr_model::data::meshfile::{load_gltf, load_off, load_ply, load_stl};
 use densepcr_model::data::mesh::TriMesh;
+use densepcr_model::data::meshfile::{load_gltf, load_off, load_ply, load_stl};
 use densepcr_model::data::obj::{DirReader, load_obj};
 use densepcr_model::data::{FolderSource, MeshSource};
 
@@ -55,8 +55,14 @@ fn stl_and_ply_from_trimesh_hold_the_obj_triangles() {
         ("shape-binary.ply", load_ply(&read("shape-binary.ply"), "shape-binary.ply").unwrap()),
         ("shape-ascii.ply", load_ply(&read("shape-ascii.ply"), "shape-ascii.ply").unwrap()),
         ("shape.off", load_off(&read("shape.off"), "shape.off").unwrap()),
-        ("shape-vertex-colours.ply", load_ply(&read("shape-vertex-colours.ply"), "shape-vertex-colours.ply").unwrap()),
-        ("shape-face-colours.ply", load_ply(&read("shape-face-colours.ply"), "shape-face-colours.ply").unwrap()),
+        (
+            "shape-vertex-colours.ply",
+            load_ply(&read("shape-vertex-colours.ply"), "shape-vertex-colours.ply").unwrap(),
+        ),
+        (
+            "shape-face-colours.ply",
+            load_ply(&read("shape-face-colours.ply"), "shape-face-colours.ply").unwrap(),
+        ),
     ] {
         assert_same_triangles(&mesh, &want, name);
         assert!((mesh.area() - area).abs() < 1e-6, "{name}");
@@ -100,7 +106,11 @@ fn ply_vertex_and_face_colours_become_face_materials() {
     assert_eq!(m.faces.len(), 16);
     assert_eq!(m.materials.len(), 16);
     for (i, f) in m.faces.iter().enumerate() {
-        assert_colour(m.material_of(f).diffuse, quantised([16 * i as u8, 255 - 16 * i as u8, 128]), &format!("face {i}"));
+        assert_colour(
+            m.material_of(f).diffuse,
+            quantised([16 * i as u8, 255 - 16 * i as u8, 128]),
+            &format!("face {i}"),
+        );
     }
     // Mixed: a face colour wins over its vertices'; a face whose corners lack colours and
     // which has none of its own gets the default grey.
@@ -123,7 +133,10 @@ fn off_headers_polygons_and_colours() {
     for (name, text) in [
         ("fused", off.replacen("OFF\n12 16 0\n", "OFF12 16 0\n", 1)),
         ("same line", off.replacen("OFF\n12 16 0\n", "OFF 12 16\n", 1)),
-        ("comments", format!("# made by trimesh\n\n{}", off.replacen("OFF\n", "OFF # header\n\n", 1))),
+        (
+            "comments",
+            format!("# made by trimesh\n\n{}", off.replacen("OFF\n", "OFF # header\n\n", 1)),
+        ),
         ("coff", off.replacen("OFF\n", "COFF\n", 1)),
     ] {
         let m = load_off(text.as_bytes(), name).unwrap_or_else(|e| panic!("{name}: {e}"));
@@ -141,7 +154,14 @@ fn off_headers_polygons_and_colours() {
     assert_eq!(m.faces[0].v, [0, 1, 2]);
     assert_eq!(m.faces[1].v, [0, 2, 3]);
     let q = |c: f32| (c * 31.0).round() / 31.0;
-    let want_colours = [[1.0, 0.0, 0.0], [0.3, 0.4, 0.0], [0.2, 0.5, 0.1], [0.1, 0.6, 0.2], [0.0, 0.7, 0.3], [0.0, 1.0, 0.0]];
+    let want_colours = [
+        [1.0, 0.0, 0.0],
+        [0.3, 0.4, 0.0],
+        [0.2, 0.5, 0.1],
+        [0.1, 0.6, 0.2],
+        [0.0, 0.7, 0.3],
+        [0.0, 1.0, 0.0],
+    ];
     for (i, f) in m.faces.iter().enumerate() {
         let w: [f32; 3] = want_colours[i / 2];
         assert_colour(m.material_of(f).diffuse, w.map(q), &format!("cube triangle {i}"));
@@ -155,7 +175,11 @@ fn off_headers_polygons_and_colours() {
     assert_colour(m.material_of(&m.faces[0]).diffuse, [0.0, 0.0, 1.0], "integer face colour");
     let coff = "COFF\n3 1 0\n0 0 0 255 0 0 255\n1 0 0 255 0 0 255\n0 1 0 0 0 255 255\n3 0 1 2\n";
     let m = load_off(coff.as_bytes(), "c.off").unwrap();
-    assert_colour(m.material_of(&m.faces[0]).diffuse, [q(2.0 / 3.0), 0.0, q(1.0 / 3.0)], "COFF vertex colours");
+    assert_colour(
+        m.material_of(&m.faces[0]).diffuse,
+        [q(2.0 / 3.0), 0.0, q(1.0 / 3.0)],
+        "COFF vertex colours",
+    );
 }
 
 #[test]
@@ -215,7 +239,8 @@ fn a_folder_of_stl_and_ply_meshes_is_a_source() {
     copy("shape.glb", Path::new("boxes/d.glb"));
     copy("shape.off", Path::new("scans/e.OFF"));
     let src = FolderSource::open(&d).unwrap();
-    let got: Vec<(&str, &str)> = src.models().iter().map(|m| (m.id.as_str(), m.category.as_str())).collect();
+    let got: Vec<(&str, &str)> =
+        src.models().iter().map(|m| (m.id.as_str(), m.category.as_str())).collect();
     assert_eq!(
         got,
         [
@@ -247,12 +272,18 @@ fn a_z_up_folder_is_turned_to_y_up() {
     // z up, front -y (Blender's, the default): (x, y, z) → (x, z, -y).
     src.orientation = Orientation::new(Axis::PosZ, None).unwrap();
     let m = src.load(0).unwrap().mesh;
-    let turned = TriMesh { positions: want.positions.iter().map(|p| [p[0], p[2], -p[1]]).collect(), ..want.clone() };
+    let turned = TriMesh {
+        positions: want.positions.iter().map(|p| [p[0], p[2], -p[1]]).collect(),
+        ..want.clone()
+    };
     assert_same_triangles(&m, &turned, "up +z");
     // z up, front +x (ROS REP 103): +x to +z, +z to +y, so +y to +x: (x, y, z) → (y, z, x).
     src.orientation = Orientation::new(Axis::PosZ, Some(Axis::PosX)).unwrap();
     let m = src.load(0).unwrap().mesh;
-    let turned = TriMesh { positions: want.positions.iter().map(|p| [p[1], p[2], p[0]]).collect(), ..want.clone() };
+    let turned = TriMesh {
+        positions: want.positions.iter().map(|p| [p[1], p[2], p[0]]).collect(),
+        ..want.clone()
+    };
     assert_same_triangles(&m, &turned, "up +z front +x");
     let _ = std::fs::remove_dir_all(&d);
 }
@@ -286,7 +317,10 @@ fn face_colours(m: &TriMesh) -> Vec<[u8; 3]> {
         .map(|f| {
             let mat = m.material_of(f);
             let c = match (mat.texture.as_deref(), f.uv) {
-                (Some(t), Some(uv)) => t.sample((uv[0][0] + uv[1][0] + uv[2][0]) / 3.0, (uv[0][1] + uv[1][1] + uv[2][1]) / 3.0),
+                (Some(t), Some(uv)) => t.sample(
+                    (uv[0][0] + uv[1][0] + uv[2][0]) / 3.0,
+                    (uv[0][1] + uv[1][1] + uv[2][1]) / 3.0,
+                ),
                 _ => mat.diffuse,
             };
             c.map(|x| (x * 255.0).round() as u8)
@@ -298,7 +332,8 @@ fn face_colours(m: &TriMesh) -> Vec<[u8; 3]> {
 fn gltf_base_colour_textures_are_read_as_the_obj_of_the_same_mesh() {
     let mut w = Vec::new();
     let glb = load_gltf(&fixtures().join("textured.glb"), "textured.glb", &mut w).unwrap();
-    let obj = load_obj(&mut DirReader::new(&fixtures().join("textured")), "textured.obj", &mut w).unwrap();
+    let obj = load_obj(&mut DirReader::new(&fixtures().join("textured")), "textured.obj", &mut w)
+        .unwrap();
     assert!(w.is_empty(), "{w:?}");
     assert_same_triangles(&glb, &obj, "textured.glb");
     // Red, yellow, green: texels (0, 0), (1, 1), (1, 0) of the 2 × 2 image (make.py), so the

@@ -6,7 +6,9 @@
 
 use std::path::{Path, PathBuf};
 
-use densepcr_model::data::cache::{BuildOptions, BuildParams, build_cache, read_cameras, read_manifest};
+use densepcr_model::data::cache::{
+    BuildOptions, BuildParams, build_cache, read_cameras, read_manifest,
+};
 use densepcr_model::data::split::model_dir_name;
 use densepcr_model::data::{Dataset, Front, MeshSource, Pix3dSource, ShapeNetSource};
 use image::{Luma, Rgb, RgbImage, Rgba, RgbaImage};
@@ -19,7 +21,13 @@ fn tmp(name: &str) -> PathBuf {
 }
 
 fn params(views: usize) -> BuildParams {
-    BuildParams { views, points: 1024, surface_samples: 4000, supersample: 1, ..BuildParams::default() }
+    BuildParams {
+        views,
+        points: 1024,
+        surface_samples: 4000,
+        supersample: 1,
+        ..BuildParams::default()
+    }
 }
 
 /// OBJ text of axis-aligned boxes `(min, max)`.
@@ -31,8 +39,18 @@ fn boxes_obj(boxes: &[([f32; 3], [f32; 3])]) -> String {
             s += &format!("v {} {} {}\n", p[0], p[1], p[2]);
         }
         let o = b * 8 + 1;
-        for q in [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]] {
-            s += &format!("f {} {} {}\nf {} {} {}\n", o + q[0], o + q[1], o + q[2], o + q[0], o + q[2], o + q[3]);
+        for q in
+            [[0, 2, 3, 1], [4, 5, 7, 6], [0, 1, 5, 4], [2, 6, 7, 3], [0, 4, 6, 2], [1, 3, 7, 5]]
+        {
+            s += &format!(
+                "f {} {} {}\nf {} {} {}\n",
+                o + q[0],
+                o + q[1],
+                o + q[2],
+                o + q[0],
+                o + q[2],
+                o + q[3]
+            );
         }
     }
     s
@@ -77,9 +95,15 @@ fn shapenet_fixture(root: &Path) -> (PathBuf, PathBuf) {
     let core = root.join("ShapeNetCore");
     let rend = root.join("ShapeNetRendering");
     // v1: front +x; v2: front -z.
-    write(&core.join("03001627/v1chair/model.obj"), &format!("mtllib model.mtl\nusemtl wood\n{}", bar_with_front_knob(0, 1.0)));
+    write(
+        &core.join("03001627/v1chair/model.obj"),
+        &format!("mtllib model.mtl\nusemtl wood\n{}", bar_with_front_knob(0, 1.0)),
+    );
     write(&core.join("03001627/v1chair/model.mtl"), "newmtl wood\nKd 0.6 0.4 0.2\n");
-    write(&core.join("03001627/v2chair/models/model_normalized.obj"), &bar_with_front_knob(2, -1.0));
+    write(
+        &core.join("03001627/v2chair/models/model_normalized.obj"),
+        &bar_with_front_knob(2, -1.0),
+    );
     std::fs::create_dir_all(core.join("03001627/nomesh")).unwrap();
     write(&core.join("12345678/thing/model.obj"), &bar_with_front_knob(0, 1.0));
     for m in ["03001627/v1chair", "03001627/v2chair", "03001627/nomesh"] {
@@ -88,7 +112,10 @@ fn shapenet_fixture(root: &Path) -> (PathBuf, PathBuf) {
             r2n2_png(&dir.join(format!("{v:02}.png")));
         }
         write(&dir.join("renderings.txt"), "00.png\n01.png\n02.png\n");
-        write(&dir.join("rendering_metadata.txt"), "290.0 25.5 0 0.8 25\n30.0 10.0 0 0.7 25\n140.0 40.0 0 0.9 25\n");
+        write(
+            &dir.join("rendering_metadata.txt"),
+            "290.0 25.5 0 0.8 25\n30.0 10.0 0 0.7 25\n140.0 40.0 0 0.9 25\n",
+        );
     }
     (core, rend)
 }
@@ -100,7 +127,8 @@ fn centroid(points: &[[f32; 3]]) -> [f32; 3] {
 
 fn extent(points: &[[f32; 3]]) -> [f32; 3] {
     [0, 1, 2].map(|k| {
-        let (lo, hi) = points.iter().fold((f32::MAX, f32::MIN), |(a, b), p| (a.min(p[k]), b.max(p[k])));
+        let (lo, hi) =
+            points.iter().fold((f32::MAX, f32::MIN), |(a, b), p| (a.min(p[k]), b.max(p[k])));
         hi - lo
     })
 }
@@ -111,12 +139,19 @@ fn shapenet_layouts_list_orient_and_categorise() {
     let (core, rend) = shapenet_fixture(&root);
     let s = ShapeNetSource::open(&core, None, None).unwrap();
     let ids: Vec<&str> = s.models().iter().map(|m| m.id.as_str()).collect();
-    assert_eq!(ids, ["shapenet#03001627/v1chair", "shapenet#03001627/v2chair", "shapenet#12345678/thing"]);
+    assert_eq!(
+        ids,
+        ["shapenet#03001627/v1chair", "shapenet#03001627/v2chair", "shapenet#12345678/thing"]
+    );
     assert_eq!(s.models()[0].category, "chair");
     assert_eq!(s.models()[2].category, "12345678", "a synset outside the 13 keeps its id");
     assert!(!s.publishes_views());
     assert_eq!(s.cache_name(), "shapenet");
-    assert!(s.listing_warnings().iter().any(|w| w.contains("03001627/nomesh")), "{:?}", s.listing_warnings());
+    assert!(
+        s.listing_warnings().iter().any(|w| w.contains("03001627/nomesh")),
+        "{:?}",
+        s.listing_warnings()
+    );
     // Both layouts come out facing +z: the knob at the front end pulls the centroid to +z, and
     // the bar's length lies along z.
     for (i, id) in ids.iter().enumerate().take(2) {
@@ -139,7 +174,11 @@ fn shapenet_layouts_list_orient_and_categorise() {
     assert_eq!(ids, ["shapenet#03001627/v1chair", "shapenet#03001627/v2chair"]);
     assert!(r.publishes_views());
     assert_eq!(r.cache_name(), "shapenet-r2n2");
-    assert!(r.listing_warnings().iter().any(|w| w.contains("12345678/thing")), "{:?}", r.listing_warnings());
+    assert!(
+        r.listing_warnings().iter().any(|w| w.contains("12345678/thing")),
+        "{:?}",
+        r.listing_warnings()
+    );
     let views = r.published_views(0, 24, 128).unwrap();
     assert_eq!(views.len(), 3);
     assert_eq!(views[1].origin, "03001627/v1chair/rendering/01.png");
@@ -204,15 +243,24 @@ fn shapenet_r2n2_cache_builds_resumes_and_reads_back() {
     }
     if !train.is_empty() {
         assert!(train.view(0, 3).is_err(), "view 3 of a model that has three");
-        assert!(train.camera(0, 0).is_err(), "a published view has no camera of this project's convention");
+        assert!(
+            train.camera(0, 0).is_err(),
+            "a published view has no camera of this project's convention"
+        );
     }
 
     // Random backgrounds apply to published views too (the alpha is kept until the build).
     let out2 = root.join("cache-bg");
-    let opts2 =
-        BuildOptions { out_dir: out2.clone(), params: BuildParams { random_background: true, ..params(1) }, limit: None };
+    let opts2 = BuildOptions {
+        out_dir: out2.clone(),
+        params: BuildParams { random_background: true, ..params(1) },
+        limit: None,
+    };
     build_cache(&src, &opts2, &|_| {}).unwrap();
-    let v = image::open(out2.join(model_dir_name("shapenet#03001627/v1chair")).join("views/00.png")).unwrap().to_rgb8();
+    let v =
+        image::open(out2.join(model_dir_name("shapenet#03001627/v1chair")).join("views/00.png"))
+            .unwrap()
+            .to_rgb8();
     assert_eq!(v.get_pixel(10, 10).0, [0, 0, 255]);
     assert_ne!(v.get_pixel(120, 10).0, [255, 255, 255]);
     let _ = std::fs::remove_dir_all(&root);
@@ -222,7 +270,11 @@ fn shapenet_r2n2_cache_builds_resumes_and_reads_back() {
 /// the mask covers.
 fn pix3d_photo(root: &Path, img: &str, mask: &str) {
     let photo = RgbImage::from_fn(40, 20, |x, y| {
-        if (10..30).contains(&x) && (5..15).contains(&y) { Rgb([0, 200, 0]) } else { Rgb([220, 0, 0]) }
+        if (10..30).contains(&x) && (5..15).contains(&y) {
+            Rgb([0, 200, 0])
+        } else {
+            Rgb([220, 0, 0])
+        }
     });
     let m = image::GrayImage::from_fn(40, 20, |x, y| {
         Luma([if (10..30).contains(&x) && (5..15).contains(&y) { 255 } else { 0 }])
@@ -279,21 +331,32 @@ fn pix3d_lists_frames_and_builds() {
     assert_eq!(s.published_views(0, 24, 128).unwrap().len(), 1);
     let all = Pix3dSource::open(&root, true, None).unwrap();
     let views = all.published_views(0, 24, 128).unwrap();
-    assert_eq!(views.iter().map(|v| v.origin.as_str()).collect::<Vec<_>>(), ["img/chair/0001.png", "img/chair/0002.jpg"]);
+    assert_eq!(
+        views.iter().map(|v| v.origin.as_str()).collect::<Vec<_>>(),
+        ["img/chair/0001.png", "img/chair/0002.jpg"]
+    );
     assert_eq!(views[0].source_camera["focal_length"], 35.0);
     assert_eq!(views[0].source_camera["truncated"], true);
 
     // Framing: masked, cropped to the 20×10 bbox, longer side 93 of 128 → 93×47 at (17, 40).
     let out = root.join("cache");
-    let report =
-        build_cache(&s, &BuildOptions { out_dir: out.clone(), params: params(24), limit: None }, &|_| {}).unwrap();
+    let report = build_cache(
+        &s,
+        &BuildOptions { out_dir: out.clone(), params: params(24), limit: None },
+        &|_| {},
+    )
+    .unwrap();
     assert_eq!((report.built.len(), report.failed.len()), (2, 0), "{:?}", report.failed);
     let dir = out.join(model_dir_name("pix3d#model/sofa/IKEA_B/model.obj"));
     let v = image::open(dir.join("views/00.png")).unwrap().to_rgb8();
     let greenish = |p: [u8; 3]| p[1] > 150 && p[0] < 60 && p[2] < 60;
     let mut bbox = (u32::MAX, u32::MAX, 0, 0);
     for (x, y, p) in v.enumerate_pixels() {
-        assert!(!(p.0[0] > 150 && p.0[1] < 100), "the unmasked red photo shows at ({x}, {y}): {:?}", p.0);
+        assert!(
+            !(p.0[0] > 150 && p.0[1] < 100),
+            "the unmasked red photo shows at ({x}, {y}): {:?}",
+            p.0
+        );
         if greenish(p.0) {
             bbox = (bbox.0.min(x), bbox.1.min(y), bbox.2.max(x), bbox.3.max(y));
         }
@@ -348,7 +411,12 @@ fn published_point_clouds_with_renderings_build_without_meshes() {
     let ids: Vec<&str> = src.models().iter().map(|m| m.id.as_str()).collect();
     assert_eq!(
         ids,
-        ["shapenet#03001627/badshape", "shapenet#03001627/bechair", "shapenet#03001627/f8chair", "shapenet#03001627/pclchair"]
+        [
+            "shapenet#03001627/badshape",
+            "shapenet#03001627/bechair",
+            "shapenet#03001627/f8chair",
+            "shapenet#03001627/pclchair"
+        ]
     );
     assert!(src.publishes_points() && src.publishes_views());
     assert_eq!(src.cache_name(), "shapenet-pcl-r2n2");
@@ -376,7 +444,11 @@ fn published_point_clouds_with_renderings_build_without_meshes() {
     // The cache: points are the normalised cloud in FPS order, identical for the three copies;
     // the views are the renderings.
     let out = root.join("cache");
-    let opts = BuildOptions { out_dir: out.clone(), params: BuildParams { points: 256, ..params(24) }, limit: None };
+    let opts = BuildOptions {
+        out_dir: out.clone(),
+        params: BuildParams { points: 256, ..params(24) },
+        limit: None,
+    };
     let report = build_cache(&src, &opts, &|_| {}).unwrap();
     assert_eq!(report.built.len(), 3, "{:?}", report.failed);
     assert_eq!(report.failed.len(), 1);
@@ -387,7 +459,10 @@ fn published_point_clouds_with_renderings_build_without_meshes() {
         let test = ds.test();
         let mut v: Vec<(String, Vec<[f32; 3]>)> = (0..train.len())
             .map(|i| (train.items()[i].id().to_owned(), train.points(i, 256).unwrap()))
-            .chain((0..test.len()).map(|i| (test.items()[i].id().to_owned(), test.points(i, 256).unwrap())))
+            .chain(
+                (0..test.len())
+                    .map(|i| (test.items()[i].id().to_owned(), test.points(i, 256).unwrap())),
+            )
             .collect();
         v.sort_by(|a, b| a.0.cmp(&b.0));
         v
@@ -401,7 +476,10 @@ fn published_point_clouds_with_renderings_build_without_meshes() {
     assert!(e[2] > 0.97 && e[2] <= 1.0 + 1e-6 && e[0] < 0.7, "extent {e:?}");
     assert!(centroid(pts)[2] > 0.05, "faces +z: {:?}", centroid(pts));
     // Each stored point is a published point, moved by the recorded normalisation.
-    let meta = densepcr_model::data::cache::read_meta(&out.join(model_dir_name("shapenet#03001627/pclchair"))).unwrap();
+    let meta = densepcr_model::data::cache::read_meta(
+        &out.join(model_dir_name("shapenet#03001627/pclchair")),
+    )
+    .unwrap();
     assert_eq!((meta.num_vertices, meta.num_faces), (0, 0));
     let (c, s) = (meta.normalization_center, meta.normalization_scale);
     for p in pts.iter().take(32) {
@@ -415,7 +493,8 @@ fn published_point_clouds_with_renderings_build_without_meshes() {
     let mut chosen = vec![norm[0]];
     let mut near: Vec<f32> = norm.iter().map(|q| d2(q, &norm[0])).collect();
     while chosen.len() < 64 {
-        let (i, _) = near.iter().enumerate().fold((0, -1.0), |b, (i, &d)| if d > b.1 { (i, d) } else { b });
+        let (i, _) =
+            near.iter().enumerate().fold((0, -1.0), |b, (i, &d)| if d > b.1 { (i, d) } else { b });
         chosen.push(norm[i]);
         for (j, q) in norm.iter().enumerate() {
             near[j] = near[j].min(d2(q, &norm[i]));
@@ -430,10 +509,18 @@ fn published_point_clouds_with_renderings_build_without_meshes() {
     // Resumable, and asking for more points than a cloud has fails that model with a reason.
     let again = build_cache(&src, &opts, &|_| {}).unwrap();
     assert_eq!((again.built.len(), again.skipped), (0, 3));
-    let many = BuildOptions { out_dir: root.join("many"), params: BuildParams { points: 1024, ..params(2) }, limit: None };
+    let many = BuildOptions {
+        out_dir: root.join("many"),
+        params: BuildParams { points: 1024, ..params(2) },
+        limit: None,
+    };
     let r = build_cache(&src, &many, &|_| {}).unwrap();
     assert_eq!(r.built.len(), 0);
-    assert!(r.failed.iter().any(|f| f.error.contains("300 points, fewer than the 1024")), "{:?}", r.failed);
+    assert!(
+        r.failed.iter().any(|f| f.error.contains("300 points, fewer than the 1024")),
+        "{:?}",
+        r.failed
+    );
     let _ = std::fs::remove_dir_all(&root);
 }
 
@@ -451,7 +538,10 @@ fn npy_point_files_that_are_not_clouds_are_refused() {
     let cut = root.join("cut.npy");
     std::fs::write(&cut, &bytes[..bytes.len() - 100]).unwrap();
     let err = read_npy_points(&cut).unwrap_err().to_string();
-    assert!(err.contains("the header claims 300 points of 12 bytes, the file holds 3500 bytes of data"), "{err}");
+    assert!(
+        err.contains("the header claims 300 points of 12 bytes, the file holds 3500 bytes of data"),
+        "{err}"
+    );
     std::fs::write(&cut, b"not a numpy file at all").unwrap();
     assert!(read_npy_points(&cut).is_err());
     assert!(read_npy_points(&root.join("missing.npy")).is_err());

@@ -7,7 +7,9 @@ use std::sync::Arc;
 use densepcr_model::data::cache::{BuildParams, process_mesh};
 use densepcr_model::data::camera::{Camera, fit_camera};
 use densepcr_model::data::procedural::{box_mesh, procedural_model};
-use densepcr_model::data::render::{Background, Light, RenderOptions, render_mesh, render_points_preview};
+use densepcr_model::data::render::{
+    Background, Light, RenderOptions, render_mesh, render_points_preview,
+};
 use densepcr_model::data::{Face, Texture, TriMesh};
 
 const WHITE: [u8; 3] = [255, 255, 255];
@@ -33,18 +35,29 @@ fn normalised(mut m: TriMesh) -> TriMesh {
 #[test]
 fn random_views_cover_40_to_95_percent_on_white() {
     let mesh = box_mesh([0.0; 3], [0.6, 1.0, 0.8], [0.7, 0.3, 0.2]);
-    let params = BuildParams { views: 12, points: 512, surface_samples: 2000, ..BuildParams::default() };
+    let params =
+        BuildParams { views: 12, points: 512, surface_samples: 2000, ..BuildParams::default() };
     let out = process_mesh("box-coverage", mesh, &params).unwrap();
     let verts = out.mesh.used_vertices();
     for (img, rec) in out.views.iter().zip(&out.records) {
         let cam = rec.camera.as_ref().unwrap();
         assert_eq!(img.dimensions(), (128, 128));
-        assert!((0.0..360.0).contains(&cam.azimuth_deg) && (0.0..=45.0).contains(&cam.elevation_deg));
-        assert!((0.40 - 1e-9..=0.95 + 1e-9).contains(&cam.coverage), "camera coverage {}", cam.coverage);
+        assert!(
+            (0.0..360.0).contains(&cam.azimuth_deg) && (0.0..=45.0).contains(&cam.elevation_deg)
+        );
+        assert!(
+            (0.40 - 1e-9..=0.95 + 1e-9).contains(&cam.coverage),
+            "camera coverage {}",
+            cam.coverage
+        );
         let b = non_white_bbox(img).expect("the box is visible");
         let side = ((b[2] - b[0] + 1).max(b[3] - b[1] + 1)) as f64 / 128.0;
         assert!((0.39..=0.96).contains(&side), "view {}: rendered extent {side}", rec.index);
-        assert!((side - cam.coverage).abs() <= 2.5 / 128.0, "rendered {side} vs camera {}", cam.coverage);
+        assert!(
+            (side - cam.coverage).abs() <= 2.5 / 128.0,
+            "rendered {side} vs camera {}",
+            cam.coverage
+        );
         // Outside the projected vertex bbox (+1.5 px) every pixel is pure white.
         let pb = cam.projected_bbox(&verts).unwrap();
         for (x, y, p) in img.enumerate_pixels() {
@@ -82,7 +95,8 @@ fn lambertian_colour_is_mtl_colour_times_shading() {
     let cam = front_camera(&mesh);
     let l = unit([0.3, 0.5, 0.8]);
     let light = Light { direction: l, intensity: 0.7, ambient: 0.2 };
-    let img = render_mesh(&mesh, &cam, &light, &Background::White, &RenderOptions { supersample: 4 });
+    let img =
+        render_mesh(&mesh, &cam, &light, &Background::White, &RenderOptions { supersample: 4 });
     // Seen head-on from +z only the front face (normal +z) is visible.
     let want = expect(kd, 0.2 + 0.7 * l[2]);
     for (x, y) in [(64, 64), (50, 60), (75, 70)] {
@@ -92,14 +106,16 @@ fn lambertian_colour_is_mtl_colour_times_shading() {
     assert_eq!(img.get_pixel(2, 2).0, WHITE);
     // A light from behind leaves the ambient term only.
     let back = Light { direction: [0.0, 0.0, -1.0], intensity: 0.9, ambient: 0.3 };
-    let img = render_mesh(&mesh, &cam, &back, &Background::White, &RenderOptions { supersample: 2 });
+    let img =
+        render_mesh(&mesh, &cam, &back, &Background::White, &RenderOptions { supersample: 2 });
     assert!(close(img.get_pixel(64, 64).0, expect(kd, 0.3), 1));
     // Two-sided: the same with the winding flipped.
     let mut flipped = mesh.clone();
     for f in &mut flipped.faces {
         f.v.swap(1, 2);
     }
-    let img2 = render_mesh(&flipped, &cam, &back, &Background::White, &RenderOptions { supersample: 2 });
+    let img2 =
+        render_mesh(&flipped, &cam, &back, &Background::White, &RenderOptions { supersample: 2 });
     assert_eq!(img.as_raw(), img2.as_raw());
 }
 
@@ -127,7 +143,13 @@ fn textures_replace_kd_and_opacity_blends() {
 #[test]
 fn views_are_deterministic_for_a_seed() {
     let (info, mesh) = procedural_model(0, 5);
-    let params = BuildParams { views: 3, points: 256, surface_samples: 2000, supersample: 2, ..BuildParams::default() };
+    let params = BuildParams {
+        views: 3,
+        points: 256,
+        surface_samples: 2000,
+        supersample: 2,
+        ..BuildParams::default()
+    };
     let a = process_mesh(&info.id, mesh.clone(), &params).unwrap();
     let b = process_mesh(&info.id, mesh.clone(), &params).unwrap();
     for (x, y) in a.views.iter().zip(&b.views) {
@@ -157,8 +179,9 @@ fn random_backgrounds_fill_the_corners() {
             Background::Solid { rgb } => assert_eq!(corner, rgb),
             Background::Gradient { top, bottom } => {
                 let t = 0.5 / 128.0f32;
-                let want: [u8; 3] =
-                    std::array::from_fn(|k| ((top[k] as f32 + (bottom[k] as f32 - top[k] as f32) * t).round()) as u8);
+                let want: [u8; 3] = std::array::from_fn(|k| {
+                    ((top[k] as f32 + (bottom[k] as f32 - top[k] as f32) * t).round()) as u8
+                });
                 assert!(close(corner, want, 1), "{corner:?} vs {want:?}");
             }
             Background::White => panic!("random background expected"),
@@ -169,11 +192,21 @@ fn random_backgrounds_fill_the_corners() {
 #[test]
 fn point_preview_draws_points() {
     let (info, mesh) = procedural_model(0, 6);
-    let params =
-        BuildParams { views: 1, points: 1024, surface_samples: 4000, supersample: 1, ..BuildParams::default() };
+    let params = BuildParams {
+        views: 1,
+        points: 1024,
+        surface_samples: 4000,
+        supersample: 1,
+        ..BuildParams::default()
+    };
     let out = process_mesh(&info.id, mesh, &params).unwrap();
-    let img =
-        render_points_preview(&out.points, out.records[0].camera.as_ref().unwrap(), 1.0, &Background::White, &RenderOptions::default());
+    let img = render_points_preview(
+        &out.points,
+        out.records[0].camera.as_ref().unwrap(),
+        1.0,
+        &Background::White,
+        &RenderOptions::default(),
+    );
     let n = img.pixels().filter(|p| p.0 != WHITE).count();
     assert!(n > 200, "{n} points drawn");
 }

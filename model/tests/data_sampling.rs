@@ -30,7 +30,11 @@ fn samples_lie_on_the_surface_by_area() {
     // Areas: ±x 2·1 = 2, ±y 2·2 = 4, ±z 2·2 = 4 of 10.
     assert!((xs - 0.2).abs() < 0.015, "x faces {xs}");
     assert!((zs - 0.4).abs() < 0.015, "z faces {zs}");
-    assert!(s.iter().all(|p| p[0].abs() <= 1.0 + 1e-5 && p[1].abs() <= 0.5 + 1e-5 && p[2].abs() <= 0.5 + 1e-5));
+    assert!(
+        s.iter().all(|p| p[0].abs() <= 1.0 + 1e-5
+            && p[1].abs() <= 0.5 + 1e-5
+            && p[2].abs() <= 0.5 + 1e-5)
+    );
     assert_eq!(sample_surface(&mesh, 100, 7).unwrap(), sample_surface(&mesh, 100, 7).unwrap());
     assert_ne!(sample_surface(&mesh, 100, 7).unwrap(), sample_surface(&mesh, 100, 8).unwrap());
 }
@@ -68,7 +72,10 @@ fn full_size_points_are_normalised_and_deterministic() {
     let (plo, phi) = bbox(&out.points);
     for k in 0..3 {
         assert!(plo[k] >= lo[k] - 1e-6 && phi[k] <= hi[k] + 1e-6);
-        assert!((plo[k] - lo[k]).abs() < 0.02 && (phi[k] - hi[k]).abs() < 0.02, "axis {k}: {plo:?} {phi:?}");
+        assert!(
+            (plo[k] - lo[k]).abs() < 0.02 && (phi[k] - hi[k]).abs() < 0.02,
+            "axis {k}: {plo:?} {phi:?}"
+        );
     }
     let again = process_mesh(&info.id, mesh, &params).unwrap();
     assert_eq!(out.points, again.points, "same seed, same points");

@@ -8,11 +8,11 @@ use std::io::{Cursor, Write};
 use std::path::{Path, PathBuf};
 
 use densepcr_model::data::cache::{BuildOptions, BuildParams, ModelOutcome, build_cache};
-use densepcr_model::data::properties::{Properties, decode_text};
 use densepcr_model::data::javaclass::utf8_constants;
+use densepcr_model::data::properties::{Properties, decode_text};
 use densepcr_model::data::sh3d::{
-    CATALOG_FILE, DEFAULT_CATALOG_FILE, DEFAULT_CATALOG_LICENSE, OBJ_LOADER_CLASS, Sh3dSource, find_jar, jar_materials,
-    parse_rotation,
+    CATALOG_FILE, DEFAULT_CATALOG_FILE, DEFAULT_CATALOG_LICENSE, OBJ_LOADER_CLASS, Sh3dSource,
+    find_jar, jar_materials, parse_rotation,
 };
 use densepcr_model::data::{DataError, MeshSource};
 
@@ -68,14 +68,20 @@ fn properties_follow_java_rules() {
     assert_eq!(p.get("dup"), Some("b"));
     // A continued line's next line is never a comment.
     assert_eq!(p.get("cont"), Some("a# not a comment"));
-    assert!(matches!(Properties::parse("bad=\\u12G4\n"), Err(DataError::Properties { line: 1, .. })));
+    assert!(matches!(
+        Properties::parse("bad=\\u12G4\n"),
+        Err(DataError::Properties { line: 1, .. })
+    ));
     assert!(Properties::parse("a=1\nbad=\\u12\n").is_err());
 }
 
 #[test]
 fn properties_bytes_are_utf8_or_latin1() {
     let latin1 = b"license=Copyright \xa9 2008 Kator\n";
-    assert_eq!(Properties::parse_bytes(latin1).unwrap().get("license"), Some("Copyright © 2008 Kator"));
+    assert_eq!(
+        Properties::parse_bytes(latin1).unwrap().get("license"),
+        Some("Copyright © 2008 Kator")
+    );
     let utf8 = "name=Café\n".as_bytes();
     assert_eq!(Properties::parse_bytes(utf8).unwrap().get("name"), Some("Café"));
     assert_eq!(decode_text(b"\xe9"), "é");
@@ -83,7 +89,10 @@ fn properties_bytes_are_utf8_or_latin1() {
 
 #[test]
 fn rotation_is_nine_numbers_row_major() {
-    assert_eq!(parse_rotation("1 0 0 0 0 1 0 -1 0"), Some([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]]));
+    assert_eq!(
+        parse_rotation("1 0 0 0 0 1 0 -1 0"),
+        Some([[1.0, 0.0, 0.0], [0.0, 0.0, 1.0], [0.0, -1.0, 0.0]])
+    );
     assert_eq!(parse_rotation("1 0 0"), None);
     assert_eq!(parse_rotation("1 0 0 0 x 1 0 -1 0"), None);
 }
@@ -112,8 +121,9 @@ fn obj_box(lo: [f32; 3], hi: [f32; 3], base: usize, material: &str) -> String {
 }
 
 fn png_2x2() -> Vec<u8> {
-    let img =
-        image::RgbImage::from_fn(2, 2, |x, y| image::Rgb(if (x + y) % 2 == 0 { [255, 0, 0] } else { [0, 0, 255] }));
+    let img = image::RgbImage::from_fn(2, 2, |x, y| {
+        image::Rgb(if (x + y) % 2 == 0 { [255, 0, 0] } else { [0, 0, 255] })
+    });
     let mut buf = Cursor::new(Vec::new());
     img.write_to(&mut buf, image::ImageFormat::Png).unwrap();
     buf.into_inner()
@@ -159,7 +169,8 @@ model#5=/test/missing/missing.obj\n";
     add(CATALOG_FILE, catalog);
     // The z-up tall box: x 1, y 2 (depth), z 4 (height); the front is -y (Blender's convention),
     // marked by a thin red slab at y = -1.1…-1.0.
-    let mut tall = String::from("# tall box\nmtllib tall.mtl\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\no body\n");
+    let mut tall =
+        String::from("# tall box\nmtllib tall.mtl\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\no body\n");
     tall.push_str(&obj_box([-0.5, -1.0, 0.0], [0.5, 1.0, 4.0], 0, "wood"));
     tall.push_str("o marker\n");
     tall.push_str(&obj_box([-0.2, -1.1, 1.0], [0.2, -1.0, 2.0], 8, "red"));
@@ -241,9 +252,16 @@ fn tiny_sh3f_catalog_and_canonical_frame() {
         .collect();
     assert!(!marker.is_empty());
     // The marker is in front (+z beyond the body) and at mid height.
-    assert!(marker.iter().all(|p| p[2] > hi[2] - 1.0 - 1e-3), "marker not at the front (+z): {marker:?}");
+    assert!(
+        marker.iter().all(|p| p[2] > hi[2] - 1.0 - 1e-3),
+        "marker not at the front (+z): {marker:?}"
+    );
     let (ymin, ymax) = (lo[1], hi[1]);
-    assert!(marker.iter().all(|p| p[1] > ymin + 0.2 * (ymax - ymin) && p[1] < ymax - 0.4 * (ymax - ymin)));
+    assert!(
+        marker
+            .iter()
+            .all(|p| p[1] > ymin + 0.2 * (ymax - ymin) && p[1] < ymax - 0.4 * (ymax - ymin))
+    );
 
     // Normalised: bbox centred, longest side 1.
     let mut mesh = m.mesh.clone();
@@ -274,11 +292,22 @@ fn a_build_skips_broken_models_with_a_warning() {
     std::fs::create_dir_all(&lib_dir).unwrap();
     write_library(&lib_dir.join("Test.sh3f"));
     let src = Sh3dSource::open(Some(&lib_dir)).unwrap();
-    let params = BuildParams { views: 1, points: 256, surface_samples: 2000, supersample: 2, ..BuildParams::default() };
+    let params = BuildParams {
+        views: 1,
+        points: 256,
+        surface_samples: 2000,
+        supersample: 2,
+        ..BuildParams::default()
+    };
     let opts = BuildOptions { out_dir: dir.join("cache"), params, limit: None };
     let failures = std::sync::Mutex::new(Vec::new());
     let report = build_cache(&src, &opts, &|ev| {
-        if let densepcr_model::data::BuildEvent::Finished { id, outcome: ModelOutcome::Failed { .. }, .. } = ev {
+        if let densepcr_model::data::BuildEvent::Finished {
+            id,
+            outcome: ModelOutcome::Failed { .. },
+            ..
+        } = ev
+        {
             failures.lock().unwrap().push(id.to_string());
         }
     })
@@ -371,7 +400,11 @@ model#4=/com/eteks/sweethome3d/io/resources/box.obj\n";
     add("META-INF/MANIFEST.MF", b"Manifest-Version: 1.0\n");
     add(
         OBJ_LOADER_CLASS,
-        &class_file(&["newmtl", "newmtl white\nKd 0.5 0.5 0.5\n\nnewmtl red\nKd 1.0 0.1 0.0\nillum 1\n", "Kd"]),
+        &class_file(&[
+            "newmtl",
+            "newmtl white\nKd 0.5 0.5 0.5\n\nnewmtl red\nKd 1.0 0.1 0.0\nillum 1\n",
+            "Kd",
+        ]),
     );
     add(DEFAULT_CATALOG_FILE, catalog);
     let mut obj = String::from("mtllib box.mtl\nvt 0 0\nvt 1 0\nvt 1 1\nvt 0 1\n");
@@ -400,14 +433,23 @@ fn the_jar_default_catalog_joins_the_libraries_with_its_own_cache() {
     assert_eq!(models[5].id, "eTeks#widerBox", "the same file at another size is another shape");
     assert_eq!(models[..4], plain.models()[..], "the libraries come first, unchanged");
     let b = &models[4];
-    assert_eq!((b.id.as_str(), b.name.as_str(), b.category.as_str()), ("eTeks#box", "Box", "Bedroom"));
+    assert_eq!(
+        (b.id.as_str(), b.name.as_str(), b.category.as_str()),
+        ("eTeks#box", "Box", "Bedroom")
+    );
     assert_eq!(b.license, DEFAULT_CATALOG_LICENSE, "the jar's catalog names no licence");
     assert_eq!(b.source, "sh3d");
     assert_eq!(b.origin, "sweethome3d.jar:/com/eteks/sweethome3d/io/resources/box.obj");
     assert_eq!(b.size_cm, Some([30.0, 60.0, 90.0]));
     let warnings = src.listing_warnings();
     assert!(warnings.iter().any(|w| w.contains("duplicate id `Test#textured`")), "{warnings:?}");
-    assert!(warnings.iter().any(|w| w.contains("`eTeks#sameBox` skipped: the same model, size and turn as `eTeks#box`")), "{warnings:?}");
+    assert!(
+        warnings
+            .iter()
+            .any(|w| w
+                .contains("`eTeks#sameBox` skipped: the same model, size and turn as `eTeks#box`")),
+        "{warnings:?}"
+    );
 
     let m = src.load(4).unwrap();
     let (lo, hi) = m.mesh.bbox().unwrap();
@@ -444,10 +486,16 @@ fn the_jar_default_catalog_joins_the_libraries_with_its_own_cache() {
     let alone = Sh3dSource::open_with_jar(Some(&empty), &jar).unwrap();
     let ids: Vec<&str> = alone.models().iter().map(|m| m.id.as_str()).collect();
     assert_eq!(ids, ["eTeks#box", "Test#textured", "eTeks#widerBox"]);
-    assert!(alone.listing_warnings()[0].contains("only the jar's default catalog"), "{:?}", alone.listing_warnings());
+    assert!(
+        alone.listing_warnings()[0].contains("only the jar's default catalog"),
+        "{:?}",
+        alone.listing_warnings()
+    );
 
     // A library given as the jar, or no jar at all, is an error that says what to do.
-    let err = Sh3dSource::open_with_jar(Some(&lib_dir), &lib_dir.join("Test.sh3f")).err().expect("not a jar");
+    let err = Sh3dSource::open_with_jar(Some(&lib_dir), &lib_dir.join("Test.sh3f"))
+        .err()
+        .expect("not a jar");
     assert!(matches!(err, DataError::NotSh3dJar { .. }), "{err}");
     assert!(err.to_string().contains("pass its folder"), "{err}");
     let err = find_jar(Some(&dir.join("nowhere.jar"))).expect_err("missing");
@@ -462,32 +510,60 @@ fn the_jar_default_catalog_joins_the_libraries_with_its_own_cache() {
 #[test]
 fn debian_jar_default_catalog_loads() {
     let Ok(jar) = find_jar(None) else {
-        assert!(std::env::var_os("CI").is_none(), "no Sweet Home 3D jar ({}); .ci/run extracts it", find_jar(None).unwrap_err());
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "no Sweet Home 3D jar ({}); .ci/run extracts it",
+            find_jar(None).unwrap_err()
+        );
         eprintln!("skipped: no Sweet Home 3D jar");
         return;
     };
     let dir = tmp("sh3d-jar-debian");
     let src = Sh3dSource::open_with_jar(Some(&dir), &jar).unwrap();
     let models = src.models();
-    assert_eq!(models.len(), 93, "Sweet Home 3D 7.0's default catalog: 100 entries, 8 of them one ball");
+    assert_eq!(
+        models.len(),
+        93,
+        "Sweet Home 3D 7.0's default catalog: 100 entries, 8 of them one ball"
+    );
     // The catalog's own `license=` (ISO-8859-1 ©), not the fallback.
     let license = "GNU GPL / CC-BY 3.0  © Emmanuel Puybaret / eTeks";
-    assert!(models.iter().all(|m| m.id.starts_with("eTeks#") && m.license == license), "{:?}", models[0]);
+    assert!(
+        models.iter().all(|m| m.id.starts_with("eTeks#") && m.license == license),
+        "{:?}",
+        models[0]
+    );
     let bed = models.iter().find(|m| m.id == "eTeks#bed140x190").expect("the double bed");
     assert_eq!((bed.category.as_str(), bed.size_cm), ("Bedroom", Some([158.0, 70.0, 208.0])));
     // Sweet Home 3D's OBJ loader's own library: 134 materials (Java 3D's defaults).
     let mtl = jar_materials(&jar).unwrap();
     assert_eq!(mtl.matches("newmtl ").count(), 134);
-    assert!(mtl.contains("newmtl dkdkgrey\nKa 0.0000 0.0000 0.0000\nKd 0.0122 0.0122 0.0122\n"), "{}", &mtl[..200]);
+    assert!(
+        mtl.contains("newmtl dkdkgrey\nKa 0.0000 0.0000 0.0000\nKd 0.0122 0.0122 0.0122\n"),
+        "{}",
+        &mtl[..200]
+    );
     let piano = models.iter().position(|m| m.id == "eTeks#piano").unwrap();
     let p = src.load(piano).unwrap();
     let grey = p.mesh.materials.len() as u32 - 1;
-    assert!(p.mesh.faces.iter().all(|f| f.material != grey), "the piano's `usemtl` names all resolve");
-    let dkdkgrey = p.mesh.faces.iter().map(|f| &p.mesh.materials[f.material as usize]).find(|mt| mt.name == "dkdkgrey");
+    assert!(
+        p.mesh.faces.iter().all(|f| f.material != grey),
+        "the piano's `usemtl` names all resolve"
+    );
+    let dkdkgrey = p
+        .mesh
+        .faces
+        .iter()
+        .map(|f| &p.mesh.materials[f.material as usize])
+        .find(|mt| mt.name == "dkdkgrey");
     assert_eq!(dkdkgrey.map(|mt| mt.diffuse), Some([0.0122, 0.0122, 0.0122]));
     let mut failed = Vec::new();
     let mut uncoloured = Vec::new();
-    let dups = src.listing_warnings().iter().filter(|w| w.contains("the same model, size and turn as `eTeks#lightSource`")).count();
+    let dups = src
+        .listing_warnings()
+        .iter()
+        .filter(|w| w.contains("the same model, size and turn as `eTeks#lightSource`"))
+        .count();
     assert_eq!(dups, 7, "seven more light sources are the same ball: {:?}", src.listing_warnings());
     for (i, info) in models.iter().enumerate() {
         match src.load(i) {
@@ -500,7 +576,11 @@ fn debian_jar_default_catalog_loads() {
                 let size = info.size_cm.unwrap();
                 for k in 0..3 {
                     let ext = hi[k] - lo[k];
-                    assert!(ext < 1e-3 || (ext - size[k]).abs() < 1e-2 * size[k], "{}: extent {k} {ext} vs {size:?}", info.id);
+                    assert!(
+                        ext < 1e-3 || (ext - size[k]).abs() < 1e-2 * size[k],
+                        "{}: extent {k} {ext} vs {size:?}",
+                        info.id
+                    );
                 }
             }
             Err(e) => failed.push(format!("{}: {e}", info.id)),
@@ -509,6 +589,10 @@ fn debian_jar_default_catalog_loads() {
     assert!(failed.is_empty(), "{failed:?}");
     // Faces before any `usemtl` keep the default grey, as Sweet Home 3D's own default appearance
     // does: the light-source ball, the wardrobe's hinges, the spotlight's.
-    assert_eq!(uncoloured, ["eTeks#wardrobe", "eTeks#lightSource", "eTeks#spotlight"], "faces without a material");
+    assert_eq!(
+        uncoloured,
+        ["eTeks#wardrobe", "eTeks#lightSource", "eTeks#spotlight"],
+        "faces without a material"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

@@ -5,7 +5,9 @@
 
 use std::path::PathBuf;
 
-use densepcr_model::data::cache::{BuildParams, FORMAT_VERSION, MANIFEST_FILE, Manifest, ManifestEntry};
+use densepcr_model::data::cache::{
+    BuildParams, FORMAT_VERSION, MANIFEST_FILE, Manifest, ManifestEntry,
+};
 use densepcr_model::data::split::{is_validation, model_dir_name};
 use densepcr_model::data::{DataError, Dataset, Part, Split, split_of};
 
@@ -115,9 +117,18 @@ fn train_set_never_yields_a_test_item() {
         let train = ds.train(frac).unwrap();
         let val = ds.validation(frac).unwrap();
         assert_eq!(train.part(), Part::Train);
-        assert!(train.items().iter().all(|i| i.split() == Split::Train), "a test item in the train set");
-        assert!(val.items().iter().all(|i| i.split() == Split::Train), "a test item in the validation set");
-        assert!(train.items().iter().all(|i| !val.items().iter().any(|v| v.id() == i.id())), "train ∩ val ≠ ∅");
+        assert!(
+            train.items().iter().all(|i| i.split() == Split::Train),
+            "a test item in the train set"
+        );
+        assert!(
+            val.items().iter().all(|i| i.split() == Split::Train),
+            "a test item in the validation set"
+        );
+        assert!(
+            train.items().iter().all(|i| !val.items().iter().any(|v| v.id() == i.id())),
+            "train ∩ val ≠ ∅"
+        );
         assert_eq!(train.len() + val.len() + n_test, ids.len());
     }
     let test = ds.test();
@@ -138,7 +149,10 @@ fn a_manifest_that_mislabels_a_test_model_is_refused() {
     // "Kator Legaz#screen-door" is test by the rule; the manifest claims train.
     write_manifest(
         &dir,
-        vec![entry("Blend Swap CC-0#armchair", Split::Train), entry("Kator Legaz#screen-door", Split::Train)],
+        vec![
+            entry("Blend Swap CC-0#armchair", Split::Train),
+            entry("Kator Legaz#screen-door", Split::Train),
+        ],
     );
     match Dataset::open(&dir) {
         Err(DataError::Cache { reason, .. }) => assert!(reason.contains("screen-door"), "{reason}"),

@@ -48,7 +48,13 @@ fn pair(seed: u64, n: usize) -> (Vec<Point>, Vec<Point>) {
     let a = shape_like(&mut rng, n);
     let b: Vec<Point> = shape_like(&mut rng, n)
         .iter()
-        .map(|p| [p[0] * 1.05 + 0.02 + 0.005 * rng.normal() as f32, p[1] * 1.05 - 0.01 + 0.005 * rng.normal() as f32, p[2] * 1.05 + 0.015 + 0.005 * rng.normal() as f32])
+        .map(|p| {
+            [
+                p[0] * 1.05 + 0.02 + 0.005 * rng.normal() as f32,
+                p[1] * 1.05 - 0.01 + 0.005 * rng.normal() as f32,
+                p[2] * 1.05 + 0.015 + 0.005 * rng.normal() as f32,
+            ]
+        })
         .collect();
     (renormalise_unit_box(&a).unwrap(), renormalise_unit_box(&b).unwrap())
 }
@@ -60,8 +66,11 @@ fn emd_gap_table() {
         .ok()
         .map(|s| s.split(',').filter_map(|x| x.trim().parse().ok()).collect())
         .unwrap_or_else(|| vec![256, 1024, 2048, 4096, 16384]);
-    let exact_max: usize = std::env::var("EMD_GAP_EXACT_MAX").ok().and_then(|s| s.parse().ok()).unwrap_or(4096);
-    println!("| n | seed | rel_gap target | auction ms | phases | bids | auction mean×100 | certified gap | exact ms | exact mean×100 | actual gap |");
+    let exact_max: usize =
+        std::env::var("EMD_GAP_EXACT_MAX").ok().and_then(|s| s.parse().ok()).unwrap_or(4096);
+    println!(
+        "| n | seed | rel_gap target | auction ms | phases | bids | auction mean×100 | certified gap | exact ms | exact mean×100 | actual gap |"
+    );
     println!("|---|---|---|---|---|---|---|---|---|---|---|");
     for &n in &sizes {
         for seed in [11u64, 12] {
@@ -75,7 +84,11 @@ fn emd_gap_table() {
                     let t = Instant::now();
                     let e = emd_exact(&a, &b).unwrap();
                     let te = t.elapsed().as_secs_f64() * 1e3;
-                    (format!("{te:.0}"), format!("{:.5}", 100.0 * e.mean()), format!("{:.2e}", (r.total - e.total) / e.total))
+                    (
+                        format!("{te:.0}"),
+                        format!("{:.5}", 100.0 * e.mean()),
+                        format!("{:.2e}", (r.total - e.total) / e.total),
+                    )
                 } else {
                     ("-".into(), "-".into(), "-".into())
                 };
@@ -98,7 +111,8 @@ fn emd_tune() {
     let (a, b) = pair(11, n);
     for eps0 in [2.0, 3.0, 6.0, 10.0] {
         for scale in [6.0, 8.0, 10.0] {
-            let opts = AuctionOptions { eps0_factor: eps0, eps_scale: scale, ..AuctionOptions::default() };
+            let opts =
+                AuctionOptions { eps0_factor: eps0, eps_scale: scale, ..AuctionOptions::default() };
             let t = Instant::now();
             let r = emd_auction(&a, &b, &opts).unwrap();
             println!(
@@ -145,7 +159,8 @@ fn emd_gap_16384_exact() {
     let e = emd_exact(&a, &b).unwrap();
     let te = t.elapsed().as_secs_f64();
     for rel_gap in [0.01, 0.002] {
-        let r = emd_auction(&a, &b, &AuctionOptions { rel_gap, ..AuctionOptions::default() }).unwrap();
+        let r =
+            emd_auction(&a, &b, &AuctionOptions { rel_gap, ..AuctionOptions::default() }).unwrap();
         println!(
             "16384 seed {seed}: exact mean×100 {:.6} ({te:.0} s); auction(rel_gap {rel_gap}) mean×100 {:.6}, certified {:.2e}, actual {:.2e}",
             100.0 * e.mean(),

@@ -12,7 +12,8 @@ fn cloud(b: usize, n: usize, seed: f32) -> Tensor {
 }
 
 fn as_points(t: &Tensor, b: usize) -> Vec<[f32; 3]> {
-    let v: Vec<f32> = t.narrow(0, b, 1).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1()).expect("v");
+    let v: Vec<f32> =
+        t.narrow(0, b, 1).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1()).expect("v");
     v.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect()
 }
 
@@ -20,11 +21,21 @@ fn as_points(t: &Tensor, b: usize) -> Vec<[f32; 3]> {
 fn batched_losses_equal_per_cloud_values() {
     let (a, g) = (cloud(3, 64, 0.1), cloud(3, 80, 1.7));
     let ch: Vec<f32> = losses::chamfer_squared(&a, &g).and_then(|t| t.to_vec1()).expect("chamfer");
-    let em: Vec<f32> = losses::approx_emd(&a, &cloud(3, 64, 1.7)).and_then(|t| t.to_vec1()).expect("emd");
+    let em: Vec<f32> =
+        losses::approx_emd(&a, &cloud(3, 64, 1.7)).and_then(|t| t.to_vec1()).expect("emd");
     for b in 0..3 {
-        let want = densepcr_model::loss::chamfer_squared(&as_points(&a, b), &as_points(&g, b)).expect("ref");
-        assert!((ch[b] - want).abs() <= 1e-6 * want.abs().max(1.0), "chamfer[{b}] {} vs {want}", ch[b]);
-        let want = densepcr_model::loss::approxmatch_emd(&as_points(&a, b), &as_points(&cloud(3, 64, 1.7), b)).expect("ref");
+        let want = densepcr_model::loss::chamfer_squared(&as_points(&a, b), &as_points(&g, b))
+            .expect("ref");
+        assert!(
+            (ch[b] - want).abs() <= 1e-6 * want.abs().max(1.0),
+            "chamfer[{b}] {} vs {want}",
+            ch[b]
+        );
+        let want = densepcr_model::loss::approxmatch_emd(
+            &as_points(&a, b),
+            &as_points(&cloud(3, 64, 1.7), b),
+        )
+        .expect("ref");
         assert!((em[b] - want).abs() <= 1e-5 * want.abs().max(1.0), "emd[{b}] {} vs {want}", em[b]);
     }
 }
@@ -41,7 +52,12 @@ fn gradient_through_the_op_matches_finite_differences() {
         };
         let x = Var::from_tensor(&base).expect("var");
         let grads = loss_of(x.as_tensor()).and_then(|l| l.backward()).expect("backward");
-        let analytic: Vec<f32> = grads.get(x.as_tensor()).expect("dx").flatten_all().and_then(|t| t.to_vec1()).expect("v");
+        let analytic: Vec<f32> = grads
+            .get(x.as_tensor())
+            .expect("dx")
+            .flatten_all()
+            .and_then(|t| t.to_vec1())
+            .expect("v");
         let flat: Vec<f32> = base.flatten_all().and_then(|t| t.to_vec1()).expect("flat");
         let eps = 1e-3f32;
         for i in [0usize, 11, 50, 97, 150, 191] {
@@ -53,7 +69,11 @@ fn gradient_through_the_op_matches_finite_differences() {
             };
             let fd = (eval(eps) - eval(-eps)) / (2.0 * f64::from(eps));
             let tol = if emd { 2e-2 } else { 2e-3 };
-            assert!((fd - f64::from(analytic[i])).abs() < tol * fd.abs().max(0.1), "emd={emd} x[{i}]: fd {fd} vs {}", analytic[i]);
+            assert!(
+                (fd - f64::from(analytic[i])).abs() < tol * fd.abs().max(0.1),
+                "emd={emd} x[{i}]: fd {fd} vs {}",
+                analytic[i]
+            );
         }
     }
 }
@@ -62,10 +82,15 @@ fn gradient_through_the_op_matches_finite_differences() {
 fn a_few_adam_steps_lower_the_stage1_loss() {
     let cfg = Config { dense: vec![], ..Config::paper_div(8) };
     let vm = VarMap::new();
-    let model = DensePcr::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+    let model =
+        DensePcr::new(&cfg, VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
     let img = Tensor::rand(0f32, 255.0, (2, 128, 128, 3), &Device::Cpu).expect("img");
     let gt = cloud(2, 1024, 0.9);
-    let mut opt = AdamW::new(vm.all_vars(), ParamsAdamW { lr: 1e-3, weight_decay: 0.0, ..Default::default() }).expect("adam");
+    let mut opt = AdamW::new(
+        vm.all_vars(),
+        ParamsAdamW { lr: 1e-3, weight_decay: 0.0, ..Default::default() },
+    )
+    .expect("adam");
     let mut first = None;
     let mut last = 0f32;
     for _ in 0..20 {

@@ -7,10 +7,13 @@ mod common;
 
 use common::{Rng, cube, shape_like};
 use densepcr_model::Point;
-use densepcr_model::loss::emd_approx::{ApproxOptions, approx_match_with, approxmatch_emd_with, approxmatch_emd_with_grad_with};
+use densepcr_model::loss::emd_approx::{
+    ApproxOptions, approx_match_with, approxmatch_emd_with, approxmatch_emd_with_grad_with,
+};
 use densepcr_model::loss::{
-    AuctionOptions, approx_match, approxmatch_emd, approxmatch_emd_with_grad, chamfer_metric, chamfer_squared, chamfer_squared_with_grad,
-    emd_auction, emd_brute_force, emd_exact, match_cost, match_cost_grad, nn_pairs,
+    AuctionOptions, approx_match, approxmatch_emd, approxmatch_emd_with_grad, chamfer_metric,
+    chamfer_squared, chamfer_squared_with_grad, emd_auction, emd_brute_force, emd_exact,
+    match_cost, match_cost_grad, nn_pairs,
 };
 use proptest::prelude::*;
 
@@ -24,8 +27,10 @@ fn to64(p: &[Point]) -> Vec<[f64; 3]> {
 
 /// f64 brute-force Chamfer: (squared loss, metric).
 fn chamfer_ref(a: &[[f64; 3]], b: &[[f64; 3]]) -> (f64, f64) {
-    let fwd: Vec<f64> = a.iter().map(|p| b.iter().map(|q| d2_64(p, q)).fold(f64::INFINITY, f64::min)).collect();
-    let bwd: Vec<f64> = b.iter().map(|q| a.iter().map(|p| d2_64(p, q)).fold(f64::INFINITY, f64::min)).collect();
+    let fwd: Vec<f64> =
+        a.iter().map(|p| b.iter().map(|q| d2_64(p, q)).fold(f64::INFINITY, f64::min)).collect();
+    let bwd: Vec<f64> =
+        b.iter().map(|q| a.iter().map(|p| d2_64(p, q)).fold(f64::INFINITY, f64::min)).collect();
     let mean = |v: &[f64]| v.iter().sum::<f64>() / v.len() as f64;
     let sq: Vec<f64> = fwd.iter().map(|d| d.sqrt()).collect();
     let sqb: Vec<f64> = bwd.iter().map(|d| d.sqrt()).collect();
@@ -46,8 +51,16 @@ fn chamfer_matches_brute_force() {
         // The nearest neighbours themselves (no ties in random clouds).
         let nn = nn_pairs(&a, &b).unwrap();
         for (i, p) in a.iter().enumerate().step_by(7) {
-            let best = (0..m).min_by(|&x, &y| densepcr_model::ops::sq_dist(p, &b[x]).total_cmp(&densepcr_model::ops::sq_dist(p, &b[y]))).unwrap();
-            assert_eq!(densepcr_model::ops::sq_dist(p, &b[nn.ab_idx[i] as usize]), densepcr_model::ops::sq_dist(p, &b[best]));
+            let best = (0..m)
+                .min_by(|&x, &y| {
+                    densepcr_model::ops::sq_dist(p, &b[x])
+                        .total_cmp(&densepcr_model::ops::sq_dist(p, &b[y]))
+                })
+                .unwrap();
+            assert_eq!(
+                densepcr_model::ops::sq_dist(p, &b[nn.ab_idx[i] as usize]),
+                densepcr_model::ops::sq_dist(p, &b[best])
+            );
         }
     }
 }
@@ -65,7 +78,8 @@ fn chamfer_gradient_finite_differences() {
         let n = if which == 0 { a.len() } else { b.len() };
         for i in 0..n {
             for c in 0..3 {
-                let (mut ap, mut bp, mut am, mut bm) = (a64.clone(), b64.clone(), a64.clone(), b64.clone());
+                let (mut ap, mut bp, mut am, mut bm) =
+                    (a64.clone(), b64.clone(), a64.clone(), b64.clone());
                 if which == 0 {
                     ap[i][c] += h;
                     am[i][c] -= h;
@@ -93,8 +107,11 @@ fn approxmatch_ref(x: &[[f64; 3]], y: &[[f64; 3]]) -> (f64, Vec<Vec<f64>>) {
     let mut cost = 0.0;
     for j in (-2..=7).rev() {
         let level = if j == -2 { 0.0 } else { -(4f64.powi(j)) };
-        let e: Vec<Vec<f64>> = d2.iter().map(|r| r.iter().map(|&d| (level * d).exp()).collect()).collect();
-        let ratio_l: Vec<f64> = (0..n).map(|k| rem_l[k] / ((0..m).map(|l| e[k][l] * rem_r[l]).sum::<f64>() + 1e-9)).collect();
+        let e: Vec<Vec<f64>> =
+            d2.iter().map(|r| r.iter().map(|&d| (level * d).exp()).collect()).collect();
+        let ratio_l: Vec<f64> = (0..n)
+            .map(|k| rem_l[k] / ((0..m).map(|l| e[k][l] * rem_r[l]).sum::<f64>() + 1e-9))
+            .collect();
         let mut ratio_r = vec![0.0; m];
         for l in 0..m {
             let sumr = rem_r[l] * (0..n).map(|k| e[k][l] * ratio_l[k]).sum::<f64>();
@@ -118,15 +135,26 @@ fn approxmatch_ref(x: &[[f64; 3]], y: &[[f64; 3]]) -> (f64, Vec<Vec<f64>>) {
 #[test]
 fn approxmatch_matches_reference_transcription() {
     let mut rng = Rng::new(23);
-    for &(n, m, s) in &[(1, 1, 0.3), (50, 50, 0.3), (40, 60, 0.2), (60, 40, 0.2), (17, 33, 1.0), (200, 200, 0.05)] {
+    for &(n, m, s) in
+        &[(1, 1, 0.3), (50, 50, 0.3), (40, 60, 0.2), (60, 40, 0.2), (17, 33, 1.0), (200, 200, 0.05)]
+    {
         let a = cube(&mut rng, n, s);
         let b = cube(&mut rng, m, s);
         let (want, wmt) = approxmatch_ref(&to64(&a), &to64(&b));
-        for opts in [ApproxOptions { threads: 1, max_cache_bytes: 0, simd: true }, ApproxOptions { threads: 2, max_cache_bytes: usize::MAX, simd: true }] {
+        for opts in [
+            ApproxOptions { threads: 1, max_cache_bytes: 0, simd: true },
+            ApproxOptions { threads: 2, max_cache_bytes: usize::MAX, simd: true },
+        ] {
             let got = approxmatch_emd_with(&a, &b, &opts).unwrap() as f64;
-            assert!((got - want).abs() <= 2e-5 * want.abs().max(1e-6), "n {n} m {m}: {got} vs {want}");
+            assert!(
+                (got - want).abs() <= 2e-5 * want.abs().max(1e-6),
+                "n {n} m {m}: {got} vs {want}"
+            );
             let mt = approx_match_with(&a, &b, &opts).unwrap();
-            let worst = (0..n).flat_map(|k| (0..m).map(move |l| (k, l))).map(|(k, l)| (mt.data[k * m + l] as f64 - wmt[k][l]).abs()).fold(0.0, f64::max);
+            let worst = (0..n)
+                .flat_map(|k| (0..m).map(move |l| (k, l)))
+                .map(|(k, l)| (mt.data[k * m + l] as f64 - wmt[k][l]).abs())
+                .fold(0.0, f64::max);
             // f32 vs f64: at level -4^7 a 1e-7 error in d2 moves exp() by 0.16 %, hence the looser bound.
             assert!(worst < 2e-4, "n {n} m {m}: match differs by {worst}");
         }
@@ -144,13 +172,42 @@ fn approxmatch_avx2_build_is_bit_identical() {
         for (threads, max_cache_bytes) in [(1, 0), (2, usize::MAX)] {
             let plain = ApproxOptions { threads, max_cache_bytes, simd: false };
             let simd = ApproxOptions { simd: true, ..plain };
-            let (g0, g1) = (approxmatch_emd_with_grad_with(&a, &b, &plain).unwrap(), approxmatch_emd_with_grad_with(&a, &b, &simd).unwrap());
-            assert_eq!(g0.cost.to_bits(), g1.cost.to_bits(), "n {n} m {m}: cost {} vs {}", g0.cost, g1.cost);
-            assert!(g0.grad_a.iter().flatten().zip(g1.grad_a.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits()), "n {n}: grad_a");
-            assert!(g0.grad_b.iter().flatten().zip(g1.grad_b.iter().flatten()).all(|(x, y)| x.to_bits() == y.to_bits()), "n {n}: grad_b");
+            let (g0, g1) = (
+                approxmatch_emd_with_grad_with(&a, &b, &plain).unwrap(),
+                approxmatch_emd_with_grad_with(&a, &b, &simd).unwrap(),
+            );
+            assert_eq!(
+                g0.cost.to_bits(),
+                g1.cost.to_bits(),
+                "n {n} m {m}: cost {} vs {}",
+                g0.cost,
+                g1.cost
+            );
+            assert!(
+                g0.grad_a
+                    .iter()
+                    .flatten()
+                    .zip(g1.grad_a.iter().flatten())
+                    .all(|(x, y)| x.to_bits() == y.to_bits()),
+                "n {n}: grad_a"
+            );
+            assert!(
+                g0.grad_b
+                    .iter()
+                    .flatten()
+                    .zip(g1.grad_b.iter().flatten())
+                    .all(|(x, y)| x.to_bits() == y.to_bits()),
+                "n {n}: grad_b"
+            );
             if n <= 300 {
-                let (m0, m1) = (approx_match_with(&a, &b, &plain).unwrap(), approx_match_with(&a, &b, &simd).unwrap());
-                assert!(m0.data.iter().zip(&m1.data).all(|(x, y)| x.to_bits() == y.to_bits()), "n {n}: match");
+                let (m0, m1) = (
+                    approx_match_with(&a, &b, &plain).unwrap(),
+                    approx_match_with(&a, &b, &simd).unwrap(),
+                );
+                assert!(
+                    m0.data.iter().zip(&m1.data).all(|(x, y)| x.to_bits() == y.to_bits()),
+                    "n {n}: match"
+                );
             }
         }
     }
@@ -187,8 +244,18 @@ fn approxmatch_gradient_finite_differences() {
     let (ga, gb) = match_cost_grad(&a, &b, &mt).unwrap();
     // The fused pass gives the same gradient as matchcostgrad on the stored match.
     let fused = approxmatch_emd_with_grad(&a, &b).unwrap();
-    let fused1 = approxmatch_emd_with_grad_with(&a, &b, &ApproxOptions { threads: 1, max_cache_bytes: 0, simd: true }).unwrap();
-    for (x, y) in ga.iter().flatten().zip(fused.grad_a.iter().flatten()).chain(gb.iter().flatten().zip(fused.grad_b.iter().flatten())) {
+    let fused1 = approxmatch_emd_with_grad_with(
+        &a,
+        &b,
+        &ApproxOptions { threads: 1, max_cache_bytes: 0, simd: true },
+    )
+    .unwrap();
+    for (x, y) in ga
+        .iter()
+        .flatten()
+        .zip(fused.grad_a.iter().flatten())
+        .chain(gb.iter().flatten().zip(fused.grad_b.iter().flatten()))
+    {
         assert!((x - y).abs() < 1e-5, "{x} vs {y}");
     }
     assert_eq!(fused.grad_a.len(), fused1.grad_a.len());
@@ -213,7 +280,8 @@ fn approxmatch_gradient_finite_differences() {
             let (mut p, mut q) = (a64.clone(), a64.clone());
             p[k][c] += h;
             q[k][c] -= h;
-            worst = worst.max(((cost(&p, &b64) - cost(&q, &b64)) / (2.0 * h) - ga[k][c] as f64).abs());
+            worst =
+                worst.max(((cost(&p, &b64) - cost(&q, &b64)) / (2.0 * h) - ga[k][c] as f64).abs());
         }
     }
     for l in 0..b.len() {
@@ -221,7 +289,8 @@ fn approxmatch_gradient_finite_differences() {
             let (mut p, mut q) = (b64.clone(), b64.clone());
             p[l][c] += h;
             q[l][c] -= h;
-            worst = worst.max(((cost(&a64, &p) - cost(&a64, &q)) / (2.0 * h) - gb[l][c] as f64).abs());
+            worst =
+                worst.max(((cost(&a64, &p) - cost(&a64, &q)) / (2.0 * h) - gb[l][c] as f64).abs());
         }
     }
     assert!(worst < 1e-4, "max |fd - analytic| = {worst}");
@@ -236,9 +305,17 @@ fn exact_emd_matches_brute_force() {
             let b = cube(&mut rng, n, 1.0);
             let bf = emd_brute_force(&a, &b).unwrap();
             let ex = emd_exact(&a, &b).unwrap();
-            assert!((bf.total - ex.total).abs() <= 1e-12 * bf.total.max(1.0), "n {n}: {} vs {}", ex.total, bf.total);
+            assert!(
+                (bf.total - ex.total).abs() <= 1e-12 * bf.total.max(1.0),
+                "n {n}: {} vs {}",
+                ex.total,
+                bf.total
+            );
             let au = emd_auction(&a, &b, &AuctionOptions::default()).unwrap();
-            assert!(au.total <= bf.total * (1.0 + au.certified_gap()) + 1e-12, "auction within its certificate");
+            assert!(
+                au.total <= bf.total * (1.0 + au.certified_gap()) + 1e-12,
+                "auction within its certificate"
+            );
             assert!(au.lower_bound <= bf.total + 1e-12, "certificate lower bound");
             assert!(au.certified_gap() <= 0.01);
         }
@@ -276,10 +353,19 @@ fn auction_tight_gap_reaches_exact() {
         let b = cube(&mut rng, n, 0.5);
         let ex = emd_exact(&a, &b).unwrap();
         for rel_gap in [0.01, 1e-3, 1e-5] {
-            let au = emd_auction(&a, &b, &AuctionOptions { rel_gap, max_phases: 60, ..AuctionOptions::default() }).unwrap();
+            let au = emd_auction(
+                &a,
+                &b,
+                &AuctionOptions { rel_gap, max_phases: 60, ..AuctionOptions::default() },
+            )
+            .unwrap();
             let actual = (au.total - ex.total) / ex.total;
             assert!(actual >= -1e-12, "never below the optimum");
-            assert!(au.certified_gap() <= rel_gap, "n {n}: certified {} > {rel_gap}", au.certified_gap());
+            assert!(
+                au.certified_gap() <= rel_gap,
+                "n {n}: certified {} > {rel_gap}",
+                au.certified_gap()
+            );
             assert!(actual <= au.certified_gap() + 1e-12, "n {n}: the certificate holds");
             assert!(au.lower_bound <= ex.total * (1.0 + 1e-12));
         }
@@ -300,12 +386,24 @@ fn auction_dense_and_tree_bids_are_both_certified() {
         let ex = emd_exact(&a, &b).unwrap();
         for rel_gap in [0.01, 1e-4] {
             for dense_max_points in [0, 1024] {
-                let opts = AuctionOptions { rel_gap, max_phases: 60, dense_max_points, ..AuctionOptions::default() };
+                let opts = AuctionOptions {
+                    rel_gap,
+                    max_phases: 60,
+                    dense_max_points,
+                    ..AuctionOptions::default()
+                };
                 let au = emd_auction(&a, &b, &opts).unwrap();
                 let actual = (au.total - ex.total) / ex.total;
                 assert!(actual >= -1e-12, "n {n} dense {dense_max_points}: below the optimum");
-                assert!(au.certified_gap() <= rel_gap, "n {n} dense {dense_max_points}: certified {} > {rel_gap}", au.certified_gap());
-                assert!(actual <= au.certified_gap() + 1e-12, "n {n} dense {dense_max_points}: certificate broken");
+                assert!(
+                    au.certified_gap() <= rel_gap,
+                    "n {n} dense {dense_max_points}: certified {} > {rel_gap}",
+                    au.certified_gap()
+                );
+                assert!(
+                    actual <= au.certified_gap() + 1e-12,
+                    "n {n} dense {dense_max_points}: certificate broken"
+                );
                 assert!(au.lower_bound <= ex.total * (1.0 + 1e-12));
                 let mut seen = vec![false; n];
                 for &j in &au.assignment {
@@ -324,7 +422,10 @@ fn loss_errors() {
     assert!(approxmatch_emd(&a, &[]).is_err());
     assert!(emd_exact(&a, &a[..2]).is_err());
     assert!(emd_auction(&a, &a[..2], &AuctionOptions::default()).is_err());
-    assert!(emd_auction(&a, &a, &AuctionOptions { eps_scale: 1.0, ..AuctionOptions::default() }).is_err());
+    assert!(
+        emd_auction(&a, &a, &AuctionOptions { eps_scale: 1.0, ..AuctionOptions::default() })
+            .is_err()
+    );
     assert!(emd_brute_force(&[[0.0; 3]; 10], &[[0.0; 3]; 10]).is_err());
     let mt = approx_match(&a, &a).unwrap();
     assert!(match_cost(&a, &a[..2], &mt).is_err());

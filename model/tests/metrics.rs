@@ -7,9 +7,9 @@ mod common;
 use common::{Fixture, Rng, rel, shape_like};
 use densepcr_model::Point;
 use densepcr_model::metrics::{
-    CloudMetrics, EmdSolver, EvalOptions, IcpMode, IcpOptions, RigidTransform, best_fit_transform, chamfer_x100, evaluate, fscore, icp,
-    icp_align,
-    jacobi_eigen_sym4, mean_over_categories, per_category_means, renormalise_box, renormalise_unit_box,
+    CloudMetrics, EmdSolver, EvalOptions, IcpMode, IcpOptions, RigidTransform, best_fit_transform,
+    chamfer_x100, evaluate, fscore, icp, icp_align, jacobi_eigen_sym4, mean_over_categories,
+    per_category_means, renormalise_box, renormalise_unit_box,
 };
 
 fn random_rotation(rng: &mut Rng, max_angle: f64) -> [[f64; 3]; 3] {
@@ -27,14 +27,18 @@ fn random_rotation(rng: &mut Rng, max_angle: f64) -> [[f64; 3]; 3] {
 }
 
 fn det3(r: &[[f64; 3]; 3]) -> f64 {
-    r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1]) - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
+    r[0][0] * (r[1][1] * r[2][2] - r[1][2] * r[2][1])
+        - r[0][1] * (r[1][0] * r[2][2] - r[1][2] * r[2][0])
         + r[0][2] * (r[1][0] * r[2][1] - r[1][1] * r[2][0])
 }
 
 #[test]
 fn renormalise_box_geometry() {
     let mut rng = Rng::new(31);
-    let pc: Vec<Point> = shape_like(&mut rng, 500).iter().map(|p| [p[0] * 3.0 + 7.0, p[1] * 0.5 - 2.0, p[2] * 2.0]).collect();
+    let pc: Vec<Point> = shape_like(&mut rng, 500)
+        .iter()
+        .map(|p| [p[0] * 3.0 + 7.0, p[1] * 0.5 - 2.0, p[2] * 2.0])
+        .collect();
     for side in [1.0f32, 2.0] {
         let u = renormalise_box(&pc, side).unwrap();
         let mut lo = [f32::INFINITY; 3];
@@ -90,7 +94,8 @@ fn horn_recovers_rigid_motion() {
         let t = [rng.normal(), rng.normal(), rng.normal()];
         let motion = RigidTransform { rotation: r, translation: t };
         let n = 3 + trial * 10;
-        let src: Vec<[f64; 3]> = (0..n).map(|_| [rng.normal(), rng.normal(), rng.normal()]).collect();
+        let src: Vec<[f64; 3]> =
+            (0..n).map(|_| [rng.normal(), rng.normal(), rng.normal()]).collect();
         let dst: Vec<[f64; 3]> = src.iter().map(|p| motion.apply64(*p)).collect();
         let fit = best_fit_transform(&src, &dst).unwrap();
         for i in 0..3 {
@@ -119,10 +124,15 @@ fn horn_is_least_squares_and_proper() {
     for dst in [&noisy, &mirrored] {
         let fit = best_fit_transform(&src, dst).unwrap();
         assert!((det3(&fit.rotation) - 1.0).abs() < 1e-9, "proper rotation");
-        let resid = |m: &RigidTransform| src.iter().zip(dst.iter()).map(|(p, q)| {
-            let x = m.apply64(*p);
-            (x[0] - q[0]).powi(2) + (x[1] - q[1]).powi(2) + (x[2] - q[2]).powi(2)
-        }).sum::<f64>();
+        let resid = |m: &RigidTransform| {
+            src.iter()
+                .zip(dst.iter())
+                .map(|(p, q)| {
+                    let x = m.apply64(*p);
+                    (x[0] - q[0]).powi(2) + (x[1] - q[1]).powi(2) + (x[2] - q[2]).powi(2)
+                })
+                .sum::<f64>()
+        };
         let best = resid(&fit);
         // No nearby proper motion does better.
         for _ in 0..200 {
@@ -170,7 +180,10 @@ fn category_means() {
     let per = per_category_means(recs.iter().map(|(k, v)| (*k, *v)));
     assert_eq!(per.len(), 2);
     assert_eq!(per["chair"].count, 2);
-    assert!((per["chair"].chamfer_x100 - 2.0).abs() < 1e-12 && (per["chair"].emd_x100 - 4.0).abs() < 1e-12);
+    assert!(
+        (per["chair"].chamfer_x100 - 2.0).abs() < 1e-12
+            && (per["chair"].emd_x100 - 4.0).abs() < 1e-12
+    );
     let all = mean_over_categories(&per);
     assert_eq!(all.count, 3);
     assert!((all.chamfer_x100 - 2.5).abs() < 1e-12 && (all.emd_x100 - 4.0).abs() < 1e-12);
@@ -183,15 +196,40 @@ fn parity_evaluate_on_fixture_clouds() {
     let b = fx.clouds("l1024.b").remove(0);
     let want_cd = fx.scalar_f64("l1024.chamfer_metric_x100_f64");
     let want_emd = 100.0 * fx.scalar_f64("l1024.emd_exact_unit");
-    let exact = evaluate(&a, &b, &EvalOptions { emd: Some(EmdSolver::Exact), ..EvalOptions::default() }).unwrap();
+    let exact =
+        evaluate(&a, &b, &EvalOptions { emd: Some(EmdSolver::Exact), ..EvalOptions::default() })
+            .unwrap();
     assert!(rel(exact.chamfer_x100, want_cd) < 1e-6, "CD×100 {} vs {want_cd}", exact.chamfer_x100);
     assert!(rel(exact.emd_x100, want_emd) < 1e-9, "EMD×100 {} vs {want_emd}", exact.emd_x100);
     let auction = evaluate(&a, &b, &EvalOptions::default()).unwrap();
-    assert!(auction.emd_x100 >= want_emd * (1.0 - 1e-9) && auction.emd_x100 <= want_emd * 1.01, "auction EMD×100 {}", auction.emd_x100);
+    assert!(
+        auction.emd_x100 >= want_emd * (1.0 - 1e-9) && auction.emd_x100 <= want_emd * 1.01,
+        "auction EMD×100 {}",
+        auction.emd_x100
+    );
     // With ICP the prediction can only get closer (on these clouds it does).
-    let icp = evaluate(&a, &b, &EvalOptions { icp: Some(IcpMode::Align(IcpOptions::default())), ..EvalOptions::default() }).unwrap();
-    assert!(icp.chamfer_x100 <= exact.chamfer_x100 * 1.001, "ICP CD×100 {} vs {}", icp.chamfer_x100, exact.chamfer_x100);
-    let lit = evaluate(&a, &b, &EvalOptions { icp: Some(IcpMode::Lmnet3dLiteral(IcpOptions::default())), emd: None, ..EvalOptions::default() }).unwrap();
+    let icp = evaluate(
+        &a,
+        &b,
+        &EvalOptions { icp: Some(IcpMode::Align(IcpOptions::default())), ..EvalOptions::default() },
+    )
+    .unwrap();
+    assert!(
+        icp.chamfer_x100 <= exact.chamfer_x100 * 1.001,
+        "ICP CD×100 {} vs {}",
+        icp.chamfer_x100,
+        exact.chamfer_x100
+    );
+    let lit = evaluate(
+        &a,
+        &b,
+        &EvalOptions {
+            icp: Some(IcpMode::Lmnet3dLiteral(IcpOptions::default())),
+            emd: None,
+            ..EvalOptions::default()
+        },
+    )
+    .unwrap();
     assert!(lit.chamfer_x100.is_finite() && lit.emd_x100.is_nan());
 }
 
@@ -210,9 +248,14 @@ fn fscore_matches_brute_force() {
         set.iter().any(|q| (0..3).map(|a| (p[a] - q[a]).powi(2)).sum::<f32>() <= tau * tau)
     };
     for tau in [0.01f32, 0.02, 0.05, 0.2] {
-        let precision = pred.iter().filter(|p| within(p, &gt, tau)).count() as f64 / pred.len() as f64;
+        let precision =
+            pred.iter().filter(|p| within(p, &gt, tau)).count() as f64 / pred.len() as f64;
         let recall = gt.iter().filter(|p| within(p, &pred, tau)).count() as f64 / gt.len() as f64;
-        let want = if precision + recall > 0.0 { 2.0 * precision * recall / (precision + recall) } else { 0.0 };
+        let want = if precision + recall > 0.0 {
+            2.0 * precision * recall / (precision + recall)
+        } else {
+            0.0
+        };
         let got = fscore(&gt, &pred, tau).unwrap();
         assert!((got - want).abs() < 1e-12, "τ {tau}: {got} vs brute force {want}");
     }
@@ -222,5 +265,8 @@ fn fscore_matches_brute_force() {
     // evaluate() reports F@1% and F@2% of the renormalised pair.
     let m = evaluate(&gt, &pred, &EvalOptions { emd: None, ..EvalOptions::default() }).unwrap();
     let (g, p) = (renormalise_unit_box(&gt).unwrap(), renormalise_unit_box(&pred).unwrap());
-    assert!((m.f1 - fscore(&g, &p, 0.01).unwrap()).abs() < 1e-12 && (m.f2 - fscore(&g, &p, 0.02).unwrap()).abs() < 1e-12);
+    assert!(
+        (m.f1 - fscore(&g, &p, 0.01).unwrap()).abs() < 1e-12
+            && (m.f2 - fscore(&g, &p, 0.02).unwrap()).abs() < 1e-12
+    );
 }

@@ -68,18 +68,31 @@ fn levels_have_their_shapes_and_a_65536_level_is_one_config_change() {
     let (model, _vm) = tiny_model(&cfg);
     let levels = model.forward_levels(&image(1)).expect("forward");
     let dims: Vec<Vec<usize>> = levels.iter().map(|t| t.dims().to_vec()).collect();
-    assert_eq!(dims, vec![vec![1, 1024, 3], vec![1, 4096, 3], vec![1, 16384, 3], vec![1, 65536, 3]]);
+    assert_eq!(
+        dims,
+        vec![vec![1, 1024, 3], vec![1, 4096, 3], vec![1, 16384, 3], vec![1, 65536, 3]]
+    );
     // Level-by-level API gives the same clouds as forward.
     let z = model.encode(&image(1)).expect("z");
     let c = model.coarse(&z).expect("coarse");
     let d1 = model.densify(0, &c).expect("densify");
-    let diff: f32 = d1.sub(&levels[1]).and_then(|d| d.abs()).and_then(|d| d.max_all()).and_then(|d| d.to_scalar()).expect("diff");
+    let diff: f32 = d1
+        .sub(&levels[1])
+        .and_then(|d| d.abs())
+        .and_then(|d| d.max_all())
+        .and_then(|d| d.to_scalar())
+        .expect("diff");
     assert_eq!(diff, 0.0);
     assert!(model.densify(5, &c).is_err());
 }
 
 fn rel_diff(a: &Tensor, b: &Tensor) -> f32 {
-    let diff: f32 = a.sub(b).and_then(|d| d.abs()).and_then(|d| d.max_all()).and_then(|d| d.to_scalar()).expect("d");
+    let diff: f32 = a
+        .sub(b)
+        .and_then(|d| d.abs())
+        .and_then(|d| d.max_all())
+        .and_then(|d| d.to_scalar())
+        .expect("d");
     let scale: f32 = b.abs().and_then(|d| d.max_all()).and_then(|d| d.to_scalar()).expect("s");
     diff / scale.max(1e-6)
 }
@@ -92,7 +105,8 @@ fn batch_items_are_independent() {
     let (model, _vm) = tiny_model(&Config::paper_div(8));
     let imgs = image(2);
     let c2 = model.coarse(&model.encode(&imgs).expect("z2")).expect("c2");
-    let c1 = model.coarse(&model.encode(&imgs.narrow(0, 1, 1).expect("n")).expect("z1")).expect("c1");
+    let c1 =
+        model.coarse(&model.encode(&imgs.narrow(0, 1, 1).expect("n")).expect("z1")).expect("c1");
     let r = rel_diff(&c2.narrow(0, 1, 1).expect("n"), &c1);
     assert!(r <= 1e-4, "coarse level leaks: {r}");
     let d2 = model.densify(0, &c2).expect("d2");
@@ -103,9 +117,16 @@ fn batch_items_are_independent() {
 
 /// A dense stage with `vm`'s values as constants, as a checkpoint loads them for inference.
 fn constant_stage(cfg: &Config, vm: &VarMap) -> densepcr_model::net::dense::DenseStage {
-    let tensors = vm.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), v.as_tensor().detach())).collect();
+    let tensors = vm
+        .data()
+        .lock()
+        .expect("lock")
+        .iter()
+        .map(|(k, v)| (k.clone(), v.as_tensor().detach()))
+        .collect();
     let vb = VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu);
-    densepcr_model::net::dense::DenseStage::new(cfg, &cfg.dense[0], vb.pp("dense.0")).expect("stage")
+    densepcr_model::net::dense::DenseStage::new(cfg, &cfg.dense[0], vb.pp("dense.0"))
+        .expect("stage")
 }
 
 /// Clouds that exercise the fused path's edges: a ragged last block of centres (1000 is 15
@@ -115,7 +136,11 @@ fn awkward_clouds(b: usize, n: usize) -> Tensor {
     let mut v = Vec::with_capacity(b * n * 3);
     for bi in 0..b {
         for i in 0..n {
-            let h = |s: u32| ((((bi * n + i) as u32).wrapping_mul(2654435761).wrapping_add(s)) >> 8) as f32 / (1u32 << 24) as f32 - 0.5;
+            let h = |s: u32| {
+                ((((bi * n + i) as u32).wrapping_mul(2654435761).wrapping_add(s)) >> 8) as f32
+                    / (1u32 << 24) as f32
+                    - 0.5
+            };
             let p = match i % 5 {
                 0 => [0.01 * h(1), 0.01 * h(2), 0.01 * h(3)],
                 1 if i % 2 == 0 => [0.1, 0.2, 0.3],
@@ -142,7 +167,10 @@ fn fused_dense_inference_matches_the_tensor_path() {
             let reference = stage.forward_autograd(&pts, &groups).expect("tensor path");
             assert_eq!(fused.dims(), &[b, 4 * n, 3]);
             let r = rel_diff(&fused, &reference);
-            assert!(r <= 1e-5, "{order:?} residual {residual} B={b} N={n}: fused vs tensor path {r}");
+            assert!(
+                r <= 1e-5,
+                "{order:?} residual {residual} B={b} N={n}: fused vs tensor path {r}"
+            );
         }
     }
 }
@@ -157,8 +185,16 @@ fn residual_stage_adds_the_input_point_to_every_copy() {
     let residual = constant_stage(&Config { residual: true, ..plain_cfg.clone() }, &vm);
     let pts = awkward_clouds(2, 50);
     let groups = plain.groups(&pts).expect("groups");
-    let a: Vec<f32> = plain.forward_with(&pts, &groups).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1()).expect("plain");
-    let b: Vec<f32> = residual.forward_with(&pts, &groups).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1()).expect("res");
+    let a: Vec<f32> = plain
+        .forward_with(&pts, &groups)
+        .and_then(|t| t.flatten_all())
+        .and_then(|t| t.to_vec1())
+        .expect("plain");
+    let b: Vec<f32> = residual
+        .forward_with(&pts, &groups)
+        .and_then(|t| t.flatten_all())
+        .and_then(|t| t.to_vec1())
+        .expect("res");
     let p: Vec<f32> = pts.flatten_all().and_then(|t| t.to_vec1()).expect("pts");
     for (j, (a, b)) in a.chunks_exact(3).zip(b.chunks_exact(3)).enumerate() {
         let i = j / 4; // copy j of point i = j / 4 (within the batch-major flat cloud)
@@ -184,17 +220,30 @@ fn encoder_inference_paths_match_the_f32_reference() {
             .iter()
             .map(|(k, v)| {
                 let t = v.as_tensor().detach();
-                (k.clone(), if round_to_f16 { t.to_dtype(DType::F16).and_then(|t| t.to_dtype(DType::F32)).expect("f16") } else { t })
+                (
+                    k.clone(),
+                    if round_to_f16 {
+                        t.to_dtype(DType::F16).and_then(|t| t.to_dtype(DType::F32)).expect("f16")
+                    } else {
+                        t
+                    },
+                )
             })
             .collect();
-        let enc = densepcr_model::net::encoder::ImageEncoder::new(&cfg, VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu).pp("encoder"))
-            .expect("encoder");
+        let enc = densepcr_model::net::encoder::ImageEncoder::new(
+            &cfg,
+            VarBuilder::from_tensors(tensors, DType::F32, &Device::Cpu).pp("encoder"),
+        )
+        .expect("encoder");
         for b in [1, 2] {
             let img = image(b);
             let reference = enc.forward_reference(&img).expect("reference");
             let fast = enc.forward(&img).expect("inference");
             let r = rel_diff(&fast, &reference);
-            assert!(r <= 1e-5, "f16 weights {round_to_f16}, B={b}: inference paths vs f32 im2col {r}");
+            assert!(
+                r <= 1e-5,
+                "f16 weights {round_to_f16}, B={b}: inference paths vs f32 im2col {r}"
+            );
         }
     }
 }
@@ -221,7 +270,8 @@ mod tempdir {
         pub fn new() -> Self {
             static N: std::sync::atomic::AtomicUsize = std::sync::atomic::AtomicUsize::new(0);
             let n = N.fetch_add(1, std::sync::atomic::Ordering::SeqCst);
-            let p = std::env::temp_dir().join(format!("densepcr-model-test-{}-{n}", std::process::id()));
+            let p = std::env::temp_dir()
+                .join(format!("densepcr-model-test-{}-{n}", std::process::id()));
             std::fs::create_dir_all(&p).expect("tmp dir");
             Self(p)
         }
@@ -243,8 +293,18 @@ fn checkpoint_round_trip_f32_and_f16() {
         assert_eq!(ck.metadata.get("densepcr.trained_by").map(String::as_str), Some("test"));
         for (name, var) in vm.data().lock().expect("lock").iter() {
             let t = &ck.tensors[name];
-            let d: f32 = t.sub(var.as_tensor()).and_then(|d| d.abs()).and_then(|d| d.max_all()).and_then(|d| d.to_scalar()).expect("d");
-            let scale: f32 = var.as_tensor().abs().and_then(|d| d.max_all()).and_then(|d| d.to_scalar()).expect("s");
+            let d: f32 = t
+                .sub(var.as_tensor())
+                .and_then(|d| d.abs())
+                .and_then(|d| d.max_all())
+                .and_then(|d| d.to_scalar())
+                .expect("d");
+            let scale: f32 = var
+                .as_tensor()
+                .abs()
+                .and_then(|d| d.max_all())
+                .and_then(|d| d.to_scalar())
+                .expect("s");
             assert!(d <= tol * scale.max(1.0), "{name}: {d}");
         }
         ck.model().expect("model from checkpoint");
@@ -258,7 +318,8 @@ fn checkpoint_errors_name_the_problem() {
     let bytes = std::fs::read(&path).expect("read");
 
     // Truncated.
-    let err = Checkpoint::from_bytes(&bytes[..bytes.len() / 2], &path, None).expect_err("truncated");
+    let err =
+        Checkpoint::from_bytes(&bytes[..bytes.len() / 2], &path, None).expect_err("truncated");
     assert!(matches!(err, CheckpointError::NotSafetensors { .. }), "{err}");
     // Not safetensors at all.
     let err = Checkpoint::from_bytes(b"PK\x03\x04 this is a zip", &path, None).expect_err("junk");
@@ -266,15 +327,23 @@ fn checkpoint_errors_name_the_problem() {
     let err = Checkpoint::from_bytes(&[], &path, None).expect_err("empty");
     assert!(matches!(err, CheckpointError::NotSafetensors { .. }), "{err}");
     // Wrong architecture: the div8 weights for the full paper config.
-    let err = Checkpoint::from_bytes(&bytes, &path, Some(&Config::paper())).expect_err("wrong config");
+    let err =
+        Checkpoint::from_bytes(&bytes, &path, Some(&Config::paper())).expect_err("wrong config");
     assert!(matches!(&err, CheckpointError::Shape { .. }), "{err}");
     // Missing tensors: a PSGN-FC file read as DensePCR.
     let (_v2, psgn, _d2) = saved(&Config::psgn_fc_div(8), StoredDtype::F16);
     let err = Checkpoint::load(&psgn, Some(&Config::paper_div(8))).expect_err("missing");
-    assert!(matches!(&err, CheckpointError::Shape { .. } | CheckpointError::Missing { .. }), "{err}");
+    assert!(
+        matches!(&err, CheckpointError::Shape { .. } | CheckpointError::Missing { .. }),
+        "{err}"
+    );
     // Extra tensors: a DensePCR file read as PSGN-FC (dense.* is not part of it).
-    let err = Checkpoint::from_bytes(&bytes, &path, Some(&Config { dense: vec![], ..cfg.clone() })).expect_err("extra");
-    assert!(matches!(&err, CheckpointError::Extra { name, .. } if name.starts_with("dense.")), "{err}");
+    let err = Checkpoint::from_bytes(&bytes, &path, Some(&Config { dense: vec![], ..cfg.clone() }))
+        .expect_err("extra");
+    assert!(
+        matches!(&err, CheckpointError::Extra { name, .. } if name.starts_with("dense.")),
+        "{err}"
+    );
     // A missing file.
     let err = Checkpoint::load(&dir.0.join("nope.safetensors"), None).expect_err("missing file");
     assert!(matches!(err, CheckpointError::Io { .. }), "{err}");
@@ -299,13 +368,15 @@ fn dense_stage_finite_difference_gradient() {
     let cfg = Config::paper();
     let vm = VarMap::new();
     let vb = VarBuilder::from_varmap(&vm, DType::F64, &Device::Cpu);
-    let stage = densepcr_model::net::dense::DenseStage::new(&cfg, &cfg.dense[0], vb).expect("stage");
+    let stage =
+        densepcr_model::net::dense::DenseStage::new(&cfg, &cfg.dense[0], vb).expect("stage");
     // Fixed weights of the init's magnitude: candle's CPU RNG cannot be seeded, and a rare random
     // draw put a ReLU kink or a ball boundary within ε of a probed point (a flaky failure). The
     // scale is fixed too (candle's linear bound 1/√fan_in; 0.1 for biases): taking it from the
     // random init still failed about one run in ten.
     let mut state = 0x9E37_79B9_7F4A_7C15u64;
-    let mut vars: Vec<(String, Var)> = vm.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let mut vars: Vec<(String, Var)> =
+        vm.data().lock().expect("lock").iter().map(|(k, v)| (k.clone(), v.clone())).collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     for (_, var) in vars {
         let bound = match var.dims() {
@@ -322,12 +393,19 @@ fn dense_stage_finite_difference_gradient() {
     }
     let n = 24;
     let pts: Vec<f64> = (0..n * 3).map(|i| (i as f64 * 0.7).sin() * 0.3).collect();
-    let x = Var::from_tensor(&Tensor::from_vec(pts.clone(), (1, n, 3), &Device::Cpu).expect("t")).expect("var");
+    let x = Var::from_tensor(&Tensor::from_vec(pts.clone(), (1, n, 3), &Device::Cpu).expect("t"))
+        .expect("var");
     let groups = stage.groups(x.as_tensor()).expect("groups");
-    let probe = Tensor::arange(0f64, (4 * n * 3) as f64, &Device::Cpu).and_then(|t| t.cos()).and_then(|t| t.reshape((1, 4 * n, 3))).expect("p");
-    let loss = |t: &Tensor| stage.forward_with(t, &groups).and_then(|y| y.mul(&probe)).and_then(|y| y.sum_all());
+    let probe = Tensor::arange(0f64, (4 * n * 3) as f64, &Device::Cpu)
+        .and_then(|t| t.cos())
+        .and_then(|t| t.reshape((1, 4 * n, 3)))
+        .expect("p");
+    let loss = |t: &Tensor| {
+        stage.forward_with(t, &groups).and_then(|y| y.mul(&probe)).and_then(|y| y.sum_all())
+    };
     let g = loss(x.as_tensor()).and_then(|l| l.backward()).expect("backward");
-    let analytic: Vec<f64> = g.get(x.as_tensor()).expect("dx").flatten_all().and_then(|t| t.to_vec1()).expect("v");
+    let analytic: Vec<f64> =
+        g.get(x.as_tensor()).expect("dx").flatten_all().and_then(|t| t.to_vec1()).expect("v");
     let eps = 1e-6;
     for i in [0usize, 5, 17, 40, 71] {
         let eval = |delta: f64| {
@@ -337,6 +415,10 @@ fn dense_stage_finite_difference_gradient() {
             loss(&t).and_then(|l| l.to_scalar::<f64>()).expect("loss")
         };
         let fd = (eval(eps) - eval(-eps)) / (2.0 * eps);
-        assert!((fd - analytic[i]).abs() < 1e-5 * fd.abs().max(1.0), "x[{i}]: fd {fd} vs analytic {}", analytic[i]);
+        assert!(
+            (fd - analytic[i]).abs() < 1e-5 * fd.abs().max(1.0),
+            "x[{i}]: fd {fd} vs analytic {}",
+            analytic[i]
+        );
     }
 }

@@ -5,7 +5,10 @@ mod common;
 
 use common::{Rng, cube, shape_like};
 use densepcr_model::Point;
-use densepcr_model::ops::{ball_query, ball_query_brute_force, cuda_ball_hit, farthest_point_sample, farthest_point_sample_brute_force};
+use densepcr_model::ops::{
+    ball_query, ball_query_brute_force, cuda_ball_hit, farthest_point_sample,
+    farthest_point_sample_brute_force,
+};
 use proptest::prelude::*;
 
 fn check_ball(xyz: &[Point], centres: &[Point], r: f32, k: usize) {
@@ -25,7 +28,9 @@ fn literal_cuda(xyz: &[Point], c: &Point, r: f32, k: usize) -> (Vec<u32>, u32) {
         }
         let (x2, y2, z2) = (c[0], c[1], c[2]);
         let (x1, y1, z1) = (p[0], p[1], p[2]);
-        let d = ((x2 - x1) * (x2 - x1) + (y2 - y1) * (y2 - y1) + (z2 - z1) * (z2 - z1)).sqrt().max(1e-20f32);
+        let d = ((x2 - x1) * (x2 - x1) + (y2 - y1) * (y2 - y1) + (z2 - z1) * (z2 - z1))
+            .sqrt()
+            .max(1e-20f32);
         if d < r {
             if cnt == 0 {
                 idx.iter_mut().for_each(|v| *v = i as u32);
@@ -53,7 +58,14 @@ fn brute_force_matches_literal_kernel() {
 #[test]
 fn ball_random_clouds() {
     let mut rng = Rng::new(2);
-    for &(n, m, r, k) in &[(1, 1, 0.1, 1), (10, 10, 0.3, 4), (1000, 1000, 0.1, 8), (4096, 4096, 0.05, 8), (2000, 500, 0.07, 32), (500, 2000, 0.2, 3)] {
+    for &(n, m, r, k) in &[
+        (1, 1, 0.1, 1),
+        (10, 10, 0.3, 4),
+        (1000, 1000, 0.1, 8),
+        (4096, 4096, 0.05, 8),
+        (2000, 500, 0.07, 32),
+        (500, 2000, 0.2, 3),
+    ] {
         let xyz = shape_like(&mut rng, n);
         let centres = shape_like(&mut rng, m);
         check_ball(&xyz, &xyz, r, k);
@@ -138,7 +150,10 @@ fn ball_points_exactly_at_radius() {
         }
         p[1] += 0.0;
     }
-    assert!(at > 50 && below > 50 && above > 50, "boundary cases: at {at}, below {below}, above {above}");
+    assert!(
+        at > 50 && below > 50 && above > 50,
+        "boundary cases: at {at}, below {below}, above {above}"
+    );
     let mut cloud = xyz.clone();
     cloud.push(centre);
     for i in (1..cloud.len()).rev() {
@@ -216,11 +231,13 @@ fn ball_odd_radii_and_offsets() {
         check_ball(&xyz, &xyz[..300], r, 8);
     }
     // Far from the origin the f32 coordinates are coarse: the grid must still agree exactly.
-    let shifted: Vec<Point> = xyz.iter().map(|p| [p[0] + 1000.0, p[1] - 2000.0, p[2] * 0.01 + 3000.0]).collect();
+    let shifted: Vec<Point> =
+        xyz.iter().map(|p| [p[0] + 1000.0, p[1] - 2000.0, p[2] * 0.01 + 3000.0]).collect();
     check_ball(&shifted, &shifted, 0.05, 8);
     check_ball(&shifted, &shifted, 0.0005, 8);
     // A thin, very long cloud (many cells along one axis).
-    let line: Vec<Point> = (0..3000).map(|i| [i as f32 * 0.37, (i % 7) as f32 * 1e-3, 0.0]).collect();
+    let line: Vec<Point> =
+        (0..3000).map(|i| [i as f32 * 0.37, (i % 7) as f32 * 1e-3, 0.0]).collect();
     check_ball(&line, &line, 0.5, 8);
     check_ball(&line, &line, 1e-4, 4);
 }
@@ -238,7 +255,8 @@ fn ball_rejects_bad_input() {
 
 fn lattice_point() -> impl Strategy<Value = Point> {
     // Quarter-step lattice: many pair distances are exactly 0.25, 0.5, ... (boundary hits).
-    (-4i32..=4, -4i32..=4, -4i32..=4).prop_map(|(x, y, z)| [x as f32 * 0.25, y as f32 * 0.25, z as f32 * 0.25])
+    (-4i32..=4, -4i32..=4, -4i32..=4)
+        .prop_map(|(x, y, z)| [x as f32 * 0.25, y as f32 * 0.25, z as f32 * 0.25])
 }
 
 fn free_point() -> impl Strategy<Value = Point> {
@@ -282,7 +300,11 @@ fn fps_matches_brute_force() {
     for &n in &[1usize, 2, 7, 8, 9, 15, 16, 17, 100, 1000, 2049] {
         let xyz = shape_like(&mut rng, n);
         for &m in &[1usize, n / 2 + 1, n, n + 3] {
-            assert_eq!(farthest_point_sample(&xyz, m).unwrap(), farthest_point_sample_brute_force(&xyz, m).unwrap(), "n {n} m {m}");
+            assert_eq!(
+                farthest_point_sample(&xyz, m).unwrap(),
+                farthest_point_sample_brute_force(&xyz, m).unwrap(),
+                "n {n} m {m}"
+            );
         }
     }
     assert!(farthest_point_sample(&[], 0).unwrap().is_empty());
@@ -309,7 +331,10 @@ fn fps_ties_go_to_first_index() {
             }
         }
     }
-    assert_eq!(farthest_point_sample(&lat, lat.len()).unwrap(), farthest_point_sample_brute_force(&lat, lat.len()).unwrap());
+    assert_eq!(
+        farthest_point_sample(&lat, lat.len()).unwrap(),
+        farthest_point_sample_brute_force(&lat, lat.len()).unwrap()
+    );
     // A permutation when m = N and points are distinct.
     let mut rng = Rng::new(9);
     let xyz = cube(&mut rng, 777, 1.0);

@@ -11,9 +11,16 @@ use candle_nn::VarBuilder;
 use densepcr_model::net::{CentreOrder, Config, DensePcr, dense::DenseStage};
 
 fn fixture(name: &str) -> HashMap<String, Tensor> {
-    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/torch_ref/fixtures").join(name);
-    assert!(path.exists(), "torch_ref fixture {} not found: the repo must be cloned beside shared/", path.display());
-    candle_core::safetensors::load(&path, &Device::Cpu).unwrap_or_else(|e| panic!("{}: {e}", path.display()))
+    let path = PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+        .join("../../shared/torch_ref/fixtures")
+        .join(name);
+    assert!(
+        path.exists(),
+        "torch_ref fixture {} not found: the repo must be cloned beside shared/",
+        path.display()
+    );
+    candle_core::safetensors::load(&path, &Device::Cpu)
+        .unwrap_or_else(|e| panic!("{}: {e}", path.display()))
 }
 
 /// Torch name → our name, with conv kernels OIHW → HWIO.
@@ -23,7 +30,11 @@ fn rename(fx: &HashMap<String, Tensor>) -> HashMap<String, Tensor> {
         let parts: Vec<&str> = name.split('.').collect();
         let (ours, t) = match parts.as_slice() {
             ["encoder", "convs", "layers", i, "conv", p] => {
-                let t = if *p == "weight" { t.permute((2, 3, 1, 0)).and_then(|t| t.contiguous()).expect("permute") } else { t.clone() };
+                let t = if *p == "weight" {
+                    t.permute((2, 3, 1, 0)).and_then(|t| t.contiguous()).expect("permute")
+                } else {
+                    t.clone()
+                };
                 (format!("encoder.conv.{i}.{p}"), t)
             }
             ["encoder", "fc", p] => (format!("encoder.fc.{p}"), t.clone()),
@@ -42,7 +53,8 @@ fn rename(fx: &HashMap<String, Tensor>) -> HashMap<String, Tensor> {
 /// max |a − b| / max |b|.
 fn rel_err(a: &Tensor, b: &Tensor) -> f32 {
     let a: Vec<f32> = a.flatten_all().and_then(|t| t.to_vec1()).expect("a");
-    let b: Vec<f32> = b.to_dtype(DType::F32).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1()).expect("b");
+    let b: Vec<f32> =
+        b.to_dtype(DType::F32).and_then(|t| t.flatten_all()).and_then(|t| t.to_vec1()).expect("b");
     assert_eq!(a.len(), b.len(), "sizes differ");
     let scale = b.iter().fold(0f32, |m, v| m.max(v.abs())).max(1e-12);
     a.iter().zip(&b).fold(0f32, |m, (x, y)| m.max((x - y).abs())) / scale
@@ -65,7 +77,10 @@ fn parity_encoder_div8() {
     let mut xs = img.clone();
     let enc_convs: Vec<_> = {
         let vb = VarBuilder::from_tensors(rename(&fx), DType::F32, &Device::Cpu);
-        densepcr_model::net::encoder::ImageEncoder::new(&cfg, vb.pp("encoder")).expect("encoder").convs().to_vec()
+        densepcr_model::net::encoder::ImageEncoder::new(&cfg, vb.pp("encoder"))
+            .expect("encoder")
+            .convs()
+            .to_vec()
     };
     for (i, conv) in enc_convs.iter().enumerate() {
         xs = conv.forward(&xs).expect("conv");
@@ -90,7 +105,8 @@ fn dense_stage(order: CentreOrder) -> (DenseStage, HashMap<String, Tensor>) {
     let fx = fixture("dense_stage.safetensors");
     let cfg = Config { centre_order: order, ..Config::paper() };
     let vb = VarBuilder::from_tensors(rename(&fx), DType::F32, &Device::Cpu);
-    let stage = DenseStage::new(&cfg, &cfg.dense[0], vb.pp("dense.0")).expect("stage from fixture weights");
+    let stage =
+        DenseStage::new(&cfg, &cfg.dense[0], vb.pp("dense.0")).expect("stage from fixture weights");
     (stage, fx)
 }
 
@@ -101,7 +117,12 @@ fn parity_dense_stage_aligned() {
     let groups = stage.groups(pts).expect("groups");
     let idx: Vec<i32> = fx["ball.idx"].flatten_all().and_then(|t| t.to_vec1()).expect("idx");
     let n = 1024;
-    let ours: Vec<i32> = groups.members.iter().enumerate().map(|(j, &m)| m as i32 - ((j / (n * 8)) * n) as i32).collect();
+    let ours: Vec<i32> = groups
+        .members
+        .iter()
+        .enumerate()
+        .map(|(j, &m)| m as i32 - ((j / (n * 8)) * n) as i32)
+        .collect();
     assert_eq!(ours, idx, "ball query indices");
     let out = stage.forward_with(pts, &groups).expect("forward");
     assert_eq!(out.dims(), &[2, 4096, 3]);
@@ -115,7 +136,12 @@ fn parity_dense_stage_literal_fps_order() {
     let pts = &fx["input.points"];
     let groups = stage.groups(pts).expect("groups");
     let fps: Vec<i32> = fx["fps.idx"].flatten_all().and_then(|t| t.to_vec1()).expect("fps");
-    let ours: Vec<i32> = groups.centres.iter().enumerate().map(|(j, &c)| c as i32 - ((j / 1024) * 1024) as i32).collect();
+    let ours: Vec<i32> = groups
+        .centres
+        .iter()
+        .enumerate()
+        .map(|(j, &c)| c as i32 - ((j / 1024) * 1024) as i32)
+        .collect();
     assert_eq!(ours, fps, "FPS order");
     let out = stage.forward_with(pts, &groups).expect("forward");
     let err = rel_err(&out, &fx["fps.output"]);

@@ -5,8 +5,12 @@
 mod common;
 
 use common::{Fixture, rel};
-use densepcr_model::loss::emd_approx::{ApproxOptions, approxmatch_emd_with, approxmatch_emd_with_grad_with};
-use densepcr_model::loss::{AuctionOptions, chamfer_metric, chamfer_squared, emd_auction, emd_exact};
+use densepcr_model::loss::emd_approx::{
+    ApproxOptions, approxmatch_emd_with, approxmatch_emd_with_grad_with,
+};
+use densepcr_model::loss::{
+    AuctionOptions, chamfer_metric, chamfer_squared, emd_auction, emd_exact,
+};
 use densepcr_model::metrics::renormalise_unit_box;
 use densepcr_model::ops::{ball_query, farthest_point_sample};
 
@@ -19,7 +23,8 @@ fn parity_ball_query_dense_stage() {
     assert_eq!(ishape, vec![2, 1024, 8]);
     for (b, cloud) in clouds.iter().enumerate() {
         let bq = ball_query(cloud, cloud, 0.1, 8).unwrap();
-        let want: Vec<u32> = idx[b * 1024 * 8..(b + 1) * 1024 * 8].iter().map(|&v| v as u32).collect();
+        let want: Vec<u32> =
+            idx[b * 1024 * 8..(b + 1) * 1024 * 8].iter().map(|&v| v as u32).collect();
         let want_c: Vec<u32> = count[b * 1024..(b + 1) * 1024].iter().map(|&v| v as u32).collect();
         assert_eq!(bq.count, want_c, "ball.count, batch {b}");
         assert_eq!(bq.idx, want, "ball.idx, batch {b}");
@@ -54,7 +59,12 @@ fn parity_renormalise_unit_box() {
             let raw = fx.clouds(&format!("l{n}.{which}")).remove(0);
             let want = fx.clouds(&format!("l{n}.{which}_unit")).remove(0);
             let got = renormalise_unit_box(&raw).unwrap();
-            let worst = got.iter().flatten().zip(want.iter().flatten()).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+            let worst = got
+                .iter()
+                .flatten()
+                .zip(want.iter().flatten())
+                .map(|(x, y)| (x - y).abs())
+                .fold(0.0f32, f32::max);
             assert!(worst <= 1e-7, "l{n}.{which}_unit: max |diff| {worst}");
         }
     }
@@ -90,7 +100,11 @@ fn parity_approxmatch_cost() {
             let want64 = fx.scalar_f64(&format!("{key}_f64"));
             let opts = ApproxOptions::default();
             let got = approxmatch_emd_with(&a, &b, &opts).unwrap() as f64;
-            eprintln!("{key}: ours {got:.7}, torch f32 {want:.7} (rel {:.2e}), f64 {want64:.7} (rel {:.2e})", rel(got, want), rel(got, want64));
+            eprintln!(
+                "{key}: ours {got:.7}, torch f32 {want:.7} (rel {:.2e}), f64 {want64:.7} (rel {:.2e})",
+                rel(got, want),
+                rel(got, want64)
+            );
             assert!(rel(got, want) < 1e-5, "{key}: {got} vs {want}");
             assert!(rel(got, want64) < 1e-5, "{key}_f64: {got} vs {want64}");
             if n == 1024 {

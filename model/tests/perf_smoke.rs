@@ -9,7 +9,8 @@ use std::time::Instant;
 use common::{Rng, shape_like};
 use densepcr_model::Point;
 use densepcr_model::loss::{
-    ApproxOptions, approxmatch_emd, approxmatch_emd_with_grad, approxmatch_emd_with_grad_with, chamfer_squared, chamfer_squared_with_grad,
+    ApproxOptions, approxmatch_emd, approxmatch_emd_with_grad, approxmatch_emd_with_grad_with,
+    chamfer_squared, chamfer_squared_with_grad,
 };
 use densepcr_model::ops::{ball_query, farthest_point_sample};
 
@@ -35,13 +36,18 @@ fn time<T>(name: &str, reps: usize, mut f: impl FnMut() -> T) {
         best = best.min(t.elapsed().as_secs_f64() * 1e3);
         best_cpu = best_cpu.min((cpu_ns() - c) as f64 * 1e-6);
     }
-    println!("{name:<40} best of {reps}: {best:8.3} ms wall, {best_cpu:8.3} ms cpu (calling thread)");
+    println!(
+        "{name:<40} best of {reps}: {best:8.3} ms wall, {best_cpu:8.3} ms cpu (calling thread)"
+    );
 }
 
 fn pair(n: usize) -> (Vec<Point>, Vec<Point>) {
     let mut rng = Rng::new(7);
     let a = shape_like(&mut rng, n);
-    let b = shape_like(&mut rng, n).iter().map(|p| [p[0] * 1.05 + 0.02, p[1] * 1.05 - 0.01, p[2] * 1.05 + 0.015]).collect();
+    let b = shape_like(&mut rng, n)
+        .iter()
+        .map(|p| [p[0] * 1.05 + 0.02, p[1] * 1.05 - 0.01, p[2] * 1.05 + 0.015])
+        .collect();
     (a, b)
 }
 
@@ -63,5 +69,7 @@ fn perf_smoke() {
     let mut rng = Rng::new(99);
     let b1n: Vec<Point> = b1.iter().map(|p| p.map(|x| x + 0.005 * rng.normal() as f32)).collect();
     time("approxmatch+grad 1024 (noisy b)", 5, || approxmatch_emd_with_grad(&a1, &b1n).unwrap());
-    time("approxmatch+grad 1024 (1 thread)", 5, || approxmatch_emd_with_grad_with(&a1, &b1, &one).unwrap());
+    time("approxmatch+grad 1024 (1 thread)", 5, || {
+        approxmatch_emd_with_grad_with(&a1, &b1, &one).unwrap()
+    });
 }

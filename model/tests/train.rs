@@ -62,7 +62,11 @@ impl BatchSource for Synthetic {
 fn fresh(seed: u64) -> (DensePcr, VarMap) {
     // Identical initial weights for both runs: set every variable from a formula.
     let vm = VarMap::new();
-    let model = DensePcr::new(&Config::paper_div(8), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+    let model = DensePcr::new(
+        &Config::paper_div(8),
+        VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
+    )
+    .expect("model");
     let data = vm.data().lock().expect("lock");
     let mut names: Vec<_> = data.keys().cloned().collect();
     names.sort();
@@ -70,7 +74,12 @@ fn fresh(seed: u64) -> (DensePcr, VarMap) {
         let var = &data[name];
         let n = var.elem_count();
         let fan_in = var.dims().iter().rev().skip(1).product::<usize>().max(1) as f32;
-        let v: Vec<f32> = (0..n).map(|i| (((i as u64 * 2654435761 + j as u64 * 97 + seed) % 1000) as f32 / 1000.0 - 0.5) / fan_in.sqrt()).collect();
+        let v: Vec<f32> = (0..n)
+            .map(|i| {
+                (((i as u64 * 2654435761 + j as u64 * 97 + seed) % 1000) as f32 / 1000.0 - 0.5)
+                    / fan_in.sqrt()
+            })
+            .collect();
         var.set(&Tensor::from_vec(v, var.dims(), &Device::Cpu).expect("t")).expect("set");
     }
     drop(data);
@@ -97,7 +106,12 @@ fn weights(vm: &VarMap) -> Vec<f32> {
     let data = vm.data().lock().expect("lock");
     let mut names: Vec<_> = data.keys().cloned().collect();
     names.sort();
-    names.iter().flat_map(|n| data[n].as_tensor().flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("v")).collect()
+    names
+        .iter()
+        .flat_map(|n| {
+            data[n].as_tensor().flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("v")
+        })
+        .collect()
 }
 
 #[test]
@@ -107,15 +121,18 @@ fn resumed_run_retraces_an_unbroken_run() {
     for stage in [Stage::Base, Stage::Dense(0)] {
         let (a, vm_a) = fresh(1);
         let path_a = dir.join(format!("a-{stage}.safetensors"));
-        train(&a, &vm_a, &mut Synthetic { pos: 0 }, &opts(stage, 4, &path_a), |_| {}).expect("unbroken");
+        train(&a, &vm_a, &mut Synthetic { pos: 0 }, &opts(stage, 4, &path_a), |_| {})
+            .expect("unbroken");
 
         let path_b = dir.join(format!("b-{stage}.safetensors"));
         let (b, vm_b) = fresh(1);
-        let meta = train(&b, &vm_b, &mut Synthetic { pos: 0 }, &opts(stage, 2, &path_b), |_| {}).expect("first half");
+        let meta = train(&b, &vm_b, &mut Synthetic { pos: 0 }, &opts(stage, 2, &path_b), |_| {})
+            .expect("first half");
         assert_eq!((meta.step, meta.data_position), (2, 4));
         // A new process: fresh weights (different!), state from disk.
         let (c, vm_c) = fresh(99);
-        let meta = train(&c, &vm_c, &mut Synthetic { pos: 0 }, &opts(stage, 4, &path_b), |_| {}).expect("resumed");
+        let meta = train(&c, &vm_c, &mut Synthetic { pos: 0 }, &opts(stage, 4, &path_b), |_| {})
+            .expect("resumed");
         assert_eq!((meta.step, meta.images_seen), (4, 8));
         let (wa, wc) = (weights(&vm_a), weights(&vm_c));
         let max = wa.iter().zip(&wc).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
@@ -131,7 +148,14 @@ fn a_stop_request_ends_after_the_step_and_resumes_exactly() {
     let dir = std::env::temp_dir().join(format!("densepcr-train-stop-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
     let (a, vm_a) = fresh(1);
-    train(&a, &vm_a, &mut Synthetic { pos: 0 }, &opts(Stage::Base, 4, &dir.join("a.safetensors")), |_| {}).expect("unbroken");
+    train(
+        &a,
+        &vm_a,
+        &mut Synthetic { pos: 0 },
+        &opts(Stage::Base, 4, &dir.join("a.safetensors")),
+        |_| {},
+    )
+    .expect("unbroken");
     let path = dir.join("b.safetensors");
     let flag = Arc::new(AtomicBool::new(false));
     let (b, vm_b) = fresh(1);
@@ -145,9 +169,11 @@ fn a_stop_request_ends_after_the_step_and_resumes_exactly() {
     assert_eq!(meta.step, 1, "ran past the stop request");
     assert!(path.exists(), "no state saved on stop");
     let (c, vm_c) = fresh(99);
-    let meta = train(&c, &vm_c, &mut Synthetic { pos: 0 }, &opts(Stage::Base, 4, &path), |_| {}).expect("resumed");
+    let meta = train(&c, &vm_c, &mut Synthetic { pos: 0 }, &opts(Stage::Base, 4, &path), |_| {})
+        .expect("resumed");
     assert_eq!(meta.step, 4);
-    let max = weights(&vm_a).iter().zip(&weights(&vm_c)).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
+    let max =
+        weights(&vm_a).iter().zip(&weights(&vm_c)).map(|(x, y)| (x - y).abs()).fold(0f32, f32::max);
     assert!(max <= 1e-6, "resumed after a stop, weights differ by {max}");
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -177,9 +203,16 @@ fn validation_passes_see_the_same_items_and_report_every_k_steps() {
     o.validate_every = Some(2);
     let mut val = Synthetic { pos: 1000 };
     let mut seen = Vec::new();
-    densepcr_model::train::train_with_validation(&m, &vm, &mut Synthetic { pos: 0 }, Some(&mut val), &o, |r| {
-        seen.push((r.step, r.validation.clone()));
-    })
+    densepcr_model::train::train_with_validation(
+        &m,
+        &vm,
+        &mut Synthetic { pos: 0 },
+        Some(&mut val),
+        &o,
+        |r| {
+            seen.push((r.step, r.validation.clone()));
+        },
+    )
     .expect("train");
     let steps: Vec<u64> = seen.iter().filter(|(_, v)| v.is_some()).map(|(s, _)| *s).collect();
     assert_eq!(steps, vec![2, 4]);
@@ -198,10 +231,12 @@ fn validation_passes_see_the_same_items_and_report_every_k_steps() {
 fn adam_moments_hold_no_graph() {
     let (m, vm) = fresh(7);
     let vars = densepcr_model::train::trained_vars(&vm, Stage::Base);
-    let mut adam = densepcr_model::train::Adam::new(vars.clone(), AdamConfig::default()).expect("adam");
+    let mut adam =
+        densepcr_model::train::Adam::new(vars.clone(), AdamConfig::default()).expect("adam");
     for _ in 0..2 {
         let batch = Synthetic { pos: 0 }.next_batch(2).expect("batch");
-        let (loss, _) = densepcr_model::train::stage_loss(&m, Stage::Base, &batch, &vars).expect("loss");
+        let (loss, _) =
+            densepcr_model::train::stage_loss(&m, Stage::Base, &batch, &vars).expect("loss");
         adam.step(&loss.backward().expect("grads")).expect("step");
     }
     for (name, t) in adam.state() {
@@ -218,13 +253,19 @@ fn adam_matches_the_textbook_update() {
     let w0: Vec<f32> = (0..n).map(|i| ((i * 37 % 101) as f32 - 50.0) / 40.0).collect();
     let w = Var::from_vec(w0.clone(), n, &Device::Cpu).expect("var");
     let cfg = AdamConfig { lr: 1e-2, ..AdamConfig::default() };
-    let mut adam = densepcr_model::train::Adam::new(vec![("w".into(), w.clone())], cfg).expect("adam");
-    let (mut rw, mut rm, mut rv) = (w0.iter().map(|&x| f64::from(x)).collect::<Vec<_>>(), vec![0f64; n], vec![0f64; n]);
+    let mut adam =
+        densepcr_model::train::Adam::new(vec![("w".into(), w.clone())], cfg).expect("adam");
+    let (mut rw, mut rm, mut rv) =
+        (w0.iter().map(|&x| f64::from(x)).collect::<Vec<_>>(), vec![0f64; n], vec![0f64; n]);
     for t in 1..=5u32 {
         // loss = Σ w·c + Σ w²/2 → g = c + w
-        let c: Vec<f32> = (0..n).map(|i| (((i as u32 * 13 + t * 7) % 17) as f32 - 8.0) / 5.0).collect();
+        let c: Vec<f32> =
+            (0..n).map(|i| (((i as u32 * 13 + t * 7) % 17) as f32 - 8.0) / 5.0).collect();
         let ct = Tensor::from_vec(c.clone(), n, &Device::Cpu).expect("c");
-        let loss = (w.as_tensor() * &ct).and_then(|a| a.sum_all()).and_then(|a| a.add(&w.as_tensor().sqr()?.sum_all()?.affine(0.5, 0.0)?)).expect("loss");
+        let loss = (w.as_tensor() * &ct)
+            .and_then(|a| a.sum_all())
+            .and_then(|a| a.add(&w.as_tensor().sqr()?.sum_all()?.affine(0.5, 0.0)?))
+            .expect("loss");
         adam.step(&loss.backward().expect("grads")).expect("step");
         let (b1, b2) = (cfg.beta1, cfg.beta2);
         let lr_t = cfg.lr * (1.0 - b2.powi(t as i32)).sqrt() / (1.0 - b1.powi(t as i32));
@@ -246,7 +287,11 @@ fn adam_matches_the_textbook_update() {
     let loss = w.as_tensor().sqr().and_then(|a| a.sum_all()).expect("loss");
     adam.step(&loss.backward().expect("grads")).expect("step");
     assert_eq!(saved, m.to_vec1::<f32>().expect("m after"), "a step changed a saved moment");
-    assert_ne!(saved, adam.state()[0].1.to_vec1::<f32>().expect("m now"), "the step did not move the moment");
+    assert_ne!(
+        saved,
+        adam.state()[0].1.to_vec1::<f32>().expect("m now"),
+        "the step did not move the moment"
+    );
 }
 
 #[test]
@@ -273,7 +318,10 @@ fn snapshots_are_kept_and_their_average_is_the_mean_of_their_weights() {
     let flat = |s: &average::Snapshot| -> Vec<f32> {
         let mut names: Vec<_> = s.tensors.keys().cloned().collect();
         names.sort();
-        names.iter().flat_map(|n| s.tensors[n].flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("v")).collect()
+        names
+            .iter()
+            .flat_map(|n| s.tensors[n].flatten_all().and_then(|t| t.to_vec1::<f32>()).expect("v"))
+            .collect()
     };
     assert_eq!(flat(&after_step[2]), weights(&vm), "the last snapshot is not the final weights");
     // The state file reads as a snapshot too (its Adam moments are left out).
@@ -282,10 +330,12 @@ fn snapshots_are_kept_and_their_average_is_the_mean_of_their_weights() {
     assert_eq!(state.step(), Some(3));
     assert_ne!(flat(&after_step[0]), flat(&after_step[1]), "the steps did not move the weights");
 
-    let mean = average::average(&[after_step[0].clone(), after_step[1].clone(), state]).expect("average");
+    let mean =
+        average::average(&[after_step[0].clone(), after_step[1].clone(), state]).expect("average");
     let (a, b, c) = (flat(&after_step[0]), flat(&after_step[1]), weights(&vm));
     let got = flat(&mean);
-    let worst = (0..a.len()).map(|i| (got[i] - (a[i] + b[i] + c[i]) / 3.0).abs()).fold(0f32, f32::max);
+    let worst =
+        (0..a.len()).map(|i| (got[i] - (a[i] + b[i] + c[i]) / 3.0).abs()).fold(0f32, f32::max);
     assert!(worst <= 1e-6, "mean off by {worst}");
     assert_eq!(mean.provenance[AVERAGE_COUNT_KEY], "3");
     assert_eq!(mean.provenance[AVERAGE_STEPS_KEY], "1,2,3");
@@ -301,12 +351,22 @@ fn snapshots_are_kept_and_their_average_is_the_mean_of_their_weights() {
     // One of another config is refused, and so is nothing at all.
     let (_, other) = {
         let vm = VarMap::new();
-        let m = DensePcr::new(&Config::paper_div(16), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+        let m = DensePcr::new(
+            &Config::paper_div(16),
+            VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
+        )
+        .expect("model");
         (m, vm)
     };
     let other_path = dir.join("other.safetensors");
-    densepcr_model::net::checkpoint::save(&other, &Config::paper_div(16), &Default::default(), densepcr_model::net::checkpoint::StoredDtype::F16, &other_path)
-        .expect("save other");
+    densepcr_model::net::checkpoint::save(
+        &other,
+        &Config::paper_div(16),
+        &Default::default(),
+        densepcr_model::net::checkpoint::StoredDtype::F16,
+        &other_path,
+    )
+    .expect("save other");
     let other = average::load_snapshot(&other_path).expect("other");
     let err = average::average(&[mean, other]).expect_err("mixed configs averaged");
     assert!(err.to_string().contains("only snapshots of one configuration"), "{err}");

@@ -5,7 +5,9 @@ use serde::{Deserialize, Serialize};
 use crate::message::ros_message;
 
 /// `builtin_interfaces/msg/Time`: seconds and nanoseconds since the epoch (or of ROS time).
-#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize)]
+#[derive(
+    Debug, Clone, Copy, Default, PartialEq, Eq, PartialOrd, Ord, Hash, Serialize, Deserialize,
+)]
 pub struct Time {
     pub sec: i32,
     pub nanosec: u32,
@@ -31,9 +33,8 @@ impl Time {
 
     /// Wall-clock now.
     pub fn now() -> Self {
-        let since = std::time::SystemTime::now()
-            .duration_since(std::time::UNIX_EPOCH)
-            .unwrap_or_default();
+        let since =
+            std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap_or_default();
         Self::from_nanos(i64::try_from(since.as_nanos()).unwrap_or(i64::MAX))
     }
 }

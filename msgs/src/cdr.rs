@@ -61,7 +61,8 @@ pub fn decode_limited<M: DeserializeOwned>(bytes: &[u8], max_bytes: usize) -> Re
     if bytes.len() > max_bytes {
         return Err(CdrError::TooLarge { size: bytes.len(), limit: max_bytes });
     }
-    let (header, payload) = bytes.split_first_chunk::<4>().ok_or(CdrError::NoHeader(bytes.len()))?;
+    let (header, payload) =
+        bytes.split_first_chunk::<4>().ok_or(CdrError::NoHeader(bytes.len()))?;
     let (msg, used) = match [header[0], header[1]] {
         [0x00, 0x01] => cdr_encoding::from_bytes::<M, LittleEndian>(payload)?,
         [0x00, 0x00] => cdr_encoding::from_bytes::<M, BigEndian>(payload)?,

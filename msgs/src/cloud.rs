@@ -16,9 +16,13 @@ pub enum CloudError {
     MissingField(&'static str),
     #[error("PointCloud2 field {field:?} has datatype {datatype}, expected FLOAT32 (7)")]
     WrongDatatype { field: &'static str, datatype: u8 },
-    #[error("PointCloud2 field {field:?} at offset {offset} does not fit in point_step {point_step}")]
+    #[error(
+        "PointCloud2 field {field:?} at offset {offset} does not fit in point_step {point_step}"
+    )]
     FieldOutOfBounds { field: &'static str, offset: u32, point_step: u32 },
-    #[error("PointCloud2 size overflows: width {width} × height {height} × point_step {point_step}")]
+    #[error(
+        "PointCloud2 size overflows: width {width} × height {height} × point_step {point_step}"
+    )]
     Overflow { width: u32, height: u32, point_step: u32 },
     #[error("PointCloud2 row_step {row_step} is less than width {width} × point_step {point_step}")]
     RowStepTooSmall { row_step: u32, width: u32, point_step: u32 },
@@ -68,7 +72,8 @@ pub fn to_point_cloud2(points: &[[f32; 3]], header: Header) -> Result<PointCloud
 }
 
 fn xyz_offset(cloud: &PointCloud2, name: &'static str) -> Result<usize, CloudError> {
-    let field = cloud.fields.iter().find(|f| f.name == name).ok_or(CloudError::MissingField(name))?;
+    let field =
+        cloud.fields.iter().find(|f| f.name == name).ok_or(CloudError::MissingField(name))?;
     if field.datatype != PointField::FLOAT32 {
         return Err(CloudError::WrongDatatype { field: name, datatype: field.datatype });
     }
@@ -86,9 +91,13 @@ fn xyz_offset(cloud: &PointCloud2, name: &'static str) -> Result<usize, CloudErr
 /// fields, big-endian, organised clouds), after checking that the sizes are consistent.
 pub fn points_from_point_cloud2(cloud: &PointCloud2) -> Result<Vec<[f32; 3]>, CloudError> {
     let offsets = [xyz_offset(cloud, "x")?, xyz_offset(cloud, "y")?, xyz_offset(cloud, "z")?];
-    let overflow =
-        CloudError::Overflow { width: cloud.width, height: cloud.height, point_step: cloud.point_step };
-    let row_bytes = (cloud.width as usize).checked_mul(cloud.point_step as usize).ok_or(overflow.clone())?;
+    let overflow = CloudError::Overflow {
+        width: cloud.width,
+        height: cloud.height,
+        point_step: cloud.point_step,
+    };
+    let row_bytes =
+        (cloud.width as usize).checked_mul(cloud.point_step as usize).ok_or(overflow.clone())?;
     row_bytes.checked_mul(cloud.height as usize).ok_or(overflow.clone())?;
     if (cloud.row_step as usize) < row_bytes {
         return Err(CloudError::RowStepTooSmall {

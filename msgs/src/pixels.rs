@@ -12,7 +12,9 @@ pub const DEFAULT_MAX_PIXELS: u64 = 50_000_000;
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum PixelError {
-    #[error("unsupported image encoding {0:?} (supported: rgb8, bgr8, rgba8, bgra8, mono8, mono16)")]
+    #[error(
+        "unsupported image encoding {0:?} (supported: rgb8, bgr8, rgba8, bgra8, mono8, mono16)"
+    )]
     UnknownEncoding(String),
     #[error("image has zero size ({width}×{height})")]
     ZeroSize { width: u32, height: u32 },
@@ -92,8 +94,8 @@ fn check_size(width: u32, height: u32, max_pixels: u64) -> Result<(), PixelError
 
 /// Decodes a raw `sensor_msgs/Image` to RGB8, honouring `step` padding and `is_bigendian`.
 pub fn image_to_rgb(msg: &Image, max_pixels: u64) -> Result<RgbImage, PixelError> {
-    let encoding =
-        Encoding::parse(&msg.encoding).ok_or_else(|| PixelError::UnknownEncoding(msg.encoding.clone()))?;
+    let encoding = Encoding::parse(&msg.encoding)
+        .ok_or_else(|| PixelError::UnknownEncoding(msg.encoding.clone()))?;
     let (width, height) = (msg.width, msg.height);
     check_size(width, height, max_pixels)?;
     let bpp = encoding.bytes_per_pixel();
@@ -115,9 +117,13 @@ pub fn image_to_rgb(msg: &Image, max_pixels: u64) -> Result<RgbImage, PixelError
         let line = &line[..row];
         match encoding {
             Encoding::Rgb8 => out.extend_from_slice(line),
-            Encoding::Bgr8 => line.chunks_exact(3).for_each(|p| out.extend_from_slice(&[p[2], p[1], p[0]])),
+            Encoding::Bgr8 => {
+                line.chunks_exact(3).for_each(|p| out.extend_from_slice(&[p[2], p[1], p[0]]))
+            }
             Encoding::Rgba8 => line.chunks_exact(4).for_each(|p| out.extend_from_slice(&p[..3])),
-            Encoding::Bgra8 => line.chunks_exact(4).for_each(|p| out.extend_from_slice(&[p[2], p[1], p[0]])),
+            Encoding::Bgra8 => {
+                line.chunks_exact(4).for_each(|p| out.extend_from_slice(&[p[2], p[1], p[0]]))
+            }
             Encoding::Mono8 => line.iter().for_each(|&v| out.extend_from_slice(&[v, v, v])),
             Encoding::Mono16 => line.chunks_exact(2).for_each(|p| {
                 // The high byte: the 16-bit range mapped onto 8 bits.
@@ -165,8 +171,14 @@ pub fn compressed_to_rgb(msg: &CompressedImage, max_pixels: u64) -> Result<RgbIm
         .ok()
         .filter(|f| matches!(f, ImageFormat::Jpeg | ImageFormat::Png))
         .or(named)
-        .ok_or_else(|| PixelError::Codec { format: "jpeg/png", reason: "not a JPEG or PNG stream".into() })?;
-    let codec_err = |e: image::ImageError| PixelError::Codec { format: format_name(format), reason: e.to_string() };
+        .ok_or_else(|| PixelError::Codec {
+            format: "jpeg/png",
+            reason: "not a JPEG or PNG stream".into(),
+        })?;
+    let codec_err = |e: image::ImageError| PixelError::Codec {
+        format: format_name(format),
+        reason: e.to_string(),
+    };
     let reader = || ImageReader::with_format(std::io::Cursor::new(&msg.data[..]), format);
     let (width, height) = reader().into_dimensions().map_err(codec_err)?;
     check_size(width, height, max_pixels)?;

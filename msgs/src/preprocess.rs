@@ -32,7 +32,11 @@ pub enum PreprocessError {
 }
 
 /// The square region (x0, y0, side) that `crop` selects, in image pixels; may reach outside.
-pub fn square_region(width: u32, height: u32, crop: Crop) -> Result<(i64, i64, u32), PreprocessError> {
+pub fn square_region(
+    width: u32,
+    height: u32,
+    crop: Crop,
+) -> Result<(i64, i64, u32), PreprocessError> {
     if width == 0 || height == 0 {
         return Err(PreprocessError::ZeroSize(width, height));
     }
@@ -44,8 +48,12 @@ pub fn square_region(width: u32, height: u32, crop: Crop) -> Result<(i64, i64, u
             return Ok(((w - i64::from(side)) / 2, (h - i64::from(side)) / 2, side));
         }
     };
-    let (x, y, rw, rh) =
-        (i64::from(roi.x_offset), i64::from(roi.y_offset), i64::from(roi.width), i64::from(roi.height));
+    let (x, y, rw, rh) = (
+        i64::from(roi.x_offset),
+        i64::from(roi.y_offset),
+        i64::from(roi.width),
+        i64::from(roi.height),
+    );
     if rw == 0 || rh == 0 || x >= w || y >= h {
         return Err(PreprocessError::RoiOutside { roi, width, height });
     }
@@ -60,7 +68,11 @@ pub fn square_region(width: u32, height: u32, crop: Crop) -> Result<(i64, i64, u
 /// Where the square reaches past the image, only the part inside is resized, onto a white
 /// canvas at the square's scale: the cost is bounded by the image, never by the square
 /// (a region of interest of 100000×100000 would otherwise allocate 30 GB; the fuzzer found it).
-pub fn crop_and_resize(img: &RgbImage, crop: Crop, side_out: u32) -> Result<RgbImage, PreprocessError> {
+pub fn crop_and_resize(
+    img: &RgbImage,
+    crop: Crop,
+    side_out: u32,
+) -> Result<RgbImage, PreprocessError> {
     if side_out == 0 {
         return Err(PreprocessError::ZeroSize(0, 0));
     }
@@ -86,14 +98,20 @@ pub fn crop_and_resize(img: &RgbImage, crop: Crop, side_out: u32) -> Result<RgbI
     let (ox0, oy0) = (to_out(ix0 - x0), to_out(iy0 - y0));
     let ow = (to_out(ix1 - x0) - ox0).clamp(1, i64::from(side_out)) as u32;
     let oh = (to_out(iy1 - y0) - oy0).clamp(1, i64::from(side_out)) as u32;
-    let part = imageops::crop_imm(img, ix0 as u32, iy0 as u32, (ix1 - ix0) as u32, (iy1 - iy0) as u32).to_image();
+    let part =
+        imageops::crop_imm(img, ix0 as u32, iy0 as u32, (ix1 - ix0) as u32, (iy1 - iy0) as u32)
+            .to_image();
     let small = imageops::resize(&part, ow, oh, imageops::FilterType::Triangle);
     imageops::overlay(&mut canvas, &small, ox0, oy0);
     Ok(canvas)
 }
 
 /// The network input of one image: HWC, RGB, `f32` in 0..255, `side`² × 3 values.
-pub fn to_network_input(img: &RgbImage, crop: Crop, side: u32) -> Result<Vec<f32>, PreprocessError> {
+pub fn to_network_input(
+    img: &RgbImage,
+    crop: Crop,
+    side: u32,
+) -> Result<Vec<f32>, PreprocessError> {
     let small = crop_and_resize(img, crop, side)?;
     Ok(small.as_raw().iter().map(|&v| f32::from(v)).collect())
 }

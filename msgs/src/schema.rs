@@ -13,7 +13,9 @@ use crate::RosMessage;
 use crate::builtin_interfaces::Time;
 use crate::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use crate::rosgraph_msgs::Clock;
-use crate::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2, PointField, RegionOfInterest};
+use crate::sensor_msgs::{
+    CameraInfo, CompressedImage, Image, PointCloud2, PointField, RegionOfInterest,
+};
 use crate::std_msgs::Header;
 
 /// The delimiter line rosbag2 writes before each dependency.

@@ -15,14 +15,20 @@ fn no_header() {
 #[test]
 fn unsupported_encapsulation() {
     // PL_CDR_LE (parameter list, used by XTypes mutable types) is not plain CDR.
-    assert!(matches!(cdr::decode::<Time>(&[0, 3, 0, 0, 1, 0, 0, 0, 2, 0, 0, 0]), Err(CdrError::UnsupportedEncapsulation([0, 3]))));
+    assert!(matches!(
+        cdr::decode::<Time>(&[0, 3, 0, 0, 1, 0, 0, 0, 2, 0, 0, 0]),
+        Err(CdrError::UnsupportedEncapsulation([0, 3]))
+    ));
 }
 
 #[test]
 fn truncated_message() {
     let raw = common::read_cdr("image_rgb8");
     for cut in [5, 20, raw.len() - 1] {
-        assert!(matches!(cdr::decode::<Image>(&raw[..cut]), Err(CdrError::Malformed(_))), "cut at {cut}");
+        assert!(
+            matches!(cdr::decode::<Image>(&raw[..cut]), Err(CdrError::Malformed(_))),
+            "cut at {cut}"
+        );
     }
 }
 
@@ -47,7 +53,10 @@ fn trailing_bytes() {
 #[test]
 fn size_limit() {
     let raw = common::read_cdr("pointcloud2_16384");
-    assert!(matches!(cdr::decode_limited::<PointCloud2>(&raw, 1000), Err(CdrError::TooLarge { limit: 1000, .. })));
+    assert!(matches!(
+        cdr::decode_limited::<PointCloud2>(&raw, 1000),
+        Err(CdrError::TooLarge { limit: 1000, .. })
+    ));
 }
 
 #[test]
@@ -55,7 +64,10 @@ fn bad_utf8_string() {
     let mut raw = common::read_cdr("header_3");
     let at = raw.len() - 4;
     raw[at] = 0xff;
-    assert!(matches!(cdr::decode::<densepcr_msgs::std_msgs::Header>(&raw), Err(CdrError::Malformed(_))));
+    assert!(matches!(
+        cdr::decode::<densepcr_msgs::std_msgs::Header>(&raw),
+        Err(CdrError::Malformed(_))
+    ));
 }
 
 #[test]
@@ -63,5 +75,8 @@ fn encode_into_reuses_buffer() {
     let mut buf = vec![9u8; 100];
     cdr::encode_into(&common::time(), &mut buf).expect("encode");
     assert_eq!(buf, common::read_cdr("time"));
-    assert_eq!(cdr::encode_payload(&common::time()).expect("encode"), common::read_cdr("time")[4..]);
+    assert_eq!(
+        cdr::encode_payload(&common::time()).expect("encode"),
+        common::read_cdr("time")[4..]
+    );
 }

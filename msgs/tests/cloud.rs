@@ -76,14 +76,20 @@ fn missing_field() {
 fn wrong_datatype() {
     let mut cloud = pointcloud2_small();
     cloud.fields[2].datatype = PointField::FLOAT64;
-    assert_eq!(points_from_point_cloud2(&cloud), Err(CloudError::WrongDatatype { field: "z", datatype: 8 }));
+    assert_eq!(
+        points_from_point_cloud2(&cloud),
+        Err(CloudError::WrongDatatype { field: "z", datatype: 8 })
+    );
 }
 
 #[test]
 fn field_out_of_bounds() {
     let mut cloud = pointcloud2_small();
     cloud.fields[0].offset = 13;
-    assert!(matches!(points_from_point_cloud2(&cloud), Err(CloudError::FieldOutOfBounds { field: "x", .. })));
+    assert!(matches!(
+        points_from_point_cloud2(&cloud),
+        Err(CloudError::FieldOutOfBounds { field: "x", .. })
+    ));
     cloud.fields[0].offset = u32::MAX;
     assert!(matches!(points_from_point_cloud2(&cloud), Err(CloudError::FieldOutOfBounds { .. })));
 }
@@ -95,10 +101,16 @@ fn row_step_and_data_length_mismatch() {
     assert!(matches!(points_from_point_cloud2(&cloud), Err(CloudError::RowStepTooSmall { .. })));
     let mut cloud = pointcloud2_small();
     cloud.data.pop();
-    assert_eq!(points_from_point_cloud2(&cloud), Err(CloudError::DataLength { expected: 48, actual: 47 }));
+    assert_eq!(
+        points_from_point_cloud2(&cloud),
+        Err(CloudError::DataLength { expected: 48, actual: 47 })
+    );
     let mut cloud = pointcloud2_small();
     cloud.data.extend_from_slice(&[0; 16]);
-    assert_eq!(points_from_point_cloud2(&cloud), Err(CloudError::DataLength { expected: 48, actual: 64 }));
+    assert_eq!(
+        points_from_point_cloud2(&cloud),
+        Err(CloudError::DataLength { expected: 48, actual: 64 })
+    );
 }
 
 #[test]

@@ -12,8 +12,16 @@ fn check<M: RosMessage>(case: &str, msg: M) {
     assert_eq!(&golden[..4], &cdr::HEADER_LE, "{case}: fixture header");
     let ours = cdr::encode(&msg).unwrap_or_else(|e| panic!("{case}: encode: {e}"));
     if ours != golden {
-        let at = ours.iter().zip(&golden).position(|(a, b)| a != b).unwrap_or(ours.len().min(golden.len()));
-        panic!("{case}: encoding differs from rosbags at byte {at} (ours {} bytes, golden {} bytes)", ours.len(), golden.len());
+        let at = ours
+            .iter()
+            .zip(&golden)
+            .position(|(a, b)| a != b)
+            .unwrap_or(ours.len().min(golden.len()));
+        panic!(
+            "{case}: encoding differs from rosbags at byte {at} (ours {} bytes, golden {} bytes)",
+            ours.len(),
+            golden.len()
+        );
     }
     let back: M = cdr::decode(&golden).unwrap_or_else(|e| panic!("{case}: decode: {e}"));
     assert_eq!(back, msg, "{case}: decoded fields");
@@ -60,8 +68,9 @@ fn golden_pointcloud2_16384() {
 #[test]
 fn golden_cloud_from_points_matches_rosbags() {
     // Our PointCloud2 builder must produce exactly the message the fixture encodes.
-    let built = densepcr_msgs::cloud::to_point_cloud2(&big_points(), header(1_700_000_000, 5, "object"))
-        .expect("16384 points fit");
+    let built =
+        densepcr_msgs::cloud::to_point_cloud2(&big_points(), header(1_700_000_000, 5, "object"))
+            .expect("16384 points fit");
     assert_eq!(cdr::encode(&built).expect("encode"), read_cdr("pointcloud2_16384"));
 }
 

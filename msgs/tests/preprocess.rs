@@ -31,16 +31,30 @@ fn all_zero_roi_is_whole_image() {
 
 #[test]
 fn roi_square_is_centred_on_region() {
-    let roi = RegionOfInterest { x_offset: 100, y_offset: 50, width: 200, height: 100, do_rectify: false };
+    let roi = RegionOfInterest {
+        x_offset: 100,
+        y_offset: 50,
+        width: 200,
+        height: 100,
+        do_rectify: false,
+    };
     assert_eq!(square_region(640, 480, Crop::Roi(roi)), Ok((100, 0, 200)));
 }
 
 #[test]
 fn roi_outside_image_is_an_error() {
-    let roi = RegionOfInterest { x_offset: 700, y_offset: 0, width: 10, height: 10, do_rectify: false };
-    assert!(matches!(square_region(640, 480, Crop::Roi(roi)), Err(PreprocessError::RoiOutside { .. })));
-    let zero_w = RegionOfInterest { x_offset: 5, y_offset: 5, width: 0, height: 10, do_rectify: false };
-    assert!(matches!(square_region(640, 480, Crop::Roi(zero_w)), Err(PreprocessError::RoiOutside { .. })));
+    let roi =
+        RegionOfInterest { x_offset: 700, y_offset: 0, width: 10, height: 10, do_rectify: false };
+    assert!(matches!(
+        square_region(640, 480, Crop::Roi(roi)),
+        Err(PreprocessError::RoiOutside { .. })
+    ));
+    let zero_w =
+        RegionOfInterest { x_offset: 5, y_offset: 5, width: 0, height: 10, do_rectify: false };
+    assert!(matches!(
+        square_region(640, 480, Crop::Roi(zero_w)),
+        Err(PreprocessError::RoiOutside { .. })
+    ));
 }
 
 #[test]
@@ -51,7 +65,9 @@ fn zero_size_image() {
 #[test]
 fn crop_takes_the_centre_and_resizes() {
     // Left and right quarters red, centre blue: the centre crop of 256×128 is all blue.
-    let img = RgbImage::from_fn(256, 128, |x, _| if (64..192).contains(&x) { Rgb([0, 0, 255]) } else { Rgb([255, 0, 0]) });
+    let img = RgbImage::from_fn(256, 128, |x, _| {
+        if (64..192).contains(&x) { Rgb([0, 0, 255]) } else { Rgb([255, 0, 0]) }
+    });
     let out = crop_and_resize(&img, Crop::CentreSquare).expect("crop");
     assert_eq!(out.dimensions(), (INPUT_SIDE, INPUT_SIDE));
     assert!(out.pixels().all(|p| *p == Rgb([0, 0, 255])));
@@ -60,16 +76,23 @@ fn crop_takes_the_centre_and_resizes() {
 #[test]
 fn downscale_averages() {
     // A 256×256 checkerboard of single pixels averages to mid grey at 128×128.
-    let img = RgbImage::from_fn(256, 256, |x, y| if (x + y) % 2 == 0 { Rgb([0, 0, 0]) } else { Rgb([254, 254, 254]) });
+    let img = RgbImage::from_fn(256, 256, |x, y| {
+        if (x + y) % 2 == 0 { Rgb([0, 0, 0]) } else { Rgb([254, 254, 254]) }
+    });
     let out = crop_and_resize(&img, Crop::CentreSquare).expect("crop");
-    let inner: Vec<u8> = out.enumerate_pixels().filter(|(x, y, _)| (4..124).contains(x) && (4..124).contains(y)).map(|(_, _, p)| p.0[0]).collect();
+    let inner: Vec<u8> = out
+        .enumerate_pixels()
+        .filter(|(x, y, _)| (4..124).contains(x) && (4..124).contains(y))
+        .map(|(_, _, p)| p.0[0])
+        .collect();
     assert!(inner.iter().all(|&v| (100..=154).contains(&v)), "not averaged: {:?}", &inner[..8]);
 }
 
 #[test]
 fn roi_reaching_outside_pads_white() {
     let img = RgbImage::from_pixel(100, 100, Rgb([0, 0, 0]));
-    let roi = RegionOfInterest { x_offset: 0, y_offset: 0, width: 100, height: 50, do_rectify: false };
+    let roi =
+        RegionOfInterest { x_offset: 0, y_offset: 0, width: 100, height: 50, do_rectify: false };
     // Square of side 100 centred on y = 25 spans y -25..75: its top quarter is padding.
     let out = crop_and_resize(&img, Crop::Roi(roi)).expect("crop");
     assert_eq!(*out.get_pixel(64, 5), Rgb([255, 255, 255]));
@@ -91,7 +114,13 @@ fn a_huge_region_costs_what_the_image_costs() {
     // Found by the image fuzz targets (fuzz/regressions/image_*): a region far larger than the
     // image used to allocate the whole padded square before resizing.
     let img = RgbImage::from_pixel(40, 30, Rgb([0, 0, 0]));
-    let roi = RegionOfInterest { x_offset: 10, y_offset: 5, width: 2_000_000_000, height: 7, do_rectify: false };
+    let roi = RegionOfInterest {
+        x_offset: 10,
+        y_offset: 5,
+        width: 2_000_000_000,
+        height: 7,
+        do_rectify: false,
+    };
     let out = crop_and_resize(&img, Crop::Roi(roi)).expect("crop");
     assert_eq!(out.dimensions(), (128, 128));
     // The image is a sliver at the square's left edge, centred vertically; the rest is white.
@@ -104,7 +133,8 @@ fn a_huge_region_costs_what_the_image_costs() {
 #[test]
 fn a_region_reaching_outside_keeps_the_image_at_the_square_scale() {
     let img = RgbImage::from_pixel(100, 100, Rgb([0, 0, 0]));
-    let roi = RegionOfInterest { x_offset: 0, y_offset: 0, width: 200, height: 200, do_rectify: false };
+    let roi =
+        RegionOfInterest { x_offset: 0, y_offset: 0, width: 200, height: 200, do_rectify: false };
     let out = crop_and_resize(&img, Crop::Roi(roi)).expect("crop");
     // Square (0,0)-(200,200): the image is its top-left quarter, 64×64 of the output.
     assert_eq!(*out.get_pixel(32, 32), Rgb([0, 0, 0]));

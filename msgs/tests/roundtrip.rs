@@ -5,7 +5,9 @@
 use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use densepcr_msgs::rosgraph_msgs::Clock;
-use densepcr_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2, PointField, RegionOfInterest};
+use densepcr_msgs::sensor_msgs::{
+    CameraInfo, CompressedImage, Image, PointCloud2, PointField, RegionOfInterest,
+};
 use densepcr_msgs::std_msgs::Header;
 use densepcr_msgs::{RosMessage, cdr, cloud, pixels};
 use proptest::prelude::*;
@@ -23,15 +25,38 @@ fn bytes() -> impl Strategy<Value = Vec<u8>> {
     prop::collection::vec(any::<u8>(), 0..64)
 }
 fn field() -> impl Strategy<Value = PointField> {
-    (text(), any::<u32>(), any::<u8>(), any::<u32>()).prop_map(|(name, offset, datatype, count)| PointField { name, offset, datatype, count })
+    (text(), any::<u32>(), any::<u8>(), any::<u32>())
+        .prop_map(|(name, offset, datatype, count)| PointField { name, offset, datatype, count })
 }
 fn roi() -> impl Strategy<Value = RegionOfInterest> {
-    (any::<u32>(), any::<u32>(), any::<u32>(), any::<u32>(), any::<bool>())
-        .prop_map(|(x_offset, y_offset, height, width, do_rectify)| RegionOfInterest { x_offset, y_offset, height, width, do_rectify })
+    (any::<u32>(), any::<u32>(), any::<u32>(), any::<u32>(), any::<bool>()).prop_map(
+        |(x_offset, y_offset, height, width, do_rectify)| RegionOfInterest {
+            x_offset,
+            y_offset,
+            height,
+            width,
+            do_rectify,
+        },
+    )
 }
 fn status() -> impl Strategy<Value = DiagnosticStatus> {
-    (any::<u8>(), text(), text(), text(), prop::collection::vec((text(), text()).prop_map(|(k, v)| KeyValue { key: k, value: v }), 0..4))
-        .prop_map(|(level, name, message, hardware_id, values)| DiagnosticStatus { level, name, message, hardware_id, values })
+    (
+        any::<u8>(),
+        text(),
+        text(),
+        text(),
+        prop::collection::vec(
+            (text(), text()).prop_map(|(k, v)| KeyValue { key: k, value: v }),
+            0..4,
+        ),
+    )
+        .prop_map(|(level, name, message, hardware_id, values)| DiagnosticStatus {
+            level,
+            name,
+            message,
+            hardware_id,
+            values,
+        })
 }
 /// Finite f64s so `PartialEq` is an identity test (NaN ≠ NaN).
 fn f64s() -> impl Strategy<Value = f64> {

@@ -31,7 +31,9 @@ fn definitions(text: &str, root: &str) -> BTreeMap<String, Vec<String>> {
             continue;
         }
         let code = match code.split_once('=') {
-            Some((lhs, rhs)) => format!("{}={}", lhs.split_whitespace().collect::<Vec<_>>().join(" "), rhs.trim()),
+            Some((lhs, rhs)) => {
+                format!("{}={}", lhs.split_whitespace().collect::<Vec<_>>().join(" "), rhs.trim())
+            }
             None => code.split_whitespace().collect::<Vec<_>>().join(" "),
         };
         lines.push(qualify(&code, name.split('/').next().unwrap_or_default()));
@@ -44,8 +46,8 @@ fn definitions(text: &str, root: &str) -> BTreeMap<String, Vec<String>> {
 /// rosbags writes field types.
 fn qualify(line: &str, package: &str) -> String {
     const PRIMITIVE: [&str; 15] = [
-        "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32", "uint32",
-        "int64", "uint64", "string", "wstring",
+        "bool", "byte", "char", "float32", "float64", "int8", "uint8", "int16", "uint16", "int32",
+        "uint32", "int64", "uint64", "string", "wstring",
     ];
     let (ty, rest) = line.split_once(' ').unwrap_or((line, ""));
     let base = ty.split(['[', '<']).next().unwrap_or(ty);
@@ -60,7 +62,8 @@ fn qualify(line: &str, package: &str) -> String {
 fn embedded_msg_files_are_the_jazzy_originals() {
     for (name, text) in schema::embedded() {
         let path = fixtures().join("msg").join(format!("{name}.msg"));
-        let original = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+        let original =
+            std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
         assert_eq!(text, original, "{name}");
     }
 }
@@ -69,8 +72,10 @@ fn embedded_msg_files_are_the_jazzy_originals() {
 fn every_type_matches_rosbags_generated_schema() {
     for (name, _) in schema::embedded() {
         let ours = schema::ros2msg_text(&name).unwrap_or_else(|e| panic!("{name}: {e}"));
-        let file = fixtures().join("schemas").join(format!("{}.rosbags.txt", name.replace('/', "__")));
-        let theirs = std::fs::read_to_string(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
+        let file =
+            fixtures().join("schemas").join(format!("{}.rosbags.txt", name.replace('/', "__")));
+        let theirs =
+            std::fs::read_to_string(&file).unwrap_or_else(|e| panic!("{}: {e}", file.display()));
         // rosbags writes the dependencies in first-use order without comments; rosbag2 sorts
         // them and keeps the files verbatim. Compare type by type.
         let (a, b) = (definitions(&ours, &name), definitions(&theirs, &name));
@@ -98,7 +103,10 @@ fn point_cloud2_schema_follows_rosbag2_order() {
 
 #[test]
 fn dependency_parsing_like_rosbag2() {
-    let deps = schema::dependencies("# comment Header h\nHeader header\nPointField[] f\nuint8[16] x\nstring<=5 s\nfoo/Bar[<=3] b\n", "pkg");
+    let deps = schema::dependencies(
+        "# comment Header h\nHeader header\nPointField[] f\nuint8[16] x\nstring<=5 s\nfoo/Bar[<=3] b\n",
+        "pkg",
+    );
     let deps: Vec<String> = deps.into_iter().collect();
     assert_eq!(deps, ["foo/Bar", "pkg/Header", "pkg/PointField"]);
 }
@@ -107,6 +115,9 @@ fn dependency_parsing_like_rosbag2() {
 fn names_and_errors() {
     assert_eq!(PointCloud2::type_name(), "sensor_msgs/msg/PointCloud2");
     assert_eq!(PointCloud2::dds_type_name(), "sensor_msgs::msg::dds_::PointCloud2_");
-    assert_eq!(schema::ros2msg_text("geometry_msgs/msg/Twist"), Err(SchemaError::UnknownType("geometry_msgs/Twist".into())));
+    assert_eq!(
+        schema::ros2msg_text("geometry_msgs/msg/Twist"),
+        Err(SchemaError::UnknownType("geometry_msgs/Twist".into()))
+    );
     assert!(matches!(schema::ros2msg_text("nonsense"), Err(SchemaError::BadTypeName(_))));
 }

@@ -33,7 +33,10 @@ fn type_name_is_language_neutral() {
 fn frame_id_truncates_at_a_char_boundary() {
     let h = CloudHeader::new(Time { sec: 3, nanosec: 4 }, 7, 2, 16384, "camera");
     assert_eq!(h.frame_id(), Some("camera"));
-    assert_eq!((h.stamp(), h.sequence, h.level, h.point_count), (Time { sec: 3, nanosec: 4 }, 7, 2, 16384));
+    assert_eq!(
+        (h.stamp(), h.sequence, h.level, h.point_count),
+        (Time { sec: 3, nanosec: 4 }, 7, 2, 16384)
+    );
     let long = "é".repeat(100); // 200 bytes, 2 per char
     let h = CloudHeader::new(Time::default(), 0, 0, 0, &long);
     assert_eq!(h.frame_id_len, 128);

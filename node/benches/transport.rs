@@ -134,11 +134,16 @@ fn parse_args() -> anyhow::Result<Opts> {
 /// `VmRSS`/`VmHWM`… of a process, KiB.
 fn vm_kib(pid: u32, key: &str) -> Option<u64> {
     let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    status.lines().find_map(|l| l.strip_prefix(key)?.strip_prefix(':')?.trim().strip_suffix("kB")?.trim().parse().ok())
+    status.lines().find_map(|l| {
+        l.strip_prefix(key)?.strip_prefix(':')?.trim().strip_suffix("kB")?.trim().parse().ok()
+    })
 }
 
 /// An input the node must reject, of kind `i % 9` (a valid frame is sent every tenth instead).
-fn bad_frame(i: usize, mut m: densepcr_msgs::sensor_msgs::Image) -> densepcr_msgs::sensor_msgs::Image {
+fn bad_frame(
+    i: usize,
+    mut m: densepcr_msgs::sensor_msgs::Image,
+) -> densepcr_msgs::sensor_msgs::Image {
     match i % 9 {
         // Bigger than the soak's max_pixels (1 MP), with all its bytes: 6 MB each.
         0 | 5 => {
@@ -170,18 +175,27 @@ fn print_windows(
 ) {
     let end = sent.last().map_or(0.0, |s| s.1.duration_since(t0).as_secs_f64());
     let n_windows = (end / window).floor() as usize + 1;
-    println!("| window (s) | frames | 1024 p50 / p99 | 4096 p50 / p99 | 16384 p50 / p99 | missing (of 16384) | node RSS max |");
+    println!(
+        "| window (s) | frames | 1024 p50 / p99 | 4096 p50 / p99 | 16384 p50 / p99 | missing (of 16384) | node RSS max |"
+    );
     println!("|---|---:|---:|---:|---:|---:|---:|");
     for w in 0..n_windows {
         let (a, b) = (w as f64 * window, (w + 1) as f64 * window);
-        let in_w: Vec<&(i64, Instant)> =
-            sent.iter().filter(|s| (a..b).contains(&s.1.duration_since(t0).as_secs_f64())).collect();
+        let in_w: Vec<&(i64, Instant)> = sent
+            .iter()
+            .filter(|s| (a..b).contains(&s.1.duration_since(t0).as_secs_f64()))
+            .collect();
         let mut cells = Vec::new();
         let mut missing = 0;
         for &n in &SIZES {
             let mut lat: Vec<f64> = in_w
                 .iter()
-                .filter_map(|(ns, at)| arrivals.iter().find(|x| x.0 == n && x.1 == *ns).map(|x| x.2.duration_since(*at).as_secs_f64() * 1e6))
+                .filter_map(|(ns, at)| {
+                    arrivals
+                        .iter()
+                        .find(|x| x.0 == n && x.1 == *ns)
+                        .map(|x| x.2.duration_since(*at).as_secs_f64() * 1e6)
+                })
                 .collect();
             lat.sort_by(f64::total_cmp);
             if n == SIZES[2] {
@@ -199,7 +213,9 @@ fn print_windows(
             mem.map_or("–".into(), |k| format!("{:.1} MiB", k as f64 / 1024.0))
         );
     }
-    if let (Some(first), Some(max)) = (rss.iter().find(|r| r.0 >= window), rss.iter().map(|r| r.1).max()) {
+    if let (Some(first), Some(max)) =
+        (rss.iter().find(|r| r.0 >= window), rss.iter().map(|r| r.1).max())
+    {
         let last = rss.last().map_or(0, |r| r.1);
         println!();
         println!(
@@ -266,11 +282,7 @@ fn fmt_us(us: f64) -> String {
 }
 
 fn fmt_bytes(b: usize) -> String {
-    if b >= 1024 {
-        format!("{} KiB", b / 1024)
-    } else {
-        format!("{b} B")
-    }
+    if b >= 1024 { format!("{} KiB", b / 1024) } else { format!("{b} B") }
 }
 
 fn loadavg() -> String {
@@ -318,7 +330,8 @@ fn measure(
     let mut case = Case { transport, points: n, ..Case::default() };
     for i in 0..o.warmup + o.samples {
         let h = header(*seq);
-        let level = Level { index, points: &points, header: &h, sequence: *seq, elapsed: Duration::ZERO };
+        let level =
+            Level { index, points: &points, header: &h, sequence: *seq, elapsed: Duration::ZERO };
         let t0 = Instant::now();
         sink.level(&level)?;
         let call = t0.elapsed();
@@ -350,12 +363,7 @@ fn measure(
 // DDS
 
 fn dds_context(domain: u16, name: &str) -> anyhow::Result<DdsContext> {
-    DdsContext::new(
-        DdsOptions::default()
-            .domain_id(domain)
-            .node_name(name)
-            .localhost_only(true),
-    )
+    DdsContext::new(DdsOptions::default().domain_id(domain).node_name(name).localhost_only(true))
 }
 
 fn bench_dds(o: &Opts) -> anyhow::Result<Vec<Case>> {
@@ -376,36 +384,38 @@ fn bench_dds(o: &Opts) -> anyhow::Result<Vec<Case>> {
     let start = Instant::now();
     while sink.subscription_counts().contains(&0) {
         if start.elapsed() > DISCOVERY {
-            bail!(
-                "DDS: not matched after {DISCOVERY:?}: {:?}",
-                sink.subscription_counts()
-            );
+            bail!("DDS: not matched after {DISCOVERY:?}: {:?}", sink.subscription_counts());
         }
         std::thread::sleep(Duration::from_millis(20));
     }
-    eprintln!(
-        "dds: matched after {:?} on domain {} (loopback only)",
-        start.elapsed(),
-        o.domain
-    );
+    eprintln!("dds: matched after {:?} on domain {} (loopback only)", start.elapsed(), o.domain);
     // Let the subscriber side finish matching too (its reader learns of the writer separately).
     std::thread::sleep(Duration::from_millis(500));
 
     let mut cases = Vec::new();
     let mut seq = 0u64;
     for (index, (&n, sub)) in SIZES.iter().zip(&subs).enumerate() {
-        let case = measure(o, "DDS (RustDDS, loopback, reliable keep-last 2)", &mut sink, index, n, &mut seq, std::thread::yield_now, |h, _| {
-            match sub.take().map_err(|e| anyhow!("take: {e}"))? {
-                Some((m, _)) if m.header.stamp == h.stamp => {
-                    if m.width as usize != n {
-                        bail!("DDS: {} points arrived, {n} sent", m.width);
+        let case = measure(
+            o,
+            "DDS (RustDDS, loopback, reliable keep-last 2)",
+            &mut sink,
+            index,
+            n,
+            &mut seq,
+            std::thread::yield_now,
+            |h, _| {
+                match sub.take().map_err(|e| anyhow!("take: {e}"))? {
+                    Some((m, _)) if m.header.stamp == h.stamp => {
+                        if m.width as usize != n {
+                            bail!("DDS: {} points arrived, {n} sent", m.width);
+                        }
+                        Ok(Some(m.data.len()))
                     }
-                    Ok(Some(m.data.len()))
+                    // An older one (e.g. a resend): not ours, keep polling.
+                    _ => Ok(None),
                 }
-                // An older one (e.g. a resend): not ours, keep polling.
-                _ => Ok(None),
-            }
-        })?;
+            },
+        )?;
         eprintln!("dds: {n} points done");
         cases.push(case);
     }
@@ -420,9 +430,8 @@ fn bench_dds(o: &Opts) -> anyhow::Result<Vec<Case>> {
 fn bench_iox2(o: &Opts) -> anyhow::Result<Vec<Case>> {
     let prefix = format!("densepcr_bench_{}", std::process::id());
     let mut sink = Iox2Clouds::new(&prefix, &SIZES)?;
-    let node = NodeBuilder::new()
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow!("iceoryx2 node: {e:?}"))?;
+    let node =
+        NodeBuilder::new().create::<ipc::Service>().map_err(|e| anyhow!("iceoryx2 node: {e:?}"))?;
     let mut services = Vec::new();
     let mut subs = Vec::new();
     for &n in &SIZES {
@@ -435,10 +444,7 @@ fn bench_iox2(o: &Opts) -> anyhow::Result<Vec<Case>> {
             .open()
             .map_err(|e| anyhow!("open {name}: {e}"))?;
         subs.push(
-            service
-                .subscriber_builder()
-                .create()
-                .map_err(|e| anyhow!("subscriber {name}: {e}"))?,
+            service.subscriber_builder().create().map_err(|e| anyhow!("subscriber {name}: {e}"))?,
         );
         services.push(service);
     }
@@ -450,8 +456,15 @@ fn bench_iox2(o: &Opts) -> anyhow::Result<Vec<Case>> {
     let mut cases = Vec::new();
     let mut seq = 0u64;
     for (index, (&n, sub)) in SIZES.iter().zip(&subs).enumerate() {
-        let case = measure(o, "iceoryx2 0.10 (shared memory)", &mut sink, index, n, &mut seq, std::hint::spin_loop, |_, seq| {
-            match sub.receive().map_err(|e| anyhow!("receive: {e}"))? {
+        let case = measure(
+            o,
+            "iceoryx2 0.10 (shared memory)",
+            &mut sink,
+            index,
+            n,
+            &mut seq,
+            std::hint::spin_loop,
+            |_, seq| match sub.receive().map_err(|e| anyhow!("receive: {e}"))? {
                 Some(s) if s.user_header().sequence == seq => {
                     if s.payload().len() != 3 * n || s.user_header().point_count as usize != n {
                         bail!("iceoryx2: {} floats arrived, {} sent", s.payload().len(), 3 * n);
@@ -459,8 +472,8 @@ fn bench_iox2(o: &Opts) -> anyhow::Result<Vec<Case>> {
                     Ok(Some(std::mem::size_of_val(s.payload())))
                 }
                 _ => Ok(None),
-            }
-        })?;
+            },
+        )?;
         eprintln!("iox2: {n} points done");
         cases.push(case);
     }
@@ -484,9 +497,7 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     let bag_path =
         std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bags/samples/sample.mcap");
     let bag = Bag::open(&bag_path).with_context(|| format!("opening {}", bag_path.display()))?;
-    let topic = bag
-        .topic("/camera/image_raw")
-        .context("no /camera/image_raw in the sample bag")?;
+    let topic = bag.topic("/camera/image_raw").context("no /camera/image_raw in the sample bag")?;
     let mut images: Vec<Image> = Vec::new();
     for item in bag.payloads(Some(&[topic])) {
         if let (_, Payload::Image(m)) = item.map_err(|e| anyhow!("reading the bag: {e}"))? {
@@ -498,7 +509,8 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     }
     if let Some((w, h)) = o.size {
         for m in &mut images {
-            let rgb = densepcr_msgs::pixels::image_to_rgb(m, u64::MAX).map_err(|e| anyhow!("sample frame: {e}"))?;
+            let rgb = densepcr_msgs::pixels::image_to_rgb(m, u64::MAX)
+                .map_err(|e| anyhow!("sample frame: {e}"))?;
             let big = image::imageops::resize(&rgb, w, h, image::imageops::FilterType::Triangle);
             m.width = w;
             m.height = h;
@@ -526,9 +538,7 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     let start = Instant::now();
     loop {
         let cam_ok = publisher.get_subscription_count(&cam.node()) > 0;
-        let listen_ok = subs
-            .iter()
-            .all(|(_, s)| s.get_publisher_count(&listener.node()) > 0);
+        let listen_ok = subs.iter().all(|(_, s)| s.get_publisher_count(&listener.node()) > 0);
         if cam_ok && listen_ok {
             break;
         }
@@ -648,16 +658,16 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     }
     std::thread::sleep(Duration::from_millis(500));
     stop.store(true, Ordering::Relaxed);
-    collector
-        .join()
-        .map_err(|_| anyhow!("the listener panicked"))??;
+    collector.join().map_err(|_| anyhow!("the listener panicked"))??;
     if let Some(s) = sampler {
         s.join().map_err(|_| anyhow!("the sampler panicked"))?;
     }
     let arrivals = std::mem::take(&mut *arrivals.lock().map_err(|_| anyhow!("poisoned"))?);
     let rss = std::mem::take(&mut *rss.lock().map_err(|_| anyhow!("poisoned"))?);
     if o.bad {
-        println!("{rejected_sent} inputs to reject sent (oversized, too short, unknown encoding, bad step, 8000×8000 claimed), {blocked} more not accepted by the camera's reliable writer (full, timed out), a valid frame every tenth.");
+        println!(
+            "{rejected_sent} inputs to reject sent (oversized, too short, unknown encoding, bad step, 8000×8000 claimed), {blocked} more not accepted by the camera's reliable writer (full, timed out), a valid frame every tenth."
+        );
         println!();
     }
     if let Some(w) = o.window {
@@ -722,9 +732,7 @@ fn main() -> anyhow::Result<()> {
     println!(
         "Transport latency, {started}, {} × {}, load average {load_before} before / {} after; \
          {} timed samples per case after {} warm-up, {:.1} ms apart, one in flight.",
-        std::thread::available_parallelism()
-            .map(|n| n.get())
-            .unwrap_or(0),
+        std::thread::available_parallelism().map(|n| n.get()).unwrap_or(0),
         cpu_model(),
         loadavg(),
         o.samples,
@@ -740,11 +748,7 @@ fn main() -> anyhow::Result<()> {
         c.delivery.sort_by(f64::total_cmp);
         c.call.sort_by(f64::total_cmp);
         let d = &c.delivery;
-        let mean = if d.is_empty() {
-            f64::NAN
-        } else {
-            d.iter().sum::<f64>() / d.len() as f64
-        };
+        let mean = if d.is_empty() { f64::NAN } else { d.iter().sum::<f64>() / d.len() as f64 };
         println!(
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} | {} |",
             c.transport,

@@ -24,12 +24,16 @@ pub struct AverageArgs {
 
 pub fn run(args: &AverageArgs) -> Result<()> {
     let bar = ProgressBar::new(args.snapshots.len() as u64).with_style(
-        ProgressStyle::with_template("{msg:>9} [{bar:30}] {pos}/{len} snapshots, {elapsed}").unwrap_or_else(|_| ProgressStyle::default_bar()),
+        ProgressStyle::with_template("{msg:>9} [{bar:30}] {pos}/{len} snapshots, {elapsed}")
+            .unwrap_or_else(|_| ProgressStyle::default_bar()),
     );
     bar.set_message("reading");
     let mut snapshots = Vec::with_capacity(args.snapshots.len());
     for path in &args.snapshots {
-        snapshots.push(average::load_snapshot(path).with_context(|| format!("reading snapshot {}", path.display()))?);
+        snapshots.push(
+            average::load_snapshot(path)
+                .with_context(|| format!("reading snapshot {}", path.display()))?,
+        );
         bar.inc(1);
     }
     bar.finish_and_clear();
@@ -38,7 +42,8 @@ pub fn run(args: &AverageArgs) -> Result<()> {
     if let Some(dir) = args.out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
-    average::save(&mean, dtype, &args.out).with_context(|| format!("writing {}", args.out.display()))?;
+    average::save(&mean, dtype, &args.out)
+        .with_context(|| format!("writing {}", args.out.display()))?;
     println!(
         "averaged {} snapshot{} of config {} (steps {}) into {}",
         snapshots.len(),

@@ -35,7 +35,10 @@ pub struct ReadLimits {
 
 impl ReadLimits {
     pub fn options(self) -> densepcr_bags::read::ReadOptions {
-        densepcr_bags::read::ReadOptions { max_record_bytes: self.max_record_bytes, ..Default::default() }
+        densepcr_bags::read::ReadOptions {
+            max_record_bytes: self.max_record_bytes,
+            ..Default::default()
+        }
     }
 }
 
@@ -153,12 +156,20 @@ pub fn run(cmd: BagCommand) -> anyhow::Result<ExitCode> {
                 }
             }
             let warns = findings.len() - errors;
-            println!("{}: {errors} errors, {warns} warnings, {} messages", bag.display(), b.message_count());
+            println!(
+                "{}: {errors} errors, {warns} warnings, {} messages",
+                bag.display(),
+                b.message_count()
+            );
             Ok(if errors == 0 { ExitCode::SUCCESS } else { ExitCode::FAILURE })
         }
         BagCommand::Recover { input, output, compression, limits } => {
-            let r = recover_bag(&open_bag(&input, limits)?, &output, WriterOptions { compression, ..WriterOptions::default() })
-                .with_context(|| format!("recovering {}", input.display()))?;
+            let r = recover_bag(
+                &open_bag(&input, limits)?,
+                &output,
+                WriterOptions { compression, ..WriterOptions::default() },
+            )
+            .with_context(|| format!("recovering {}", input.display()))?;
             for s in &r.stops {
                 println!("damage: reading stopped at byte {}: {}", s.offset, s.reason);
             }
@@ -167,7 +178,10 @@ pub fn run(cmd: BagCommand) -> anyhow::Result<ExitCode> {
             }
             let lost = match r.lost {
                 Some(n) => n.to_string(),
-                None => format!("unknown (the input records no message count; {} bytes after the last readable record)", r.unread_tail_bytes),
+                None => format!(
+                    "unknown (the input records no message count; {} bytes after the last readable record)",
+                    r.unread_tail_bytes
+                ),
             };
             println!(
                 "saved {} messages ({} from cut chunks), lost {lost}, {} on undefined channels → {}",
@@ -193,7 +207,9 @@ pub fn to_qos_profile(q: Option<&Qos>) -> QosProfile {
     let Some(q) = q else { return p };
     match q.reliability {
         bag_qos::Reliability::BestEffort => p = p.reliability(Reliability::BestEffort),
-        bag_qos::Reliability::Reliable => p = p.reliability(Reliability::Reliable { when_full: WhenFull::DEFAULT }),
+        bag_qos::Reliability::Reliable => {
+            p = p.reliability(Reliability::Reliable { when_full: WhenFull::DEFAULT })
+        }
         _ => {}
     }
     match q.durability {
@@ -204,12 +220,17 @@ pub fn to_qos_profile(q: Option<&Qos>) -> QosProfile {
     match q.history {
         bag_qos::History::KeepAll => p = p.history(History::KeepAll),
         bag_qos::History::KeepLast if q.depth > 0 => {
-            p = p.history(History::KeepLast { depth: usize::try_from(q.depth).unwrap_or(usize::MAX) })
+            p = p.history(History::KeepLast {
+                depth: usize::try_from(q.depth).unwrap_or(usize::MAX),
+            })
         }
         _ => {}
     }
     let finite = |d: bag_qos::Duration| d.is_finite_nonzero().then(|| d.as_std());
-    p = p.deadline(finite(q.deadline)).lifespan(finite(q.lifespan)).liveliness_lease(finite(q.liveliness_lease_duration));
+    p = p
+        .deadline(finite(q.deadline))
+        .lifespan(finite(q.lifespan))
+        .liveliness_lease(finite(q.liveliness_lease_duration));
     if q.liveliness == bag_qos::Liveliness::ManualByTopic {
         p = p.liveliness(Liveliness::ManualByTopic);
     }
@@ -226,9 +247,15 @@ enum AnyPublisher {
     Clock(Publisher<Clock>),
 }
 
-fn publisher<M: RosMessage + 'static>(ctx: &DdsContext, topic: &str, qos: &QosProfile) -> anyhow::Result<Publisher<M>> {
+fn publisher<M: RosMessage + 'static>(
+    ctx: &DdsContext,
+    topic: &str,
+    qos: &QosProfile,
+) -> anyhow::Result<Publisher<M>> {
     let t = ctx.topic::<M>(topic, qos)?;
-    ctx.node().create_publisher::<M>(&t, Some(qos.clone())).map_err(|e| anyhow!("publisher {topic}: {e}"))
+    ctx.node()
+        .create_publisher::<M>(&t, Some(qos.clone()))
+        .map_err(|e| anyhow!("publisher {topic}: {e}"))
 }
 
 impl AnyPublisher {
@@ -247,10 +274,18 @@ impl AnyPublisher {
         // The error carries the whole message back; keep only its description.
         let r = match (self, p) {
             (Self::Image(x), Payload::Image(m)) => x.publish(m).map_err(|e| e.to_string()),
-            (Self::CompressedImage(x), Payload::CompressedImage(m)) => x.publish(m).map_err(|e| e.to_string()),
-            (Self::PointCloud2(x), Payload::PointCloud2(m)) => x.publish(m).map_err(|e| e.to_string()),
-            (Self::CameraInfo(x), Payload::CameraInfo(m)) => x.publish(m).map_err(|e| e.to_string()),
-            (Self::DiagnosticArray(x), Payload::DiagnosticArray(m)) => x.publish(m).map_err(|e| e.to_string()),
+            (Self::CompressedImage(x), Payload::CompressedImage(m)) => {
+                x.publish(m).map_err(|e| e.to_string())
+            }
+            (Self::PointCloud2(x), Payload::PointCloud2(m)) => {
+                x.publish(m).map_err(|e| e.to_string())
+            }
+            (Self::CameraInfo(x), Payload::CameraInfo(m)) => {
+                x.publish(m).map_err(|e| e.to_string())
+            }
+            (Self::DiagnosticArray(x), Payload::DiagnosticArray(m)) => {
+                x.publish(m).map_err(|e| e.to_string())
+            }
             (Self::Clock(x), Payload::Clock(m)) => x.publish(m).map_err(|e| e.to_string()),
             (_, p) => Err(format!("{:?} payload on a publisher of another type", p.kind())),
         };
@@ -284,7 +319,10 @@ fn play(args: &PlayArgs) -> anyhow::Result<ExitCode> {
                 Some(AnyPublisher::new(&ctx, kind, &t.name, &qos)?)
             }
             (true, None) => {
-                eprintln!("densepcr bag play: skipping {} ({}: not a type densepcr publishes)", t.name, t.type_name);
+                eprintln!(
+                    "densepcr bag play: skipping {} ({}: not a type densepcr publishes)",
+                    t.name, t.type_name
+                );
                 None
             }
             (false, _) => None,
@@ -300,7 +338,9 @@ fn play(args: &PlayArgs) -> anyhow::Result<ExitCode> {
         bail!("nothing to play");
     }
     let clock = if args.clock {
-        let qos = QosProfile::publisher_default().reliability(Reliability::BestEffort).history(History::KeepLast { depth: 1 });
+        let qos = QosProfile::publisher_default()
+            .reliability(Reliability::BestEffort)
+            .history(History::KeepLast { depth: 1 });
         Some(publisher::<Clock>(&ctx, "/clock", &qos)?)
     } else {
         None
@@ -328,18 +368,27 @@ fn play(args: &PlayArgs) -> anyhow::Result<ExitCode> {
                 if let Some(c) = &clock
                     && now >= next_clock
                 {
-                    let sim = t0 + (now.duration_since(wall0).as_secs_f64() * args.rate * 1e9) as u64;
-                    let _ = c.publish(Clock { clock: Time::from_nanos(i64::try_from(sim.min(m.log_time)).unwrap_or(i64::MAX)) });
+                    let sim =
+                        t0 + (now.duration_since(wall0).as_secs_f64() * args.rate * 1e9) as u64;
+                    let _ = c.publish(Clock {
+                        clock: Time::from_nanos(
+                            i64::try_from(sim.min(m.log_time)).unwrap_or(i64::MAX),
+                        ),
+                    });
                     next_clock = now + Duration::from_millis(25);
                 }
                 if now >= due {
                     break;
                 }
                 let wake = if clock.is_some() { due.min(next_clock) } else { due };
-                std::thread::sleep(wake.saturating_duration_since(now).min(Duration::from_millis(50)));
+                std::thread::sleep(
+                    wake.saturating_duration_since(now).min(Duration::from_millis(50)),
+                );
             }
             if let Some(c) = &clock {
-                let _ = c.publish(Clock { clock: Time::from_nanos(i64::try_from(m.log_time).unwrap_or(i64::MAX)) });
+                let _ = c.publish(Clock {
+                    clock: Time::from_nanos(i64::try_from(m.log_time).unwrap_or(i64::MAX)),
+                });
             }
             if let Some(p) = pubs.get(m.topic).and_then(Option::as_ref) {
                 if let Err(e) = p.publish(payload) {
@@ -363,7 +412,8 @@ fn play(args: &PlayArgs) -> anyhow::Result<ExitCode> {
 pub fn parse_topic(spec: &str) -> anyhow::Result<(String, Kind)> {
     // A type has a '/' after the ':'; a topic name has no ':'.
     if let Some((name, ty)) = spec.split_once(':') {
-        let kind = Kind::from_type_name(ty).ok_or_else(|| anyhow!("{ty}: not a type densepcr records"))?;
+        let kind =
+            Kind::from_type_name(ty).ok_or_else(|| anyhow!("{ty}: not a type densepcr records"))?;
         return Ok((name.to_owned(), kind));
     }
     let l = spec.to_ascii_lowercase();
@@ -392,9 +442,15 @@ enum AnySubscription {
     Clock(Subscription<Clock>),
 }
 
-fn subscription<M: RosMessage + 'static>(ctx: &DdsContext, topic: &str, qos: &QosProfile) -> anyhow::Result<Subscription<M>> {
+fn subscription<M: RosMessage + 'static>(
+    ctx: &DdsContext,
+    topic: &str,
+    qos: &QosProfile,
+) -> anyhow::Result<Subscription<M>> {
     let t = ctx.topic::<M>(topic, qos)?;
-    ctx.node().create_subscription::<M>(&t, Some(qos.clone())).map_err(|e| anyhow!("subscription {topic}: {e}"))
+    ctx.node()
+        .create_subscription::<M>(&t, Some(qos.clone()))
+        .map_err(|e| anyhow!("subscription {topic}: {e}"))
 }
 
 fn take_into<M: BagMessage + 'static>(
@@ -412,26 +468,42 @@ fn take_into<M: BagMessage + 'static>(
 }
 
 fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
-    let specs: Vec<(String, Kind)> = args.topics.iter().map(|s| parse_topic(s)).collect::<anyhow::Result<_>>()?;
-    let options = WriterOptions { compression: args.compression, chunk_size: args.chunk_size, ..WriterOptions::default() };
-    let mut w = if args.dir { BagWriter::create_dir(&args.output, options)? } else { BagWriter::create(&args.output, options)? };
+    let specs: Vec<(String, Kind)> =
+        args.topics.iter().map(|s| parse_topic(s)).collect::<anyhow::Result<_>>()?;
+    let options = WriterOptions {
+        compression: args.compression,
+        chunk_size: args.chunk_size,
+        ..WriterOptions::default()
+    };
+    let mut w = if args.dir {
+        BagWriter::create_dir(&args.output, options)?
+    } else {
+        BagWriter::create(&args.output, options)?
+    };
     let ctx = DdsContext::from_env(args.localhost_only)?;
     let (reliability, offered) = if args.reliable {
         (Reliability::Reliable { when_full: WhenFull::DEFAULT }, Qos::reliable(10))
     } else {
         (Reliability::BestEffort, Qos::sensor_data())
     };
-    let qos = QosProfile::subscription_default().reliability(reliability).durability(Durability::Volatile).history(History::KeepLast { depth: 10 });
+    let qos = QosProfile::subscription_default()
+        .reliability(reliability)
+        .durability(Durability::Volatile)
+        .history(History::KeepLast { depth: 10 });
     let mut subs = Vec::new();
     for (name, kind) in &specs {
         let resolved = ctx.resolve(name)?.to_string();
         let id = w.add_topic(&resolved, *kind, &[offered])?;
         let s = match kind {
             Kind::Image => AnySubscription::Image(subscription(&ctx, name, &qos)?),
-            Kind::CompressedImage => AnySubscription::CompressedImage(subscription(&ctx, name, &qos)?),
+            Kind::CompressedImage => {
+                AnySubscription::CompressedImage(subscription(&ctx, name, &qos)?)
+            }
             Kind::PointCloud2 => AnySubscription::PointCloud2(subscription(&ctx, name, &qos)?),
             Kind::CameraInfo => AnySubscription::CameraInfo(subscription(&ctx, name, &qos)?),
-            Kind::DiagnosticArray => AnySubscription::DiagnosticArray(subscription(&ctx, name, &qos)?),
+            Kind::DiagnosticArray => {
+                AnySubscription::DiagnosticArray(subscription(&ctx, name, &qos)?)
+            }
             Kind::Clock => AnySubscription::Clock(subscription(&ctx, name, &qos)?),
         };
         eprintln!("densepcr bag record: {resolved} ({})", kind.type_name());
@@ -457,12 +529,19 @@ fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
             w.flush()?;
             last_flush = Instant::now();
         }
-        if args.duration.is_some_and(|d| start.elapsed().as_secs_f64() >= d) || args.max_messages.is_some_and(|m| total >= m) {
+        if args.duration.is_some_and(|d| start.elapsed().as_secs_f64() >= d)
+            || args.max_messages.is_some_and(|m| total >= m)
+        {
             break;
         }
         std::thread::sleep(Duration::from_millis(2));
     }
     let summary = w.finish()?;
-    println!("recorded {} messages into {} ({} bytes)", summary.messages, summary.path.display(), summary.bytes);
+    println!(
+        "recorded {} messages into {} ({} bytes)",
+        summary.messages,
+        summary.path.display(),
+        summary.bytes
+    );
     Ok(ExitCode::SUCCESS)
 }

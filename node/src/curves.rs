@@ -51,9 +51,11 @@ pub fn parse_log(label: &str, text: &str) -> Result<Vec<Curve>> {
         let bad = |what: &str| anyhow!("line {}: {what}: {line:?}", n + 1);
         let mut cols = line.split(',');
         let stage = cols.next().ok_or_else(|| bad("no stage"))?.to_owned();
-        let step: u64 = cols.next().and_then(|s| s.parse().ok()).ok_or_else(|| bad("no step number"))?;
+        let step: u64 =
+            cols.next().and_then(|s| s.parse().ok()).ok_or_else(|| bad("no step number"))?;
         let _images = cols.next();
-        let step_secs: f64 = cols.next().and_then(|s| s.parse().ok()).ok_or_else(|| bad("no step time"))?;
+        let step_secs: f64 =
+            cols.next().and_then(|s| s.parse().ok()).ok_or_else(|| bad("no step time"))?;
         let (mut loss, mut val_loss) = (None, None);
         for kv in cols {
             match kv.split_once('=') {
@@ -66,7 +68,11 @@ pub fn parse_log(label: &str, text: &str) -> Result<Vec<Curve>> {
         let idx = match curves.iter().position(|c| c.stage == stage) {
             Some(i) => i,
             None => {
-                curves.push(Curve { label: label.to_owned(), stage: stage.clone(), rows: Vec::new() });
+                curves.push(Curve {
+                    label: label.to_owned(),
+                    stage: stage.clone(),
+                    rows: Vec::new(),
+                });
                 curves.len() - 1
             }
         };
@@ -81,9 +87,12 @@ pub fn parse_log(label: &str, text: &str) -> Result<Vec<Curve>> {
 pub fn read_logs(paths: &[PathBuf]) -> Result<Vec<Curve>> {
     let mut out = Vec::new();
     for p in paths {
-        let text = std::fs::read_to_string(p).with_context(|| format!("reading training log {}", p.display()))?;
+        let text = std::fs::read_to_string(p)
+            .with_context(|| format!("reading training log {}", p.display()))?;
         let label = p.file_stem().map(|s| s.to_string_lossy().into_owned()).unwrap_or_default();
-        out.extend(parse_log(&label, &text).with_context(|| format!("training log {}", p.display()))?);
+        out.extend(
+            parse_log(&label, &text).with_context(|| format!("training log {}", p.display()))?,
+        );
     }
     Ok(out)
 }
@@ -156,10 +165,17 @@ fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
     if !(lo > 0.0 && hi > lo && hi.is_finite()) {
         return Vec::new();
     }
-    let sets: [&[f64]; 3] = [&[1.0, 2.0, 5.0], &[1.0, 1.5, 2.0, 3.0, 5.0, 7.0], &[1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0]];
+    let sets: [&[f64]; 3] = [
+        &[1.0, 2.0, 5.0],
+        &[1.0, 1.5, 2.0, 3.0, 5.0, 7.0],
+        &[1.0, 1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.0, 7.0, 8.0, 9.0],
+    ];
     let (e0, e1) = (lo.log10().floor() as i32, hi.log10().ceil() as i32);
     for set in sets {
-        let ticks: Vec<f64> = (e0..=e1).flat_map(|e| set.iter().map(move |m| m * 10f64.powi(e))).filter(|&t| t >= lo && t <= hi).collect();
+        let ticks: Vec<f64> = (e0..=e1)
+            .flat_map(|e| set.iter().map(move |m| m * 10f64.powi(e)))
+            .filter(|&t| t >= lo && t <= hi)
+            .collect();
         if ticks.len() >= 4 {
             return ticks;
         }
@@ -167,7 +183,11 @@ fn log_ticks(lo: f64, hi: f64) -> Vec<f64> {
     // Round linear steps: 1, 2 or 5 × 10^k, about five of them.
     let raw = (hi - lo) / 5.0;
     let mag = 10f64.powf(raw.log10().floor());
-    let step = [1.0, 2.0, 5.0, 10.0].into_iter().map(|m| m * mag).find(|&s| s >= raw).unwrap_or(10.0 * mag);
+    let step = [1.0, 2.0, 5.0, 10.0]
+        .into_iter()
+        .map(|m| m * mag)
+        .find(|&s| s >= raw)
+        .unwrap_or(10.0 * mag);
     let first = (lo / step).ceil() as i64;
     let last = (hi / step).floor() as i64;
     (first..=last).map(|i| i as f64 * step).collect()
@@ -194,7 +214,8 @@ pub fn plot(curves: &[Curve], out: &Path) -> Result<()> {
         }
         root.present().map_err(|e| anyhow!("plot: {e}"))?;
     }
-    let img = image::RgbImage::from_raw(w, h, buf).ok_or_else(|| anyhow!("plot buffer has the wrong size"))?;
+    let img = image::RgbImage::from_raw(w, h, buf)
+        .ok_or_else(|| anyhow!("plot buffer has the wrong size"))?;
     if let Some(dir) = out.parent().filter(|d| !d.as_os_str().is_empty()) {
         std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
     }
@@ -202,20 +223,31 @@ pub fn plot(curves: &[Curve], out: &Path) -> Result<()> {
     Ok(())
 }
 
-fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, plotters::coord::Shift>, c: &Curve) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
+fn draw_panel<DB: DrawingBackend>(
+    area: &DrawingArea<DB, plotters::coord::Shift>,
+    c: &Curve,
+) -> Result<(), DrawingAreaErrorKind<DB::ErrorType>> {
     let first = c.rows.first().map_or(0, |r| r.step) as f64;
     let last = c.rows.last().map_or(1, |r| r.step) as f64;
-    let values = c.rows.iter().flat_map(|r| std::iter::once(r.loss).chain(r.val_loss)).filter(|v| v.is_finite() && *v > 0.0);
+    let values = c
+        .rows
+        .iter()
+        .flat_map(|r| std::iter::once(r.loss).chain(r.val_loss))
+        .filter(|v| v.is_finite() && *v > 0.0);
     let (lo, hi) = values.fold((f64::MAX, f64::MIN), |(lo, hi), v| (lo.min(v), hi.max(v)));
     let (lo, hi) = if lo <= hi { (lo * 0.9, hi * 1.1) } else { (1e-3, 1.0) };
-    let name = if c.label == c.stage { c.label.clone() } else { format!("{} ({})", c.label, c.stage) };
+    let name =
+        if c.label == c.stage { c.label.clone() } else { format!("{} ({})", c.label, c.stage) };
     let title = format!("{name}: {} steps, {:.2} h", c.rows.len(), c.hours());
     let mut chart = ChartBuilder::on(area)
         .caption(title, ("sans-serif", 18))
         .margin(12)
         .x_label_area_size(36)
         .y_label_area_size(64)
-        .build_cartesian_2d(first..last.max(first + 1.0), (lo..hi).log_scale().with_key_points(log_ticks(lo, hi)))?;
+        .build_cartesian_2d(
+            first..last.max(first + 1.0),
+            (lo..hi).log_scale().with_key_points(log_ticks(lo, hi)),
+        )?;
     chart
         .configure_mesh()
         .x_desc("step")
@@ -235,7 +267,8 @@ fn draw_panel<DB: DrawingBackend>(area: &DrawingArea<DB, plotters::coord::Shift>
         .draw_series(LineSeries::new(smoothed(&c.rows), BLUE.stroke_width(2)))?
         .label("train loss, moving median")
         .legend(|(x, y)| PathElement::new(vec![(x, y), (x + 20, y)], BLUE.stroke_width(2)));
-    let val: Vec<(f64, f64)> = c.rows.iter().filter_map(|r| r.val_loss.map(|v| (r.step as f64, v.max(lo)))).collect();
+    let val: Vec<(f64, f64)> =
+        c.rows.iter().filter_map(|r| r.val_loss.map(|v| (r.step as f64, v.max(lo)))).collect();
     if !val.is_empty() {
         chart.draw_series(LineSeries::new(val.clone(), RED.stroke_width(2)))?;
         chart
@@ -350,7 +383,10 @@ dense0,1,64,1.0,cd_4096=0.2,loss=0.2
         // Both panels hold drawn pixels in the moving-median blue and the validation red.
         for x0 in [0, PANEL.0] {
             let count = |want: [u8; 3]| {
-                (x0..x0 + PANEL.0).flat_map(|x| (0..PANEL.1).map(move |y| (x, y))).filter(|&(x, y)| img.get_pixel(x, y).0 == want).count()
+                (x0..x0 + PANEL.0)
+                    .flat_map(|x| (0..PANEL.1).map(move |y| (x, y)))
+                    .filter(|&(x, y)| img.get_pixel(x, y).0 == want)
+                    .count()
             };
             assert!(count([0, 0, 255]) > 50, "panel at {x0}: no curve");
             if x0 == 0 {

@@ -9,10 +9,13 @@ use std::time::Duration;
 
 use anyhow::{Context, Result, bail};
 use clap::{Args, ValueEnum};
-use densepcr_model::data::cache::{self, BuildEvent, BuildOptions, BuildParams, ModelOutcome, default_cache_root};
+use densepcr_model::data::cache::{
+    self, BuildEvent, BuildOptions, BuildParams, ModelOutcome, default_cache_root,
+};
 use densepcr_model::data::sh3d;
 use densepcr_model::data::{
-    Axis, FolderSource, Front, MeshSource, Orientation, Pix3dSource, ProceduralSource, Sh3dSource, ShapeNetSource, ViewSampling,
+    Axis, FolderSource, Front, MeshSource, Orientation, Pix3dSource, ProceduralSource, Sh3dSource,
+    ShapeNetSource, ViewSampling,
 };
 use indicatif::{ProgressBar, ProgressStyle};
 
@@ -122,15 +125,20 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
         bail!("--up applies to --source folder (the other sources' layouts are y up)");
     }
     if args.front.is_some() && matches!(args.source, SourceKind::Sh3d | SourceKind::Procedural) {
-        bail!("--front applies to --source folder, shapenet and pix3d (Sweet Home 3D has its catalog's modelRotation)");
+        bail!(
+            "--front applies to --source folder, shapenet and pix3d (Sweet Home 3D has its catalog's modelRotation)"
+        );
     }
     // For the y-up layouts, the front is one of the four horizontal axes; a folder's may be any
     // axis across its `--up`.
     let front = match args.front {
-        Some(a) if args.source != SourceKind::Folder => Some(a.to_string().parse::<Front>().map_err(anyhow::Error::msg)?),
+        Some(a) if args.source != SourceKind::Folder => {
+            Some(a.to_string().parse::<Front>().map_err(anyhow::Error::msg)?)
+        }
         _ => None,
     };
-    let orientation = Orientation::new(args.up.unwrap_or(Axis::PosY), args.front).map_err(anyhow::Error::msg)?;
+    let orientation =
+        Orientation::new(args.up.unwrap_or(Axis::PosY), args.front).map_err(anyhow::Error::msg)?;
     if args.sh3d_default_catalog.is_some() && args.source != SourceKind::Sh3d {
         bail!("--sh3d-default-catalog is for --source sh3d");
     }
@@ -143,41 +151,59 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
     let source: Box<dyn MeshSource> = match args.source {
         SourceKind::Sh3d => {
             let mut s = match &args.sh3d_default_catalog {
-                None => Sh3dSource::open(args.sh3d_dir.as_deref()).context("opening the Sweet Home 3D libraries")?,
+                None => Sh3dSource::open(args.sh3d_dir.as_deref())
+                    .context("opening the Sweet Home 3D libraries")?,
                 Some(jar) => {
                     let jar = sh3d::find_jar(jar.as_deref())?;
-                    Sh3dSource::open_with_jar(args.sh3d_dir.as_deref(), &jar)
-                        .with_context(|| format!("opening the Sweet Home 3D libraries and {}", jar.display()))?
+                    Sh3dSource::open_with_jar(args.sh3d_dir.as_deref(), &jar).with_context(
+                        || format!("opening the Sweet Home 3D libraries and {}", jar.display()),
+                    )?
                 }
             };
             s.apply_catalog_size = !args.no_catalog_size;
-            eprintln!("Sweet Home 3D: {} models in {} libraries", s.models().len(), s.libraries().len());
+            eprintln!(
+                "Sweet Home 3D: {} models in {} libraries",
+                s.models().len(),
+                s.libraries().len()
+            );
             Box::new(s)
         }
         SourceKind::Folder => {
             let dir = args.mesh_dir.as_deref().context("--source folder needs --mesh-dir DIR")?;
-            let mut s = FolderSource::open(dir).with_context(|| format!("listing meshes in {}", dir.display()))?;
+            let mut s = FolderSource::open(dir)
+                .with_context(|| format!("listing meshes in {}", dir.display()))?;
             s.orientation = orientation;
             eprintln!("{}: {} meshes", dir.display(), s.models().len());
             Box::new(s)
         }
         SourceKind::Shapenet => match (&args.shapenet_dir, &args.pointclouds_dir) {
             (Some(_), Some(_)) => {
-                bail!("give --shapenet-dir (meshes to sample) or --pointclouds-dir (the published clouds), not both")
+                bail!(
+                    "give --shapenet-dir (meshes to sample) or --pointclouds-dir (the published clouds), not both"
+                )
             }
             (None, Some(pcl)) => {
                 let rend = args.renderings_dir.as_deref().context(
                     "--pointclouds-dir needs --renderings-dir DIR (3D-R2N2's ShapeNetRendering): a published cloud has no mesh to render views of",
                 )?;
-                let s = ShapeNetSource::open_point_clouds(pcl, rend, front)
-                    .with_context(|| format!("listing ShapeNet point clouds in {}", pcl.display()))?;
-                eprintln!("{}: {} point clouds (3D-R2N2 renderings)", pcl.display(), s.models().len());
+                let s = ShapeNetSource::open_point_clouds(pcl, rend, front).with_context(|| {
+                    format!("listing ShapeNet point clouds in {}", pcl.display())
+                })?;
+                eprintln!(
+                    "{}: {} point clouds (3D-R2N2 renderings)",
+                    pcl.display(),
+                    s.models().len()
+                );
                 Box::new(s)
             }
             (Some(dir), None) => {
                 let s = ShapeNetSource::open(dir, args.renderings_dir.as_deref(), front)
                     .with_context(|| format!("listing ShapeNet models in {}", dir.display()))?;
-                let views = if args.renderings_dir.is_some() { "3D-R2N2 renderings" } else { "rendered views" };
+                let views = if args.renderings_dir.is_some() {
+                    "3D-R2N2 renderings"
+                } else {
+                    "rendered views"
+                };
                 eprintln!("{}: {} models ({views})", dir.display(), s.models().len());
                 Box::new(s)
             }
@@ -192,7 +218,9 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
             eprintln!("{}: {} models", dir.display(), s.models().len());
             Box::new(s)
         }
-        SourceKind::Procedural => Box::new(ProceduralSource::new(args.seed, args.limit.unwrap_or(100))),
+        SourceKind::Procedural => {
+            Box::new(ProceduralSource::new(args.seed, args.limit.unwrap_or(100)))
+        }
     };
     let out_dir = match &args.out {
         Some(d) => d.clone(),
@@ -234,7 +262,9 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
         }
         BuildEvent::Finished { id, outcome, .. } => {
             match outcome {
-                ModelOutcome::Failed { error } => progress::say(&bar, format!("warning: skipped `{id}`: {error}")),
+                ModelOutcome::Failed { error } => {
+                    progress::say(&bar, format!("warning: skipped `{id}`: {error}"))
+                }
                 ModelOutcome::Built { warnings, .. } if !warnings.is_empty() => {
                     if let Ok(mut n) = warned.lock() {
                         *n += 1;
@@ -249,7 +279,8 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
             bar.inc(1);
         }
     };
-    let report = cache::build_cache(source.as_ref(), &opts, &progress).context("building the cache")?;
+    let report =
+        cache::build_cache(source.as_ref(), &opts, &progress).context("building the cache")?;
     bar.finish_and_clear();
 
     println!(
@@ -263,7 +294,8 @@ pub fn run(args: &DataBuildArgs) -> Result<()> {
     );
     if !report.built.is_empty() {
         let n = report.built.len() as f64;
-        let sum = |f: fn(&cache::Timings) -> f64| report.built.iter().map(|(_, t)| f(t)).sum::<f64>() / n;
+        let sum =
+            |f: fn(&cache::Timings) -> f64| report.built.iter().map(|(_, t)| f(t)).sum::<f64>() / n;
         println!(
             "per model (mean, one thread each): load {}, points {}, views {}, write {}, total {}",
             fmt_s(sum(|t| t.load_s)),

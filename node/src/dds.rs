@@ -64,21 +64,15 @@ impl DdsOptions {
 
     /// [`Self::from_env`] over any variable lookup (for tests).
     pub fn from_vars(var: impl Fn(&str) -> Option<String>) -> anyhow::Result<Self> {
-        let domain_id = match var("ROS_DOMAIN_ID")
-            .map(|s| s.trim().to_owned())
-            .filter(|s| !s.is_empty())
-        {
-            None => 0,
-            Some(s) => parse_domain_id(&s)?,
-        };
+        let domain_id =
+            match var("ROS_DOMAIN_ID").map(|s| s.trim().to_owned()).filter(|s| !s.is_empty()) {
+                None => 0,
+                Some(s) => parse_domain_id(&s)?,
+            };
         let range_local = var("ROS_AUTOMATIC_DISCOVERY_RANGE")
             .is_some_and(|v| v.trim().eq_ignore_ascii_case("LOCALHOST"));
         let legacy_local = var("ROS_LOCALHOST_ONLY").is_some_and(|v| v.trim() == "1");
-        Ok(Self {
-            domain_id,
-            localhost_only: range_local || legacy_local,
-            ..Self::default()
-        })
+        Ok(Self { domain_id, localhost_only: range_local || legacy_local, ..Self::default() })
     }
 
     pub fn localhost_only(mut self, on: bool) -> Self {
@@ -103,9 +97,7 @@ impl DdsOptions {
 }
 
 fn parse_domain_id(s: &str) -> anyhow::Result<u16> {
-    let id: u16 = s
-        .parse()
-        .with_context(|| format!("ROS_DOMAIN_ID={s:?} is not a number"))?;
+    let id: u16 = s.parse().with_context(|| format!("ROS_DOMAIN_ID={s:?} is not a number"))?;
     if id > MAX_DOMAIN_ID {
         bail!("ROS_DOMAIN_ID={id} is above {MAX_DOMAIN_ID}");
     }
@@ -154,7 +146,10 @@ impl DdsContext {
 
     /// [`DdsContext::new`], with `configure` adding to the node's options (parameters and
     /// their validator, before the parameter services start).
-    pub fn with_node_options(options: DdsOptions, configure: impl FnOnce(NodeOptions) -> NodeOptions) -> anyhow::Result<Self> {
+    pub fn with_node_options(
+        options: DdsOptions,
+        configure: impl FnOnce(NodeOptions) -> NodeOptions,
+    ) -> anyhow::Result<Self> {
         if options.domain_id > MAX_DOMAIN_ID {
             bail!("domain id {} is above {MAX_DOMAIN_ID}", options.domain_id);
         }
@@ -162,23 +157,13 @@ impl DdsContext {
         if options.localhost_only {
             builder = builder.with_only_networks([Ipv4Addr::LOCALHOST]);
         }
-        let participant = builder
-            .build()
-            .map_err(|e| anyhow!("DDS participant: {e}"))?;
+        let participant = builder.build().map_err(|e| anyhow!("DDS participant: {e}"))?;
         let context = Context::from_domain_participant(participant)
             .map_err(|e| anyhow!("ros2 context: {e}"))?;
-        let name = NodeName::new(&options.namespace, &options.node_name).map_err(|e| {
-            anyhow!(
-                "node name {}/{}: {e:?}",
-                options.namespace,
-                options.node_name
-            )
-        })?;
+        let name = NodeName::new(&options.namespace, &options.node_name)
+            .map_err(|e| anyhow!("node name {}/{}: {e:?}", options.namespace, options.node_name))?;
         let mut node = context
-            .new_node(
-                name,
-                configure(NodeOptions::new().enable_rosout(options.enable_rosout)),
-            )
+            .new_node(name, configure(NodeOptions::new().enable_rosout(options.enable_rosout)))
             .map_err(|e| anyhow!("ros2 node: {e:?}"))?;
         let spinner = node.spinner().map_err(|e| anyhow!("spinner: {e}"))?;
         let handle = thread::Builder::new()
@@ -189,12 +174,7 @@ impl DdsContext {
                 }
             })
             .context("spawning the DDS spinner thread")?;
-        Ok(Self {
-            options,
-            context,
-            node: Arc::new(Mutex::new(node)),
-            spinner: Some(handle),
-        })
+        Ok(Self { options, context, node: Arc::new(Mutex::new(node)), spinner: Some(handle) })
     }
 
     /// [`DdsOptions::from_env`], loopback forced on when `localhost_only` is true.
@@ -218,9 +198,7 @@ impl DdsContext {
 
     /// The node, locked (ros2-client needs `&mut Node` to create publishers and subscriptions).
     pub fn node(&self) -> MutexGuard<'_, Node> {
-        self.node
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
+        self.node.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
     }
 
     /// `/ns/densepcr`: the namespace that node-private names (`~/x`) resolve into.
@@ -236,7 +214,11 @@ impl DdsContext {
     }
 
     /// A publisher of `M` on `name` with `qos`.
-    pub fn publisher<M: RosMessage + serde::Serialize>(&self, name: &str, qos: &QosProfile) -> anyhow::Result<Publisher<M>> {
+    pub fn publisher<M: RosMessage + serde::Serialize>(
+        &self,
+        name: &str,
+        qos: &QosProfile,
+    ) -> anyhow::Result<Publisher<M>> {
         let topic = self.topic::<M>(name, qos)?;
         self.node()
             .create_publisher::<M>(&topic, Some(qos.clone()))
@@ -305,13 +287,9 @@ pub fn dds_type_name(topic: &Topic) -> String {
 /// Reliable, volatile, keep-last `depth`: the cloud publishers' QoS.
 pub fn cloud_qos(depth: usize) -> QosProfile {
     QosProfile::publisher_default()
-        .reliability(Reliability::Reliable {
-            when_full: WhenFull::DEFAULT,
-        })
+        .reliability(Reliability::Reliable { when_full: WhenFull::DEFAULT })
         .durability(Durability::Volatile)
-        .history(History::KeepLast {
-            depth: depth.clamp(1, 5),
-        })
+        .history(History::KeepLast { depth: depth.clamp(1, 5) })
 }
 
 /// `rmw_qos_profile_sensor_data`: best effort, volatile, keep-last 5.
@@ -335,12 +313,17 @@ impl CloudPublishers {
 
     /// Publishers for `sizes` (coarse to fine) on `~/points_<n>`, QoS [`cloud_qos`]`(depth)`.
     pub fn new(ctx: &DdsContext, sizes: &[usize], depth: usize) -> anyhow::Result<Self> {
-        let names: Vec<(usize, String)> = sizes.iter().map(|&n| (n, format!("{}/points_{n}", ctx.private_namespace()))).collect();
+        let names: Vec<(usize, String)> =
+            sizes.iter().map(|&n| (n, format!("{}/points_{n}", ctx.private_namespace()))).collect();
         Self::with_names(ctx, &names, depth)
     }
 
     /// Publishers of clouds of `n` points on the given (remapped) topic names.
-    pub fn with_names(ctx: &DdsContext, names: &[(usize, String)], depth: usize) -> anyhow::Result<Self> {
+    pub fn with_names(
+        ctx: &DdsContext,
+        names: &[(usize, String)],
+        depth: usize,
+    ) -> anyhow::Result<Self> {
         let qos = cloud_qos(depth);
         let mut levels = Vec::with_capacity(names.len());
         for (n, name) in names {
@@ -351,10 +334,7 @@ impl CloudPublishers {
                 .map_err(|e| anyhow!("publisher {name}: {e}"))?;
             levels.push((*n, name.clone(), publisher));
         }
-        Ok(Self {
-            node: ctx.node.clone(),
-            levels,
-        })
+        Ok(Self { node: ctx.node.clone(), levels })
     }
 
     /// Fully qualified topic names, coarse to fine.
@@ -364,14 +344,8 @@ impl CloudPublishers {
 
     /// Matched subscriptions per level (counted by the spinner from discovery).
     pub fn subscription_counts(&self) -> Vec<usize> {
-        let node = self
-            .node
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner);
-        self.levels
-            .iter()
-            .map(|l| l.2.get_subscription_count(&node))
-            .collect()
+        let node = self.node.lock().unwrap_or_else(std::sync::PoisonError::into_inner);
+        self.levels.iter().map(|l| l.2.get_subscription_count(&node)).collect()
     }
 }
 
@@ -386,15 +360,14 @@ impl Sink for CloudPublishers {
 
     fn level(&mut self, level: &Level<'_>) -> anyhow::Result<()> {
         // Matched by point count: the node may publish only some of the model's levels.
-        let Some((_, topic, publisher)) = self.levels.iter().find(|l| l.0 == level.points.len()) else {
+        let Some((_, topic, publisher)) = self.levels.iter().find(|l| l.0 == level.points.len())
+        else {
             return Ok(());
         };
         let cloud = to_point_cloud2(level.points, level.header.clone())
             .map_err(|e| anyhow!("{topic}: {e}"))?;
         // The error carries the whole message back; print only its description.
-        publisher
-            .publish(cloud)
-            .map_err(|e| anyhow!("{topic}: {e}"))
+        publisher.publish(cloud).map_err(|e| anyhow!("{topic}: {e}"))
     }
 }
 
@@ -411,9 +384,7 @@ impl<M: RosMessage + serde::de::DeserializeOwned + 'static> InputSubscription<M>
     /// Subscribes `topic` (e.g. `image`), sensor-data QoS unless `reliable`.
     pub fn new(ctx: &DdsContext, topic: &str, reliable: bool) -> anyhow::Result<Self> {
         let qos = if reliable {
-            sensor_data_qos().reliability(Reliability::Reliable {
-                when_full: WhenFull::DEFAULT,
-            })
+            sensor_data_qos().reliability(Reliability::Reliable { when_full: WhenFull::DEFAULT })
         } else {
             sensor_data_qos()
         };
@@ -422,10 +393,7 @@ impl<M: RosMessage + serde::de::DeserializeOwned + 'static> InputSubscription<M>
             .node()
             .create_subscription::<M>(&t, Some(qos))
             .map_err(|e| anyhow!("subscription {topic}: {e}"))?;
-        Ok(Self {
-            topic: topic.to_owned(),
-            subscription,
-        })
+        Ok(Self { topic: topic.to_owned(), subscription })
     }
 
     pub fn topic(&self) -> &str {
@@ -435,11 +403,7 @@ impl<M: RosMessage + serde::de::DeserializeOwned + 'static> InputSubscription<M>
     /// Drains what has arrived and returns the newest message (older ones are dropped).
     pub fn take_newest(&self) -> anyhow::Result<Option<(M, MessageInfo)>> {
         let mut newest = None;
-        while let Some(m) = self
-            .subscription
-            .take()
-            .map_err(|e| anyhow!("{}: {e}", self.topic))?
-        {
+        while let Some(m) = self.subscription.take().map_err(|e| anyhow!("{}: {e}", self.topic))? {
             newest = Some(m);
         }
         Ok(newest)
@@ -447,7 +411,11 @@ impl<M: RosMessage + serde::de::DeserializeOwned + 'static> InputSubscription<M>
 
     /// Waits for the next message until `stop` is set (checked every `tick`). `None`: stopped.
     /// A sample that does not deserialize comes back as `Some(Err(..))`; the stream goes on.
-    pub fn next(&self, stop: &std::sync::atomic::AtomicBool, tick: std::time::Duration) -> Option<Result<(M, MessageInfo), ros2_client::ReadError>> {
+    pub fn next(
+        &self,
+        stop: &std::sync::atomic::AtomicBool,
+        tick: std::time::Duration,
+    ) -> Option<Result<(M, MessageInfo), ros2_client::ReadError>> {
         block_on_until(self.subscription.async_take(), stop, tick)
     }
 
@@ -457,7 +425,11 @@ impl<M: RosMessage + serde::de::DeserializeOwned + 'static> InputSubscription<M>
 }
 
 /// [`block_on`] that gives up when `stop` is set, looking at it at least every `tick`.
-pub fn block_on_until<F: Future>(fut: F, stop: &std::sync::atomic::AtomicBool, tick: std::time::Duration) -> Option<F::Output> {
+pub fn block_on_until<F: Future>(
+    fut: F,
+    stop: &std::sync::atomic::AtomicBool,
+    tick: std::time::Duration,
+) -> Option<F::Output> {
     let mut fut = pin!(fut);
     let waker = Waker::from(Arc::new(Unpark(thread::current())));
     let mut cx = std::task::Context::from_waker(&waker);
@@ -477,19 +449,12 @@ mod tests {
     use super::*;
 
     fn vars<'a>(kv: &'a [(&'a str, &'a str)]) -> impl Fn(&str) -> Option<String> + 'a {
-        move |k| {
-            kv.iter()
-                .find(|(n, _)| *n == k)
-                .map(|(_, v)| (*v).to_owned())
-        }
+        move |k| kv.iter().find(|(n, _)| *n == k).map(|(_, v)| (*v).to_owned())
     }
 
     #[test]
     fn environment_is_honoured() {
-        assert_eq!(
-            DdsOptions::from_vars(vars(&[])).expect("empty"),
-            DdsOptions::default()
-        );
+        assert_eq!(DdsOptions::from_vars(vars(&[])).expect("empty"), DdsOptions::default());
         let o = DdsOptions::from_vars(vars(&[
             ("ROS_DOMAIN_ID", "42"),
             ("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST"),
@@ -512,43 +477,27 @@ mod tests {
 
     #[test]
     fn names_split() {
-        assert_eq!(
-            split_name("/densepcr/points_1024"),
-            ("/densepcr".into(), "points_1024".into())
-        );
+        assert_eq!(split_name("/densepcr/points_1024"), ("/densepcr".into(), "points_1024".into()));
         assert_eq!(split_name("/image"), ("/".into(), "image".into()));
         assert_eq!(split_name("image"), (String::new(), "image".into()));
-        assert_eq!(
-            split_name("camera/image"),
-            ("camera".into(), "image".into())
-        );
+        assert_eq!(split_name("camera/image"), ("camera".into(), "image".into()));
     }
 
     #[test]
     fn names_resolve_to_the_dds_topics_ros_2_uses() {
         let dds = |ns: &str, topic: &str| {
             let node = NodeName::new(ns, "densepcr").expect("node name");
-            resolve_name(ns, "densepcr", topic)
-                .expect("resolve")
-                .to_dds_name("rt", &node, "")
+            resolve_name(ns, "densepcr", topic).expect("resolve").to_dds_name("rt", &node, "")
         };
         assert_eq!(dds("/", "~/points_1024"), "rt/densepcr/points_1024");
-        assert_eq!(
-            dds("/robot", "~/points_1024"),
-            "rt/robot/densepcr/points_1024"
-        );
+        assert_eq!(dds("/robot", "~/points_1024"), "rt/robot/densepcr/points_1024");
         assert_eq!(dds("/", "image"), "rt/image");
         assert_eq!(dds("/robot", "image"), "rt/robot/image");
         assert_eq!(dds("/robot", "camera/image"), "rt/robot/camera/image");
         assert_eq!(dds("/robot", "/image"), "rt/image");
         // The upstream quirk this works around.
         let root = NodeName::new("/", "densepcr").expect("node name");
-        assert_eq!(
-            Name::new("", "image")
-                .expect("name")
-                .to_dds_name("rt", &root, ""),
-            "rt//image"
-        );
+        assert_eq!(Name::new("", "image").expect("name").to_dds_name("rt", &root, ""), "rt//image");
     }
 
     #[test]

@@ -71,7 +71,9 @@ pub struct DemoArgs {
 /// demos (or a demo beside a robot's graph on domain 0) do not see each other.
 fn demo_domain() -> Result<u16> {
     match std::env::var("ROS_DOMAIN_ID") {
-        Ok(v) if !v.trim().is_empty() => v.trim().parse::<u16>().with_context(|| format!("ROS_DOMAIN_ID={v:?} is not a number")),
+        Ok(v) if !v.trim().is_empty() => {
+            v.trim().parse::<u16>().with_context(|| format!("ROS_DOMAIN_ID={v:?} is not a number"))
+        }
         _ => Ok(120 + (std::process::id() % 100) as u16),
     }
 }
@@ -106,16 +108,23 @@ impl Input {
         let bag_path = match (&args.bag, shipped_bag()) {
             (Some(p), _) => p.clone(),
             (None, Some(p)) => p,
-            (None, None) => bail!("no shipped sample bag (bags/samples/sample.mcap); pass --bag FILE"),
+            (None, None) => {
+                bail!("no shipped sample bag (bags/samples/sample.mcap); pass --bag FILE")
+            }
         };
-        let bag = Bag::open(&bag_path).with_context(|| format!("opening {}", bag_path.display()))?;
+        let bag =
+            Bag::open(&bag_path).with_context(|| format!("opening {}", bag_path.display()))?;
         let topic = match &args.topic {
-            Some(t) => bag.topic(t).with_context(|| format!("no topic {t} in {}", bag_path.display()))?,
+            Some(t) => {
+                bag.topic(t).with_context(|| format!("no topic {t} in {}", bag_path.display()))?
+            }
             None => bag
                 .topic("/camera/image_raw")
                 .filter(|&i| bag.topics[i].kind.is_some_and(|k| k.is_image()))
                 .or_else(|| bag.topics.iter().position(|t| t.kind.is_some_and(|k| k.is_image())))
-                .with_context(|| format!("no Image or CompressedImage topic in {}", bag_path.display()))?,
+                .with_context(|| {
+                    format!("no Image or CompressedImage topic in {}", bag_path.display())
+                })?,
         };
         let topic_name = bag.topics[topic].name.clone();
         let mut frames: Vec<(u64, Payload)> = Vec::new();
@@ -140,13 +149,23 @@ struct Outputs {
 
 /// The node, as `densepcr node --ros-args -r image:=<topic> -p image_reliability:=reliable …`,
 /// with the input settings it frames images by.
-fn start_node(args: &DemoArgs, input: &Input, checkpoint: &Path, out: &Outputs, dds: DdsOptions) -> Result<(RunningNode, InputSettings)> {
+fn start_node(
+    args: &DemoArgs,
+    input: &Input,
+    checkpoint: &Path,
+    out: &Outputs,
+    dds: DdsOptions,
+) -> Result<(RunningNode, InputSettings)> {
     let params = NodeParams {
         checkpoint: checkpoint.display().to_string(),
         image_transport: if input.compressed { Transport::Compressed } else { Transport::Raw },
         image_reliability: ImageReliability::Reliable,
         record: out.bag.display().to_string(),
-        rerun: if cfg!(feature = "rerun") { format!("save:{}", out.rrd.display()) } else { String::new() },
+        rerun: if cfg!(feature = "rerun") {
+            format!("save:{}", out.rrd.display())
+        } else {
+            String::new()
+        },
         iceoryx2_prefix: format!("densepcr_demo_{}", std::process::id()),
         lazy: false,
         ..NodeParams::default()
@@ -155,10 +174,14 @@ fn start_node(args: &DemoArgs, input: &Input, checkpoint: &Path, out: &Outputs, 
     let remap_to = input.topic_name.clone();
     let settings = InputSettings::from_params(&params);
     let mut cfg = NodeConfig::new(dds, params);
-    cfg.remap = Arc::new(move |n: &str| if n == remap_from { remap_to.clone() } else { n.to_owned() });
+    cfg.remap =
+        Arc::new(move |n: &str| if n == remap_from { remap_to.clone() } else { n.to_owned() });
     #[cfg(feature = "rerun")]
     if args.spawn {
-        match densepcr_node::rerun_sink::RerunSink::new(&densepcr_node::rerun_sink::RerunTarget::Spawn, Default::default()) {
+        match densepcr_node::rerun_sink::RerunSink::new(
+            &densepcr_node::rerun_sink::RerunTarget::Spawn,
+            Default::default(),
+        ) {
             Ok(v) => cfg.extra_sinks.push(Box::new(v)),
             Err(e) => eprintln!("densepcr demo: no live viewer: {e}"),
         }
@@ -193,7 +216,14 @@ impl Listener {
                 Ok(ctx.node().create_subscription::<PointCloud2>(&topic, Some(cloud_qos(5)))?)
             })
             .collect::<Result<_>>()?;
-        Ok(Self { ctx, subs, arrivals: Arc::default(), last_clouds: Arc::default(), stop: Arc::default(), thread: None })
+        Ok(Self {
+            ctx,
+            subs,
+            arrivals: Arc::default(),
+            last_clouds: Arc::default(),
+            stop: Arc::default(),
+            thread: None,
+        })
     }
 
     fn all_matched(&self) -> bool {
@@ -204,25 +234,31 @@ impl Listener {
     /// Starts the thread that takes every cloud as it arrives.
     fn collect(&mut self) -> Result<()> {
         let subs = std::mem::take(&mut self.subs);
-        let (arrivals, last_clouds, stop) = (self.arrivals.clone(), self.last_clouds.clone(), self.stop.clone());
-        self.thread = Some(std::thread::Builder::new().name("listener".into()).spawn(move || {
-            while !stop.load(std::sync::atomic::Ordering::Relaxed) {
-                let mut any = false;
-                for sub in &subs {
-                    while let Ok(Some((c, _))) = sub.take() {
-                        let at = Instant::now();
-                        any = true;
-                        let points = (c.width as usize) * (c.height as usize);
-                        lock(&arrivals).push(Arrival { at, points, stamp_ns: stamp_ns(&c.header.stamp) });
-                        lock(&last_clouds).insert(points, c);
+        let (arrivals, last_clouds, stop) =
+            (self.arrivals.clone(), self.last_clouds.clone(), self.stop.clone());
+        self.thread =
+            Some(std::thread::Builder::new().name("listener".into()).spawn(move || {
+                while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    let mut any = false;
+                    for sub in &subs {
+                        while let Ok(Some((c, _))) = sub.take() {
+                            let at = Instant::now();
+                            any = true;
+                            let points = (c.width as usize) * (c.height as usize);
+                            lock(&arrivals).push(Arrival {
+                                at,
+                                points,
+                                stamp_ns: stamp_ns(&c.header.stamp),
+                            });
+                            lock(&last_clouds).insert(points, c);
+                        }
+                    }
+                    if !any {
+                        std::thread::sleep(Duration::from_micros(500));
                     }
                 }
-                if !any {
-                    std::thread::sleep(Duration::from_micros(500));
-                }
-            }
-            drop(subs);
-        })?);
+                drop(subs);
+            })?);
         Ok(())
     }
 
@@ -241,7 +277,10 @@ impl Listener {
             bail!("the listener thread panicked");
         }
         drop(self.ctx);
-        Ok((std::mem::take(&mut *lock(&self.arrivals)), std::mem::take(&mut *lock(&self.last_clouds))))
+        Ok((
+            std::mem::take(&mut *lock(&self.arrivals)),
+            std::mem::take(&mut *lock(&self.last_clouds)),
+        ))
     }
 }
 
@@ -256,7 +295,9 @@ impl Player {
         let ctx = DdsContext::new(dds)?;
         let qos = cloud_qos(5);
         let publisher = if input.compressed {
-            AnyImagePublisher::Compressed(ctx.publisher::<CompressedImage>(&input.topic_name, &qos)?)
+            AnyImagePublisher::Compressed(
+                ctx.publisher::<CompressedImage>(&input.topic_name, &qos)?,
+            )
         } else {
             AnyImagePublisher::Raw(ctx.publisher::<Image>(&input.topic_name, &qos)?)
         };
@@ -285,8 +326,12 @@ impl Player {
         }
         let stamp = stamp_ns(&header.stamp);
         let r = match (&self.publisher, payload) {
-            (AnyImagePublisher::Raw(p), Payload::Image(m)) => p.publish(m).map_err(|e| e.to_string()),
-            (AnyImagePublisher::Compressed(p), Payload::CompressedImage(m)) => p.publish(m).map_err(|e| e.to_string()),
+            (AnyImagePublisher::Raw(p), Payload::Image(m)) => {
+                p.publish(m).map_err(|e| e.to_string())
+            }
+            (AnyImagePublisher::Compressed(p), Payload::CompressedImage(m)) => {
+                p.publish(m).map_err(|e| e.to_string())
+            }
             _ => Err("mixed image types on one topic".to_owned()),
         };
         r.map_err(|e| anyhow::anyhow!("publishing a frame: {e}"))?;
@@ -303,7 +348,9 @@ fn discover(player: &Player, listener: &Listener) -> Result<()> {
             return Ok(());
         }
         if Instant::now() > deadline {
-            bail!("DDS discovery on loopback did not complete in 20 s (player matched: {player_matched}, listener matched: {listener_matched})");
+            bail!(
+                "DDS discovery on loopback did not complete in 20 s (player matched: {player_matched}, listener matched: {listener_matched})"
+            );
         }
         std::thread::sleep(Duration::from_millis(50));
     }
@@ -311,7 +358,14 @@ fn discover(player: &Player, listener: &Listener) -> Result<()> {
 
 /// Plays the frames at the recorded timing × rate (waiting for each frame's finest level unless
 /// `--no-wait`): the stamp and send time of every frame sent.
-fn play(args: &DemoArgs, input: &Input, player: &Player, listener: &Listener, levels: usize, finest: usize) -> Result<Vec<(i64, Instant)>> {
+fn play(
+    args: &DemoArgs,
+    input: &Input,
+    player: &Player,
+    listener: &Listener,
+    levels: usize,
+    finest: usize,
+) -> Result<Vec<(i64, Instant)>> {
     let t0_log = input.frames[0].0;
     let t0 = Instant::now();
     let mut sent: Vec<(i64, Instant)> = Vec::new();
@@ -322,7 +376,8 @@ fn play(args: &DemoArgs, input: &Input, player: &Player, listener: &Listener, le
     );
     bar.set_prefix("densepcr demo");
     for (log_time, payload) in &input.frames {
-        let due = t0 + Duration::from_secs_f64(log_time.saturating_sub(t0_log) as f64 / 1e9 / args.rate);
+        let due =
+            t0 + Duration::from_secs_f64(log_time.saturating_sub(t0_log) as f64 / 1e9 / args.rate);
         if let Some(wait) = due.checked_duration_since(Instant::now()) {
             std::thread::sleep(wait);
         }
@@ -350,7 +405,11 @@ fn play(args: &DemoArgs, input: &Input, player: &Player, listener: &Listener, le
 /// One row per level: (points, clouds arrived, latency p50, p99), and what never arrived.
 type Rows = Vec<(usize, usize, Option<f64>, Option<f64>)>;
 
-fn latencies(sizes: &[usize], sent: &[(i64, Instant)], arrivals: &[Arrival]) -> (Rows, Vec<String>) {
+fn latencies(
+    sizes: &[usize],
+    sent: &[(i64, Instant)],
+    arrivals: &[Arrival],
+) -> (Rows, Vec<String>) {
     let mut rows = Vec::new();
     let mut missing = Vec::new();
     for &n in sizes {
@@ -358,7 +417,11 @@ fn latencies(sizes: &[usize], sent: &[(i64, Instant)], arrivals: &[Arrival]) -> 
         for (stamp, at) in sent {
             match arrivals.iter().find(|a| a.points == n && a.stamp_ns == *stamp) {
                 Some(a) => lat.push(a.at.duration_since(*at).as_secs_f64() * 1e3),
-                None => missing.push(format!("points_{n} of the frame stamped {}.{:09}", stamp / 1_000_000_000, stamp % 1_000_000_000)),
+                None => missing.push(format!(
+                    "points_{n} of the frame stamped {}.{:09}",
+                    stamp / 1_000_000_000,
+                    stamp % 1_000_000_000
+                )),
             }
         }
         rows.push((n, lat.len(), percentile(&lat, 50.0), percentile(&lat, 99.0)));
@@ -367,8 +430,18 @@ fn latencies(sizes: &[usize], sent: &[(i64, Instant)], arrivals: &[Arrival]) -> 
 }
 
 /// The last frame's crop (through the node's own input path) beside every level it got.
-fn write_preview(input: &Input, settings: &InputSettings, sizes: &[usize], last: &BTreeMap<usize, PointCloud2>, png: &Path) -> Result<bool> {
-    let levels: Vec<Vec<[f32; 3]>> = sizes.iter().filter_map(|n| last.get(n)).filter_map(|c| points_from_point_cloud2(c).ok()).collect();
+fn write_preview(
+    input: &Input,
+    settings: &InputSettings,
+    sizes: &[usize],
+    last: &BTreeMap<usize, PointCloud2>,
+    png: &Path,
+) -> Result<bool> {
+    let levels: Vec<Vec<[f32; 3]>> = sizes
+        .iter()
+        .filter_map(|n| last.get(n))
+        .filter_map(|c| points_from_point_cloud2(c).ok())
+        .collect();
     let msg = match &input.frames[input.frames.len() - 1].1 {
         Payload::Image(m) => InputImage::Raw(m.clone()),
         Payload::CompressedImage(m) => InputImage::Compressed(m.clone()),
@@ -378,7 +451,9 @@ fn write_preview(input: &Input, settings: &InputSettings, sizes: &[usize], last:
     if levels.len() != sizes.len() {
         return Ok(false);
     }
-    crate::infer_cmd::preview(&prepared.crop, &levels).save(png).with_context(|| format!("writing {}", png.display()))?;
+    crate::infer_cmd::preview(&prepared.crop, &levels)
+        .save(png)
+        .with_context(|| format!("writing {}", png.display()))?;
     Ok(true)
 }
 
@@ -388,12 +463,19 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
     }
     let input = Input::load(args)?;
     let checkpoint = resolve_checkpoint(args.checkpoint.clone())?;
-    std::fs::create_dir_all(&args.out).with_context(|| format!("creating {}", args.out.display()))?;
-    let out = Outputs { bag: args.out.join("demo-out.mcap"), rrd: args.out.join("demo.rrd"), preview: args.out.join("preview.png") };
+    std::fs::create_dir_all(&args.out)
+        .with_context(|| format!("creating {}", args.out.display()))?;
+    let out = Outputs {
+        bag: args.out.join("demo-out.mcap"),
+        rrd: args.out.join("demo.rrd"),
+        preview: args.out.join("preview.png"),
+    };
     let started = Instant::now();
 
     let domain = demo_domain()?;
-    let dds = |name: &str| DdsOptions::default().domain_id(domain).localhost_only(true).node_name(name).namespace("/");
+    let dds = |name: &str| {
+        DdsOptions::default().domain_id(domain).localhost_only(true).node_name(name).namespace("/")
+    };
     eprintln!(
         "densepcr demo: {} frames of {} from {}, DDS domain {domain} on loopback only",
         input.frames.len(),
@@ -418,9 +500,24 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
 
     println!();
     println!("densepcr demo ({:.1} s)", started.elapsed().as_secs_f64());
-    println!("  model        {}", checkpoint.canonicalize().unwrap_or_else(|_| checkpoint.clone()).display());
-    println!("  input        {} ({}, {} frames, rate ×{})", input.bag_path.display(), input.topic_name, input.frames.len(), args.rate);
-    println!("  frames in    {} published, {} received by the node, {} dropped (newest-frame policy), {} rejected", sent.len(), stats.frames_in, stats.dropped, stats.rejected.values().sum::<u64>());
+    println!(
+        "  model        {}",
+        checkpoint.canonicalize().unwrap_or_else(|_| checkpoint.clone()).display()
+    );
+    println!(
+        "  input        {} ({}, {} frames, rate ×{})",
+        input.bag_path.display(),
+        input.topic_name,
+        input.frames.len(),
+        args.rate
+    );
+    println!(
+        "  frames in    {} published, {} received by the node, {} dropped (newest-frame policy), {} rejected",
+        sent.len(),
+        stats.frames_in,
+        stats.dropped,
+        stats.rejected.values().sum::<u64>()
+    );
     println!();
     println!("  | level | clouds out | latency p50 | latency p99 |");
     println!("  |---|---|---|---|");
@@ -429,7 +526,9 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
         println!("  | {n} | {got}/{} | {} | {} |", sent.len(), ms(p50), ms(p99));
     }
     println!();
-    println!("  latency: the listener's arrival time − the player's publish time, over DDS on loopback");
+    println!(
+        "  latency: the listener's arrival time − the player's publish time, over DDS on loopback"
+    );
     println!("  wrote        {}", out.bag.display());
     if cfg!(feature = "rerun") {
         println!("  wrote        {}   (open with: rerun {})", out.rrd.display(), out.rrd.display());

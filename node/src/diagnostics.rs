@@ -84,7 +84,10 @@ impl Stats {
             rejected: BTreeMap::new(),
             sink_errors: BTreeMap::new(),
             inference_errors: 0,
-            levels: level_sizes.iter().map(|&points| LevelStats { points, ..LevelStats::default() }).collect(),
+            levels: level_sizes
+                .iter()
+                .map(|&points| LevelStats { points, ..LevelStats::default() })
+                .collect(),
             last_problem: None,
             image_publishers: None,
             publisher_losses: 0,
@@ -120,18 +123,30 @@ impl Stats {
     /// Records the matched peers the DDS graph shows now: publishers of the input topic and
     /// subscribers per published level (by point count). Returns a line for the log when
     /// something appeared or went away.
-    pub fn set_graph(&mut self, image_publishers: usize, level_subscribers: &[(usize, usize)]) -> Option<String> {
+    pub fn set_graph(
+        &mut self,
+        image_publishers: usize,
+        level_subscribers: &[(usize, usize)],
+    ) -> Option<String> {
         let mut changes = Vec::new();
         match self.image_publishers {
             Some(before) if before != image_publishers => {
                 if image_publishers == 0 {
                     self.publisher_losses += 1;
-                    changes.push(format!("{}: every publisher is gone (was {before}); waiting for it to return", self.input_topic));
+                    changes.push(format!(
+                        "{}: every publisher is gone (was {before}); waiting for it to return",
+                        self.input_topic
+                    ));
                 } else {
-                    changes.push(format!("{}: {image_publishers} publisher(s), was {before}", self.input_topic));
+                    changes.push(format!(
+                        "{}: {image_publishers} publisher(s), was {before}",
+                        self.input_topic
+                    ));
                 }
             }
-            None if image_publishers > 0 => changes.push(format!("{}: {image_publishers} publisher(s)", self.input_topic)),
+            None if image_publishers > 0 => {
+                changes.push(format!("{}: {image_publishers} publisher(s)", self.input_topic))
+            }
             _ => {}
         }
         self.image_publishers = Some(image_publishers);
@@ -175,9 +190,18 @@ impl Stats {
             if let Some(n) = l.subscribers {
                 values.push(KeyValue::new(format!("points_{p} subscribers"), n));
             }
-            values.push(KeyValue::new(format!("points_{p} latency p50 (ms)"), ms(percentile(&l.stamp_delay_ms, 50.0))));
-            values.push(KeyValue::new(format!("points_{p} latency max (ms)"), ms(percentile(&l.stamp_delay_ms, 100.0))));
-            values.push(KeyValue::new(format!("points_{p} inference p50 (ms)"), ms(percentile(&l.compute_ms, 50.0))));
+            values.push(KeyValue::new(
+                format!("points_{p} latency p50 (ms)"),
+                ms(percentile(&l.stamp_delay_ms, 50.0)),
+            ));
+            values.push(KeyValue::new(
+                format!("points_{p} latency max (ms)"),
+                ms(percentile(&l.stamp_delay_ms, 100.0)),
+            ));
+            values.push(KeyValue::new(
+                format!("points_{p} inference p50 (ms)"),
+                ms(percentile(&l.compute_ms, 50.0)),
+            ));
             l.stamp_delay_ms.clear();
             l.compute_ms.clear();
         }
@@ -189,31 +213,43 @@ impl Stats {
         }
         match &self.recording {
             Some(Ok(path)) => values.push(KeyValue::new("recording", format!("to {path}"))),
-            Some(Err(reason)) => values.push(KeyValue::new("recording", format!("stopped: {reason}"))),
+            Some(Err(reason)) => {
+                values.push(KeyValue::new("recording", format!("stopped: {reason}")))
+            }
             None => {}
         }
         let idle = self.last_input.is_none_or(|t| t.elapsed() > Duration::from_secs(5));
-        let (level, message) = if self.inference_errors > 0 && self.window_frames_in > 0 && self.processed == 0 {
-            (DiagnosticStatus::ERROR, "inference failing".to_owned())
-        } else if let Some(Err(reason)) = &self.recording {
-            (DiagnosticStatus::WARN, format!("recording stopped: {reason}"))
-        } else if self.window_rejected > 0 {
-            (DiagnosticStatus::WARN, self.last_problem.clone().unwrap_or_else(|| "rejecting input".into()))
-        } else if idle && self.image_publishers == Some(0) && self.publisher_losses > 0 {
-            (DiagnosticStatus::WARN, format!("image publisher lost on {}", self.input_topic))
-        } else if idle && self.image_publishers == Some(0) {
-            (DiagnosticStatus::OK, format!("waiting for a publisher on {}", self.input_topic))
-        } else if idle {
-            (DiagnosticStatus::OK, "waiting for images".to_owned())
-        } else {
-            (DiagnosticStatus::OK, format!("{rate:.1} Hz in"))
-        };
+        let (level, message) =
+            if self.inference_errors > 0 && self.window_frames_in > 0 && self.processed == 0 {
+                (DiagnosticStatus::ERROR, "inference failing".to_owned())
+            } else if let Some(Err(reason)) = &self.recording {
+                (DiagnosticStatus::WARN, format!("recording stopped: {reason}"))
+            } else if self.window_rejected > 0 {
+                (
+                    DiagnosticStatus::WARN,
+                    self.last_problem.clone().unwrap_or_else(|| "rejecting input".into()),
+                )
+            } else if idle && self.image_publishers == Some(0) && self.publisher_losses > 0 {
+                (DiagnosticStatus::WARN, format!("image publisher lost on {}", self.input_topic))
+            } else if idle && self.image_publishers == Some(0) {
+                (DiagnosticStatus::OK, format!("waiting for a publisher on {}", self.input_topic))
+            } else if idle {
+                (DiagnosticStatus::OK, "waiting for images".to_owned())
+            } else {
+                (DiagnosticStatus::OK, format!("{rate:.1} Hz in"))
+            };
         self.window_start = Instant::now();
         self.window_frames_in = 0;
         self.window_rejected = 0;
         DiagnosticArray {
             header: Header { stamp: now, frame_id: String::new() },
-            status: vec![DiagnosticStatus { level, name: format!("{node_name}: reconstruction"), message, hardware_id: "densepcr".into(), values }],
+            status: vec![DiagnosticStatus {
+                level,
+                name: format!("{node_name}: reconstruction"),
+                message,
+                hardware_id: "densepcr".into(),
+                values,
+            }],
         }
     }
 }
@@ -223,7 +259,11 @@ mod tests {
     use super::*;
 
     fn value<'a>(a: &'a DiagnosticArray, key: &str) -> &'a str {
-        a.status[0].values.iter().find(|kv| kv.key == key).map_or("<missing>", |kv| kv.value.as_str())
+        a.status[0]
+            .values
+            .iter()
+            .find(|kv| kv.key == key)
+            .map_or("<missing>", |kv| kv.value.as_str())
     }
 
     #[test]
@@ -231,15 +271,32 @@ mod tests {
         let mut s = Stats::new("m", "/image", &[1024, 4096]);
         assert_eq!(s.set_graph(0, &[(1024, 0)]), None, "nothing yet, nothing to say");
         assert_eq!(value(&s.report("densepcr", Time::default()), "image publishers"), "0");
-        assert!(s.report("densepcr", Time::default()).status[0].message.contains("waiting for a publisher on /image"));
-        assert!(s.set_graph(1, &[(1024, 2)]).expect("change").contains("/image: 1 publisher(s), was 0"));
+        assert!(
+            s.report("densepcr", Time::default()).status[0]
+                .message
+                .contains("waiting for a publisher on /image")
+        );
+        assert!(
+            s.set_graph(1, &[(1024, 2)]).expect("change").contains("/image: 1 publisher(s), was 0")
+        );
         let lost = s.set_graph(0, &[(1024, 1)]).expect("change");
-        assert!(lost.contains("every publisher is gone") && lost.contains("points_1024: 1 subscriber(s), was 2"), "{lost}");
+        assert!(
+            lost.contains("every publisher is gone")
+                && lost.contains("points_1024: 1 subscriber(s), was 2"),
+            "{lost}"
+        );
         let r = s.report("densepcr", Time::default());
         assert_eq!(r.status[0].level, DiagnosticStatus::WARN);
         assert_eq!(r.status[0].message, "image publisher lost on /image");
-        assert_eq!((value(&r, "image publishers lost"), value(&r, "points_1024 subscribers")), ("1", "1"));
-        assert_eq!(value(&r, "points_4096 subscribers"), "<missing>", "not published, not reported");
+        assert_eq!(
+            (value(&r, "image publishers lost"), value(&r, "points_1024 subscribers")),
+            ("1", "1")
+        );
+        assert_eq!(
+            value(&r, "points_4096 subscribers"),
+            "<missing>",
+            "not published, not reported"
+        );
         assert!(s.set_graph(1, &[(1024, 1)]).expect("back").contains("1 publisher(s), was 0"));
         assert_eq!(s.report("densepcr", Time::default()).status[0].level, DiagnosticStatus::OK);
     }

@@ -67,7 +67,8 @@ fn embed(input: &[f32]) -> Vec<f32> {
     for y in 0..side {
         for x in 0..side {
             for c in 0..3 {
-                out[((y / f) * EMBED_SIDE + x / f) * 3 + c] += input[(y * side + x) * 3 + c] / (f * f) as f32;
+                out[((y / f) * EMBED_SIDE + x / f) * 3 + c] +=
+                    input[(y * side + x) * 3 + c] / (f * f) as f32;
             }
         }
     }
@@ -83,8 +84,9 @@ struct Lookup {
 impl Lookup {
     fn build(dataset: &Dataset, val_fraction: f64, views: usize) -> Result<Self> {
         let set = dataset.train(val_fraction)?;
-        let pairs: Vec<(usize, usize)> =
-            (0..set.len()).flat_map(|i| (0..views.min(set.items()[i].views())).map(move |v| (i, v))).collect();
+        let pairs: Vec<(usize, usize)> = (0..set.len())
+            .flat_map(|i| (0..views.min(set.items()[i].views())).map(move |v| (i, v)))
+            .collect();
         let bar = indicatif::ProgressBar::new(pairs.len() as u64).with_message("retrieval table");
         let keys = pairs
             .into_par_iter()
@@ -104,7 +106,11 @@ impl Lookup {
     fn nearest(&self, input: &[f32]) -> usize {
         let q = embed(input);
         let d2 = |k: &[f32]| k.iter().zip(&q).map(|(a, b)| (a - b) * (a - b)).sum::<f32>();
-        self.keys.iter().map(|(i, k)| (*i, d2(k))).min_by(|a, b| a.1.total_cmp(&b.1)).map_or(0, |(i, _)| i)
+        self.keys
+            .iter()
+            .map(|(i, k)| (*i, d2(k)))
+            .min_by(|a, b| a.1.total_cmp(&b.1))
+            .map_or(0, |(i, _)| i)
     }
 }
 
@@ -116,7 +122,8 @@ pub enum DenseInput {
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
-    let ck = Checkpoint::load(&args.checkpoint, None).with_context(|| format!("loading {}", args.checkpoint.display()))?;
+    let ck = Checkpoint::load(&args.checkpoint, None)
+        .with_context(|| format!("loading {}", args.checkpoint.display()))?;
     let model = ck.model()?;
     let all_levels = model.config().levels();
     let gt_input = args.dense_input == DenseInput::GroundTruth;
@@ -127,9 +134,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     let first = usize::from(gt_input);
     let levels = all_levels[first..].to_vec();
     let data_dir = args.data.clone().unwrap_or_else(|| {
-        std::env::var_os("HOME").map(PathBuf::from).unwrap_or_default().join(".cache/densepcr/data/sh3d")
+        std::env::var_os("HOME")
+            .map(PathBuf::from)
+            .unwrap_or_default()
+            .join(".cache/densepcr/data/sh3d")
     });
-    let dataset = Dataset::open(&data_dir).with_context(|| format!("opening {}", data_dir.display()))?;
+    let dataset =
+        Dataset::open(&data_dir).with_context(|| format!("opening {}", data_dir.display()))?;
     let set = match args.split.as_str() {
         "test" => dataset.test(),
         "validation" => dataset.validation(args.val_fraction)?,
@@ -147,8 +158,14 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     // Per level: (category, metrics) of every evaluated view.
     let mut records: Vec<Vec<(String, CloudMetrics)>> = vec![Vec::new(); levels.len()];
     let per_model = if gt_input { 1 } else { args.views };
-    let lookup = if args.retrieval { Some(Lookup::build(&dataset, args.val_fraction, args.retrieval_views)?) } else { None };
-    let views: Vec<(usize, usize)> = (0..count).flat_map(|i| (0..per_model.min(set.items()[i].views())).map(move |v| (i, v))).collect();
+    let lookup = if args.retrieval {
+        Some(Lookup::build(&dataset, args.val_fraction, args.retrieval_views)?)
+    } else {
+        None
+    };
+    let views: Vec<(usize, usize)> = (0..count)
+        .flat_map(|i| (0..per_model.min(set.items()[i].views())).map(move |v| (i, v)))
+        .collect();
     let bar = indicatif::ProgressBar::new((views.len() * levels.len()) as u64);
     // The metrics (the EMD solver is serial per cloud) take far longer than the network: the
     // views of a chunk are reconstructed one by one (the network uses every thread), then their
@@ -160,8 +177,12 @@ pub fn run(args: &EvalArgs) -> Result<()> {
                 // Stage s gets the first levels[s] points of the FPS-ordered ground truth.
                 (0..all_levels.len() - 1)
                     .map(|s| {
-                        let below: Vec<f32> = set.points(i, all_levels[s])?.into_iter().flatten().collect();
-                        Ok(model.densify(s, &Tensor::from_vec(below, (1, all_levels[s], 3), &Device::Cpu)?)?)
+                        let below: Vec<f32> =
+                            set.points(i, all_levels[s])?.into_iter().flatten().collect();
+                        Ok(model.densify(
+                            s,
+                            &Tensor::from_vec(below, (1, all_levels[s], 3), &Device::Cpu)?,
+                        )?)
                     })
                     .collect::<Result<_>>()?
             } else if let Some(lookup) = &lookup {
@@ -169,7 +190,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
                 levels
                     .iter()
                     .map(|&n| {
-                        let pts: Vec<f32> = lookup.set.points(j, n)?.into_iter().flatten().collect();
+                        let pts: Vec<f32> =
+                            lookup.set.points(j, n)?.into_iter().flatten().collect();
                         Ok(Tensor::from_vec(pts, (1, n, 3), &Device::Cpu)?)
                     })
                     .collect::<Result<_>>()?
@@ -180,7 +202,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             };
             for (l, pred) in preds.iter().enumerate() {
                 let flat: Vec<f32> = pred.flatten_all()?.to_vec1()?;
-                let pred: Vec<[f32; 3]> = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+                let pred: Vec<[f32; 3]> =
+                    flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
                 jobs.push((i, v, l, set.points(i, levels[l])?, pred));
             }
         }
@@ -190,7 +213,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             .into_par_iter()
             .map(|j| {
                 let (i, v, _, gt, pred) = &jobs[j];
-                let m = metrics::evaluate(gt, pred, &opts).with_context(|| format!("{} view {v}", set.items()[*i].id()));
+                let m = metrics::evaluate(gt, pred, &opts)
+                    .with_context(|| format!("{} view {v}", set.items()[*i].id()));
                 bar.inc(1);
                 (j, m)
             })
@@ -201,21 +225,38 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
     }
     bar.finish_and_clear();
-    let per_level: Vec<BTreeMap<String, MeanMetrics>> =
-        records.iter().map(|r| metrics::per_category_means(r.iter().map(|(c, m)| (c.as_str(), *m)))).collect();
+    let per_level: Vec<BTreeMap<String, MeanMetrics>> = records
+        .iter()
+        .map(|r| metrics::per_category_means(r.iter().map(|(c, m)| (c.as_str(), *m))))
+        .collect();
     let means: Vec<MeanMetrics> = per_level.iter().map(metrics::mean_over_categories).collect();
 
-    let input = if gt_input { " × ground-truth input to each dense stage".to_owned() } else { format!(" × {} view(s)", args.views) };
+    let input = if gt_input {
+        " × ground-truth input to each dense stage".to_owned()
+    } else {
+        format!(" × {} view(s)", args.views)
+    };
     let what = match &lookup {
-        Some(l) => format!("retrieval baseline ({} train views, 32×32 RGB embedding)", l.keys.len()),
+        Some(l) => {
+            format!("retrieval baseline ({} train views, 32×32 RGB embedding)", l.keys.len())
+        }
         None => ck.config.name.clone(),
     };
-    println!("{what} on {} {} models{input}{}", count, args.split, if args.icp { ", ICP" } else { "" });
+    println!(
+        "{what} on {} {} models{input}{}",
+        count,
+        args.split,
+        if args.icp { ", ICP" } else { "" }
+    );
     // With --no-emd the table has no EMD columns rather than a column of NaN (the JSON has null).
     let with_emd = !args.no_emd;
     let cell = |m: &MeanMetrics| {
         let f = format!(" {:.3} | {:.3} |", m.f1, m.f2);
-        if with_emd { format!("{f} {:.3} | {:.3} |", m.chamfer_x100, m.emd_x100) } else { format!("{f} {:.3} |", m.chamfer_x100) }
+        if with_emd {
+            format!("{f} {:.3} | {:.3} |", m.chamfer_x100, m.emd_x100)
+        } else {
+            format!("{f} {:.3} |", m.chamfer_x100)
+        }
     };
     let mut header = "| category | clouds |".to_owned();
     let mut rule = "|---|---:|".to_owned();
@@ -236,7 +277,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         }
         println!("{row}");
     }
-    let mut row = format!("| **mean over categories** | {} |", means.first().map_or(0, |m| m.count));
+    let mut row =
+        format!("| **mean over categories** | {} |", means.first().map_or(0, |m| m.count));
     for m in &means {
         row += &cell(m);
     }
@@ -247,7 +289,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             "dense_input": if gt_input { "ground-truth" } else { "image" }, "fscore_taus": metrics::FSCORE_TAUS,
             "levels": levels, "per_level": per_level, "mean": means,
         });
-        std::fs::write(path, serde_json::to_string_pretty(&v)?).with_context(|| format!("writing {}", path.display()))?;
+        std::fs::write(path, serde_json::to_string_pretty(&v)?)
+            .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
 }

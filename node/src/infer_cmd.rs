@@ -82,7 +82,8 @@ pub fn preview(input: &image::RgbImage, levels: &[Vec<[f32; 3]>]) -> image::RgbI
     use densepcr_model::data::Camera;
     use densepcr_model::data::render::{Background, RenderOptions, render_points_preview};
     let cols = 1 + levels.len() as u32;
-    let mut canvas = image::RgbImage::from_pixel(cols * TILE, 2 * TILE, image::Rgb([255, 255, 255]));
+    let mut canvas =
+        image::RgbImage::from_pixel(cols * TILE, 2 * TILE, image::Rgb([255, 255, 255]));
     let big = image::imageops::resize(input, TILE, TILE, image::imageops::FilterType::Nearest);
     image::imageops::overlay(&mut canvas, &big, 0, 0);
     for (row, azimuth) in [30.0, 210.0].into_iter().enumerate() {
@@ -90,8 +91,19 @@ pub fn preview(input: &image::RgbImage, levels: &[Vec<[f32; 3]>]) -> image::RgbI
         for (i, pts) in levels.iter().enumerate() {
             // Smaller discs for denser levels, so each level reads as a surface.
             let radius = 2.0 / (1.0 + i as f32 * 0.6);
-            let tile = render_points_preview(pts, &cam, radius, &Background::White, &RenderOptions { supersample: 2 });
-            image::imageops::overlay(&mut canvas, &tile, i64::from((1 + i as u32) * TILE), i64::from(row as u32 * TILE));
+            let tile = render_points_preview(
+                pts,
+                &cam,
+                radius,
+                &Background::White,
+                &RenderOptions { supersample: 2 },
+            );
+            image::imageops::overlay(
+                &mut canvas,
+                &tile,
+                i64::from((1 + i as u32) * TILE),
+                i64::from(row as u32 * TILE),
+            );
         }
     }
     canvas
@@ -99,8 +111,11 @@ pub fn preview(input: &image::RgbImage, levels: &[Vec<[f32; 3]>]) -> image::RgbI
 
 pub fn run(args: &InferArgs) -> Result<()> {
     let launch = Launch::from_ros_args(args.ros_args.as_deref().unwrap_or_default())?;
-    let path = densepcr_node::ros_node::resolve_checkpoint(args.checkpoint.clone().or_else(|| launch.params.checkpoint_path()))?;
-    let ck = Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
+    let path = densepcr_node::ros_node::resolve_checkpoint(
+        args.checkpoint.clone().or_else(|| launch.params.checkpoint_path()),
+    )?;
+    let ck =
+        Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
     let mut pipeline = Pipeline::new(ck.model()?);
     launch.params.configure(&mut pipeline).context("in the node parameters")?;
     let settings = InputSettings::from_params(&launch.params).for_model(&ck.config);
@@ -109,7 +124,8 @@ pub fn run(args: &InferArgs) -> Result<()> {
     #[cfg(feature = "rerun")]
     let rerun = match &args.rerun {
         Some(target) => {
-            let sink = densepcr_node::rerun_sink::RerunSink::new(target, Default::default()).context("rerun")?;
+            let sink = densepcr_node::rerun_sink::RerunSink::new(target, Default::default())
+                .context("rerun")?;
             let shared = Arc::new(Mutex::new(sink));
             pipeline.add_sink(Box::new(SharedRerun(shared.clone())));
             Some(shared)
@@ -122,10 +138,14 @@ pub fn run(args: &InferArgs) -> Result<()> {
     };
     let mut grid: Vec<image::RgbImage> = Vec::new();
     for (seq, image) in args.images.iter().enumerate() {
-        let stem = image.file_stem().map_or_else(|| format!("image{seq}"), |s| s.to_string_lossy().into_owned());
-        let msg = InputImage::from_file(image, Header { frame_id: stem.clone(), ..Header::default() })
-            .with_context(|| format!("reading {}", image.display()))?;
-        let prepared = prepare(&msg, seq as u64, &settings).with_context(|| format!("{}", image.display()))?;
+        let stem = image
+            .file_stem()
+            .map_or_else(|| format!("image{seq}"), |s| s.to_string_lossy().into_owned());
+        let msg =
+            InputImage::from_file(image, Header { frame_id: stem.clone(), ..Header::default() })
+                .with_context(|| format!("reading {}", image.display()))?;
+        let prepared =
+            prepare(&msg, seq as u64, &settings).with_context(|| format!("{}", image.display()))?;
         let dir = args.out.join(&stem);
         std::fs::create_dir_all(&dir).with_context(|| format!("creating {}", dir.display()))?;
         if let Ok(mut v) = levels.lock() {
@@ -137,13 +157,15 @@ pub fn run(args: &InferArgs) -> Result<()> {
             && let Ok(mut r) = r.lock()
         {
             let crop = &prepared.crop;
-            r.image(crop.as_raw(), crop.width(), crop.height(), &frame.header, frame.sequence).context("rerun")?;
+            r.image(crop.as_raw(), crop.width(), crop.height(), &frame.header, frame.sequence)
+                .context("rerun")?;
         }
         pipeline.process(&frame)?;
         let got = levels.lock().map(|v| v.clone()).unwrap_or_default();
         for (pts, n) in got.iter().zip(&sizes) {
             let file = dir.join(format!("points_{n}.{}", args.format.extension()));
-            pointfile::write(&file, pts, args.format).with_context(|| format!("writing {}", file.display()))?;
+            pointfile::write(&file, pts, args.format)
+                .with_context(|| format!("writing {}", file.display()))?;
         }
         let png = dir.join("preview.png");
         let view = preview(&prepared.crop, &got);
@@ -154,7 +176,11 @@ pub fn run(args: &InferArgs) -> Result<()> {
         println!("{} → {} ({} levels, preview.png)", image.display(), dir.display(), got.len());
     }
     if let Some(first) = grid.first() {
-        let mut canvas = image::RgbImage::from_pixel(first.width(), TILE * grid.len() as u32, image::Rgb([255, 255, 255]));
+        let mut canvas = image::RgbImage::from_pixel(
+            first.width(),
+            TILE * grid.len() as u32,
+            image::Rgb([255, 255, 255]),
+        );
         for (i, row) in grid.iter().enumerate() {
             image::imageops::overlay(&mut canvas, row, 0, i64::from(i as u32 * TILE));
         }

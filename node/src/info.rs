@@ -36,7 +36,8 @@ pub fn run(args: &InfoArgs, config_given: bool) -> Result<()> {
     let (cfg, ckpt) = match &args.checkpoint {
         Some(path) => {
             let preset = if config_given { Some(preset(&args.config)?) } else { None };
-            let ck = Checkpoint::load(path, preset.as_ref()).with_context(|| format!("loading {}", path.display()))?;
+            let ck = Checkpoint::load(path, preset.as_ref())
+                .with_context(|| format!("loading {}", path.display()))?;
             (ck.config.clone(), Some(ck))
         }
         None => (preset(&args.config)?, None),
@@ -51,7 +52,8 @@ pub fn run(args: &InfoArgs, config_given: bool) -> Result<()> {
             "params_without_convs": counts.without_convs(),
         });
         if let Some(ck) = &ckpt {
-            v["checkpoint"] = serde_json::json!({ "stored_dtype": ck.stored, "metadata": ck.metadata });
+            v["checkpoint"] =
+                serde_json::json!({ "stored_dtype": ck.stored, "metadata": ck.metadata });
         }
         println!("{}", serde_json::to_string_pretty(&v)?);
         return Ok(());

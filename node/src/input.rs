@@ -126,7 +126,8 @@ impl InputImage {
     /// node's decoder, limits and crop; `header` is its header (e.g. the file stem as frame id).
     pub fn from_file(path: &Path, header: Header) -> std::io::Result<Self> {
         let data = std::fs::read(path)?;
-        let ext = path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
+        let ext =
+            path.extension().map(|e| e.to_string_lossy().to_ascii_lowercase()).unwrap_or_default();
         // The bytes decide the codec (`compressed_to_rgb`); the name is image_transport's label.
         let format = if matches!(ext.as_str(), "jpg" | "jpeg") { "jpeg" } else { "png" }.to_owned();
         Ok(Self::Compressed(CompressedImage { header, format, data }))
@@ -157,7 +158,11 @@ pub struct Prepared {
 }
 
 /// Checks, decodes and preprocesses one image as `settings` say.
-pub fn prepare(msg: &InputImage, sequence: u64, settings: &InputSettings) -> Result<Prepared, Reject> {
+pub fn prepare(
+    msg: &InputImage,
+    sequence: u64,
+    settings: &InputSettings,
+) -> Result<Prepared, Reject> {
     settings.check_size(msg)?;
     let rgb = msg.decode(settings.max_pixels)?;
     let small = crop_and_resize(&rgb, settings.crop, settings.side)?;
@@ -194,13 +199,20 @@ mod tests {
     #[test]
     fn prepare_matches_the_library_preprocessing() {
         let msg = image(64, 48);
-        let s = |frame_id: &str| InputSettings { frame_id: frame_id.into(), max_pixels: 1 << 20, ..InputSettings::default() };
+        let s = |frame_id: &str| InputSettings {
+            frame_id: frame_id.into(),
+            max_pixels: 1 << 20,
+            ..InputSettings::default()
+        };
         let p = prepare(&InputImage::Raw(msg.clone()), 7, &s("")).expect("valid");
         assert_eq!(p.frame.input.len(), INPUT_LEN);
         assert_eq!(p.frame.sequence, 7);
         assert_eq!(p.frame.header.frame_id, "camera");
         let rgb = image_to_rgb(&msg, 1 << 20).expect("decodes");
-        assert_eq!(p.frame.input, to_network_input(&rgb, Crop::CentreSquare, SIDE).expect("preprocesses"));
+        assert_eq!(
+            p.frame.input,
+            to_network_input(&rgb, Crop::CentreSquare, SIDE).expect("preprocesses")
+        );
         let q = prepare(&InputImage::Raw(msg), 8, &s("object")).expect("valid");
         assert_eq!(q.frame.header.frame_id, "object");
     }
@@ -212,8 +224,18 @@ mod tests {
         let mut enc = image(8, 8);
         enc.encoding = "yuv422".into();
         let big = image(8, 8);
-        let jpeg = CompressedImage { header: Header::default(), format: "jpeg".into(), data: vec![0xff, 0xd8, 1, 2, 3] };
-        let roi = densepcr_msgs::sensor_msgs::RegionOfInterest { x_offset: 100, y_offset: 0, width: 4, height: 4, do_rectify: false };
+        let jpeg = CompressedImage {
+            header: Header::default(),
+            format: "jpeg".into(),
+            data: vec![0xff, 0xd8, 1, 2, 3],
+        };
+        let roi = densepcr_msgs::sensor_msgs::RegionOfInterest {
+            x_offset: 100,
+            y_offset: 0,
+            width: 4,
+            height: 4,
+            do_rectify: false,
+        };
         let cases = [
             (InputImage::Raw(short), Crop::CentreSquare, 1 << 20, "data_too_short"),
             (InputImage::Raw(enc), Crop::CentreSquare, 1 << 20, "unknown_encoding"),
@@ -222,11 +244,18 @@ mod tests {
             (InputImage::Raw(big), Crop::Roi(roi), 1 << 20, "roi_outside_image"),
         ];
         for (msg, crop, max_pixels, want) in cases {
-            let e = prepare(&msg, 0, &InputSettings { crop, max_pixels, ..InputSettings::default() }).expect_err(want);
+            let e =
+                prepare(&msg, 0, &InputSettings { crop, max_pixels, ..InputSettings::default() })
+                    .expect_err(want);
             assert_eq!(e.reason(), want, "{e}");
         }
         let big = InputImage::Raw(image(64, 64));
-        let e = prepare(&big, 0, &InputSettings { max_message_bytes: 4096, ..InputSettings::default() }).expect_err("too large");
+        let e = prepare(
+            &big,
+            0,
+            &InputSettings { max_message_bytes: 4096, ..InputSettings::default() },
+        )
+        .expect_err("too large");
         assert_eq!(e.reason(), "message_too_large", "{e}");
     }
 
@@ -236,11 +265,26 @@ mod tests {
         let rgb = image_to_rgb(&msg, 1 << 20).expect("decodes");
         let path = std::env::temp_dir().join(format!("densepcr-input-{}.png", std::process::id()));
         rgb.save(&path).expect("png");
-        let roi = densepcr_msgs::sensor_msgs::RegionOfInterest { x_offset: 10, y_offset: 5, width: 30, height: 40, do_rectify: false };
-        let settings = InputSettings { crop: Crop::Roi(roi), frame_id: "object".into(), ..InputSettings::default() };
-        let file = InputImage::from_file(&path, Header { frame_id: "stem".into(), ..Header::default() }).expect("reads");
+        let roi = densepcr_msgs::sensor_msgs::RegionOfInterest {
+            x_offset: 10,
+            y_offset: 5,
+            width: 30,
+            height: 40,
+            do_rectify: false,
+        };
+        let settings = InputSettings {
+            crop: Crop::Roi(roi),
+            frame_id: "object".into(),
+            ..InputSettings::default()
+        };
+        let file =
+            InputImage::from_file(&path, Header { frame_id: "stem".into(), ..Header::default() })
+                .expect("reads");
         let p = prepare(&file, 0, &settings).expect("valid");
-        assert_eq!(p.frame.input, to_network_input(&rgb, Crop::Roi(roi), SIDE).expect("preprocesses"));
+        assert_eq!(
+            p.frame.input,
+            to_network_input(&rgb, Crop::Roi(roi), SIDE).expect("preprocesses")
+        );
         assert_eq!(p.frame.header.frame_id, "object");
         std::fs::remove_file(&path).ok();
     }

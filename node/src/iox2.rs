@@ -12,9 +12,9 @@ use std::time::Duration;
 
 use densepcr_msgs::shm::CloudHeader;
 use iceoryx2::node::{NodeCreationFailure, NodeListFailure, NodeView};
+use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::port::update_connections::{ConnectionFailure, UpdateConnections};
 use iceoryx2::port::{LoanError, SendError};
-use iceoryx2::port::publisher::{Publisher, PublisherCreateError};
 use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::{
     PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
@@ -72,7 +72,9 @@ pub enum Iox2Error {
     Publisher { service: String, source: PublisherCreateError },
     #[error("no iceoryx2 service for level {index} (this sink has {levels} levels)")]
     UnknownLevel { index: usize, levels: usize },
-    #[error("level {index} has {points} points, iceoryx2 service `{service}` holds at most {capacity}")]
+    #[error(
+        "level {index} has {points} points, iceoryx2 service `{service}` holds at most {capacity}"
+    )]
     TooManyPoints { service: String, index: usize, points: usize, capacity: usize },
     #[error("cannot loan a sample on iceoryx2 service `{service}`: {source}")]
     Loan { service: String, source: LoanError },
@@ -162,7 +164,9 @@ pub fn open_cloud_service(
         Ok(s) => Ok((s, Opened::WithOurSettings)),
         // Exists, with settings that differ from ours (e.g. created by a consumer with
         // iceoryx2's defaults): the layout is what matters, so take it as it is.
-        Err(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(e)) if differs_only_in_settings(e) => {
+        Err(PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(e))
+            if differs_only_in_settings(e) =>
+        {
             let s = node
                 .service_builder(&service_name)
                 .publish_subscribe::<[f32]>()
@@ -200,7 +204,9 @@ fn differs_only_in_settings(e: PublishSubscribeOpenError) -> bool {
 /// normal); keep it to errors unless the user sets `IOX2_LOG_LEVEL`.
 fn quiet_iceoryx2_logs() {
     static ONCE: std::sync::Once = std::sync::Once::new();
-    ONCE.call_once(|| iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error));
+    ONCE.call_once(|| {
+        iceoryx2::prelude::set_log_level_from_env_or(iceoryx2::prelude::LogLevel::Error)
+    });
 }
 
 /// An iceoryx2 node of this name, leaving SIGINT/SIGTERM to the application's own handler.
@@ -269,9 +275,10 @@ impl Iox2Clouds {
         let mut counts = Vec::with_capacity(self.ports.len());
         let mut cleaned = false;
         for p in &self.ports {
-            p.publisher
-                .update_connections()
-                .map_err(|source| Iox2Error::Connections { service: p.service_name.clone(), source })?;
+            p.publisher.update_connections().map_err(|source| Iox2Error::Connections {
+                service: p.service_name.clone(),
+                source,
+            })?;
             let mut n = p.service.dynamic_config().number_of_subscribers();
             if n > 0 && !cleaned {
                 // Only worth the directory scan when someone appears to listen.
@@ -317,7 +324,9 @@ impl Iox2Clouds {
             &level.header.frame_id,
         );
         let sample = sample.write_from_slice(level.points.as_flattened());
-        sample.send().map_err(|source| Iox2Error::Send { service: port.service_name.clone(), source })
+        sample
+            .send()
+            .map_err(|source| Iox2Error::Send { service: port.service_name.clone(), source })
     }
 }
 
@@ -379,15 +388,25 @@ mod tests {
         let subscriber = service.subscriber_builder().create().expect("subscriber");
         assert!(clouds.active());
 
-        let points: Vec<[f32; 3]> = (0..16).map(|i| [i as f32, -(i as f32), 0.5 + i as f32]).collect();
+        let points: Vec<[f32; 3]> =
+            (0..16).map(|i| [i as f32, -(i as f32), 0.5 + i as f32]).collect();
         let long_id = "é".repeat(100); // 200 bytes; 128 is not a char boundary
         let header = Header { stamp: Time { sec: 12, nanosec: 34 }, frame_id: long_id };
-        let level = Level { index: 1, points: &points, header: &header, sequence: 9, elapsed: Duration::ZERO };
+        let level = Level {
+            index: 1,
+            points: &points,
+            header: &header,
+            sequence: 9,
+            elapsed: Duration::ZERO,
+        };
         clouds.level(&level).expect("publish");
 
         let sample = subscriber.receive().expect("receive").expect("a sample");
         let h = sample.user_header();
-        assert_eq!((h.stamp_sec, h.stamp_nanosec, h.sequence, h.level, h.point_count), (12, 34, 9, 1, 16));
+        assert_eq!(
+            (h.stamp_sec, h.stamp_nanosec, h.sequence, h.level, h.point_count),
+            (12, 34, 9, 1, 16)
+        );
         assert_eq!(h.frame_id(), Some("é".repeat(64).as_str()));
         assert_eq!(sample.payload(), points.as_flattened());
     }
@@ -397,9 +416,24 @@ mod tests {
         let clouds = Iox2Clouds::new(&unique_prefix("bad"), &[4]).expect("clouds");
         let header = Header::default();
         let five = [[0.0f32; 3]; 5];
-        let l = Level { index: 0, points: &five, header: &header, sequence: 0, elapsed: Duration::ZERO };
-        assert!(matches!(clouds.publish(&l), Err(Iox2Error::TooManyPoints { points: 5, capacity: 4, .. })));
-        let l = Level { index: 3, points: &five[..1], header: &header, sequence: 0, elapsed: Duration::ZERO };
+        let l = Level {
+            index: 0,
+            points: &five,
+            header: &header,
+            sequence: 0,
+            elapsed: Duration::ZERO,
+        };
+        assert!(matches!(
+            clouds.publish(&l),
+            Err(Iox2Error::TooManyPoints { points: 5, capacity: 4, .. })
+        ));
+        let l = Level {
+            index: 3,
+            points: &five[..1],
+            header: &header,
+            sequence: 0,
+            elapsed: Duration::ZERO,
+        };
         assert!(matches!(clouds.publish(&l), Err(Iox2Error::UnknownLevel { index: 3, levels: 1 })));
     }
 

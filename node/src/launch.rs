@@ -29,14 +29,17 @@ impl Launch {
         let (namespace, name) = ros.resolve_node("/", NODE_NAME)?;
         let fqn = ros_args::node_fqn(&namespace, &name);
         let values = ros.parameters_for(&fqn);
-        let params = NodeParams::from_values(&values).with_context(|| format!("parameters of {fqn}"))?;
+        let params =
+            NodeParams::from_values(&values).with_context(|| format!("parameters of {fqn}"))?;
         Ok(Self { ros: Arc::new(ros), namespace, name, params })
     }
 
     /// From the words after a command's `--ros-args` (`-p name:=value`, `--params-file F`,
     /// `-r from:=to`, …); none gives the node's defaults.
     pub fn from_ros_args(args: &[String]) -> Result<Self> {
-        let argv = ["densepcr".to_owned(), "--ros-args".to_owned()].into_iter().chain(args.iter().cloned());
+        let argv = ["densepcr".to_owned(), "--ros-args".to_owned()]
+            .into_iter()
+            .chain(args.iter().cloned());
         let (rest, ros) = ros_args::split(argv).context("in the ROS arguments")?;
         if let Some(extra) = rest.get(1) {
             anyhow::bail!("unexpected argument {extra:?} among the ROS arguments");
@@ -55,7 +58,9 @@ impl Launch {
     /// The remap rules as the node applies them to a fully qualified topic name.
     pub fn remap(&self) -> Remap {
         let (rules, ns, name) = (self.ros.clone(), self.namespace.clone(), self.name.clone());
-        Arc::new(move |fq: &str| rules.resolve_topic(fq, &ns, &name).unwrap_or_else(|_| fq.to_owned()))
+        Arc::new(move |fq: &str| {
+            rules.resolve_topic(fq, &ns, &name).unwrap_or_else(|_| fq.to_owned())
+        })
     }
 
     /// A topic name relative to the node's namespace (`image`), resolved and remapped.
@@ -92,7 +97,10 @@ mod tests {
         assert_eq!(l.fqn(), "/robot/recon");
         assert_eq!(l.topic("image"), "/camera/image_raw");
         assert_eq!(l.cloud_topic(16384), "/robot/recon/points_16384");
-        assert_eq!((l.params.frame_id.as_str(), l.params.levels.as_slice()), ("object", &[1024, 16384][..]));
+        assert_eq!(
+            (l.params.frame_id.as_str(), l.params.levels.as_slice()),
+            ("object", &[1024, 16384][..])
+        );
         let e = Launch::from_ros_args(&words("-p nope:=1")).err().expect("unknown parameter");
         assert!(format!("{e:#}").contains("unknown parameter \"nope\""), "{e:#}");
     }

@@ -23,7 +23,10 @@ pub struct Mailbox<T> {
 
 impl<T> Default for Mailbox<T> {
     fn default() -> Self {
-        Self { slot: Mutex::new(Slot { item: None, dropped: 0, closed: false }), ready: Condvar::new() }
+        Self {
+            slot: Mutex::new(Slot { item: None, dropped: 0, closed: false }),
+            ready: Condvar::new(),
+        }
     }
 }
 
@@ -56,7 +59,9 @@ impl<T> Mailbox<T> {
     /// Waits up to `timeout` for a frame.
     pub fn take(&self, timeout: Duration) -> Taken<T> {
         let Ok(slot) = self.slot.lock() else { return Taken::Closed };
-        let Ok((mut slot, _)) = self.ready.wait_timeout_while(slot, timeout, |s| s.item.is_none() && !s.closed) else {
+        let Ok((mut slot, _)) =
+            self.ready.wait_timeout_while(slot, timeout, |s| s.item.is_none() && !s.closed)
+        else {
             return Taken::Closed;
         };
         match slot.item.take() {

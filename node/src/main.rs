@@ -95,7 +95,12 @@ fn curves(args: &CurvesArgs) -> anyhow::Result<()> {
             c.rows.len(),
             c.hours(),
             last.map_or(f64::NAN, |r| r.loss),
-            c.rows.iter().rev().find_map(|r| r.val_loss).map(|v| format!(", last validation loss {v:.5}")).unwrap_or_default()
+            c.rows
+                .iter()
+                .rev()
+                .find_map(|r| r.val_loss)
+                .map(|v| format!(", last validation loss {v:.5}"))
+                .unwrap_or_default()
         );
     }
     println!("wrote {}", args.out.display());
@@ -239,7 +244,10 @@ mod readme_commands {
 
     #[test]
     fn shell_words_and_comments() {
-        assert_eq!(words(r#"a -p levels:="[1024, 4096]" 'x y'"#), ["a", "-p", "levels:=[1024, 4096]", "x y"]);
+        assert_eq!(
+            words(r#"a -p levels:="[1024, 4096]" 'x y'"#),
+            ["a", "-p", "levels:=[1024, 4096]", "x y"]
+        );
         assert_eq!(strip_comment("densepcr info   # like this"), "densepcr info   ");
         assert_eq!(strip_comment("echo '#not' \"a#b\""), "echo '#not' \"a#b\"");
     }
@@ -252,12 +260,19 @@ mod readme_commands {
         let dir = std::env::temp_dir().join(format!("densepcr-readme-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("tmp");
         let params = dir.join("densepcr.yaml");
-        std::fs::write(&params, "/**:\n  ros__parameters:\n    frame_id: object\n    levels: [1024, 4096]\n").expect("yaml");
+        std::fs::write(
+            &params,
+            "/**:\n  ros__parameters:\n    frame_id: object\n    levels: [1024, 4096]\n",
+        )
+        .expect("yaml");
         let mut seen = std::collections::BTreeSet::new();
         for line in &lines {
-            let argv: Vec<String> =
-                words(line).into_iter().map(|w| if w == "densepcr.yaml" { params.display().to_string() } else { w }).collect();
-            let cli = Cli::try_parse_from(&argv).unwrap_or_else(|e| panic!("README line does not parse: {line}\n{e}"));
+            let argv: Vec<String> = words(line)
+                .into_iter()
+                .map(|w| if w == "densepcr.yaml" { params.display().to_string() } else { w })
+                .collect();
+            let cli = Cli::try_parse_from(&argv)
+                .unwrap_or_else(|e| panic!("README line does not parse: {line}\n{e}"));
             seen.insert(argv[1].clone());
             let offline_ros_args = match &cli.command {
                 Command::Replay(r) => r.ros_args.clone(),
@@ -265,11 +280,14 @@ mod readme_commands {
                 _ => None,
             };
             if let Some(args) = offline_ros_args {
-                densepcr_node::launch::Launch::from_ros_args(&args).unwrap_or_else(|e| panic!("{line}: ROS arguments: {e:#}"));
+                densepcr_node::launch::Launch::from_ros_args(&args)
+                    .unwrap_or_else(|e| panic!("{line}: ROS arguments: {e:#}"));
             }
             if let Command::Node(node) = cli.command {
-                let argv = std::iter::once("densepcr".to_owned()).chain(node.ros_args.iter().cloned());
-                let (rest, ros) = densepcr_node::ros_args::split(argv).unwrap_or_else(|e| panic!("{line}: ROS arguments: {e}"));
+                let argv =
+                    std::iter::once("densepcr".to_owned()).chain(node.ros_args.iter().cloned());
+                let (rest, ros) = densepcr_node::ros_args::split(argv)
+                    .unwrap_or_else(|e| panic!("{line}: ROS arguments: {e}"));
                 assert_eq!(rest.len(), 1, "{line}: arguments outside --ros-args: {rest:?}");
                 let (ns, name) = ros.resolve_node("/", "densepcr").expect("node name");
                 let fqn = densepcr_node::ros_args::node_fqn(&ns, &name);
@@ -277,7 +295,10 @@ mod readme_commands {
                     .unwrap_or_else(|e| panic!("{line}: parameters of {fqn}: {e}"));
             }
         }
-        for cmd in ["demo", "node", "bag", "replay", "data", "train", "curves", "eval", "infer", "info", "shm-echo"] {
+        for cmd in [
+            "demo", "node", "bag", "replay", "data", "train", "curves", "eval", "infer", "info",
+            "shm-echo",
+        ] {
             assert!(seen.contains(cmd), "the README shows no `densepcr {cmd}` command: {seen:?}");
         }
         std::fs::remove_dir_all(&dir).ok();

@@ -45,11 +45,18 @@ impl Inner {
         }
         self.writer = None;
         self.stopped = Some(reason.clone());
-        anyhow!("recording stopped: {reason} (the bag keeps every complete chunk; `densepcr bag recover` repairs it)")
+        anyhow!(
+            "recording stopped: {reason} (the bag keeps every complete chunk; `densepcr bag recover` repairs it)"
+        )
     }
 
     /// Writes one message; a failure stops recording ([`Inner::stop`]).
-    fn write<M: BagMessage>(&mut self, topic: TopicId, msg: &M, log_time: u64) -> anyhow::Result<()> {
+    fn write<M: BagMessage>(
+        &mut self,
+        topic: TopicId,
+        msg: &M,
+        log_time: u64,
+    ) -> anyhow::Result<()> {
         let w = self.writer.as_mut().ok_or_else(|| anyhow!("recorder already finished"))?;
         match w.write(topic, msg, log_time) {
             Ok(()) => Ok(()),
@@ -74,14 +81,26 @@ fn wall_clock_ns() -> u64 {
 impl McapRecorder {
     /// A new bag at `path` with one `PointCloud2` topic per level (`level_topics`, coarse to
     /// fine, offered with `cloud_qos`).
-    pub fn create(path: &Path, options: WriterOptions, level_topics: &[String], cloud_qos: Qos) -> anyhow::Result<Self> {
-        let mut writer = BagWriter::create(path, options).with_context(|| format!("creating {}", path.display()))?;
+    pub fn create(
+        path: &Path,
+        options: WriterOptions,
+        level_topics: &[String],
+        cloud_qos: Qos,
+    ) -> anyhow::Result<Self> {
+        let mut writer = BagWriter::create(path, options)
+            .with_context(|| format!("creating {}", path.display()))?;
         let mut levels = Vec::with_capacity(level_topics.len());
         for t in level_topics {
             levels.push(writer.add_topic(t, Kind::PointCloud2, &[cloud_qos])?);
         }
         Ok(Self {
-            inner: Arc::new(Mutex::new(Inner { writer: Some(writer), levels, inputs: BTreeMap::new(), log_time: None, stopped: None })),
+            inner: Arc::new(Mutex::new(Inner {
+                writer: Some(writer),
+                levels,
+                inputs: BTreeMap::new(),
+                log_time: None,
+                stopped: None,
+            })),
         })
     }
 
@@ -101,7 +120,12 @@ impl McapRecorder {
 
     /// Records an input message (an image, camera info …) on `topic`, offered with `qos`.
     /// After a failed write (see [`McapRecorder::stopped`]) it does nothing.
-    pub fn record_input<M: BagMessage>(&self, topic: &str, msg: &M, qos: &[Qos]) -> anyhow::Result<()> {
+    pub fn record_input<M: BagMessage>(
+        &self,
+        topic: &str,
+        msg: &M,
+        qos: &[Qos],
+    ) -> anyhow::Result<()> {
         let mut g = self.lock();
         let inner = &mut *g;
         if inner.stopped.is_some() {
@@ -137,7 +161,9 @@ impl McapRecorder {
     pub fn finish(&self) -> anyhow::Result<WriteSummary> {
         let mut g = self.lock();
         if let Some(reason) = &g.stopped {
-            bail!("recording had stopped: {reason}; `densepcr bag recover` saves what the bag holds");
+            bail!(
+                "recording had stopped: {reason}; `densepcr bag recover` saves what the bag holds"
+            );
         }
         let w = g.writer.take().ok_or_else(|| anyhow!("recorder already finished"))?;
         Ok(w.finish()?)

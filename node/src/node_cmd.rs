@@ -20,19 +20,35 @@ fn init_logging(ros: &RosArgs) {
         _ => "info",
     };
     // RustDDS logs every unreachable locator in loopback-only mode; `RUST_LOG=rustdds=warn` shows it.
-    let default = format!("{level},rustdds=off,ros2_client=warn,ros2_client::rosout=off,ros2_client::distributions=error");
-    let filter = tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
+    let default = format!(
+        "{level},rustdds=off,ros2_client=warn,ros2_client::rosout=off,ros2_client::distributions=error"
+    );
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new(default));
     let console = ros.stdout_logs() != Some(false);
-    let fmt = console.then(|| tracing_subscriber::fmt::layer().with_writer(std::io::stderr).with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr())).with_target(false));
-    let rosout = (ros.rosout_logs() != Some(false)).then_some(densepcr_node::rosout_log::RosoutLayer);
+    let fmt = console.then(|| {
+        tracing_subscriber::fmt::layer()
+            .with_writer(std::io::stderr)
+            .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+            .with_target(false)
+    });
+    let rosout =
+        (ros.rosout_logs() != Some(false)).then_some(densepcr_node::rosout_log::RosoutLayer);
     // ros2-client 0.12.1 (pinned) logs at ERROR what is normal here: from `Node::drop` when the
     // spinner was already stopped (every clean shutdown; node.rs 1462/1473), and from
     // `get_{publisher,subscription}_count` for an endpoint nothing has matched yet (the count is
     // then 0, which is right; node.rs 944/957). Drop just those lines.
     let not_shutdown_noise = tracing_subscriber::filter::filter_fn(|m| {
-        !(m.target() == "ros2_client::node" && m.file().is_some_and(|f| f.ends_with("node.rs")) && matches!(m.line(), Some(944 | 957 | 1462 | 1473)))
+        !(m.target() == "ros2_client::node"
+            && m.file().is_some_and(|f| f.ends_with("node.rs"))
+            && matches!(m.line(), Some(944 | 957 | 1462 | 1473)))
     });
-    let _ = tracing_subscriber::registry().with(filter).with(not_shutdown_noise).with(fmt).with(rosout).try_init();
+    let _ = tracing_subscriber::registry()
+        .with(filter)
+        .with(not_shutdown_noise)
+        .with(fmt)
+        .with(rosout)
+        .try_init();
 }
 
 /// Parses `args` (what follows `densepcr node`) as rcl would for a node named `densepcr`.
@@ -40,7 +56,9 @@ pub fn config(args: &[String]) -> Result<NodeConfig> {
     let argv = std::iter::once("densepcr".to_owned()).chain(args.iter().cloned());
     let (rest, ros) = ros_args::split(argv).context("in the ROS arguments")?;
     if let Some(extra) = rest.get(1) {
-        bail!("unexpected argument {extra:?}: node options go after --ros-args (e.g. `densepcr node --ros-args -p frame_id:=object`)");
+        bail!(
+            "unexpected argument {extra:?}: node options go after --ros-args (e.g. `densepcr node --ros-args -p frame_id:=object`)"
+        );
     }
     init_logging(&ros);
     for w in ros.warnings() {
@@ -66,7 +84,8 @@ pub fn run(args: &[String]) -> Result<()> {
     let cfg = config(args)?;
     let stop = Arc::new(AtomicBool::new(false));
     let flag = stop.clone();
-    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed)).context("installing the SIGINT/SIGTERM handler")?;
+    ctrlc::set_handler(move || flag.store(true, Ordering::Relaxed))
+        .context("installing the SIGINT/SIGTERM handler")?;
     let stats = run_until(cfg, &stop)?;
     tracing::info!(
         "stopped: {} frames in, {} processed, {} dropped, {} skipped with no consumer, {} rejected",

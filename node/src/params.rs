@@ -185,7 +185,9 @@ fn doubles(name: &str, v: &ParameterValue) -> Result<Vec<f64>, ParamError> {
 impl NodeParams {
     /// Defaults overridden by `values` (in order; later wins). Unknown names are errors, since a
     /// misspelt parameter that is silently ignored is the hardest bug to find on a robot.
-    pub fn from_values<'a>(values: impl IntoIterator<Item = &'a (String, ParameterValue)>) -> Result<Self, ParamError> {
+    pub fn from_values<'a>(
+        values: impl IntoIterator<Item = &'a (String, ParameterValue)>,
+    ) -> Result<Self, ParamError> {
         let mut p = Self::default();
         for (name, value) in values {
             if name == "use_sim_time" {
@@ -211,7 +213,9 @@ impl NodeParams {
                 self.image_reliability = match string(name, v)?.as_str() {
                     "best_effort" => ImageReliability::BestEffort,
                     "reliable" => ImageReliability::Reliable,
-                    s => return Err(invalid(name, format!("{s:?} is not best_effort or reliable"))),
+                    s => {
+                        return Err(invalid(name, format!("{s:?} is not best_effort or reliable")));
+                    }
                 }
             }
             "frame_id" => self.frame_id = string(name, v)?,
@@ -222,7 +226,8 @@ impl NodeParams {
                 }
                 let mut out = Vec::with_capacity(l.len());
                 for n in l {
-                    let n = usize::try_from(n).map_err(|_| invalid(name, format!("{n} is not a point count")))?;
+                    let n = usize::try_from(n)
+                        .map_err(|_| invalid(name, format!("{n} is not a point count")))?;
                     if !out.contains(&n) {
                         out.push(n);
                     }
@@ -235,14 +240,31 @@ impl NodeParams {
                 self.roi = match r.as_slice() {
                     [] => None,
                     &[x, y, w, h] => {
-                        let c = |k: &str, n: i64| u32::try_from(n).map_err(|_| invalid(name, format!("{k} = {n} is out of range")));
-                        let roi = RegionOfInterest { x_offset: c("x", x)?, y_offset: c("y", y)?, width: c("width", w)?, height: c("height", h)?, do_rectify: false };
+                        let c = |k: &str, n: i64| {
+                            u32::try_from(n)
+                                .map_err(|_| invalid(name, format!("{k} = {n} is out of range")))
+                        };
+                        let roi = RegionOfInterest {
+                            x_offset: c("x", x)?,
+                            y_offset: c("y", y)?,
+                            width: c("width", w)?,
+                            height: c("height", h)?,
+                            do_rectify: false,
+                        };
                         if roi.width == 0 || roi.height == 0 {
-                            return Err(invalid(name, "width and height must be positive ([] means the centre square)"));
+                            return Err(invalid(
+                                name,
+                                "width and height must be positive ([] means the centre square)",
+                            ));
                         }
                         Some(roi)
                     }
-                    _ => return Err(invalid(name, format!("expected [] or [x, y, width, height], got {} values", r.len()))),
+                    _ => {
+                        return Err(invalid(
+                            name,
+                            format!("expected [] or [x, y, width, height], got {} values", r.len()),
+                        ));
+                    }
                 }
             }
             "transform" => {
@@ -259,14 +281,22 @@ impl NodeParams {
                         }
                         Some(m)
                     }
-                    n => return Err(invalid(name, format!("expected [] or 12 values (row-major 3×4 [R|t]), got {n}"))),
+                    n => {
+                        return Err(invalid(
+                            name,
+                            format!("expected [] or 12 values (row-major 3×4 [R|t]), got {n}"),
+                        ));
+                    }
                 }
             }
             "iceoryx2" => self.iceoryx2 = boolean(name, v)?,
             "iceoryx2_prefix" => {
                 let s = string(name, v)?;
                 if s.is_empty() || s.starts_with('/') {
-                    return Err(invalid(name, format!("{s:?}: use a non-empty relative name such as densepcr")));
+                    return Err(invalid(
+                        name,
+                        format!("{s:?}: use a non-empty relative name such as densepcr"),
+                    ));
                 }
                 self.iceoryx2_prefix = s;
             }
@@ -289,7 +319,10 @@ impl NodeParams {
                     ParameterValue::Integer(i) => *i,
                     other => return Err(type_err(name, "an integer", other)),
                 };
-                self.max_pixels = u64::try_from(n).ok().filter(|&n| n > 0).ok_or_else(|| invalid(name, format!("{n} must be positive")))?;
+                self.max_pixels = u64::try_from(n)
+                    .ok()
+                    .filter(|&n| n > 0)
+                    .ok_or_else(|| invalid(name, format!("{n} must be positive")))?;
             }
             "max_message_bytes" | "record_chunk_bytes" => {
                 let n = match v {
@@ -297,7 +330,10 @@ impl NodeParams {
                     other => return Err(type_err(name, "an integer (bytes)", other)),
                 };
                 let (lo, hi) = (4096, 4 << 30);
-                let n = u64::try_from(n).ok().filter(|n| (lo..=hi).contains(n)).ok_or_else(|| invalid(name, format!("{n} bytes is outside {lo}..{hi}")))?;
+                let n = u64::try_from(n)
+                    .ok()
+                    .filter(|n| (lo..=hi).contains(n))
+                    .ok_or_else(|| invalid(name, format!("{n} bytes is outside {lo}..{hi}")))?;
                 if name == "max_message_bytes" {
                     self.max_message_bytes = n;
                 } else {
@@ -346,7 +382,12 @@ impl NodeParams {
         self.levels
             .iter()
             .map(|n| {
-                model_levels.iter().position(|m| m == n).ok_or_else(|| invalid("levels", format!("{n} is not a level of this model ({model_levels:?})")))
+                model_levels.iter().position(|m| m == n).ok_or_else(|| {
+                    invalid(
+                        "levels",
+                        format!("{n} is not a level of this model ({model_levels:?})"),
+                    )
+                })
             })
             .collect()
     }
@@ -357,12 +398,40 @@ impl NodeParams {
         let ints = |v: &[usize]| V::IntegerArray(v.iter().map(|&n| n as i64).collect());
         vec![
             ("checkpoint", V::String(self.checkpoint.clone())),
-            ("image_transport", V::String(match self.image_transport { Transport::Raw => "raw", Transport::Compressed => "compressed" }.into())),
-            ("image_reliability", V::String(match self.image_reliability { ImageReliability::BestEffort => "best_effort", ImageReliability::Reliable => "reliable" }.into())),
+            (
+                "image_transport",
+                V::String(
+                    match self.image_transport {
+                        Transport::Raw => "raw",
+                        Transport::Compressed => "compressed",
+                    }
+                    .into(),
+                ),
+            ),
+            (
+                "image_reliability",
+                V::String(
+                    match self.image_reliability {
+                        ImageReliability::BestEffort => "best_effort",
+                        ImageReliability::Reliable => "reliable",
+                    }
+                    .into(),
+                ),
+            ),
             ("frame_id", V::String(self.frame_id.clone())),
             ("levels", ints(&self.levels)),
-            ("roi", V::IntegerArray(self.roi.map_or_else(Vec::new, |r| vec![r.x_offset.into(), r.y_offset.into(), r.width.into(), r.height.into()]))),
-            ("transform", V::DoubleArray(self.transform.map_or_else(Vec::new, |t| t.iter().flatten().map(|&x| f64::from(x)).collect()))),
+            (
+                "roi",
+                V::IntegerArray(self.roi.map_or_else(Vec::new, |r| {
+                    vec![r.x_offset.into(), r.y_offset.into(), r.width.into(), r.height.into()]
+                })),
+            ),
+            (
+                "transform",
+                V::DoubleArray(self.transform.map_or_else(Vec::new, |t| {
+                    t.iter().flatten().map(|&x| f64::from(x)).collect()
+                })),
+            ),
             ("iceoryx2", V::Boolean(self.iceoryx2)),
             ("iceoryx2_prefix", V::String(self.iceoryx2_prefix.clone())),
             ("record", V::String(self.record.clone())),
@@ -370,8 +439,14 @@ impl NodeParams {
             ("lazy", V::Boolean(self.lazy)),
             ("diagnostics_period", V::Double(self.diagnostics_period_secs)),
             ("max_pixels", V::Integer(i64::try_from(self.max_pixels).unwrap_or(i64::MAX))),
-            ("max_message_bytes", V::Integer(i64::try_from(self.max_message_bytes).unwrap_or(i64::MAX))),
-            ("record_chunk_bytes", V::Integer(i64::try_from(self.record_chunk_bytes).unwrap_or(i64::MAX))),
+            (
+                "max_message_bytes",
+                V::Integer(i64::try_from(self.max_message_bytes).unwrap_or(i64::MAX)),
+            ),
+            (
+                "record_chunk_bytes",
+                V::Integer(i64::try_from(self.record_chunk_bytes).unwrap_or(i64::MAX)),
+            ),
         ]
     }
 }
@@ -443,7 +518,12 @@ mod tests {
             assert!(err.contains(want), "{name} = {value:?}: {err:?} lacks {want:?}");
         }
         let p = set(&[("levels", V::IntegerArray(vec![2048]))]).expect("parses");
-        assert!(p.level_indices(&[1024, 4096, 16384]).expect_err("not a level").to_string().contains("2048 is not a level"));
+        assert!(
+            p.level_indices(&[1024, 4096, 16384])
+                .expect_err("not a level")
+                .to_string()
+                .contains("2048 is not a level")
+        );
     }
 
     #[test]

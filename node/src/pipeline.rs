@@ -65,7 +65,13 @@ pub struct Pipeline {
 impl Pipeline {
     pub fn new(model: DensePcr) -> Self {
         let n = model.config().levels().len();
-        Self { model, sinks: Vec::new(), publish: vec![true; n], transform: None, sink_errors: Vec::new() }
+        Self {
+            model,
+            sinks: Vec::new(),
+            publish: vec![true; n],
+            transform: None,
+            sink_errors: Vec::new(),
+        }
     }
 
     pub fn add_sink(&mut self, sink: Box<dyn Sink>) {
@@ -98,7 +104,13 @@ impl Pipeline {
         self.sinks.iter().any(|s| s.active())
     }
 
-    fn emit(&mut self, index: usize, pts: &Tensor, frame: &Frame, start: Instant) -> Result<(), PipelineError> {
+    fn emit(
+        &mut self,
+        index: usize,
+        pts: &Tensor,
+        frame: &Frame,
+        start: Instant,
+    ) -> Result<(), PipelineError> {
         if !self.publish.get(index).copied().unwrap_or(false) {
             return Ok(());
         }
@@ -110,7 +122,13 @@ impl Pipeline {
                 *p = [0, 1, 2].map(|r| t[r][0] * x + t[r][1] * y + t[r][2] * z + t[r][3]);
             }
         }
-        let level = Level { index, points: &points, header: &frame.header, sequence: frame.sequence, elapsed: start.elapsed() };
+        let level = Level {
+            index,
+            points: &points,
+            header: &frame.header,
+            sequence: frame.sequence,
+            elapsed: start.elapsed(),
+        };
         for (sink, errors) in self.sinks.iter_mut().zip(self.sink_errors.iter_mut()) {
             if let Err(e) = sink.level(&level) {
                 errors.1 += 1;
@@ -124,7 +142,11 @@ impl Pipeline {
     pub fn process(&mut self, frame: &Frame) -> Result<(), PipelineError> {
         let side = self.model.config().image_side;
         if frame.input.len() != self.model.config().input_len() {
-            return Err(PipelineError::BadInput { got: frame.input.len(), want: self.model.config().input_len(), side });
+            return Err(PipelineError::BadInput {
+                got: frame.input.len(),
+                want: self.model.config().input_len(),
+                side,
+            });
         }
         let start = Instant::now();
         let img = Tensor::from_slice(&frame.input, (1, side, side, 3), &Device::Cpu)?;
@@ -182,7 +204,11 @@ mod tests {
 
     fn pipeline() -> Pipeline {
         let vm = VarMap::new();
-        let model = DensePcr::new(&Config::paper_div(8), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+        let model = DensePcr::new(
+            &Config::paper_div(8),
+            VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
+        )
+        .expect("model");
         Pipeline::new(model)
     }
 
@@ -202,8 +228,11 @@ mod tests {
         p.add_sink(Box::new(Failing));
         p.process(&frame(7)).expect("process");
         let got = seen.lock().expect("lock").clone();
-        let want: Vec<(usize, usize, u64, String)> =
-            [1024, 4096, 16384].iter().enumerate().map(|(i, &n)| (i, n, 7, "camera".to_owned())).collect();
+        let want: Vec<(usize, usize, u64, String)> = [1024, 4096, 16384]
+            .iter()
+            .enumerate()
+            .map(|(i, &n)| (i, n, 7, "camera".to_owned()))
+            .collect();
         assert_eq!(got, want);
         // The failing sink is counted and did not stop the others.
         assert_eq!(p.sink_errors[1], ("failing".to_owned(), 3));

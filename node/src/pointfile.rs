@@ -108,7 +108,9 @@ mod tests {
             let text = String::from_utf8(encode(&PTS, f)).expect("utf8");
             let rows: Vec<[f32; 3]> = text
                 .lines()
-                .filter(|l| l.split(' ').count() == 3 && l.split(' ').all(|t| t.parse::<f32>().is_ok()))
+                .filter(|l| {
+                    l.split(' ').count() == 3 && l.split(' ').all(|t| t.parse::<f32>().is_ok())
+                })
                 .map(|l| {
                     let v: Vec<f32> = l.split(' ').map(|t| t.parse().unwrap_or(f32::NAN)).collect();
                     [v[0], v[1], v[2]]
@@ -122,7 +124,8 @@ mod tests {
     fn pcd_header() {
         let b = encode(&PTS, Format::Pcd);
         let text = String::from_utf8_lossy(&b);
-        for line in ["VERSION 0.7\n", "FIELDS x y z\n", "WIDTH 2\n", "POINTS 2\n", "DATA binary\n"] {
+        for line in ["VERSION 0.7\n", "FIELDS x y z\n", "WIDTH 2\n", "POINTS 2\n", "DATA binary\n"]
+        {
             assert!(text.contains(line), "{line}");
         }
         assert!(b.ends_with(&(-0.1f32).to_le_bytes()));

@@ -77,7 +77,12 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     let bag = crate::bag_cmd::open_bag(&args.input, args.limits)?;
     for f in &bag.files {
         if let Some(stop) = &f.stop {
-            tracing::warn!("{}: damaged at byte {} ({}); replaying what is before it", f.name, stop.offset, stop.reason);
+            tracing::warn!(
+                "{}: damaged at byte {} ({}); replaying what is before it",
+                f.name,
+                stop.offset,
+                stop.reason
+            );
         }
     }
     let launch = Launch::from_ros_args(args.ros_args.as_deref().unwrap_or_default())?;
@@ -87,30 +92,41 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     let node_compressed = launch.topic("image/compressed");
     let remapped = node_input != format!("{}/image", launch.namespace.trim_end_matches('/'));
     let wanted = args.topic.clone().or_else(|| {
-        [&node_input, &node_compressed].into_iter().find(|t| bag.topic(t).is_some()).cloned().or_else(|| remapped.then(|| node_input.clone()))
+        [&node_input, &node_compressed]
+            .into_iter()
+            .find(|t| bag.topic(t).is_some())
+            .cloned()
+            .or_else(|| remapped.then(|| node_input.clone()))
     });
     let topic = match &wanted {
         Some(t) => {
-            let i = bag.topic(t).with_context(|| format!("no topic {t} in {}", args.input.display()))?;
+            let i = bag
+                .topic(t)
+                .with_context(|| format!("no topic {t} in {}", args.input.display()))?;
             if !bag.topics[i].kind.is_some_and(|k| k.is_image()) {
-                bail!("topic {t} is {}, not sensor_msgs/msg/Image or CompressedImage", bag.topics[i].type_name);
+                bail!(
+                    "topic {t} is {}, not sensor_msgs/msg/Image or CompressedImage",
+                    bag.topics[i].type_name
+                );
             }
             i
         }
-        None => bag
-            .topics
-            .iter()
-            .position(|t| t.kind.is_some_and(|k| k.is_image()))
-            .with_context(|| format!("no Image or CompressedImage topic in {}", args.input.display()))?,
+        None => bag.topics.iter().position(|t| t.kind.is_some_and(|k| k.is_image())).with_context(
+            || format!("no Image or CompressedImage topic in {}", args.input.display()),
+        )?,
     };
     let topic_name = bag.topics[topic].name.clone();
     let input_qos = bag.topics[topic].qos.clone().unwrap_or_default();
-    let path = crate::ros_node::resolve_checkpoint(args.checkpoint.clone().or_else(|| launch.params.checkpoint_path()))?;
-    let ck = Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
+    let path = crate::ros_node::resolve_checkpoint(
+        args.checkpoint.clone().or_else(|| launch.params.checkpoint_path()),
+    )?;
+    let ck =
+        Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
     let mut pipeline = Pipeline::new(ck.model()?);
     launch.params.configure(&mut pipeline).context("in the node parameters")?;
     // Every level gets a topic, as the node's recorder gives it; only `levels` get clouds.
-    let level_topics: Vec<String> = pipeline.level_sizes().iter().map(|&n| launch.cloud_topic(n)).collect();
+    let level_topics: Vec<String> =
+        pipeline.level_sizes().iter().map(|&n| launch.cloud_topic(n)).collect();
     let options = WriterOptions { compression: args.compression, ..WriterOptions::default() };
     let recorder = McapRecorder::create(&args.out, options, &level_topics, Qos::reliable(5))?;
     pipeline.add_sink(recorder.sink());

@@ -22,7 +22,8 @@ use std::time::{Duration, SystemTime, UNIX_EPOCH};
 use densepcr_msgs::std_msgs::Header;
 use rerun::blueprint::components::PanelState;
 use rerun::blueprint::{
-    Blueprint, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView, TimePanel, TimeSeriesView, Vertical,
+    Blueprint, Horizontal, SelectionPanel, Spatial2DView, Spatial3DView, TimePanel, TimeSeriesView,
+    Vertical,
 };
 use rerun::{RecordingStream, RecordingStreamBuilder, RecordingStreamError, SpawnError};
 
@@ -106,7 +107,9 @@ impl FromStr for RerunTarget {
         match (verb, arg) {
             ("spawn", None) => Ok(Self::Spawn),
             ("connect", None) => Ok(Self::Connect(DEFAULT_CONNECT_URL.to_owned())),
-            ("connect", Some(addr)) if addr.trim().is_empty() => Ok(Self::Connect(DEFAULT_CONNECT_URL.to_owned())),
+            ("connect", Some(addr)) if addr.trim().is_empty() => {
+                Ok(Self::Connect(DEFAULT_CONNECT_URL.to_owned()))
+            }
             ("connect", Some(addr)) => proxy_url(addr.trim()).map(Self::Connect),
             ("save", None) => Err(RerunTargetError::MissingPath),
             ("save", Some(path)) if path.trim().is_empty() => Err(RerunTargetError::MissingPath),
@@ -128,7 +131,8 @@ impl fmt::Display for RerunTarget {
 
 /// A full proxy URL from what a user types: the URL itself or a bare `HOST:PORT`.
 fn proxy_url(addr: &str) -> Result<String, RerunTargetError> {
-    let url = if addr.contains("://") { addr.to_owned() } else { format!("rerun+http://{addr}/proxy") };
+    let url =
+        if addr.contains("://") { addr.to_owned() } else { format!("rerun+http://{addr}/proxy") };
     let bad = |reason: String| RerunTargetError::BadAddress { addr: addr.to_owned(), reason };
     match url.parse::<rerun::external::re_uri::RedapUri>() {
         Ok(rerun::external::re_uri::RedapUri::Proxy(uri)) => Ok(uri.to_string()),
@@ -235,7 +239,9 @@ impl From<SpawnError> for RerunError {
             SpawnError::ExecutableNotFoundInPath { executable_name, .. } => {
                 Self::ViewerNotInstalled { executable: executable_name }
             }
-            SpawnError::ExecutableNotFound { executable_path } => Self::ViewerMissing { executable: executable_path },
+            SpawnError::ExecutableNotFound { executable_path } => {
+                Self::ViewerMissing { executable: executable_path }
+            }
             other => Self::Spawn(other),
         }
     }
@@ -252,7 +258,8 @@ fn stream_error(e: RecordingStreamError) -> RerunError {
 const LEVEL_COLORS: [[u8; 3]; 4] = [[230, 159, 0], [0, 158, 115], [86, 180, 233], [204, 121, 167]];
 
 /// Turbo-like ramp stops for [`Coloring::ByHeight`], low to high.
-const RAMP: [[u8; 3]; 5] = [[48, 18, 59], [40, 150, 230], [100, 240, 90], [250, 180, 40], [122, 4, 3]];
+const RAMP: [[u8; 3]; 5] =
+    [[48, 18, 59], [40, 150, 230], [100, 240, 90], [250, 180, 40], [122, 4, 3]];
 
 /// The pipeline's Rerun sink. Logging is non-blocking: the SDK batches on its own thread.
 pub struct RerunSink {
@@ -276,7 +283,8 @@ impl RerunSink {
         if let RerunTarget::Save(path) = target
             && let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty())
         {
-            std::fs::create_dir_all(dir).map_err(|source| RerunError::Io { path: dir.to_path_buf(), source })?;
+            std::fs::create_dir_all(dir)
+                .map_err(|source| RerunError::Io { path: dir.to_path_buf(), source })?;
         }
         let rec = match target {
             RerunTarget::Save(path) => builder.save(path.clone()),
@@ -284,7 +292,9 @@ impl RerunSink {
             RerunTarget::Spawn => {
                 let mut opts = rerun::SpawnOptions::default();
                 match &options.viewer_executable {
-                    Some(exe) if exe.contains(std::path::MAIN_SEPARATOR) => opts.executable_path = Some(exe.clone()),
+                    Some(exe) if exe.contains(std::path::MAIN_SEPARATOR) => {
+                        opts.executable_path = Some(exe.clone())
+                    }
                     Some(name) => opts.executable_name = name.clone(),
                     None => {}
                 }
@@ -334,7 +344,14 @@ impl RerunSink {
     }
 
     /// Logs the input image (RGB8, row-major, `width × height × 3` bytes) and its camera.
-    pub fn image(&mut self, rgb: &[u8], width: u32, height: u32, header: &Header, sequence: u64) -> Result<(), RerunError> {
+    pub fn image(
+        &mut self,
+        rgb: &[u8],
+        width: u32,
+        height: u32,
+        header: &Header,
+        sequence: u64,
+    ) -> Result<(), RerunError> {
         if rgb.len() != width as usize * height as usize * 3 {
             return Err(RerunError::BadImage { width, height, got: rgb.len() });
         }
@@ -342,8 +359,9 @@ impl RerunSink {
         if self.pinhole_for != Some((width, height)) {
             let k = self.options.intrinsics.unwrap_or_else(|| Intrinsics::nominal(width, height));
             // Column-major: the third column holds the principal point.
-            let pinhole = rerun::Pinhole::new([[k.fx, 0.0, 0.0], [0.0, k.fy, 0.0], [k.cx, k.cy, 1.0]])
-                .with_resolution([width as f32, height as f32]);
+            let pinhole =
+                rerun::Pinhole::new([[k.fx, 0.0, 0.0], [0.0, k.fy, 0.0], [k.cx, k.cy, 1.0]])
+                    .with_resolution([width as f32, height as f32]);
             self.rec.log(IMAGE_PATH, &pinhole)?;
             self.pinhole_for = Some((width, height));
         }
@@ -355,7 +373,8 @@ impl RerunSink {
     pub fn drops(&mut self, n: u64) -> Result<(), RerunError> {
         if let Some((sequence, stamp)) = self.last_time {
             self.rec.set_time_sequence(FRAME, i64::try_from(sequence).unwrap_or(i64::MAX));
-            self.rec.set_time(SENSOR_TIME, rerun::TimeCell::from_timestamp_nanos_since_epoch(stamp));
+            self.rec
+                .set_time(SENSOR_TIME, rerun::TimeCell::from_timestamp_nanos_since_epoch(stamp));
         }
         self.rec.log(DROPS_PATH, &rerun::Scalars::single(n as f64))?;
         Ok(())
@@ -398,9 +417,11 @@ impl RerunSink {
         let stamp = level.header.stamp.as_nanos();
         // A zero stamp means the source had none: there is no latency to speak of.
         if stamp != 0 {
-            let now = SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
+            let now =
+                SystemTime::now().duration_since(UNIX_EPOCH).map(|d| d.as_nanos()).unwrap_or(0);
             let since = i64::try_from(now).unwrap_or(i64::MAX).saturating_sub(stamp);
-            self.rec.log(since_stamp_latency_path(n), &rerun::Scalars::single(since as f64 / 1e6))?;
+            self.rec
+                .log(since_stamp_latency_path(n), &rerun::Scalars::single(since as f64 / 1e6))?;
         }
         Ok(())
     }
@@ -477,7 +498,12 @@ pub fn blueprint(levels: &[usize]) -> Blueprint {
     let camera = Spatial2DView::new("camera").with_origin(IMAGE_PATH);
     let mut top: Vec<rerun::blueprint::ContainerLike> = vec![camera.into()];
     for &n in levels {
-        top.push(Spatial3DView::new(format!("{n} points")).with_origin("/world").with_contents([cloud_path(n)]).into());
+        top.push(
+            Spatial3DView::new(format!("{n} points"))
+                .with_origin("/world")
+                .with_contents([cloud_path(n)])
+                .into(),
+        );
     }
     let inference = TimeSeriesView::new("inference latency per level (ms)")
         .with_origin("/latency/inference_ms")
@@ -485,7 +511,8 @@ pub fn blueprint(levels: &[usize]) -> Blueprint {
     let since_stamp = TimeSeriesView::new("latency since header stamp (ms)")
         .with_origin("/latency/since_stamp_ms")
         .with_contents(["/latency/since_stamp_ms/**"]);
-    let drops = TimeSeriesView::new("frames dropped").with_origin(DROPS_PATH).with_contents([DROPS_PATH]);
+    let drops =
+        TimeSeriesView::new("frames dropped").with_origin(DROPS_PATH).with_contents([DROPS_PATH]);
     let top = Horizontal::new(top);
     let bottom = Horizontal::new([inference.into(), since_stamp.into(), drops.into()]);
     Blueprint::new(Vertical::new([top.into(), bottom.into()]).with_row_shares([3.0, 1.0]))
@@ -530,7 +557,11 @@ mod tests {
 
     #[test]
     fn targets_round_trip_through_display() {
-        for t in [RerunTarget::Spawn, RerunTarget::Connect(DEFAULT_CONNECT_URL.into()), RerunTarget::Save("a.rrd".into())] {
+        for t in [
+            RerunTarget::Spawn,
+            RerunTarget::Connect(DEFAULT_CONNECT_URL.into()),
+            RerunTarget::Save("a.rrd".into()),
+        ] {
             assert_eq!(t.to_string().parse(), Ok(t));
         }
     }
@@ -545,8 +576,12 @@ mod tests {
 
     #[test]
     fn denser_levels_get_smaller_points() {
-        let cloud = |n: usize| -> Vec<[f32; 3]> { (0..n).map(|i| [(i % 7) as f32 / 6.0, (i % 5) as f32 / 4.0, 0.0]).collect() };
-        let r: Vec<f32> = [1024, 4096, 16384].map(|n| point_radius(&cloud(n)).scene_units().unwrap_or(0.0)).to_vec();
+        let cloud = |n: usize| -> Vec<[f32; 3]> {
+            (0..n).map(|i| [(i % 7) as f32 / 6.0, (i % 5) as f32 / 4.0, 0.0]).collect()
+        };
+        let r: Vec<f32> = [1024, 4096, 16384]
+            .map(|n| point_radius(&cloud(n)).scene_units().unwrap_or(0.0))
+            .to_vec();
         assert!(r[0] > r[1] && r[1] > r[2] && r[2] > 0.0, "{r:?}");
     }
 

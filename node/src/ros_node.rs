@@ -23,8 +23,8 @@ use crate::dds::{CloudPublishers, DdsContext, DdsOptions, InputSubscription};
 use crate::diagnostics::Stats;
 use crate::input::{ImagePayload, InputImage, InputSettings, Prepared, Reject, prepare};
 use crate::mailbox::{Mailbox, Taken};
-use crate::params::{NodeParams, Transport};
 use crate::mcap_sink::McapRecorder;
+use crate::params::{NodeParams, Transport};
 use crate::pipeline::{Level, Pipeline, Sink};
 use densepcr_bags::WriterOptions;
 use densepcr_bags::qos::Qos;
@@ -66,7 +66,9 @@ pub fn resolve_checkpoint(given: Option<PathBuf>) -> Result<PathBuf> {
     match (given, shipped_model()) {
         (Some(p), _) => Ok(p),
         (None, Some(p)) => Ok(p),
-        (None, None) => bail!("no shipped model ({SHIPPED_MODEL}) here or in the checkout this binary was built from; pass --checkpoint FILE (the node: -p checkpoint:=FILE)"),
+        (None, None) => bail!(
+            "no shipped model ({SHIPPED_MODEL}) here or in the checkout this binary was built from; pass --checkpoint FILE (the node: -p checkpoint:=FILE)"
+        ),
     }
 }
 
@@ -125,7 +127,10 @@ impl RateLimited {
         match self.last.get_mut(reason) {
             Some((t, suppressed)) if now.duration_since(*t) < self.every => *suppressed += 1,
             Some((t, suppressed)) => {
-                tracing::warn!("rejected input ({reason}): {msg} [{} more like it not shown]", *suppressed);
+                tracing::warn!(
+                    "rejected input ({reason}): {msg} [{} more like it not shown]",
+                    *suppressed
+                );
                 *t = now;
                 *suppressed = 0;
             }
@@ -156,9 +161,14 @@ impl RunningNode {
     pub fn start(cfg: NodeConfig) -> Result<Self> {
         let NodeConfig { dds, params, remap, extra_sinks } = cfg;
         let ck_path = resolve_checkpoint(params.checkpoint_path())?;
-        let ck = Checkpoint::load(&ck_path, None).with_context(|| format!("loading the model {}", ck_path.display()))?;
+        let ck = Checkpoint::load(&ck_path, None)
+            .with_context(|| format!("loading the model {}", ck_path.display()))?;
         let model = ck.model().context("building the model")?;
-        let model_name = format!("{} ({})", ck.config.name, ck_path.file_name().map_or_else(String::new, |f| f.to_string_lossy().into_owned()));
+        let model_name = format!(
+            "{} ({})",
+            ck.config.name,
+            ck_path.file_name().map_or_else(String::new, |f| f.to_string_lossy().into_owned())
+        );
         let mut pipeline = Pipeline::new(model);
         let sizes = pipeline.level_sizes();
         params.configure(&mut pipeline)?;
@@ -176,18 +186,22 @@ impl RunningNode {
             Transport::Compressed => fq("image/compressed"),
         };
         let published: Vec<usize> = publish.iter().map(|&i| sizes[i]).collect();
-        let cloud_names: Vec<(usize, String)> = published.iter().map(|n| (*n, remap(&format!("{private}/points_{n}")))).collect();
+        let cloud_names: Vec<(usize, String)> =
+            published.iter().map(|n| (*n, remap(&format!("{private}/points_{n}")))).collect();
         let diagnostics_topic = remap("/diagnostics");
 
         let clouds = CloudPublishers::with_names(&ctx, &cloud_names, 2)?;
         pipeline.add_sink(Box::new(clouds));
         if params.iceoryx2 {
             let shm = crate::iox2::Iox2Clouds::new(&params.iceoryx2_prefix, &published)
-                .with_context(|| format!("opening the iceoryx2 services under {:?}", params.iceoryx2_prefix))?;
+                .with_context(|| {
+                    format!("opening the iceoryx2 services under {:?}", params.iceoryx2_prefix)
+                })?;
             tracing::info!("iceoryx2: publishing {}", shm.service_names().join(", "));
             pipeline.add_sink(Box::new(shm));
         }
-        let topics: Vec<String> = sizes.iter().map(|n| remap(&format!("{private}/points_{n}"))).collect();
+        let topics: Vec<String> =
+            sizes.iter().map(|n| remap(&format!("{private}/points_{n}"))).collect();
         let recorder = open_recorder(&params, &topics)?;
         if let Some(r) = &recorder {
             pipeline.add_sink(r.sink());
@@ -208,7 +222,8 @@ impl RunningNode {
         let stats = Arc::new(Mutex::new(Stats::new(&model_name, &input_topic, &sizes)));
         pipeline.add_sink(Box::new(StatsSink(stats.clone())));
 
-        let diagnostics: Publisher<DiagnosticArray> = ctx.publisher(&diagnostics_topic, &crate::dds::cloud_qos(1))?;
+        let diagnostics: Publisher<DiagnosticArray> =
+            ctx.publisher(&diagnostics_topic, &crate::dds::cloud_qos(1))?;
         let reliable = params.image_reliability == crate::params::ImageReliability::Reliable;
         let stop = Arc::new(AtomicBool::new(false));
         let mailbox = Arc::new(Mailbox::new());
@@ -234,20 +249,34 @@ impl RunningNode {
             Transport::Compressed => {
                 let sub = InputSubscription::<CompressedImage>::new(&ctx, &input_topic, reliable)?;
                 let env = receiver_env();
-                Box::new(move || env.run(&sub, InputImage::Compressed, "sensor_msgs/msg/CompressedImage"))
+                Box::new(move || {
+                    env.run(&sub, InputImage::Compressed, "sensor_msgs/msg/CompressedImage")
+                })
             }
         };
-        threads.push(thread::Builder::new().name("receiver".into()).spawn(receiver).context("spawning the receiver")?);
+        threads.push(
+            thread::Builder::new()
+                .name("receiver".into())
+                .spawn(receiver)
+                .context("spawning the receiver")?,
+        );
 
         {
-            let (stop, mailbox, stats, shared, wanted) = (stop.clone(), mailbox.clone(), stats.clone(), shared.clone(), wanted.clone());
+            let (stop, mailbox, stats, shared, wanted) =
+                (stop.clone(), mailbox.clone(), stats.clone(), shared.clone(), wanted.clone());
             let sizes = sizes.clone();
             #[cfg(feature = "rerun")]
             let rerun = rerun.clone();
             #[cfg(not(feature = "rerun"))]
             let rerun = None;
-            let inference = Inference { pipeline, sizes, stop, mailbox, stats, params: shared, wanted, rerun };
-            threads.push(thread::Builder::new().name("inference".into()).spawn(move || inference.run()).context("spawning the inference thread")?);
+            let inference =
+                Inference { pipeline, sizes, stop, mailbox, stats, params: shared, wanted, rerun };
+            threads.push(
+                thread::Builder::new()
+                    .name("inference".into())
+                    .spawn(move || inference.run())
+                    .context("spawning the inference thread")?,
+            );
         }
         let reporter = Reporter {
             stop: stop.clone(),
@@ -260,7 +289,12 @@ impl RunningNode {
             recording: recorder.clone().map(|r| (r, params.record.clone())),
             publisher: diagnostics,
         };
-        threads.push(thread::Builder::new().name("diagnostics".into()).spawn(move || reporter.run()).context("spawning the diagnostics thread")?);
+        threads.push(
+            thread::Builder::new()
+                .name("diagnostics".into())
+                .spawn(move || reporter.run())
+                .context("spawning the diagnostics thread")?,
+        );
         tracing::info!(
             "densepcr node {} up: {} → {} (model {model_name})",
             ctx.private_namespace(),
@@ -316,7 +350,11 @@ impl RunningNode {
 
 /// The node's DDS context, its parameters declared and `ros2 param set` wired to `shared`
 /// (validated on a copy first, so a rejected change leaves nothing half-applied).
-fn node_context(dds: DdsOptions, params: &NodeParams, shared: &Arc<Mutex<NodeParams>>) -> Result<DdsContext> {
+fn node_context(
+    dds: DdsOptions,
+    params: &NodeParams,
+    shared: &Arc<Mutex<NodeParams>>,
+) -> Result<DdsContext> {
     let (validate, apply) = (shared.clone(), shared.clone());
     let declared = params.declarations();
     DdsContext::with_node_options(dds, move |mut o| {
@@ -345,19 +383,26 @@ fn open_recorder(params: &NodeParams, level_topics: &[String]) -> Result<Option<
         return Ok(None);
     }
     let path = PathBuf::from(&params.record);
-    let options = WriterOptions { chunk_size: params.record_chunk_bytes, ..WriterOptions::default() };
-    let r = McapRecorder::create(&path, options, level_topics, Qos::reliable(2)).with_context(|| format!("record: opening {}", path.display()))?;
+    let options =
+        WriterOptions { chunk_size: params.record_chunk_bytes, ..WriterOptions::default() };
+    let r = McapRecorder::create(&path, options, level_topics, Qos::reliable(2))
+        .with_context(|| format!("record: opening {}", path.display()))?;
     tracing::info!("recording inputs and clouds into {}", path.display());
     Ok(Some(r))
 }
 
 /// The `rerun` sink, if asked for.
 #[cfg(feature = "rerun")]
-fn open_rerun(params: &NodeParams, private: &str, levels: &[usize]) -> Result<Option<SharedRerunSink>> {
+fn open_rerun(
+    params: &NodeParams,
+    private: &str,
+    levels: &[usize],
+) -> Result<Option<SharedRerunSink>> {
     if params.rerun.is_empty() {
         return Ok(None);
     }
-    let target: crate::rerun_sink::RerunTarget = params.rerun.parse().map_err(|e| anyhow::anyhow!("rerun: {e}"))?;
+    let target: crate::rerun_sink::RerunTarget =
+        params.rerun.parse().map_err(|e| anyhow::anyhow!("rerun: {e}"))?;
     let options = crate::rerun_sink::RerunOptions {
         recording_name: Some(format!("densepcr {private}")),
         levels: levels.to_vec(),
@@ -396,7 +441,8 @@ impl Reporter {
             }
             let (publishers, subscribers) = {
                 let node = self.ctx.node();
-                let subs: Vec<(usize, usize)> = self.clouds.iter().map(|(n, t)| (*n, node.subscription_count(t))).collect();
+                let subs: Vec<(usize, usize)> =
+                    self.clouds.iter().map(|(n, t)| (*n, node.subscription_count(t))).collect();
                 (node.publisher_count(&self.input), subs)
             };
             let msg = {
@@ -404,7 +450,10 @@ impl Reporter {
                 if let Some(change) = s.set_graph(publishers, &subscribers) {
                     tracing::info!("{change}");
                 }
-                s.recording = self.recording.as_ref().map(|(r, path)| r.stopped().map_or_else(|| Ok(path.clone()), Err));
+                s.recording = self
+                    .recording
+                    .as_ref()
+                    .map(|(r, path)| r.stopped().map_or_else(|| Ok(path.clone()), Err));
                 s.dropped = self.mailbox.dropped();
                 s.report(&node_name, Time::now())
             };
@@ -441,7 +490,11 @@ impl ReceiverEnv {
 
     fn run<M>(&self, sub: &InputSubscription<M>, wrap: fn(M) -> InputImage, type_name: &'static str)
     where
-        M: densepcr_msgs::message::RosMessage + densepcr_bags::BagMessage + ImagePayload + serde::de::DeserializeOwned + 'static,
+        M: densepcr_msgs::message::RosMessage
+            + densepcr_bags::BagMessage
+            + ImagePayload
+            + serde::de::DeserializeOwned
+            + 'static,
     {
         let mut warn = RateLimited::new(Duration::from_secs(5));
         let mut sequence = 0u64;
@@ -458,7 +511,10 @@ impl ReceiverEnv {
                     if let Some((rec, topic, qos)) = &self.record
                         && let Err(e) = rec.record_input(topic, &m, &[*qos])
                     {
-                        *lock(&self.stats).sink_errors.entry("mcap_input".to_owned()).or_default() += 1;
+                        *lock(&self.stats)
+                            .sink_errors
+                            .entry("mcap_input".to_owned())
+                            .or_default() += 1;
                         warn.warn("record_failed", &format!("{e:#}"));
                     }
                     wrap(m)
@@ -514,8 +570,9 @@ impl Inference {
     /// parameter changes (`levels`, `transform`, `lazy`) between frames.
     fn run(self) {
         let Self { mut pipeline, sizes, stop, mailbox, stats, params, wanted, rerun } = self;
-        let (sizes, stop, mailbox, stats, params, wanted, rerun) = (&sizes, &*stop, &*mailbox, &*stats, &*params, &*wanted, rerun.as_ref());
-    let mut last_levels = Vec::new();
+        let (sizes, stop, mailbox, stats, params, wanted, rerun) =
+            (&sizes, &*stop, &*mailbox, &*stats, &*params, &*wanted, rerun.as_ref());
+        let mut last_levels = Vec::new();
         let mut last_transform = None;
         loop {
             let (levels, transform, lazy) = {
@@ -523,7 +580,8 @@ impl Inference {
                 (p.levels.clone(), p.transform, p.lazy)
             };
             if levels != last_levels {
-                let idx: Vec<usize> = levels.iter().filter_map(|n| sizes.iter().position(|m| m == n)).collect();
+                let idx: Vec<usize> =
+                    levels.iter().filter_map(|n| sizes.iter().position(|m| m == n)).collect();
                 pipeline.set_levels(&idx);
                 last_levels = levels;
             }
@@ -544,7 +602,9 @@ impl Inference {
                     #[cfg(feature = "rerun")]
                     if let Some(r) = rerun {
                         let (w, h) = p.crop.dimensions();
-                        if let Err(e) = lock(r).image(p.crop.as_raw(), w, h, &p.frame.header, p.frame.sequence) {
+                        if let Err(e) =
+                            lock(r).image(p.crop.as_raw(), w, h, &p.frame.header, p.frame.sequence)
+                        {
                             tracing::debug!("rerun image: {e}");
                         }
                     }
@@ -571,7 +631,7 @@ impl Inference {
                 break;
             }
         }
-}
+    }
 }
 
 /// Runs the node until `stop` is set (Ctrl-C), then shuts it down.

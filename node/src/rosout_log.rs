@@ -64,6 +64,14 @@ impl<S: Subscriber> Layer<S> for RosoutLayer {
         let Some(handle) = guard.as_ref() else { return };
         let mut msg = Message(String::new());
         event.record(&mut msg);
-        handle.rosout_raw(ros2_client::builtin_interfaces::Time::now(), level, handle.base_name(), &msg.0, meta.file().unwrap_or(""), meta.module_path().unwrap_or(""), meta.line().unwrap_or(0));
+        handle.rosout_raw(
+            ros2_client::builtin_interfaces::Time::now(),
+            level,
+            handle.base_name(),
+            &msg.0,
+            meta.file().unwrap_or(""),
+            meta.module_path().unwrap_or(""),
+            meta.line().unwrap_or(0),
+        );
     }
 }

@@ -86,21 +86,33 @@ pub fn run(args: &SampleBagArgs) -> Result<()> {
     if models.is_empty() {
         bail!("the source has no test-split models");
     }
-    let params = BuildParams { views: 1, points: 256, surface_samples: 1024, image_size: side, supersample: 3, ..BuildParams::default() };
-    let mut w = BagWriter::create(&args.out, WriterOptions::default()).with_context(|| format!("creating {}", args.out.display()))?;
+    let params = BuildParams {
+        views: 1,
+        points: 256,
+        surface_samples: 1024,
+        image_size: side,
+        supersample: 3,
+        ..BuildParams::default()
+    };
+    let mut w = BagWriter::create(&args.out, WriterOptions::default())
+        .with_context(|| format!("creating {}", args.out.display()))?;
     let raw = w.add_topic("/camera/image_raw", Kind::Image, &[Qos::sensor_data()])?;
-    let jpeg = w.add_topic("/camera/image_raw/compressed", Kind::CompressedImage, &[Qos::sensor_data()])?;
+    let jpeg =
+        w.add_topic("/camera/image_raw/compressed", Kind::CompressedImage, &[Qos::sensor_data()])?;
     let info = w.add_topic("/camera/camera_info", Kind::CameraInfo, &[Qos::sensor_data()])?;
     let period_ns = (1e9 / args.rate) as i64;
     for frame in 0..args.frames {
         let index = models[frame % models.len()];
         let m = &source.models()[index];
         let loaded = source.load(index).with_context(|| format!("loading {}", m.id))?;
-        let out = process_mesh(&m.id, loaded.mesh, &params).with_context(|| format!("rendering {}", m.id))?;
-        let (view, record) = out.views.first().zip(out.records.first()).context("no view rendered")?;
+        let out = process_mesh(&m.id, loaded.mesh, &params)
+            .with_context(|| format!("rendering {}", m.id))?;
+        let (view, record) =
+            out.views.first().zip(out.records.first()).context("no view rendered")?;
         // The render fills the centred square; the rest of the wider frame is white, as a
         // camera looking at an object on a white table would see it after cropping.
-        let mut img = image::RgbImage::from_pixel(args.width, args.height, image::Rgb([255, 255, 255]));
+        let mut img =
+            image::RgbImage::from_pixel(args.width, args.height, image::Rgb([255, 255, 255]));
         let (x0, y0) = ((args.width - side) / 2, (args.height - side) / 2);
         image::imageops::overlay(&mut img, view, i64::from(x0), i64::from(y0));
         let stamp = Time::from_nanos(START_NS + frame as i64 * period_ns);
@@ -118,16 +130,33 @@ pub fn run(args: &SampleBagArgs) -> Result<()> {
             p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
             ..CameraInfo::default()
         };
-        let image_msg = Image { header: header.clone(), height: args.height, width: args.width, encoding: "rgb8".into(), is_bigendian: 0, step: args.width * 3, data: img.as_raw().clone() };
+        let image_msg = Image {
+            header: header.clone(),
+            height: args.height,
+            width: args.width,
+            encoding: "rgb8".into(),
+            is_bigendian: 0,
+            step: args.width * 3,
+            data: img.as_raw().clone(),
+        };
         let mut jpeg_bytes = Vec::new();
-        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg_bytes, args.jpeg_quality).encode_image(&img).context("JPEG encoding")?;
-        let compressed = CompressedImage { header, format: "rgb8; jpeg compressed bgr8".into(), data: jpeg_bytes };
+        image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg_bytes, args.jpeg_quality)
+            .encode_image(&img)
+            .context("JPEG encoding")?;
+        let compressed = CompressedImage {
+            header,
+            format: "rgb8; jpeg compressed bgr8".into(),
+            data: jpeg_bytes,
+        };
         // Receive time = stamp + a nominal 5 ms driver latency.
         let log = u64::try_from(stamp.as_nanos() + 5_000_000).unwrap_or(0);
         w.write(info, &cam_info, log)?;
         w.write(raw, &image_msg, log)?;
         w.write(jpeg, &compressed, log)?;
-        println!("frame {frame}: {} ({}, {}) at {}.{:09}", m.name, m.category, m.id, stamp.sec, stamp.nanosec);
+        println!(
+            "frame {frame}: {} ({}, {}) at {}.{:09}",
+            m.name, m.category, m.id, stamp.sec, stamp.nanosec
+        );
     }
     let summary = w.finish()?;
     println!("wrote {} ({} messages)", args.out.display(), summary.messages);

@@ -46,7 +46,8 @@ fn discover(prefix: &str) -> anyhow::Result<Vec<usize>> {
     Iox2Service::list(Config::global_config(), |details| {
         let cfg = &details.static_details;
         if matches!(cfg.messaging_pattern(), StaticPattern::PublishSubscribe(_))
-            && let Some(n) = cfg.name().as_str().strip_prefix(&head).and_then(|n| n.parse::<usize>().ok())
+            && let Some(n) =
+                cfg.name().as_str().strip_prefix(&head).and_then(|n| n.parse::<usize>().ok())
         {
             counts.push(n);
         }
@@ -129,7 +130,8 @@ impl LevelStats {
 }
 
 fn subscribe(node: &Node<Iox2Service>, name: &str) -> anyhow::Result<Option<LevelStats>> {
-    let service_name = ServiceName::new(name).map_err(|e| anyhow::anyhow!("invalid service name `{name}`: {e:?}"))?;
+    let service_name = ServiceName::new(name)
+        .map_err(|e| anyhow::anyhow!("invalid service name `{name}`: {e:?}"))?;
     let service = match node
         .service_builder(&service_name)
         .publish_subscribe::<[f32]>()
@@ -143,7 +145,10 @@ fn subscribe(node: &Node<Iox2Service>, name: &str) -> anyhow::Result<Option<Leve
             "iceoryx2 service `{name}` does not carry densepcr clouds (payload [f32] with user header \
              densepcr::CloudHeader); is another program using this name?"
         ),
-        Err(e) => return Err(anyhow::anyhow!("{e}")).with_context(|| format!("opening iceoryx2 service `{name}`")),
+        Err(e) => {
+            return Err(anyhow::anyhow!("{e}"))
+                .with_context(|| format!("opening iceoryx2 service `{name}`"));
+        }
     };
     let subscriber = service
         .subscriber_builder()
@@ -216,7 +221,11 @@ pub fn run(args: ShmEchoArgs) -> anyhow::Result<ExitCode> {
                     println!(
                         "waiting for iceoryx2 services `{}/points_*`{} (is `densepcr node` running with iceoryx2 on?)",
                         args.prefix,
-                        if args.levels.is_empty() { String::new() } else { format!(" (levels {:?})", args.levels) }
+                        if args.levels.is_empty() {
+                            String::new()
+                        } else {
+                            format!(" (levels {:?})", args.levels)
+                        }
                     );
                     waiting_said = true;
                 }
@@ -225,8 +234,11 @@ pub fn run(args: ShmEchoArgs) -> anyhow::Result<ExitCode> {
         }
 
         for l in &mut levels {
-            while let Some(sample) =
-                l.subscriber.receive().map_err(|e| anyhow::anyhow!("{e}")).with_context(|| format!("receiving on `{}`", l.name))?
+            while let Some(sample) = l
+                .subscriber
+                .receive()
+                .map_err(|e| anyhow::anyhow!("{e}"))
+                .with_context(|| format!("receiving on `{}`", l.name))?
             {
                 let h = *sample.user_header();
                 drop(sample);

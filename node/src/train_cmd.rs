@@ -14,7 +14,9 @@ use clap::Args;
 use densepcr_model::data::{DataError, Dataset, EvalSet, TrainSet, augment};
 use densepcr_model::net::checkpoint::{self, StoredDtype};
 use densepcr_model::net::{Config, DensePcr};
-use densepcr_model::train::{AdamConfig, Batch, BatchSource, Stage, TrainOptions, state, train_with_validation};
+use densepcr_model::train::{
+    AdamConfig, Batch, BatchSource, Stage, TrainOptions, state, train_with_validation,
+};
 
 #[derive(Debug, Args)]
 pub struct TrainArgs {
@@ -188,7 +190,11 @@ impl BatchSource for CacheBatches {
         let images = Tensor::from_vec(images, (batch, 128, 128, 3), &Device::Cpu)?;
         let all = Tensor::from_vec(points, (batch, finest, 3), &Device::Cpu)?;
         // Levels are nested FPS prefixes of the finest cloud.
-        let gt = self.levels.iter().map(|&n| all.narrow(1, 0, n)?.contiguous()).collect::<candle_core::Result<Vec<_>>>()?;
+        let gt = self
+            .levels
+            .iter()
+            .map(|&n| all.narrow(1, 0, n)?.contiguous())
+            .collect::<candle_core::Result<Vec<_>>>()?;
         Ok(Batch { images, gt })
     }
     fn position(&self) -> u64 {
@@ -212,24 +218,33 @@ fn cache_root() -> PathBuf {
 /// same peak RSS (BENCHMARKS.md, "The conv backward as one op, and glibc's mmap threshold"). glibc reads
 /// these variables only at start-up, so `train` re-executes itself once with them set, unless
 /// the user set `MALLOC_MMAP_MAX_` (then nothing is changed).
-pub const MALLOC_ENV: [(&str, &str); 3] =
-    [("MALLOC_MMAP_MAX_", "0"), ("MALLOC_TRIM_THRESHOLD_", "68719476736"), ("MALLOC_TOP_PAD_", "1073741824")];
+pub const MALLOC_ENV: [(&str, &str); 3] = [
+    ("MALLOC_MMAP_MAX_", "0"),
+    ("MALLOC_TRIM_THRESHOLD_", "68719476736"),
+    ("MALLOC_TOP_PAD_", "1073741824"),
+];
 
 pub fn run(args: &TrainArgs) -> Result<()> {
     densepcr_node::reexec::with_env(MALLOC_ENV[0].0, &MALLOC_ENV);
-    let cfg = Config::preset(&args.config)
-        .with_context(|| format!("unknown config {:?}; presets: {}", args.config, Config::PRESETS.join(", ")))?;
+    let cfg = Config::preset(&args.config).with_context(|| {
+        format!("unknown config {:?}; presets: {}", args.config, Config::PRESETS.join(", "))
+    })?;
     let stage: Stage = args.stage.parse().map_err(anyhow::Error::msg)?;
     match (stage, cfg.arch) {
-        (Stage::Psgn, densepcr_model::net::Arch::DensePcr) => bail!("stage psgn trains a psgn-fc config"),
+        (Stage::Psgn, densepcr_model::net::Arch::DensePcr) => {
+            bail!("stage psgn trains a psgn-fc config")
+        }
         (Stage::Base | Stage::Dense(_) | Stage::Finetune, densepcr_model::net::Arch::PsgnFc) => {
             bail!("config {} trains with --stage psgn", cfg.name)
         }
-        (Stage::Dense(i), _) if i >= cfg.dense.len() => bail!("config {} has {} dense stages", cfg.name, cfg.dense.len()),
+        (Stage::Dense(i), _) if i >= cfg.dense.len() => {
+            bail!("config {} has {} dense stages", cfg.name, cfg.dense.len())
+        }
         _ => {}
     }
     let data_dir = args.data.clone().unwrap_or_else(|| cache_root().join("data/sh3d"));
-    let dataset = Dataset::open(&data_dir).with_context(|| format!("opening data cache {}", data_dir.display()))?;
+    let dataset = Dataset::open(&data_dir)
+        .with_context(|| format!("opening data cache {}", data_dir.display()))?;
     let set = dataset.train(args.val_fraction)?;
     let val_set = dataset.validation(args.val_fraction)?;
     if set.is_empty() {
@@ -239,7 +254,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if views == 0 {
         bail!("items in {} have no views", data_dir.display());
     }
-    let state_path = args.state.clone().unwrap_or_else(|| cache_root().join(format!("train/{}.state.safetensors", cfg.name)));
+    let state_path = args
+        .state
+        .clone()
+        .unwrap_or_else(|| cache_root().join(format!("train/{}.state.safetensors", cfg.name)));
     eprintln!(
         "training {} stage {stage} on {} models × {views} views from {}{}; state {}",
         cfg.name,
@@ -254,8 +272,10 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         if state_path.exists() {
             eprintln!("--init {} ignored: resuming {}", init.display(), state_path.display());
         } else {
-            let ck = checkpoint::Checkpoint::load(init, Some(&cfg)).with_context(|| format!("--init {}", init.display()))?;
-            ck.load_into_except(&varmap, &args.init_skip).with_context(|| format!("loading the weights of {}", init.display()))?;
+            let ck = checkpoint::Checkpoint::load(init, Some(&cfg))
+                .with_context(|| format!("--init {}", init.display()))?;
+            ck.load_into_except(&varmap, &args.init_skip)
+                .with_context(|| format!("loading the weights of {}", init.display()))?;
             eprintln!("starting from the weights of {}", init.display());
         }
     }
@@ -270,8 +290,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         mirror,
     };
     let mut source = batches(Set::Train(set), args.seed, args.mirror);
-    let mut validation =
-        (!val_set.is_empty() && args.validate_every > 0).then(|| batches(Set::Validation(val_set), 1, false));
+    let mut validation = (!val_set.is_empty() && args.validate_every > 0)
+        .then(|| batches(Set::Validation(val_set), 1, false));
     // Ctrl-C / SIGTERM: finish the step in progress, save the state, exit 130; a second one quits
     // at once (losing what the last checkpoint does not hold).
     let stop = Arc::new(AtomicBool::new(false));
@@ -300,14 +320,23 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     };
     let bar = indicatif::ProgressBar::new(if args.steps == u64::MAX { 0 } else { args.steps });
     bar.set_style(
-        indicatif::ProgressStyle::with_template("{spinner} step {pos}/{len} {msg} [{elapsed_precise}, eta {eta}]")
-            .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
+        indicatif::ProgressStyle::with_template(
+            "{spinner} step {pos}/{len} {msg} [{elapsed_precise}, eta {eta}]",
+        )
+        .unwrap_or_else(|_| indicatif::ProgressStyle::default_spinner()),
     );
     let mut log = match &args.log {
-        Some(p) => Some(std::fs::OpenOptions::new().create(true).append(true).open(p).with_context(|| format!("{}", p.display()))?),
+        Some(p) => Some(
+            std::fs::OpenOptions::new()
+                .create(true)
+                .append(true)
+                .open(p)
+                .with_context(|| format!("{}", p.display()))?,
+        ),
         None => None,
     };
-    let plot_path = args.plot.clone().or_else(|| args.log.as_ref().map(|l| l.with_extension("png")));
+    let plot_path =
+        args.plot.clone().or_else(|| args.log.as_ref().map(|l| l.with_extension("png")));
     let redraw = || -> Result<()> {
         let (Some(log), Some(png)) = (&args.log, &plot_path) else { return Ok(()) };
         let curves = densepcr_node::curves::read_logs(std::slice::from_ref(log))?;
@@ -327,7 +356,16 @@ pub fn run(args: &TrainArgs) -> Result<()> {
             if let Some(val) = &r.validation {
                 cols.extend(val.iter().map(|(k, v)| format!("val_{k}={v}")));
             }
-            writeln!(f, "{},{},{},{:.3},{}", r.stage, r.step, r.images_seen, r.step_secs, cols.join(",")).ok();
+            writeln!(
+                f,
+                "{},{},{},{:.3},{}",
+                r.stage,
+                r.step,
+                r.images_seen,
+                r.step_secs,
+                cols.join(",")
+            )
+            .ok();
             if r.validation.is_some() {
                 f.flush().ok();
                 if let Err(e) = redraw() {
@@ -340,11 +378,20 @@ pub fn run(args: &TrainArgs) -> Result<()> {
     if let Err(e) = redraw() {
         eprintln!("loss curves not drawn: {e:#}");
     }
-    eprintln!("stage {stage}: {} steps, {} images seen, {:.2} h of training in total", meta.step, meta.images_seen, meta.train_secs / 3600.0);
+    eprintln!(
+        "stage {stage}: {} steps, {} images seen, {:.2} h of training in total",
+        meta.step,
+        meta.images_seen,
+        meta.train_secs / 3600.0
+    );
     if stop.load(Ordering::SeqCst) {
         // Not the end of the budget: no export, and a non-zero status so that scripts running
         // the schedule (scripts/train-shipped) do not take the stage for done.
-        eprintln!("stopped at step {}: state saved in {}; the same command resumes", meta.step, state_path.display());
+        eprintln!(
+            "stopped at step {}: state saved in {}; the same command resumes",
+            meta.step,
+            state_path.display()
+        );
         std::process::exit(130);
     }
     if let Some(out) = &args.export {
@@ -366,11 +413,18 @@ mod tests {
                 assert!((1800..=2200).contains(&n), "seed {seed}, from {start}: {n} of 4000");
                 // Not tied to the position's parity (a batch of 16 would then always mirror the
                 // same slots).
-                let even = (start..start + 4000).step_by(2).filter(|&p| mirror_choice(seed, p)).count();
-                assert!((850..=1150).contains(&even), "seed {seed}, from {start}: {even} of 2000 even positions");
+                let even =
+                    (start..start + 4000).step_by(2).filter(|&p| mirror_choice(seed, p)).count();
+                assert!(
+                    (850..=1150).contains(&even),
+                    "seed {seed}, from {start}: {even} of 2000 even positions"
+                );
             }
         }
         let differ = (0..1000u64).filter(|&p| mirror_choice(0, p) != mirror_choice(1, p)).count();
-        assert!((400..=600).contains(&differ), "seeds 0 and 1 agree too often: {differ} of 1000 differ");
+        assert!(
+            (400..=600).contains(&differ),
+            "seeds 0 and 1 agree too often: {differ} of 1000 differ"
+        );
     }
 }

@@ -8,7 +8,10 @@ fn densepcr(args: &[&str]) -> Output {
 }
 
 fn text(o: &Output) -> (String, String) {
-    (String::from_utf8_lossy(&o.stdout).into_owned(), String::from_utf8_lossy(&o.stderr).into_owned())
+    (
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
 }
 
 #[test]
@@ -16,7 +19,10 @@ fn help_lists_every_subcommand() {
     let o = densepcr(&["--help"]);
     assert!(o.status.success());
     let (out, _) = text(&o);
-    for cmd in ["demo", "node", "infer", "replay", "bag", "data", "train", "curves", "eval", "info", "shm-echo"] {
+    for cmd in [
+        "demo", "node", "infer", "replay", "bag", "data", "train", "curves", "eval", "info",
+        "shm-echo",
+    ] {
         assert!(out.contains(cmd), "--help lacks {cmd}:\n{out}");
     }
     let o = densepcr(&["bag", "--help"]);
@@ -33,25 +39,65 @@ fn data_build_published_sources_say_what_they_need() {
         (&["--source", "pix3d"], "--source pix3d needs --pix3d-dir DIR"),
         (&["--source", "pix3d", "--pix3d-dir", "/nonexistent-densepcr"], "pix3d.json"),
         (&["--source", "shapenet", "--shapenet-dir", "/nonexistent-densepcr"], "not a folder"),
-        (&["--source", "sh3d", "--front", "+x"], "--front applies to --source folder, shapenet and pix3d"),
-        (&["--source", "procedural", "--renderings-dir", "/tmp"], "--renderings-dir is for --source shapenet"),
-        (&["--source", "folder", "--front", "+y"], "not a front axis"),
-        (&["--source", "shapenet"], "or --pointclouds-dir DIR (the published point clouds, with --renderings-dir)"),
-        (&["--source", "folder", "--pointclouds-dir", "/tmp"], "--pointclouds-dir is for --source shapenet"),
-        (&["--source", "pix3d", "--up", "+z"], "--up applies to --source folder"),
-        (&["--source", "folder", "--up", "+z", "--front", "-z"], "`-z` is not a front axis when up is +z"),
-        (&["--source", "folder", "--up", "up"], "is not an axis"),
-        (&["--source", "shapenet", "--shapenet-dir", "/tmp", "--front", "-y"], "`-y` is not a front axis: use +x, -x, +z or -z"),
-        (&["--source", "shapenet", "--pointclouds-dir", "/tmp"], "--pointclouds-dir needs --renderings-dir DIR"),
         (
-            &["--source", "shapenet", "--pointclouds-dir", "/tmp", "--shapenet-dir", "/tmp", "--renderings-dir", "/tmp"],
+            &["--source", "sh3d", "--front", "+x"],
+            "--front applies to --source folder, shapenet and pix3d",
+        ),
+        (
+            &["--source", "procedural", "--renderings-dir", "/tmp"],
+            "--renderings-dir is for --source shapenet",
+        ),
+        (&["--source", "folder", "--front", "+y"], "not a front axis"),
+        (
+            &["--source", "shapenet"],
+            "or --pointclouds-dir DIR (the published point clouds, with --renderings-dir)",
+        ),
+        (
+            &["--source", "folder", "--pointclouds-dir", "/tmp"],
+            "--pointclouds-dir is for --source shapenet",
+        ),
+        (&["--source", "pix3d", "--up", "+z"], "--up applies to --source folder"),
+        (
+            &["--source", "folder", "--up", "+z", "--front", "-z"],
+            "`-z` is not a front axis when up is +z",
+        ),
+        (&["--source", "folder", "--up", "up"], "is not an axis"),
+        (
+            &["--source", "shapenet", "--shapenet-dir", "/tmp", "--front", "-y"],
+            "`-y` is not a front axis: use +x, -x, +z or -z",
+        ),
+        (
+            &["--source", "shapenet", "--pointclouds-dir", "/tmp"],
+            "--pointclouds-dir needs --renderings-dir DIR",
+        ),
+        (
+            &[
+                "--source",
+                "shapenet",
+                "--pointclouds-dir",
+                "/tmp",
+                "--shapenet-dir",
+                "/tmp",
+                "--renderings-dir",
+                "/tmp",
+            ],
             "not both",
         ),
         (
-            &["--source", "shapenet", "--pointclouds-dir", "/nonexistent-densepcr", "--renderings-dir", "/tmp"],
+            &[
+                "--source",
+                "shapenet",
+                "--pointclouds-dir",
+                "/nonexistent-densepcr",
+                "--renderings-dir",
+                "/tmp",
+            ],
             "listing ShapeNet point clouds in /nonexistent-densepcr",
         ),
-        (&["--source", "folder", "--sh3d-default-catalog"], "--sh3d-default-catalog is for --source sh3d"),
+        (
+            &["--source", "folder", "--sh3d-default-catalog"],
+            "--sh3d-default-catalog is for --source sh3d",
+        ),
         (
             &["--source", "sh3d", "--sh3d-default-catalog", "/nonexistent-densepcr.jar"],
             "not found at /nonexistent-densepcr.jar: install it with `apt-get install sweethome3d`",
@@ -71,9 +117,15 @@ fn data_build_published_sources_say_what_they_need() {
 #[test]
 fn data_build_reads_the_jar_default_catalog() {
     let home = std::env::var("HOME").unwrap_or_default();
-    let jars = ["/usr/share/sweethome3d/sweethome3d.jar".to_owned(), format!("{home}/.cache/densepcr/sh3d/root/usr/share/sweethome3d/sweethome3d.jar")];
+    let jars = [
+        "/usr/share/sweethome3d/sweethome3d.jar".to_owned(),
+        format!("{home}/.cache/densepcr/sh3d/root/usr/share/sweethome3d/sweethome3d.jar"),
+    ];
     if !jars.iter().any(|j| std::path::Path::new(j).is_file()) {
-        assert!(std::env::var_os("CI").is_none(), "no Sweet Home 3D jar at {jars:?}; .ci/run extracts it");
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "no Sweet Home 3D jar at {jars:?}; .ci/run extracts it"
+        );
         eprintln!("skipped: no Sweet Home 3D jar");
         return;
     }
@@ -81,15 +133,32 @@ fn data_build_reads_the_jar_default_catalog() {
     let (empty, out) = (dir.join("empty"), dir.join("cache"));
     std::fs::create_dir_all(&empty).unwrap();
     let o = densepcr(&[
-        "data", "build", "--source", "sh3d", "--sh3d-dir", empty.to_str().unwrap(), "--sh3d-default-catalog",
-        "--limit", "2", "--views", "1", "--points", "256", "--surface-samples", "2000", "--supersample", "1",
-        "--out", out.to_str().unwrap(),
+        "data",
+        "build",
+        "--source",
+        "sh3d",
+        "--sh3d-dir",
+        empty.to_str().unwrap(),
+        "--sh3d-default-catalog",
+        "--limit",
+        "2",
+        "--views",
+        "1",
+        "--points",
+        "256",
+        "--surface-samples",
+        "2000",
+        "--supersample",
+        "1",
+        "--out",
+        out.to_str().unwrap(),
     ]);
     let (_, err) = text(&o);
     assert!(o.status.success(), "{err}");
     assert!(err.contains("Sweet Home 3D: 93 models in 1 libraries"), "{err}");
     assert!(err.contains("only the jar's default catalog"), "{err}");
-    let m: serde_json::Value = serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
+    let m: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(out.join("manifest.json")).unwrap()).unwrap();
     assert_eq!(m["source"], "sh3d-default");
     let models = m["models"].as_array().unwrap();
     assert_eq!(models.len(), 2);
@@ -133,7 +202,8 @@ fn info_errors_are_clear() {
     assert_eq!(o.status.code(), Some(1));
     assert!(text(&o).1.contains("/nonexistent/m.safetensors"));
 
-    let junk = std::env::temp_dir().join(format!("densepcr-junk-{}.safetensors", std::process::id()));
+    let junk =
+        std::env::temp_dir().join(format!("densepcr-junk-{}.safetensors", std::process::id()));
     std::fs::write(&junk, b"this is not a checkpoint").expect("write");
     let o = densepcr(&["info", "--checkpoint", junk.to_str().expect("utf8")]);
     std::fs::remove_file(&junk).ok();
@@ -145,7 +215,13 @@ fn info_errors_are_clear() {
 
 #[test]
 fn demo_without_its_parts_says_what_is_missing() {
-    let o = densepcr(&["demo", "--bag", "/nonexistent/sample.mcap", "--checkpoint", "/nonexistent/model.safetensors"]);
+    let o = densepcr(&[
+        "demo",
+        "--bag",
+        "/nonexistent/sample.mcap",
+        "--checkpoint",
+        "/nonexistent/model.safetensors",
+    ]);
     assert_eq!(o.status.code(), Some(1));
     let err = text(&o).1;
     assert!(err.contains("/nonexistent/"), "{err}");
@@ -157,16 +233,53 @@ fn data_build_train_export_info_end_to_end() {
     let dir = std::env::temp_dir().join(format!("densepcr-cli-e2e-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
     let data = dir.join("data");
-    let (d, s, e) = (data.to_str().expect("utf8"), dir.join("state.safetensors"), dir.join("model.safetensors"));
-    let o = densepcr(&["data", "build", "--source", "procedural", "--limit", "6", "--views", "2", "--surface-samples", "20000", "--out", d]);
+    let (d, s, e) = (
+        data.to_str().expect("utf8"),
+        dir.join("state.safetensors"),
+        dir.join("model.safetensors"),
+    );
+    let o = densepcr(&[
+        "data",
+        "build",
+        "--source",
+        "procedural",
+        "--limit",
+        "6",
+        "--views",
+        "2",
+        "--surface-samples",
+        "20000",
+        "--out",
+        d,
+    ]);
     assert!(o.status.success(), "{:?}", text(&o));
     assert!(text(&o).0.contains("all"), "counts table: {:?}", text(&o));
     let log = dir.join("base.csv");
     let train = |steps: &str| {
         densepcr(&[
-            "train", "--data", d, "--config", "paper-div8", "--stage", "base", "--batch", "2", "--steps", steps,
-            "--state", s.to_str().expect("utf8"), "--export", e.to_str().expect("utf8"), "--log", log.to_str().expect("utf8"),
-            "--validate-every", "2", "--validation-batches", "1", "--val-fraction", "0.5",
+            "train",
+            "--data",
+            d,
+            "--config",
+            "paper-div8",
+            "--stage",
+            "base",
+            "--batch",
+            "2",
+            "--steps",
+            steps,
+            "--state",
+            s.to_str().expect("utf8"),
+            "--export",
+            e.to_str().expect("utf8"),
+            "--log",
+            log.to_str().expect("utf8"),
+            "--validate-every",
+            "2",
+            "--validation-batches",
+            "1",
+            "--val-fraction",
+            "0.5",
         ])
     };
     let o = train("2");
@@ -178,13 +291,18 @@ fn data_build_train_export_info_end_to_end() {
     // Its validation lines reach stderr though it is not a terminal (the progress bar is hidden).
     assert!(text(&o).1.contains("step 4 validation: "), "{:?}", text(&o));
     // The log has every step, a validation loss every 2, and its curves beside it as a PNG.
-    let rows: Vec<String> = std::fs::read_to_string(&log).expect("log").lines().map(str::to_owned).collect();
+    let rows: Vec<String> =
+        std::fs::read_to_string(&log).expect("log").lines().map(str::to_owned).collect();
     assert_eq!(rows.len(), 4, "{rows:?}");
-    assert!(rows[1].contains("val_loss=") && rows[3].contains("val_loss=") && !rows[0].contains("val_"), "{rows:?}");
+    assert!(
+        rows[1].contains("val_loss=") && rows[3].contains("val_loss=") && !rows[0].contains("val_"),
+        "{rows:?}"
+    );
     let png = image::open(dir.join("base.png")).expect("train --log draws base.png").into_rgb8();
     assert_eq!(png.dimensions(), (640, 400));
     let curves = dir.join("curves.png");
-    let o = densepcr(&["curves", log.to_str().expect("utf8"), "-o", curves.to_str().expect("utf8")]);
+    let o =
+        densepcr(&["curves", log.to_str().expect("utf8"), "-o", curves.to_str().expect("utf8")]);
     assert!(o.status.success(), "{:?}", text(&o));
     assert!(text(&o).0.contains("base: 4 steps"), "{:?}", text(&o));
     assert!(curves.exists());
@@ -196,35 +314,78 @@ fn data_build_train_export_info_end_to_end() {
     assert_eq!(v["checkpoint"]["metadata"]["densepcr.train.steps"], "4");
     // Evaluation on the test split of the same cache: a table with every level.
     let json = dir.join("eval.json");
-    let o = densepcr(&["eval", "--checkpoint", e.to_str().expect("utf8"), "--data", d, "--no-emd", "--json", json.to_str().expect("utf8")]);
+    let o = densepcr(&[
+        "eval",
+        "--checkpoint",
+        e.to_str().expect("utf8"),
+        "--data",
+        d,
+        "--no-emd",
+        "--json",
+        json.to_str().expect("utf8"),
+    ]);
     assert!(o.status.success(), "{:?}", text(&o));
     let (out, _) = text(&o);
-    assert!(out.contains("CD×100 @1024") && out.contains("CD×100 @16384") && out.contains("mean over categories"), "{out}");
+    assert!(
+        out.contains("CD×100 @1024")
+            && out.contains("CD×100 @16384")
+            && out.contains("mean over categories"),
+        "{out}"
+    );
     assert!(out.contains("F@1% @1024") && out.contains("F@2% @16384"), "{out}");
     // --no-emd: F-score and Chamfer columns only, every row as wide as the header (no NaN cells).
     assert!(!out.contains("EMD") && !out.contains("NaN"), "{out}");
-    let widths: Vec<usize> = out.lines().filter(|l| l.starts_with('|')).map(|l| l.matches('|').count()).collect();
+    let widths: Vec<usize> =
+        out.lines().filter(|l| l.starts_with('|')).map(|l| l.matches('|').count()).collect();
     assert!(widths.len() >= 3 && widths.iter().all(|&w| w == 12), "{out}");
-    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
     assert_eq!(v["levels"], serde_json::json!([1024, 4096, 16384]));
     assert!(v["mean"][2]["chamfer_x100"].as_f64().is_some_and(|x| x.is_finite() && x > 0.0));
     assert!(v["mean"][2]["f1"].as_f64().is_some_and(|x| (0.0..=1.0).contains(&x)), "{v}");
     // The dense stages alone: each given the ground truth's level below, the dense levels scored.
     let o = densepcr(&[
-        "eval", "--checkpoint", e.to_str().expect("utf8"), "--data", d, "--no-emd", "--dense-input", "ground-truth", "--json",
+        "eval",
+        "--checkpoint",
+        e.to_str().expect("utf8"),
+        "--data",
+        d,
+        "--no-emd",
+        "--dense-input",
+        "ground-truth",
+        "--json",
         json.to_str().expect("utf8"),
     ]);
     assert!(o.status.success(), "{:?}", text(&o));
     let (out, _) = text(&o);
-    assert!(out.contains("ground-truth input") && out.contains("F@1% @4096") && !out.contains("@1024"), "{out}");
-    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
+    assert!(
+        out.contains("ground-truth input") && out.contains("F@1% @4096") && !out.contains("@1024"),
+        "{out}"
+    );
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
     assert_eq!(v["levels"], serde_json::json!([4096, 16384]));
     assert_eq!(v["dense_input"], "ground-truth");
     // The retrieval baseline: every level of the nearest train model's ground truth.
-    let o = densepcr(&["eval", "--checkpoint", e.to_str().expect("utf8"), "--data", d, "--no-emd", "--retrieval", "--json", json.to_str().expect("utf8")]);
+    let o = densepcr(&[
+        "eval",
+        "--checkpoint",
+        e.to_str().expect("utf8"),
+        "--data",
+        d,
+        "--no-emd",
+        "--retrieval",
+        "--json",
+        json.to_str().expect("utf8"),
+    ]);
     assert!(o.status.success(), "{:?}", text(&o));
-    assert!(text(&o).0.contains("retrieval baseline") && text(&o).0.contains("F@1% @16384"), "{:?}", text(&o));
-    let v: serde_json::Value = serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
+    assert!(
+        text(&o).0.contains("retrieval baseline") && text(&o).0.contains("F@1% @16384"),
+        "{:?}",
+        text(&o)
+    );
+    let v: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
     assert_eq!(v["method"], "retrieval");
     // Inference on a rendered view writes every level in the asked format.
     let view = std::fs::read_dir(&data)
@@ -235,8 +396,16 @@ fn data_build_train_export_info_end_to_end() {
     let out = dir.join("infer");
     let view2 = view.with_file_name("01.png");
     let o = densepcr(&[
-        "infer", view.to_str().expect("utf8"), view2.to_str().expect("utf8"), "--out", out.to_str().expect("utf8"),
-        "--checkpoint", e.to_str().expect("utf8"), "--format", "ply", "--grid",
+        "infer",
+        view.to_str().expect("utf8"),
+        view2.to_str().expect("utf8"),
+        "--out",
+        out.to_str().expect("utf8"),
+        "--checkpoint",
+        e.to_str().expect("utf8"),
+        "--format",
+        "ply",
+        "--grid",
     ]);
     assert!(o.status.success(), "{:?}", text(&o));
     // --grid: one row per image, each the first row of that image's preview.png.
@@ -245,10 +414,14 @@ fn data_build_train_export_info_end_to_end() {
     for (i, stem) in ["00", "01"].into_iter().enumerate() {
         let p = image::open(out.join(stem).join("preview.png")).expect("preview").into_rgb8();
         let row = image::imageops::crop_imm(&grid, 0, i as u32 * 256, 4 * 256, 256).to_image();
-        assert!(row == image::imageops::crop_imm(&p, 0, 0, 4 * 256, 256).to_image(), "grid row {i} is not {stem}'s preview");
+        assert!(
+            row == image::imageops::crop_imm(&p, 0, 0, 4 * 256, 256).to_image(),
+            "grid row {i} is not {stem}'s preview"
+        );
     }
     for n in [1024, 4096, 16384] {
-        let ply = std::fs::read(out.join("00").join(format!("points_{n}.ply"))).expect("ply written");
+        let ply =
+            std::fs::read(out.join("00").join(format!("points_{n}.ply"))).expect("ply written");
         let head = String::from_utf8_lossy(&ply[..ply.len().min(200)]).into_owned();
         assert!(head.contains(&format!("element vertex {n}\n")), "{head}");
     }
@@ -257,15 +430,31 @@ fn data_build_train_export_info_end_to_end() {
     // --init starts a new state from the exported weights: 0 steps exports the same tensors.
     let (s2, e2) = (dir.join("state2.safetensors"), dir.join("model2.safetensors"));
     let o = densepcr(&[
-        "train", "--data", d, "--config", "paper-div8", "--stage", "base", "--batch", "2", "--steps", "0",
-        "--state", s2.to_str().expect("utf8"), "--init", e.to_str().expect("utf8"), "--export", e2.to_str().expect("utf8"),
+        "train",
+        "--data",
+        d,
+        "--config",
+        "paper-div8",
+        "--stage",
+        "base",
+        "--batch",
+        "2",
+        "--steps",
+        "0",
+        "--state",
+        s2.to_str().expect("utf8"),
+        "--init",
+        e.to_str().expect("utf8"),
+        "--export",
+        e2.to_str().expect("utf8"),
     ]);
     assert!(o.status.success(), "{:?}", text(&o));
     assert!(text(&o).1.contains("starting from the weights of"), "{:?}", text(&o));
     let tensors = |p: &std::path::Path| {
         let bytes = std::fs::read(p).expect("read");
         let st = safetensors::SafeTensors::deserialize(&bytes).expect("safetensors");
-        let mut v: Vec<(String, Vec<u8>)> = st.tensors().into_iter().map(|(n, t)| (n, t.data().to_vec())).collect();
+        let mut v: Vec<(String, Vec<u8>)> =
+            st.tensors().into_iter().map(|(n, t)| (n, t.data().to_vec())).collect();
         v.sort();
         v
     };
@@ -273,13 +462,42 @@ fn data_build_train_export_info_end_to_end() {
     // --mirror trains on left–right mirrored pairs too, and says so.
     let s3 = dir.join("state3.safetensors");
     let o = densepcr(&[
-        "train", "--data", d, "--config", "paper-div8", "--stage", "base", "--batch", "2", "--steps", "2", "--mirror",
-        "--state", s3.to_str().expect("utf8"), "--validate-every", "0",
+        "train",
+        "--data",
+        d,
+        "--config",
+        "paper-div8",
+        "--stage",
+        "base",
+        "--batch",
+        "2",
+        "--steps",
+        "2",
+        "--mirror",
+        "--state",
+        s3.to_str().expect("utf8"),
+        "--validate-every",
+        "0",
     ]);
     assert!(o.status.success(), "{:?}", text(&o));
-    assert!(text(&o).1.contains("half of them mirrored") && text(&o).1.contains("2 steps, 4 images seen"), "{:?}", text(&o));
+    assert!(
+        text(&o).1.contains("half of them mirrored")
+            && text(&o).1.contains("2 steps, 4 images seen"),
+        "{:?}",
+        text(&o)
+    );
     // A stage that does not fit the config is refused clearly.
-    let o = densepcr(&["train", "--data", d, "--config", "paper-div8", "--stage", "psgn", "--steps", "1"]);
+    let o = densepcr(&[
+        "train",
+        "--data",
+        d,
+        "--config",
+        "paper-div8",
+        "--stage",
+        "psgn",
+        "--steps",
+        "1",
+    ]);
     assert_eq!(o.status.code(), Some(1));
     assert!(text(&o).1.contains("psgn-fc"), "{:?}", text(&o));
     std::fs::remove_dir_all(&dir).ok();
@@ -290,7 +508,20 @@ fn tiny_cache(test: &str) -> (std::path::PathBuf, String) {
     let dir = std::env::temp_dir().join(format!("densepcr-cli-{test}-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
     let data = dir.join("data").to_str().expect("utf8").to_owned();
-    let o = densepcr(&["data", "build", "--source", "procedural", "--limit", "3", "--views", "1", "--surface-samples", "20000", "--out", &data]);
+    let o = densepcr(&[
+        "data",
+        "build",
+        "--source",
+        "procedural",
+        "--limit",
+        "3",
+        "--views",
+        "1",
+        "--surface-samples",
+        "20000",
+        "--out",
+        &data,
+    ]);
     assert!(o.status.success(), "{:?}", text(&o));
     (dir, data)
 }
@@ -305,19 +536,41 @@ fn train_hours_leave_out_a_suspension() {
     let budget = 6.0; // seconds of training
     let started = std::time::Instant::now();
     let child = Command::new(env!("CARGO_BIN_EXE_densepcr"))
-        .args(["train", "--data", d, "--config", "paper-div8", "--stage", "base", "--batch", "2", "--validate-every", "0"])
-        .args(["--hours", &format!("{}", budget / 3600.0), "--state", dir.join("s.safetensors").to_str().expect("utf8")])
+        .args([
+            "train",
+            "--data",
+            d,
+            "--config",
+            "paper-div8",
+            "--stage",
+            "base",
+            "--batch",
+            "2",
+            "--validate-every",
+            "0",
+        ])
+        .args([
+            "--hours",
+            &format!("{}", budget / 3600.0),
+            "--state",
+            dir.join("s.safetensors").to_str().expect("utf8"),
+        ])
         .args(["--log", log.to_str().expect("utf8")])
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::piped())
         .spawn()
         .expect("spawn train");
     let pid = child.id().to_string();
-    let signal = |sig: &str| assert!(Command::new("kill").args([sig, &pid]).status().expect("kill").success());
+    let signal = |sig: &str| {
+        assert!(Command::new("kill").args([sig, &pid]).status().expect("kill").success())
+    };
     std::thread::sleep(std::time::Duration::from_secs(2));
     // `train` re-executed itself (same pid) with glibc's mmap use switched off.
     let environ = std::fs::read(format!("/proc/{pid}/environ")).expect("environ");
-    assert!(environ.split(|&b| b == 0).any(|v| v == b"MALLOC_MMAP_MAX_=0"), "no MALLOC_MMAP_MAX_=0 in train's environment");
+    assert!(
+        environ.split(|&b| b == 0).any(|v| v == b"MALLOC_MMAP_MAX_=0"),
+        "no MALLOC_MMAP_MAX_=0 in train's environment"
+    );
     let paused = 8.0;
     signal("-STOP");
     std::thread::sleep(std::time::Duration::from_secs_f64(paused));
@@ -333,9 +586,15 @@ fn train_hours_leave_out_a_suspension() {
     assert!(steps.len() >= 2, "{steps:?}");
     // It trained for its budget after the pause too (wall-clock counting stops right at SIGCONT,
     // ≈ 10 s after the start).
-    assert!(wall > budget + paused - 0.5, "stopped after {wall:.1} s: the pause counted as training");
+    assert!(
+        wall > budget + paused - 0.5,
+        "stopped after {wall:.1} s: the pause counted as training"
+    );
     let longest = steps.iter().copied().fold(0.0, f64::max);
-    assert!(longest < paused / 2.0, "a step logged {longest:.1} s: the pause counted as step time ({steps:?})");
+    assert!(
+        longest < paused / 2.0,
+        "a step logged {longest:.1} s: the pause counted as step time ({steps:?})"
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -345,13 +604,29 @@ fn train_hours_leave_out_a_suspension() {
 fn train_interrupted_saves_its_state_and_resumes() {
     let (dir, data) = tiny_cache("sigint");
     let d = data.as_str();
-    let (state, log, export) = (dir.join("s.safetensors"), dir.join("run.csv"), dir.join("out.safetensors"));
+    let (state, log, export) =
+        (dir.join("s.safetensors"), dir.join("run.csv"), dir.join("out.safetensors"));
     let args = |steps: &str| {
         vec![
-            "train".to_owned(), "--data".into(), d.into(), "--config".into(), "paper-div8".into(), "--stage".into(), "base".into(),
-            "--batch".into(), "2".into(), "--validate-every".into(), "0".into(), "--steps".into(), steps.into(),
-            "--state".into(), state.to_str().expect("utf8").into(), "--log".into(), log.to_str().expect("utf8").into(),
-            "--export".into(), export.to_str().expect("utf8").into(),
+            "train".to_owned(),
+            "--data".into(),
+            d.into(),
+            "--config".into(),
+            "paper-div8".into(),
+            "--stage".into(),
+            "base".into(),
+            "--batch".into(),
+            "2".into(),
+            "--validate-every".into(),
+            "0".into(),
+            "--steps".into(),
+            steps.into(),
+            "--state".into(),
+            state.to_str().expect("utf8").into(),
+            "--log".into(),
+            log.to_str().expect("utf8").into(),
+            "--export".into(),
+            export.to_str().expect("utf8").into(),
         ]
     };
     let child = Command::new(env!("CARGO_BIN_EXE_densepcr"))
@@ -366,20 +641,40 @@ fn train_interrupted_saves_its_state_and_resumes() {
         assert!(t0.elapsed().as_secs() < 300, "no step logged in 300 s");
         std::thread::sleep(std::time::Duration::from_millis(100));
     }
-    assert!(Command::new("kill").args(["-INT", &child.id().to_string()]).status().expect("kill").success());
+    assert!(
+        Command::new("kill")
+            .args(["-INT", &child.id().to_string()])
+            .status()
+            .expect("kill")
+            .success()
+    );
     let o = child.wait_with_output().expect("train");
     let err = String::from_utf8_lossy(&o.stderr).into_owned();
     assert_eq!(o.status.code(), Some(130), "{err}");
     assert!(err.contains("stopped at step"), "{err}");
     assert!(state.exists(), "no state after the interrupt: {err}");
     assert!(!export.exists(), "an interrupted run exported a checkpoint");
-    let stopped_at: u64 = std::fs::read_to_string(&log).expect("log").lines().last().and_then(|l| l.split(',').nth(1)).and_then(|s| s.parse().ok()).expect("step");
+    let stopped_at: u64 = std::fs::read_to_string(&log)
+        .expect("log")
+        .lines()
+        .last()
+        .and_then(|l| l.split(',').nth(1))
+        .and_then(|s| s.parse().ok())
+        .expect("step");
     // The same command with a budget just past that step resumes there and finishes.
     let target = (stopped_at + 1).to_string();
     let o = densepcr(&args(&target).iter().map(String::as_str).collect::<Vec<_>>());
     assert!(o.status.success(), "{:?}", text(&o));
-    let steps: Vec<u64> = std::fs::read_to_string(&log).expect("log").lines().filter_map(|l| l.split(',').nth(1)?.parse().ok()).collect();
-    assert_eq!(steps.last(), Some(&(stopped_at + 1)), "resumed run did not continue from step {stopped_at}: {steps:?}");
+    let steps: Vec<u64> = std::fs::read_to_string(&log)
+        .expect("log")
+        .lines()
+        .filter_map(|l| l.split(',').nth(1)?.parse().ok())
+        .collect();
+    assert_eq!(
+        steps.last(),
+        Some(&(stopped_at + 1)),
+        "resumed run did not continue from step {stopped_at}: {steps:?}"
+    );
     assert!(export.exists(), "the finished run exported nothing");
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -399,8 +694,11 @@ fn the_sample_bag_is_what_its_command_makes() {
             .iter()
             .map(|t| (t.name.clone(), t.type_name.clone(), t.schema.clone(), t.qos_yaml.clone()))
             .collect();
-        let msgs: Vec<(usize, u64, u64, Vec<u8>)> =
-            bag.messages(None).map(|m| m.expect("message")).map(|m| (m.topic, m.log_time, m.publish_time, m.data)).collect();
+        let msgs: Vec<(usize, u64, u64, Vec<u8>)> = bag
+            .messages(None)
+            .map(|m| m.expect("message"))
+            .map(|m| (m.topic, m.log_time, m.publish_time, m.data))
+            .collect();
         (topics, msgs)
     };
     let (made, shipped) = (read(&out), read(&repo().join("bags/samples/sample.mcap")));
@@ -408,7 +706,16 @@ fn the_sample_bag_is_what_its_command_makes() {
     assert_eq!(made.0, shipped.0, "topics differ");
     assert_eq!(made.1.len(), shipped.1.len());
     for (i, (a, b)) in made.1.iter().zip(&shipped.1).enumerate() {
-        assert!(a == b, "message {i} differs (topic {} vs {}, stamps {}/{} vs {}/{})", a.0, b.0, a.1, a.2, b.1, b.2);
+        assert!(
+            a == b,
+            "message {i} differs (topic {} vs {}, stamps {}/{} vs {}/{})",
+            a.0,
+            b.0,
+            a.1,
+            a.2,
+            b.1,
+            b.2
+        );
     }
 }
 
@@ -425,7 +732,10 @@ fn readme_bag_commands_work_on_the_sample_bag() {
     let o = densepcr(&["bag", "info", s]);
     assert!(o.status.success(), "{:?}", text(&o));
     let out = text(&o).0;
-    assert!(out.contains("Topic: /camera/image_raw | Type: sensor_msgs/msg/Image | Count: 8"), "{out}");
+    assert!(
+        out.contains("Topic: /camera/image_raw | Type: sensor_msgs/msg/Image | Count: 8"),
+        "{out}"
+    );
     assert!(out.contains("Profile:           ros2"), "{out}");
     let o = densepcr(&["bag", "check", s, "--warnings"]);
     assert!(o.status.success(), "{:?}", text(&o));
@@ -437,14 +747,35 @@ fn readme_bag_commands_work_on_the_sample_bag() {
     let rec = dir.join("rec.mcap");
     let domain = (60 + std::process::id() % 30).to_string();
     let mut play = Command::new(env!("CARGO_BIN_EXE_densepcr"))
-        .args(["bag", "play", s, "--topics", "/camera/image_raw", "--loop", "--rate", "4", "--localhost-only"])
+        .args([
+            "bag",
+            "play",
+            s,
+            "--topics",
+            "/camera/image_raw",
+            "--loop",
+            "--rate",
+            "4",
+            "--localhost-only",
+        ])
         .env("ROS_DOMAIN_ID", &domain)
         .stdout(std::process::Stdio::null())
         .stderr(std::process::Stdio::null())
         .spawn()
         .expect("bag play");
     let o = Command::new(env!("CARGO_BIN_EXE_densepcr"))
-        .args(["bag", "record", "-o", rec.to_str().expect("utf8"), "/camera/image_raw", "--max-messages", "4", "--duration", "30", "--localhost-only"])
+        .args([
+            "bag",
+            "record",
+            "-o",
+            rec.to_str().expect("utf8"),
+            "/camera/image_raw",
+            "--max-messages",
+            "4",
+            "--duration",
+            "30",
+            "--localhost-only",
+        ])
         .env("ROS_DOMAIN_ID", &domain)
         .output()
         .expect("bag record");
@@ -453,7 +784,11 @@ fn readme_bag_commands_work_on_the_sample_bag() {
     assert!(o.status.success(), "{:?}", text(&o));
     let o = densepcr(&["bag", "info", rec.to_str().expect("utf8")]);
     assert!(o.status.success(), "{:?}", text(&o));
-    assert!(text(&o).0.contains("Topic: /camera/image_raw | Type: sensor_msgs/msg/Image | Count: 4"), "{:?}", text(&o));
+    assert!(
+        text(&o).0.contains("Topic: /camera/image_raw | Type: sensor_msgs/msg/Image | Count: 4"),
+        "{:?}",
+        text(&o)
+    );
     std::fs::remove_dir_all(&dir).ok();
 }
 
@@ -465,9 +800,20 @@ fn infer_writes_a_rerun_recording() {
     let img = repo().join("docs/demo-preview.png");
     let rrd = dir.join("infer.rrd");
     let save = format!("save={}", rrd.display());
-    let o = densepcr(&["infer", img.to_str().expect("utf8"), "--out", dir.to_str().expect("utf8"), "--rerun", &save]);
+    let o = densepcr(&[
+        "infer",
+        img.to_str().expect("utf8"),
+        "--out",
+        dir.to_str().expect("utf8"),
+        "--rerun",
+        &save,
+    ]);
     assert!(o.status.success(), "{:?}", text(&o));
-    assert!(std::fs::metadata(&rrd).map(|m| m.len() > 10_000).unwrap_or(false), "no recording at {}", rrd.display());
+    assert!(
+        std::fs::metadata(&rrd).map(|m| m.len() > 10_000).unwrap_or(false),
+        "no recording at {}",
+        rrd.display()
+    );
     assert!(dir.join("demo-preview/points_16384.ply").exists());
     std::fs::remove_dir_all(&dir).ok();
 }
@@ -479,11 +825,22 @@ fn bag_readers_honour_max_record_bytes() {
     // The sample's chunks are ~75 KB (1.2 MB decompressed): under 4 KiB nothing may be read, and it says why.
     let o = densepcr(&["bag", "check", s, "--max-record-bytes", "4096"]);
     assert_eq!(o.status.code(), Some(1), "{:?}", text(&o));
-    assert!(text(&o).0.contains("over the limit") && text(&o).0.contains("0 messages"), "{:?}", text(&o));
+    assert!(
+        text(&o).0.contains("over the limit") && text(&o).0.contains("0 messages"),
+        "{:?}",
+        text(&o)
+    );
     let o = densepcr(&["bag", "check", s, "--max-record-bytes", "4194304"]);
     assert!(o.status.success() && text(&o).0.contains("24 messages"), "{:?}", text(&o));
     let out = std::env::temp_dir().join(format!("densepcr-limit-{}.mcap", std::process::id()));
-    let o = densepcr(&["replay", s, "--out", out.to_str().expect("utf8"), "--max-record-bytes", "4096"]);
+    let o = densepcr(&[
+        "replay",
+        s,
+        "--out",
+        out.to_str().expect("utf8"),
+        "--max-record-bytes",
+        "4096",
+    ]);
     std::fs::remove_file(&out).ok();
     // Nothing readable under the limit: not even the topics, so replay has nothing to run on.
     assert_eq!(o.status.code(), Some(1), "{:?}", text(&o));

@@ -21,10 +21,7 @@ fn domain(offset: u16) -> u16 {
 
 fn loopback(domain_id: u16, node_name: &str) -> anyhow::Result<DdsContext> {
     DdsContext::new(
-        DdsOptions::default()
-            .domain_id(domain_id)
-            .node_name(node_name)
-            .localhost_only(true),
+        DdsOptions::default().domain_id(domain_id).node_name(node_name).localhost_only(true),
     )
 }
 
@@ -42,24 +39,15 @@ fn cloud_levels_arrive_over_loopback() {
     let mut sink = CloudPublishers::new(&node, &CloudPublishers::LEVELS, 1).expect("publishers");
     assert_eq!(
         sink.topics(),
-        [
-            "/densepcr/points_1024",
-            "/densepcr/points_4096",
-            "/densepcr/points_16384"
-        ]
+        ["/densepcr/points_1024", "/densepcr/points_4096", "/densepcr/points_16384"]
     );
 
     let subs: Vec<Subscription<PointCloud2>> = sink
         .topics()
         .iter()
         .map(|t| {
-            let topic = listener
-                .topic::<PointCloud2>(t, &cloud_qos(5))
-                .expect("topic");
-            assert_eq!(
-                dds_type_name(&topic),
-                "sensor_msgs::msg::dds_::PointCloud2_"
-            );
+            let topic = listener.topic::<PointCloud2>(t, &cloud_qos(5)).expect("topic");
+            assert_eq!(dds_type_name(&topic), "sensor_msgs::msg::dds_::PointCloud2_");
             listener
                 .node()
                 .create_subscription::<PointCloud2>(&topic, Some(cloud_qos(5)))
@@ -81,21 +69,13 @@ fn cloud_levels_arrive_over_loopback() {
     eprintln!("matched after {:?}", start.elapsed());
 
     let header = Header {
-        stamp: Time {
-            sec: 1_700_000_000,
-            nanosec: 123_456_789,
-        },
+        stamp: Time { sec: 1_700_000_000, nanosec: 123_456_789 },
         frame_id: "camera".into(),
     };
     for (index, &n) in CloudPublishers::LEVELS.iter().enumerate() {
         let pts = points(n);
-        let level = Level {
-            index,
-            points: &pts,
-            header: &header,
-            sequence: 3,
-            elapsed: Duration::ZERO,
-        };
+        let level =
+            Level { index, points: &pts, header: &header, sequence: 3, elapsed: Duration::ZERO };
         sink.level(&level).expect("publish");
     }
 
@@ -114,16 +94,22 @@ fn cloud_levels_arrive_over_loopback() {
         stamps.push(info.source_timestamp().expect("source timestamp"));
     }
     // Coarse before fine: each level was written before the next one.
-    assert!(
-        stamps.windows(2).all(|w| w[0] <= w[1]),
-        "source stamps out of order: {stamps:?}"
-    );
+    assert!(stamps.windows(2).all(|w| w[0] <= w[1]), "source stamps out of order: {stamps:?}");
 
     // A level of a size no publisher has (one the `levels` parameter left out) is skipped, and
     // nothing goes out on the other topics.
     let pts = points(10);
     for index in [0, 7] {
-        assert!(sink.level(&Level { index, points: &pts, header: &header, sequence: 4, elapsed: Duration::ZERO }).is_ok());
+        assert!(
+            sink.level(&Level {
+                index,
+                points: &pts,
+                header: &header,
+                sequence: 4,
+                elapsed: Duration::ZERO
+            })
+            .is_ok()
+        );
     }
     std::thread::sleep(Duration::from_millis(300));
     for sub in &subs {
@@ -141,8 +127,11 @@ fn nobody_listening_is_inactive() {
 
 /// Waits (bounded) until every cloud topic has a matched subscription.
 /// One message from each subscription, waiting up to `DISCOVERY` for all of them.
-fn receive_one_each(subs: &[Subscription<PointCloud2>]) -> Vec<Option<(PointCloud2, ros2_client::MessageInfo)>> {
-    let mut got: Vec<Option<(PointCloud2, ros2_client::MessageInfo)>> = subs.iter().map(|_| None).collect();
+fn receive_one_each(
+    subs: &[Subscription<PointCloud2>],
+) -> Vec<Option<(PointCloud2, ros2_client::MessageInfo)>> {
+    let mut got: Vec<Option<(PointCloud2, ros2_client::MessageInfo)>> =
+        subs.iter().map(|_| None).collect();
     let start = Instant::now();
     while got.iter().any(Option::is_none) {
         assert!(
@@ -189,9 +178,7 @@ fn pipeline_publishes_every_level_coarse_to_fine() {
         .topics()
         .iter()
         .map(|t| {
-            let topic = listener
-                .topic::<PointCloud2>(t, &cloud_qos(5))
-                .expect("topic");
+            let topic = listener.topic::<PointCloud2>(t, &cloud_qos(5)).expect("topic");
             listener
                 .node()
                 .create_subscription::<PointCloud2>(&topic, Some(cloud_qos(5)))
@@ -209,13 +196,7 @@ fn pipeline_publishes_every_level_coarse_to_fine() {
     let mut pipeline = Pipeline::new(model);
     pipeline.add_sink(Box::new(sink));
     assert!(pipeline.wanted());
-    let header = Header {
-        stamp: Time {
-            sec: 42,
-            nanosec: 7,
-        },
-        frame_id: "camera_optical".into(),
-    };
+    let header = Header { stamp: Time { sec: 42, nanosec: 7 }, frame_id: "camera_optical".into() };
     let frame = Frame {
         header: header.clone(),
         sequence: 1,
@@ -231,10 +212,7 @@ fn pipeline_publishes_every_level_coarse_to_fine() {
         assert_eq!(cloud.header, header);
         stamps.push(info.source_timestamp().expect("source timestamp"));
     }
-    assert!(
-        stamps.windows(2).all(|w| w[0] <= w[1]),
-        "source stamps out of order: {stamps:?}"
-    );
+    assert!(stamps.windows(2).all(|w| w[0] <= w[1]), "source stamps out of order: {stamps:?}");
 }
 
 #[test]
@@ -247,28 +225,18 @@ fn image_subscription_takes_the_newest() {
     let camera = loopback(d, "camera").expect("camera context");
     let images = ImageSubscription::new(&node, "image", false).expect("image subscription");
     // A reliable camera publisher matches the best-effort subscription.
-    let topic = camera
-        .topic::<Image>("/image", &cloud_qos(1))
-        .expect("topic");
+    let topic = camera.topic::<Image>("/image", &cloud_qos(1)).expect("topic");
     assert_eq!(dds_type_name(&topic), "sensor_msgs::msg::dds_::Image_");
-    let publisher = camera
-        .node()
-        .create_publisher::<Image>(&topic, Some(cloud_qos(1)))
-        .expect("publisher");
+    let publisher =
+        camera.node().create_publisher::<Image>(&topic, Some(cloud_qos(1))).expect("publisher");
 
     let start = Instant::now();
     while publisher.get_subscription_count(&camera.node()) == 0 {
-        assert!(
-            start.elapsed() < DISCOVERY,
-            "image subscription not matched"
-        );
+        assert!(start.elapsed() < DISCOVERY, "image subscription not matched");
         std::thread::sleep(Duration::from_millis(50));
     }
     let image = |sec: i32| Image {
-        header: Header {
-            stamp: Time { sec, nanosec: 0 },
-            frame_id: "camera".into(),
-        },
+        header: Header { stamp: Time { sec, nanosec: 0 }, frame_id: "camera".into() },
         height: 128,
         width: 128,
         encoding: "rgb8".into(),
@@ -277,10 +245,7 @@ fn image_subscription_takes_the_newest() {
         data: vec![sec as u8; 128 * 128 * 3],
     };
     for sec in 1..=3 {
-        publisher
-            .publish(image(sec))
-            .map_err(|e| e.to_string())
-            .expect("publish");
+        publisher.publish(image(sec)).map_err(|e| e.to_string()).expect("publish");
     }
     // Give all three time to arrive, then only the newest is returned.
     let start = Instant::now();
@@ -288,10 +253,7 @@ fn image_subscription_takes_the_newest() {
     while start.elapsed() < Duration::from_secs(2) {
         if let Some((m, _)) = images.take_newest().expect("take") {
             newest = Some(m);
-            if newest
-                .as_ref()
-                .is_some_and(|m: &Image| m.header.stamp.sec == 3)
-            {
+            if newest.as_ref().is_some_and(|m: &Image| m.header.stamp.sec == 3) {
                 break;
             }
         }

@@ -43,7 +43,11 @@ fn cloud(level: usize, seq: u64, n: usize) -> Vec<[f32; 3]> {
     (0..n)
         .map(|i| {
             let t = i as f32 / n as f32;
-            [(t * std::f32::consts::TAU + seq as f32).sin(), t - 0.5 - level as f32, (seq as f32).mul_add(1e-3, t * t) / 3.0]
+            [
+                (t * std::f32::consts::TAU + seq as f32).sin(),
+                t - 0.5 - level as f32,
+                (seq as f32).mul_add(1e-3, t * t) / 3.0,
+            ]
         })
         .collect()
 }
@@ -81,8 +85,16 @@ fn publish_frame(clouds: &mut Iox2Clouds, sizes: &[usize], seq: u64, frame_id: &
     let header = Header { stamp: stamp(seq), frame_id: frame_id.to_owned() };
     for (index, &n) in sizes.iter().enumerate() {
         let points = cloud(index, seq, n);
-        let level = Level { index, points: &points, header: &header, sequence: seq, elapsed: Duration::ZERO };
-        clouds.level(&level).unwrap_or_else(|e| panic!("publishing level {index} of frame {seq}: {e:#}"));
+        let level = Level {
+            index,
+            points: &points,
+            header: &header,
+            sequence: seq,
+            elapsed: Duration::ZERO,
+        };
+        clouds
+            .level(&level)
+            .unwrap_or_else(|e| panic!("publishing level {index} of frame {seq}: {e:#}"));
     }
 }
 
@@ -101,7 +113,8 @@ struct Peer {
 
 impl Peer {
     fn spawn(mut cmd: Command) -> Self {
-        let mut child = cmd.stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn().expect("spawn peer");
+        let mut child =
+            cmd.stdout(Stdio::piped()).stderr(Stdio::inherit()).spawn().expect("spawn peer");
         let out = child.stdout.take().expect("peer stdout");
         let (tx, lines) = channel();
         std::thread::spawn(move || {
@@ -164,7 +177,12 @@ impl Drop for Peer {
 }
 
 /// Publishes frames from `first` on until `peer` exits; returns the last sequence + 1.
-fn publish_until_exit(clouds: &mut Iox2Clouds, peer: &mut Peer, first: u64, out: &mut Vec<String>) -> u64 {
+fn publish_until_exit(
+    clouds: &mut Iox2Clouds,
+    peer: &mut Peer,
+    first: u64,
+    out: &mut Vec<String>,
+) -> u64 {
     let deadline = Instant::now() + PATIENCE;
     let mut seq = first;
     loop {
@@ -200,7 +218,12 @@ fn check_report(r: &Value, published_until: u64) {
     assert_eq!(r["frame_id"], json!(truncated_frame_id()), "{r}");
     // As f32: serde_json's default float parsing may miss the last bit of an f64 (the CRC below
     // checks every float exactly).
-    let first: Vec<f32> = r["first_point"].as_array().expect("first_point").iter().map(|v| v.as_f64().expect("number") as f32).collect();
+    let first: Vec<f32> = r["first_point"]
+        .as_array()
+        .expect("first_point")
+        .iter()
+        .map(|v| v.as_f64().expect("number") as f32)
+        .collect();
     assert_eq!(first, points[0].to_vec(), "{r}");
     assert_eq!(r["crc32"], json!(crc32(&le_bytes(&points))), "floats differ: {r}");
 }
@@ -217,7 +240,10 @@ fn check_every_level(reports: &[Value], per_level: u64, published_until: u64) {
         *seen.entry(r["level"].as_u64().expect("level")).or_insert(0u64) += 1;
     }
     for level in 0..SIZES.len() as u64 {
-        assert!(seen.get(&level).copied().unwrap_or(0) >= per_level, "level {level}: {seen:?} of {per_level}");
+        assert!(
+            seen.get(&level).copied().unwrap_or(0) >= per_level,
+            "level {level}: {seen:?} of {per_level}"
+        );
     }
 }
 
@@ -246,11 +272,21 @@ fn child_process_entry() {
     }
 }
 
-fn open_level(node: &Node<ipc::Service>, prefix: &str, n: usize) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], CloudHeader> {
+fn open_level(
+    node: &Node<ipc::Service>,
+    prefix: &str,
+    n: usize,
+) -> iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, [f32], CloudHeader>
+{
     let name = ServiceName::new(&service_name(prefix, n)).expect("service name");
     let deadline = Instant::now() + PATIENCE;
     loop {
-        match node.service_builder(&name).publish_subscribe::<[f32]>().user_header::<CloudHeader>().open() {
+        match node
+            .service_builder(&name)
+            .publish_subscribe::<[f32]>()
+            .user_header::<CloudHeader>()
+            .open()
+        {
             Ok(s) => return s,
             Err(e) if Instant::now() > deadline => panic!("service {name} not there: {e}"),
             Err(e) => {
@@ -283,7 +319,8 @@ fn report(prefix: &str, h: &CloudHeader, payload: &[f32]) -> Value {
 fn child_subscriber(prefix: &str, count: u64, hold: bool) {
     let node = NodeBuilder::new().create::<ipc::Service>().expect("node");
     let services: Vec<_> = SIZES.iter().map(|&n| open_level(&node, prefix, n)).collect();
-    let subs: Vec<_> = services.iter().map(|s| s.subscriber_builder().create().expect("subscriber")).collect();
+    let subs: Vec<_> =
+        services.iter().map(|s| s.subscriber_builder().create().expect("subscriber")).collect();
     println!("IOX2 ready");
     let mut got = vec![0u64; subs.len()];
     let mut held = Vec::new();
@@ -372,7 +409,8 @@ fn the_python_binding_reads_every_level_exactly() {
     }
     let status = peer.child.wait().expect("status");
     assert!(status.success(), "iox2_consumer.py failed: {status}\n{}", lines.join("\n"));
-    let reports: Vec<Value> = lines.iter().map(|l| serde_json::from_str(l).expect("JSON line")).collect();
+    let reports: Vec<Value> =
+        lines.iter().map(|l| serde_json::from_str(l).expect("JSON line")).collect();
     check_every_level(&reports, 3, seq);
     drop(clouds);
     let _ = remove_stale_nodes();
@@ -421,7 +459,10 @@ fn a_consumer_killed_while_holding_samples_blocks_nothing() {
     let mut out = Vec::new();
     let until = publish_until_exit(&mut clouds, &mut fresh, seq, &mut out);
     let reports = parse(&out, "cloud ");
-    assert!(reports.iter().all(|r| r["sequence"].as_u64().expect("seq") >= seq), "old samples reached the new consumer");
+    assert!(
+        reports.iter().all(|r| r["sequence"].as_u64().expect("seq") >= seq),
+        "old samples reached the new consumer"
+    );
     check_every_level(&reports, 3, until);
     drop(clouds);
     let _ = remove_stale_nodes();
@@ -467,7 +508,10 @@ fn a_killed_publisher_is_replaced_cleanly() {
                 if h.frame_id() == Some(want_frame.as_str()) {
                     assert_eq!((h.level, h.point_count), (2, SIZES[2] as u32));
                     assert_eq!(h.stamp(), stamp(h.sequence));
-                    assert!(s.payload() == cloud(2, h.sequence, SIZES[2]).as_flattened(), "round {round}: floats");
+                    assert!(
+                        s.payload() == cloud(2, h.sequence, SIZES[2]).as_flattened(),
+                        "round {round}: floats"
+                    );
                     from_this_run += 1;
                 }
             } else {
@@ -479,7 +523,10 @@ fn a_killed_publisher_is_replaced_cleanly() {
         publisher.wait_for_line("started");
         // Whoever cleaned up (the new publisher at start, or iceoryx2 itself), nothing of the
         // killed process is left registered.
-        assert!(!registered_pids().contains(&pid), "round {round}: dead publisher {pid} still registered");
+        assert!(
+            !registered_pids().contains(&pid),
+            "round {round}: dead publisher {pid} still registered"
+        );
     }
     publisher.kill();
     drop(subscriber);

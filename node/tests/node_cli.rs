@@ -15,7 +15,9 @@ use densepcr_model::net::{Config, DensePcr};
 
 fn bin() -> Command {
     let mut c = Command::new(env!("CARGO_BIN_EXE_densepcr"));
-    c.env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST").env("ROS_DOMAIN_ID", domain().to_string()).env_remove("RUST_LOG");
+    c.env("ROS_AUTOMATIC_DISCOVERY_RANGE", "LOCALHOST")
+        .env("ROS_DOMAIN_ID", domain().to_string())
+        .env_remove("RUST_LOG");
     c
 }
 
@@ -45,14 +47,23 @@ fn fails_with(args: &[&str], want: &str) {
 
 #[test]
 fn bad_arguments_and_parameters_are_named() {
-    fails_with(&["--ros-args", "-p", "imgae_transport:=raw"], "unknown parameter \"imgae_transport\"");
+    fails_with(
+        &["--ros-args", "-p", "imgae_transport:=raw"],
+        "unknown parameter \"imgae_transport\"",
+    );
     fails_with(&["--ros-args", "-p", "image_transport:=theora"], "not raw or compressed");
     fails_with(&["--ros-args", "-p"], "-p");
     fails_with(&["--ros-args", "--frobnicate"], "--frobnicate");
     fails_with(&["--ros-args", "-r", "__ns:=bad//ns"], "namespace");
     fails_with(&["extra"], "unexpected argument \"extra\"");
-    fails_with(&["--ros-args", "--params-file", "/nonexistent/params.yaml"], "/nonexistent/params.yaml");
-    fails_with(&["--ros-args", "-p", "checkpoint:=/nonexistent/model.safetensors"], "/nonexistent/model.safetensors");
+    fails_with(
+        &["--ros-args", "--params-file", "/nonexistent/params.yaml"],
+        "/nonexistent/params.yaml",
+    );
+    fails_with(
+        &["--ros-args", "-p", "checkpoint:=/nonexistent/model.safetensors"],
+        "/nonexistent/model.safetensors",
+    );
     let ck = format!("checkpoint:={}", checkpoint().display());
     fails_with(&["--ros-args", "-p", &ck, "-p", "levels:=[2048]"], "2048 is not a level");
 }
@@ -61,7 +72,16 @@ fn bad_arguments_and_parameters_are_named() {
 fn stops_on(signal: &str) {
     let ck = checkpoint();
     let mut child = bin()
-        .args(["node", "--ros-args", "-p", &format!("checkpoint:={}", ck.display()), "-p", "iceoryx2:=false", "-r", &format!("__node:=densepcr_{}", signal.to_lowercase())])
+        .args([
+            "node",
+            "--ros-args",
+            "-p",
+            &format!("checkpoint:={}", ck.display()),
+            "-p",
+            "iceoryx2:=false",
+            "-r",
+            &format!("__node:=densepcr_{}", signal.to_lowercase()),
+        ])
         .stderr(Stdio::piped())
         .spawn()
         .expect("node starts");
@@ -77,13 +97,21 @@ fn stops_on(signal: &str) {
         }
         assert!(start.elapsed() < Duration::from_secs(60), "{seen:?}");
     }
-    assert!(seen.last().is_some_and(|l| l.contains(&format!("/densepcr_{}", signal.to_lowercase()))), "{seen:?}");
+    assert!(
+        seen.last().is_some_and(|l| l.contains(&format!("/densepcr_{}", signal.to_lowercase()))),
+        "{seen:?}"
+    );
     let pid = child.id().to_string();
     // The node re-executed itself with two malloc arenas (same pid, same arguments).
     let environ = std::fs::read(format!("/proc/{pid}/environ")).expect("environ");
-    assert!(environ.split(|&b| b == 0).any(|v| v == b"MALLOC_ARENA_MAX=2"), "no MALLOC_ARENA_MAX=2 in the node's environment");
+    assert!(
+        environ.split(|&b| b == 0).any(|v| v == b"MALLOC_ARENA_MAX=2"),
+        "no MALLOC_ARENA_MAX=2 in the node's environment"
+    );
     let sent = Instant::now();
-    assert!(Command::new("kill").args([&format!("-{signal}"), &pid]).status().expect("kill").success());
+    assert!(
+        Command::new("kill").args([&format!("-{signal}"), &pid]).status().expect("kill").success()
+    );
     let deadline = Instant::now() + Duration::from_secs(5);
     let status = loop {
         if let Some(s) = child.try_wait().expect("wait") {
@@ -125,14 +153,19 @@ fn broken_checkpoints_are_refused_clearly_by_every_command() {
     let wrong_arch = {
         // paper-div4's tensors under paper-div8's config: every shape disagrees.
         let vm = VarMap::new();
-        DensePcr::new(&Config::paper_div(4), VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu)).expect("model");
+        DensePcr::new(
+            &Config::paper_div(4),
+            VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu),
+        )
+        .expect("model");
         let p = dir.join("wrong-arch.safetensors");
         save(&vm, &Config::paper_div(8), &BTreeMap::new(), StoredDtype::F32, &p).expect("save");
         std::fs::read(&p).expect("read")
     };
     let foreign = {
         let data = vec![0u8; 16];
-        let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![2, 2], &data).expect("view");
+        let view = safetensors::tensor::TensorView::new(safetensors::Dtype::F32, vec![2, 2], &data)
+            .expect("view");
         safetensors::serialize([("weight", view)], None).expect("serialize")
     };
     let cases: [(&str, Vec<u8>, &str); 5] = [
@@ -151,17 +184,50 @@ fn broken_checkpoints_are_refused_clearly_by_every_command() {
         let ck_s = ck.to_str().expect("utf8");
         let out_dir = dir.join(format!("out-{name}"));
         let runs: [Vec<String>; 5] = [
-            ["node", "--ros-args", "-p"].iter().map(|s| s.to_string()).chain([format!("checkpoint:={ck_s}")]).collect(),
-            ["average", checkpoint().to_str().unwrap(), ck_s, "-o", out_dir.join("a.safetensors").to_str().unwrap()].map(String::from).to_vec(),
-            ["replay", sample, "--out", out_dir.join("r.mcap").to_str().unwrap(), "--checkpoint", ck_s].map(String::from).to_vec(),
-            ["infer", image.to_str().unwrap(), "--out", out_dir.to_str().unwrap(), "--checkpoint", ck_s].map(String::from).to_vec(),
+            ["node", "--ros-args", "-p"]
+                .iter()
+                .map(|s| s.to_string())
+                .chain([format!("checkpoint:={ck_s}")])
+                .collect(),
+            [
+                "average",
+                checkpoint().to_str().unwrap(),
+                ck_s,
+                "-o",
+                out_dir.join("a.safetensors").to_str().unwrap(),
+            ]
+            .map(String::from)
+            .to_vec(),
+            [
+                "replay",
+                sample,
+                "--out",
+                out_dir.join("r.mcap").to_str().unwrap(),
+                "--checkpoint",
+                ck_s,
+            ]
+            .map(String::from)
+            .to_vec(),
+            [
+                "infer",
+                image.to_str().unwrap(),
+                "--out",
+                out_dir.to_str().unwrap(),
+                "--checkpoint",
+                ck_s,
+            ]
+            .map(String::from)
+            .to_vec(),
             ["info", "--checkpoint", ck_s].map(String::from).to_vec(),
         ];
         for args in runs {
             let out = bin().args(&args).output().expect("runs");
             let err = String::from_utf8_lossy(&out.stderr);
             assert_eq!(out.status.code(), Some(1), "{name}: {args:?}: {err}");
-            assert!(err.contains(ck_s) && err.contains(reason), "{name}: {args:?}: {err:?} lacks the path or {reason:?}");
+            assert!(
+                err.contains(ck_s) && err.contains(reason),
+                "{name}: {args:?}: {err:?} lacks the path or {reason:?}"
+            );
             assert!(!err.contains("panicked"), "{name}: {args:?}: {err}");
         }
         assert!(!out_dir.join("r.mcap").exists(), "{name}: replay left an output behind");
@@ -184,17 +250,30 @@ fn a_node_killed_while_recording_leaves_a_recoverable_bag() {
     let d = domain() + 1;
     let mut child = bin()
         .env("ROS_DOMAIN_ID", d.to_string())
-        .args(["node", "--ros-args", "-p", &format!("checkpoint:={}", checkpoint().display()), "-p", "iceoryx2:=false"])
+        .args([
+            "node",
+            "--ros-args",
+            "-p",
+            &format!("checkpoint:={}", checkpoint().display()),
+            "-p",
+            "iceoryx2:=false",
+        ])
         .args(["-p", &format!("record:={}", bag.display()), "-r", "__node:=densepcr_killed"])
         .stderr(Stdio::null())
         .spawn()
         .expect("node starts");
-    let ctx = DdsContext::new(DdsOptions::default().domain_id(d).node_name("camera").localhost_only(true)).expect("dds");
+    let ctx = DdsContext::new(
+        DdsOptions::default().domain_id(d).node_name("camera").localhost_only(true),
+    )
+    .expect("dds");
     let cam = ctx.publisher::<Image>("/image", &sensor_data_qos()).expect("camera");
-    let t = ctx.topic::<PointCloud2>("/densepcr_killed/points_16384", &cloud_qos(5)).expect("topic");
-    let finest = ctx.node().create_subscription::<PointCloud2>(&t, Some(cloud_qos(5))).expect("sub");
+    let t =
+        ctx.topic::<PointCloud2>("/densepcr_killed/points_16384", &cloud_qos(5)).expect("topic");
+    let finest =
+        ctx.node().create_subscription::<PointCloud2>(&t, Some(cloud_qos(5))).expect("sub");
     // Frames until well past a few 1 MiB chunks (each frame records ~360 KB), one at a time.
-    let (mut seen, mut sec, mut sent, mut clouds) = (std::collections::BTreeSet::new(), 1, 0u64, 0u64);
+    let (mut seen, mut sec, mut sent, mut clouds) =
+        (std::collections::BTreeSet::new(), 1, 0u64, 0u64);
     let start = Instant::now();
     while seen.len() < 12 {
         assert!(start.elapsed() < Duration::from_secs(120), "only {} frames came back", seen.len());
@@ -216,7 +295,12 @@ fn a_node_killed_while_recording_leaves_a_recoverable_bag() {
 
     let bytes = std::fs::read(&bag).expect("the killed bag");
     let mut in_complete_chunks = 0u64;
-    for r in mcap::read::ChunkFlattener::new_with_options(&bytes, mcap::read::Options::IgnoreEndMagic.into()).expect("magic") {
+    for r in mcap::read::ChunkFlattener::new_with_options(
+        &bytes,
+        mcap::read::Options::IgnoreEndMagic.into(),
+    )
+    .expect("magic")
+    {
         match r {
             Ok(mcap::records::Record::Message { .. }) => in_complete_chunks += 1,
             Ok(_) => {}
@@ -224,12 +308,21 @@ fn a_node_killed_while_recording_leaves_a_recoverable_bag() {
         }
     }
     let fixed = dir.join("recovered.mcap");
-    let out = bin().args(["bag", "recover", bag.to_str().unwrap(), fixed.to_str().unwrap()]).output().expect("recover");
-    let text = String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
+    let out = bin()
+        .args(["bag", "recover", bag.to_str().unwrap(), fixed.to_str().unwrap()])
+        .output()
+        .expect("recover");
+    let text =
+        String::from_utf8_lossy(&out.stdout).into_owned() + &String::from_utf8_lossy(&out.stderr);
     assert!(out.status.success(), "{text}");
-    let back = densepcr_bags::read::read_all(&std::fs::read(&fixed).expect("recovered")).expect("valid");
+    let back =
+        densepcr_bags::read::read_all(&std::fs::read(&fixed).expect("recovered")).expect("valid");
     assert!(back.complete && back.undecodable == 0, "{back:?}");
-    assert!(back.messages >= in_complete_chunks && in_complete_chunks > 0, "{} saved, {in_complete_chunks} in complete chunks", back.messages);
+    assert!(
+        back.messages >= in_complete_chunks && in_complete_chunks > 0,
+        "{} saved, {in_complete_chunks} in complete chunks",
+        back.messages
+    );
     assert!(text.contains(&format!("saved {}", back.messages)), "{text}");
     let check = bin().args(["bag", "check", fixed.to_str().unwrap()]).output().expect("check");
     assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stdout));
@@ -257,7 +350,14 @@ fn the_readme_jpeg_line_and_bag_play_clock_work_as_written() {
     let mut node = bin()
         .env("ROS_DOMAIN_ID", &d)
         .args(["node", "--ros-args", "-r", "image/compressed:=/camera/image_raw/compressed"])
-        .args(["-p", "image_transport:=compressed", "-p", "levels:=[1024, 4096]", "-p", &format!("record:={}", run.display())])
+        .args([
+            "-p",
+            "image_transport:=compressed",
+            "-p",
+            "levels:=[1024, 4096]",
+            "-p",
+            &format!("record:={}", run.display()),
+        ])
         .args(["-p", "iceoryx2:=false", "-r", "__node:=densepcr_jpeg"])
         .stderr(Stdio::piped())
         .spawn()
@@ -270,22 +370,51 @@ fn the_readme_jpeg_line_and_bag_play_clock_work_as_written() {
         }
     }
     std::thread::spawn(move || lines.for_each(drop)); // keep draining so the node never blocks
-    let sample = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bags/samples/sample.mcap");
+    let sample =
+        std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("../bags/samples/sample.mcap");
     let mut play = bin()
         .env("ROS_DOMAIN_ID", &d)
-        .args(["bag", "play", sample.to_str().unwrap(), "--topics", "/camera/image_raw/compressed", "--rate", "2", "--loop", "--clock", "--localhost-only"])
+        .args([
+            "bag",
+            "play",
+            sample.to_str().unwrap(),
+            "--topics",
+            "/camera/image_raw/compressed",
+            "--rate",
+            "2",
+            "--loop",
+            "--clock",
+            "--localhost-only",
+        ])
         .stdout(Stdio::null())
         .stderr(Stdio::null())
         .spawn()
         .expect("bag play");
     let rec = bin()
         .env("ROS_DOMAIN_ID", &d)
-        .args(["bag", "record", "-o", clk.to_str().unwrap(), "/clock", "--max-messages", "20", "--duration", "60", "--localhost-only"])
+        .args([
+            "bag",
+            "record",
+            "-o",
+            clk.to_str().unwrap(),
+            "/clock",
+            "--max-messages",
+            "20",
+            "--duration",
+            "60",
+            "--localhost-only",
+        ])
         .output()
         .expect("bag record");
     // At rate 2 the 8 frames (4 s of bag) loop every 2 s; give the node a few of them.
     std::thread::sleep(Duration::from_secs(6));
-    assert!(Command::new("kill").args(["-INT", &node.id().to_string()]).status().expect("kill").success());
+    assert!(
+        Command::new("kill")
+            .args(["-INT", &node.id().to_string()])
+            .status()
+            .expect("kill")
+            .success()
+    );
     let status = node.wait().expect("node exits");
     let _ = play.kill();
     let _ = play.wait();
@@ -298,9 +427,14 @@ fn the_readme_jpeg_line_and_bag_play_clock_work_as_written() {
     let bag = densepcr_bags::read::Bag::open(&run).expect("the node's bag");
     let names: Vec<&str> = bag.topics.iter().map(|t| t.name.as_str()).collect();
     assert!(count(&bag, "/camera/image_raw/compressed") >= 2, "{names:?}");
-    let (n1, n4) = (count(&bag, "/densepcr_jpeg/points_1024"), count(&bag, "/densepcr_jpeg/points_4096"));
+    let (n1, n4) =
+        (count(&bag, "/densepcr_jpeg/points_1024"), count(&bag, "/densepcr_jpeg/points_4096"));
     assert!(n1 >= 2 && n4 >= 2, "levels recorded: 1024 ×{n1}, 4096 ×{n4} ({names:?})");
-    assert_eq!(count(&bag, "/densepcr_jpeg/points_16384"), 0, "levels:=[1024, 4096] still produced 16384 ({names:?})");
+    assert_eq!(
+        count(&bag, "/densepcr_jpeg/points_16384"),
+        0,
+        "levels:=[1024, 4096] still produced 16384 ({names:?})"
+    );
     let clock = densepcr_bags::read::Bag::open(&clk).expect("the /clock bag");
     assert_eq!(clock.topics.first().map(|t| t.type_name.as_str()), Some("rosgraph_msgs/msg/Clock"));
     assert_eq!(clock.message_count(), 20);
@@ -311,7 +445,10 @@ fn the_readme_jpeg_line_and_bag_play_clock_work_as_written() {
 fn test_image(sec: i32) -> densepcr_msgs::sensor_msgs::Image {
     let (w, h) = (96, 64);
     densepcr_msgs::sensor_msgs::Image {
-        header: densepcr_msgs::std_msgs::Header { stamp: densepcr_msgs::builtin_interfaces::Time { sec, nanosec: 0 }, frame_id: "cam".into() },
+        header: densepcr_msgs::std_msgs::Header {
+            stamp: densepcr_msgs::builtin_interfaces::Time { sec, nanosec: 0 },
+            frame_id: "cam".into(),
+        },
         height: h,
         width: w,
         encoding: "rgb8".into(),
@@ -322,11 +459,18 @@ fn test_image(sec: i32) -> densepcr_msgs::sensor_msgs::Image {
 }
 
 /// Feeds `/image` of domain `d` with small frames until `stop` is set.
-fn feed_images(d: u16, topic: &'static str, stop: std::sync::Arc<std::sync::atomic::AtomicBool>) -> std::thread::JoinHandle<()> {
+fn feed_images(
+    d: u16,
+    topic: &'static str,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<()> {
     use densepcr_msgs::sensor_msgs::Image;
     use densepcr_node::dds::{DdsContext, DdsOptions, sensor_data_qos};
     std::thread::spawn(move || {
-        let ctx = DdsContext::new(DdsOptions::default().domain_id(d).node_name("camera").localhost_only(true)).expect("dds");
+        let ctx = DdsContext::new(
+            DdsOptions::default().domain_id(d).node_name("camera").localhost_only(true),
+        )
+        .expect("dds");
         let cam = ctx.publisher::<Image>(topic, &sensor_data_qos()).expect("camera");
         let mut sec = 1;
         while !stop.load(std::sync::atomic::Ordering::Relaxed) {
@@ -364,8 +508,22 @@ fn shm_echo_sees_the_node_and_its_replacement_after_sigkill() {
         child
     };
     let echo = || {
-        let o = bin().args(["shm-echo", "--prefix", &prefix, "--level", "16384", "--count", "3", "--timeout", "60"]).output().expect("shm-echo");
-        let out = String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
+        let o = bin()
+            .args([
+                "shm-echo",
+                "--prefix",
+                &prefix,
+                "--level",
+                "16384",
+                "--count",
+                "3",
+                "--timeout",
+                "60",
+            ])
+            .output()
+            .expect("shm-echo");
+        let out =
+            String::from_utf8_lossy(&o.stdout).into_owned() + &String::from_utf8_lossy(&o.stderr);
         assert!(o.status.success(), "shm-echo: {out}");
         assert!(out.contains(&format!("{prefix}/points_16384: 3 clouds")), "{out}");
         out
@@ -378,7 +536,13 @@ fn shm_echo_sees_the_node_and_its_replacement_after_sigkill() {
     first.wait().expect("reaped");
     let mut second = start_node();
     echo();
-    assert!(Command::new("kill").args(["-INT", &second.id().to_string()]).status().expect("kill").success());
+    assert!(
+        Command::new("kill")
+            .args(["-INT", &second.id().to_string()])
+            .status()
+            .expect("kill")
+            .success()
+    );
     assert!(second.wait().expect("exit").success());
     stop.store(true, std::sync::atomic::Ordering::Relaxed);
     feeder.join().expect("feeder");

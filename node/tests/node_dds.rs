@@ -27,7 +27,8 @@ fn domain(offset: u16) -> u16 {
 }
 
 fn loopback(domain_id: u16, name: &str) -> DdsContext {
-    DdsContext::new(DdsOptions::default().domain_id(domain_id).node_name(name).localhost_only(true)).expect("context")
+    DdsContext::new(DdsOptions::default().domain_id(domain_id).node_name(name).localhost_only(true))
+        .expect("context")
 }
 
 fn checkpoint(tag: &str) -> PathBuf {
@@ -37,7 +38,11 @@ fn checkpoint(tag: &str) -> PathBuf {
 }
 
 fn start(domain_id: u16, tag: &str, edit: impl FnOnce(&mut NodeParams)) -> RunningNode {
-    let mut params = NodeParams { checkpoint: checkpoint(tag).display().to_string(), iceoryx2: false, ..NodeParams::default() };
+    let mut params = NodeParams {
+        checkpoint: checkpoint(tag).display().to_string(),
+        iceoryx2: false,
+        ..NodeParams::default()
+    };
     edit(&mut params);
     let dds = DdsOptions::default().domain_id(domain_id).localhost_only(true);
     RunningNode::start(NodeConfig::new(dds, params)).expect("node starts")
@@ -45,7 +50,10 @@ fn start(domain_id: u16, tag: &str, edit: impl FnOnce(&mut NodeParams)) -> Runni
 
 fn image(stamp_sec: i32, w: u32, h: u32) -> Image {
     Image {
-        header: Header { stamp: Time { sec: stamp_sec, nanosec: 5 }, frame_id: "camera_optical".into() },
+        header: Header {
+            stamp: Time { sec: stamp_sec, nanosec: 5 },
+            frame_id: "camera_optical".into(),
+        },
         height: h,
         width: w,
         encoding: "rgb8".into(),
@@ -67,12 +75,20 @@ impl Listener {
         let clouds = [1024, 4096, 16384]
             .into_iter()
             .map(|n| {
-                let t = ctx.topic::<PointCloud2>(&format!("/densepcr/points_{n}"), &cloud_qos(5)).expect("topic");
-                (n, ctx.node().create_subscription::<PointCloud2>(&t, Some(cloud_qos(5))).expect("sub"))
+                let t = ctx
+                    .topic::<PointCloud2>(&format!("/densepcr/points_{n}"), &cloud_qos(5))
+                    .expect("topic");
+                (
+                    n,
+                    ctx.node()
+                        .create_subscription::<PointCloud2>(&t, Some(cloud_qos(5)))
+                        .expect("sub"),
+                )
             })
             .collect();
         let t = ctx.topic::<DiagnosticArray>("/diagnostics", &cloud_qos(5)).expect("topic");
-        let diagnostics = ctx.node().create_subscription::<DiagnosticArray>(&t, Some(cloud_qos(5))).expect("sub");
+        let diagnostics =
+            ctx.node().create_subscription::<DiagnosticArray>(&t, Some(cloud_qos(5))).expect("sub");
         Self { _ctx: ctx, clouds, diagnostics }
     }
 
@@ -95,7 +111,10 @@ impl Listener {
     }
 }
 
-fn camera<M: densepcr_msgs::message::RosMessage + Serialize + 'static>(ctx: &DdsContext, topic: &str) -> Publisher<M> {
+fn camera<M: densepcr_msgs::message::RosMessage + Serialize + 'static>(
+    ctx: &DdsContext,
+    topic: &str,
+) -> Publisher<M> {
     ctx.publisher::<M>(topic, &sensor_data_qos()).expect("camera publisher")
 }
 
@@ -118,7 +137,10 @@ fn levels_arrive_coarse_to_fine_with_the_image_stamp_and_frame() {
     let d = domain(0);
     let node = start(d, "roundtrip", |_| {});
     assert_eq!(node.input_topic, "/image");
-    assert_eq!(node.cloud_topics, ["/densepcr/points_1024", "/densepcr/points_4096", "/densepcr/points_16384"]);
+    assert_eq!(
+        node.cloud_topics,
+        ["/densepcr/points_1024", "/densepcr/points_4096", "/densepcr/points_16384"]
+    );
     let listener = Listener::new(d);
     let cam_ctx = loopback(d, "camera");
     let cam = camera::<Image>(&cam_ctx, "/image");
@@ -126,10 +148,15 @@ fn levels_arrive_coarse_to_fine_with_the_image_stamp_and_frame() {
     let mut got = Vec::new();
     let mut order = 0;
     let msg = image(42, 160, 120);
-    until(&cam, &msg, || {
-        listener.drain(&mut order, &mut got);
-        [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == 42))
-    }, "three levels of stamp 42");
+    until(
+        &cam,
+        &msg,
+        || {
+            listener.drain(&mut order, &mut got);
+            [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == 42))
+        },
+        "three levels of stamp 42",
+    );
 
     // Every level of one frame, in order of arrival: coarse before fine.
     let seq: Vec<(usize, u64)> = got.iter().filter(|g| g.1 == 42).map(|g| (g.0, g.2)).collect();
@@ -138,8 +165,14 @@ fn levels_arrive_coarse_to_fine_with_the_image_stamp_and_frame() {
     for (n, _, _, c) in got.iter().filter(|g| g.1 == 42) {
         assert_eq!(c.header.stamp, Time { sec: 42, nanosec: 5 });
         assert_eq!(c.header.frame_id, "camera_optical");
-        assert_eq!((c.height, c.width as usize, c.point_step, c.row_step as usize), (1, *n, 16, 16 * n));
-        assert_eq!(c.fields.iter().map(|f| (f.name.as_str(), f.offset, f.datatype)).collect::<Vec<_>>(), [("x", 0, 7), ("y", 4, 7), ("z", 8, 7)]);
+        assert_eq!(
+            (c.height, c.width as usize, c.point_step, c.row_step as usize),
+            (1, *n, 16, 16 * n)
+        );
+        assert_eq!(
+            c.fields.iter().map(|f| (f.name.as_str(), f.offset, f.datatype)).collect::<Vec<_>>(),
+            [("x", 0, 7), ("y", 4, 7), ("z", 8, 7)]
+        );
         assert_eq!(c.data.len(), 16 * n);
         assert!(c.is_dense && !c.is_bigendian);
     }
@@ -147,7 +180,11 @@ fn levels_arrive_coarse_to_fine_with_the_image_stamp_and_frame() {
     // Diagnostics: published once a second, counting the frames and per-level latency.
     let start = Instant::now();
     let diag = loop {
-        if let Some(d) = listener.newest_diagnostics().filter(|d| d.status.iter().any(|s| s.values.iter().any(|kv| kv.key == "points_16384 published" && kv.value != "0"))) {
+        if let Some(d) = listener.newest_diagnostics().filter(|d| {
+            d.status.iter().any(|s| {
+                s.values.iter().any(|kv| kv.key == "points_16384 published" && kv.value != "0")
+            })
+        }) {
             break d;
         }
         assert!(start.elapsed() < WAIT, "no diagnostics");
@@ -157,7 +194,13 @@ fn levels_arrive_coarse_to_fine_with_the_image_stamp_and_frame() {
     assert_eq!(st.name, "densepcr: reconstruction");
     assert_eq!(st.hardware_id, "densepcr");
     let keys: Vec<&str> = st.values.iter().map(|kv| kv.key.as_str()).collect();
-    for k in ["model", "input rate (Hz)", "frames dropped (newest-frame policy)", "points_1024 latency p50 (ms)", "inputs rejected"] {
+    for k in [
+        "model",
+        "input rate (Hz)",
+        "frames dropped (newest-frame policy)",
+        "points_1024 latency p50 (ms)",
+        "inputs rejected",
+    ] {
         assert!(keys.contains(&k), "{k} missing from {keys:?}");
     }
     let stats = node.shutdown();
@@ -230,19 +273,38 @@ fn every_bad_raw_image_is_rejected_counted_and_the_next_good_one_works() {
     ];
 
     for (msg, reason) in &cases {
-        until(&cam, msg, || reject_counts(&listener).get(*reason).copied().unwrap_or(0) > 0, reason);
+        until(
+            &cam,
+            msg,
+            || reject_counts(&listener).get(*reason).copied().unwrap_or(0) > 0,
+            reason,
+        );
     }
-    until(&bad_cam, &NotAnImage { text: "hello".into() }, || reject_counts(&listener).contains_key("malformed_message"), "malformed");
+    until(
+        &bad_cam,
+        &NotAnImage { text: "hello".into() },
+        || reject_counts(&listener).contains_key("malformed_message"),
+        "malformed",
+    );
 
     let mut got = Vec::new();
     let mut order = 0;
-    until(&cam, &image(77, 64, 64), || {
-        listener.drain(&mut order, &mut got);
-        [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == 77))
-    }, "three levels after the bad inputs");
+    until(
+        &cam,
+        &image(77, 64, 64),
+        || {
+            listener.drain(&mut order, &mut got);
+            [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == 77))
+        },
+        "three levels after the bad inputs",
+    );
     let stats = node.shutdown();
     for (_, reason) in &cases {
-        assert!(stats.rejected.get(reason).copied().unwrap_or(0) >= 1, "{reason}: {:?}", stats.rejected);
+        assert!(
+            stats.rejected.get(reason).copied().unwrap_or(0) >= 1,
+            "{reason}: {:?}",
+            stats.rejected
+        );
     }
     assert_eq!(stats.inference_errors, 0);
 }
@@ -257,21 +319,45 @@ fn compressed_transport_rejects_corrupt_data_and_decodes_png() {
     let cam = camera::<CompressedImage>(&cam_ctx, "/image/compressed");
 
     let header = Header { stamp: Time { sec: 9, nanosec: 0 }, frame_id: "cam".into() };
-    let corrupt = CompressedImage { header: header.clone(), format: "jpeg".into(), data: vec![0xff, 0xd8, 0xff, 0, 1, 2] };
-    let unknown = CompressedImage { header: header.clone(), format: "theora".into(), data: vec![1, 2, 3] };
-    until(&cam, &corrupt, || reject_counts(&listener).contains_key("corrupt_codec_data"), "corrupt jpeg");
-    until(&cam, &unknown, || reject_counts(&listener).contains_key("unknown_format"), "unknown format");
+    let corrupt = CompressedImage {
+        header: header.clone(),
+        format: "jpeg".into(),
+        data: vec![0xff, 0xd8, 0xff, 0, 1, 2],
+    };
+    let unknown =
+        CompressedImage { header: header.clone(), format: "theora".into(), data: vec![1, 2, 3] };
+    until(
+        &cam,
+        &corrupt,
+        || reject_counts(&listener).contains_key("corrupt_codec_data"),
+        "corrupt jpeg",
+    );
+    until(
+        &cam,
+        &unknown,
+        || reject_counts(&listener).contains_key("unknown_format"),
+        "unknown format",
+    );
 
     let mut png = Vec::new();
     let img = image::RgbImage::from_fn(48, 32, |x, y| image::Rgb([x as u8 * 5, y as u8 * 7, 100]));
     img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png).expect("png");
-    let good = CompressedImage { header: Header { stamp: Time { sec: 10, nanosec: 0 }, frame_id: "cam".into() }, format: "png".into(), data: png };
+    let good = CompressedImage {
+        header: Header { stamp: Time { sec: 10, nanosec: 0 }, frame_id: "cam".into() },
+        format: "png".into(),
+        data: png,
+    };
     let mut got = Vec::new();
     let mut order = 0;
-    until(&cam, &good, || {
-        listener.drain(&mut order, &mut got);
-        [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == 10))
-    }, "three levels from a PNG");
+    until(
+        &cam,
+        &good,
+        || {
+            listener.drain(&mut order, &mut got);
+            [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == 10))
+        },
+        "three levels from a PNG",
+    );
     drop(node);
 }
 
@@ -298,7 +384,11 @@ fn diag_value(d: &DiagnosticArray, key: &str) -> Option<String> {
 }
 
 /// Waits for a `/diagnostics` message that `ok` accepts; returns it.
-fn diagnostics_until(listener: &Listener, what: &str, ok: impl Fn(&DiagnosticArray) -> bool) -> DiagnosticArray {
+fn diagnostics_until(
+    listener: &Listener,
+    what: &str,
+    ok: impl Fn(&DiagnosticArray) -> bool,
+) -> DiagnosticArray {
     let start = Instant::now();
     loop {
         if let Some(d) = listener.newest_diagnostics().filter(|d| ok(d)) {
@@ -319,35 +409,54 @@ fn a_camera_that_leaves_and_returns_and_a_subscriber_that_leaves_mid_stream() {
     let listener = Listener::new(d);
     let mut got = Vec::new();
     let mut order = 0;
-    let frame = |listener: &Listener, cam: &Publisher<Image>, sec: i32, got: &mut Vec<_>, order: &mut u64| {
-        until(cam, &image(sec, 96, 64), || {
-            listener.drain(order, got);
-            got.iter().any(|g: &(usize, i32, u64, PointCloud2)| g.0 == 16384 && g.1 == sec)
-        }, &format!("the finest level of frame {sec}"));
+    let frame = |listener: &Listener,
+                 cam: &Publisher<Image>,
+                 sec: i32,
+                 got: &mut Vec<_>,
+                 order: &mut u64| {
+        until(
+            cam,
+            &image(sec, 96, 64),
+            || {
+                listener.drain(order, got);
+                got.iter().any(|g: &(usize, i32, u64, PointCloud2)| g.0 == 16384 && g.1 == sec)
+            },
+            &format!("the finest level of frame {sec}"),
+        );
     };
 
     let cam_ctx = loopback(d, "camera");
     let cam = camera::<Image>(&cam_ctx, "/image");
     frame(&listener, &cam, 1, &mut got, &mut order);
-    diagnostics_until(&listener, "one image publisher", |d| diag_value(d, "image publishers").as_deref() == Some("1"));
+    diagnostics_until(&listener, "one image publisher", |d| {
+        diag_value(d, "image publishers").as_deref() == Some("1")
+    });
 
     // The camera's participant leaves (its process stopped): the node notices and says so.
     drop(cam);
     drop(cam_ctx);
-    let lost = diagnostics_until(&listener, "the publisher lost", |d| diag_value(d, "image publishers lost").as_deref() == Some("1"));
+    let lost = diagnostics_until(&listener, "the publisher lost", |d| {
+        diag_value(d, "image publishers lost").as_deref() == Some("1")
+    });
     assert_eq!(diag_value(&lost, "image publishers").as_deref(), Some("0"));
-    let lost = diagnostics_until(&listener, "WARN once idle", |d| d.status[0].message.starts_with("image publisher lost"));
+    let lost = diagnostics_until(&listener, "WARN once idle", |d| {
+        d.status[0].message.starts_with("image publisher lost")
+    });
     assert_eq!(lost.status[0].level, densepcr_msgs::diagnostic_msgs::DiagnosticStatus::WARN);
 
     // A new camera (new participant, new GUIDs) is discovered and served, nothing restarted.
     let cam_ctx = loopback(d, "camera2");
     let cam = camera::<Image>(&cam_ctx, "/image");
     frame(&listener, &cam, 2, &mut got, &mut order);
-    diagnostics_until(&listener, "the publisher back", |d| diag_value(d, "image publishers").as_deref() == Some("1"));
+    diagnostics_until(&listener, "the publisher back", |d| {
+        diag_value(d, "image publishers").as_deref() == Some("1")
+    });
 
     // A second viewer joins, then leaves mid-stream: the first keeps getting every level.
     let second = Listener::new(d);
-    diagnostics_until(&listener, "two subscribers", |d| diag_value(d, "points_16384 subscribers").as_deref() == Some("2"));
+    diagnostics_until(&listener, "two subscribers", |d| {
+        diag_value(d, "points_16384 subscribers").as_deref() == Some("2")
+    });
     let (mut got2, mut order2) = (Vec::new(), 0);
     frame(&second, &cam, 3, &mut got2, &mut order2);
     let mut second = Some(second);
@@ -358,10 +467,15 @@ fn a_camera_that_leaves_and_returns_and_a_subscriber_that_leaves_mid_stream() {
             drop(second.take());
         }
     }
-    diagnostics_until(&listener, "one subscriber again", |d| diag_value(d, "points_16384 subscribers").as_deref() == Some("1"));
+    diagnostics_until(&listener, "one subscriber again", |d| {
+        diag_value(d, "points_16384 subscribers").as_deref() == Some("1")
+    });
     frame(&listener, &cam, 4, &mut got, &mut order);
     for n in [1024, 4096, 16384] {
-        assert!(got.iter().any(|g| g.0 == n && g.1 == 4), "level {n} of frame 4 after the viewer left");
+        assert!(
+            got.iter().any(|g| g.0 == n && g.1 == 4),
+            "level {n} of frame 4 after the viewer left"
+        );
     }
     let stats = node.shutdown();
     assert_eq!(stats.inference_errors, 0);
@@ -377,7 +491,14 @@ impl SmallDisk {
         let dir = std::env::temp_dir().join(format!("densepcr-full-{}-{tag}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("mount point");
         let ok = std::process::Command::new("mount")
-            .args(["-t", "tmpfs", "-o", &format!("size={size}"), "densepcr-test", dir.to_str().expect("utf8")])
+            .args([
+                "-t",
+                "tmpfs",
+                "-o",
+                &format!("size={size}"),
+                "densepcr-test",
+                dir.to_str().expect("utf8"),
+            ])
             .status()
             .is_ok_and(|s| s.success());
         if !ok {
@@ -417,10 +538,15 @@ fn a_full_disk_stops_recording_and_nothing_else() {
     let mut sec = 1;
     let full = loop {
         assert!(sec < 200, "the disk never filled");
-        until(&cam, &image(sec, 96, 64), || {
-            listener.drain(&mut order, &mut got);
-            got.iter().any(|g| g.0 == 16384 && g.1 == sec)
-        }, "a frame while recording");
+        until(
+            &cam,
+            &image(sec, 96, 64),
+            || {
+                listener.drain(&mut order, &mut got);
+                got.iter().any(|g| g.0 == 16384 && g.1 == sec)
+            },
+            "a frame while recording",
+        );
         if let Some(d) = listener.newest_diagnostics()
             && diag_value(&d, "recording").is_some_and(|v| v.starts_with("stopped"))
         {
@@ -434,20 +560,35 @@ fn a_full_disk_stops_recording_and_nothing_else() {
     assert!(full.status[0].message.starts_with("recording stopped"), "{}", full.status[0].message);
     // Still publishing: the next frames arrive at every level.
     for s in [1000, 1001] {
-        until(&cam, &image(s, 96, 64), || {
-            listener.drain(&mut order, &mut got);
-            [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == s))
-        }, "every level after the disk filled");
+        until(
+            &cam,
+            &image(s, 96, 64),
+            || {
+                listener.drain(&mut order, &mut got);
+                [1024, 4096, 16384].iter().all(|n| got.iter().any(|g| g.0 == *n && g.1 == s))
+            },
+            "every level after the disk filled",
+        );
     }
     let stats = node.shutdown();
     assert_eq!(stats.inference_errors, 0);
-    assert_eq!(stats.sink_errors.get("mcap").copied().unwrap_or(0) + stats.sink_errors.get("mcap_input").copied().unwrap_or(0), 1, "one failure, then silence: {:?}", stats.sink_errors);
+    assert_eq!(
+        stats.sink_errors.get("mcap").copied().unwrap_or(0)
+            + stats.sink_errors.get("mcap_input").copied().unwrap_or(0),
+        1,
+        "one failure, then silence: {:?}",
+        stats.sink_errors
+    );
     // What reached the disk is a bag of complete chunks plus a cut one: recover saves them.
-    let out = std::env::temp_dir().join(format!("densepcr-full-{}-recovered.mcap", std::process::id()));
+    let out =
+        std::env::temp_dir().join(format!("densepcr-full-{}-recovered.mcap", std::process::id()));
     let report = densepcr_bags::repair::recover(&bag, &out, Default::default()).expect("recover");
     assert!(report.saved >= 4, "saved only {} messages from {sec} frames", report.saved);
     let back = densepcr_bags::read::read_all(&std::fs::read(&out).expect("read")).expect("valid");
     assert!(back.complete && back.messages == report.saved && back.undecodable == 0);
-    eprintln!("disk full after {sec} frames; recover saved {} messages ({} from the cut chunk)", report.saved, report.from_cut_chunks);
+    eprintln!(
+        "disk full after {sec} frames; recover saved {} messages ({} from the cut chunk)",
+        report.saved, report.from_cut_chunks
+    );
     std::fs::remove_file(&out).ok();
 }

@@ -3,7 +3,6 @@
 //! the rerun crate's own decoder. Both must see the entities, the point counts per level and
 //! frame, the exact points, and both timelines with the values the sink was given.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
-
 #![cfg(feature = "rerun")]
 
 use densepcr_tests as common;
@@ -18,8 +17,8 @@ use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::std_msgs::Header;
 use densepcr_node::pipeline::{Level, Sink};
 use densepcr_node::rerun_sink::{
-    Coloring, FRAME, IMAGE_PATH, Intrinsics, RerunError, RerunOptions, RerunSink, RerunTarget, SENSOR_TIME,
-    cloud_path, inference_latency_path,
+    Coloring, FRAME, IMAGE_PATH, Intrinsics, RerunError, RerunOptions, RerunSink, RerunTarget,
+    SENSOR_TIME, cloud_path, inference_latency_path,
 };
 use serde_json::Value;
 
@@ -80,7 +79,13 @@ json.dump({
 "#;
 
 fn header(frame: u64) -> Header {
-    Header { stamp: Time { sec: 1_700_000_000 + frame as i32, nanosec: 250_000_000 + frame as u32 * 1000 }, frame_id: "camera".into() }
+    Header {
+        stamp: Time {
+            sec: 1_700_000_000 + frame as i32,
+            nanosec: 250_000_000 + frame as u32 * 1000,
+        },
+        frame_id: "camera".into(),
+    }
 }
 
 fn stamp_nanos(frame: u64) -> i64 {
@@ -102,7 +107,9 @@ fn cloud(n: usize, frame: u64) -> Vec<[f32; 3]> {
 
 fn image(frame: u64) -> Vec<u8> {
     (0..IMAGE_H)
-        .flat_map(|y| (0..IMAGE_W).flat_map(move |x| [(x * 8) as u8, (y * 10) as u8, (frame * 120) as u8]))
+        .flat_map(|y| {
+            (0..IMAGE_W).flat_map(move |x| [(x * 8) as u8, (y * 10) as u8, (frame * 120) as u8])
+        })
         .collect()
 }
 
@@ -116,14 +123,26 @@ fn drops(frame: u64) -> u64 {
 
 /// Writes `FRAMES` frames through the sink as the pipeline would: image, then the levels.
 fn write_rrd(path: &Path, coloring: Coloring) {
-    let options = RerunOptions { intrinsics: Some(K), coloring, recording_name: Some("rerun_rrd test".into()), ..RerunOptions::default() };
+    let options = RerunOptions {
+        intrinsics: Some(K),
+        coloring,
+        recording_name: Some("rerun_rrd test".into()),
+        ..RerunOptions::default()
+    };
     let mut sink = RerunSink::new(&RerunTarget::Save(path.to_owned()), options).expect("open .rrd");
     for frame in 0..FRAMES {
         let h = header(frame);
         sink.image(&image(frame), IMAGE_W, IMAGE_H, &h, frame).expect("image");
         for (index, n) in LEVELS.into_iter().enumerate() {
             let points = cloud(n, frame);
-            sink.level(&Level { index, points: &points, header: &h, sequence: frame, elapsed: elapsed(index) }).expect("level");
+            sink.level(&Level {
+                index,
+                points: &points,
+                header: &h,
+                sequence: frame,
+                elapsed: elapsed(index),
+            })
+            .expect("level");
         }
         sink.drops(drops(frame)).expect("drops");
     }
@@ -137,8 +156,13 @@ fn out_dir(name: &str) -> PathBuf {
 }
 
 fn dump(python: &Path, rrd: &Path) -> Value {
-    let out = Command::new(python).arg("-c").arg(DUMP_PY).arg(rrd).output().expect("run the venv python");
-    assert!(out.status.success(), "rerun-sdk reader failed: {}", String::from_utf8_lossy(&out.stderr));
+    let out =
+        Command::new(python).arg("-c").arg(DUMP_PY).arg(rrd).output().expect("run the venv python");
+    assert!(
+        out.status.success(),
+        "rerun-sdk reader failed: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
     serde_json::from_slice(&out.stdout).expect("reader JSON")
 }
 
@@ -146,9 +170,13 @@ fn dump(python: &Path, rrd: &Path) -> Value {
 fn timed<'a>(d: &'a Value, entity: &str, component: &str) -> BTreeMap<i64, &'a Value> {
     let mut by_frame = BTreeMap::new();
     for row in d["recording"].as_array().expect("rows") {
-        if row["entity"] == entity && row["static"] == false && row["data"].get(component).is_some() {
+        if row["entity"] == entity && row["static"] == false && row["data"].get(component).is_some()
+        {
             let frame = row["time"][FRAME].as_i64().expect("frame is an integer");
-            assert!(by_frame.insert(frame, row).is_none(), "two {component} rows for {entity} at frame {frame}");
+            assert!(
+                by_frame.insert(frame, row).is_none(),
+                "two {component} rows for {entity} at frame {frame}"
+            );
         }
     }
     by_frame
@@ -177,7 +205,12 @@ fn pypi_reader_sees_entities_counts_points_and_timelines() {
         let rows = timed(&d, &cloud_path(n), "Points3D:positions");
         assert_eq!(rows.keys().copied().collect::<Vec<_>>(), frames, "{}", cloud_path(n));
         for (&frame, row) in &rows {
-            assert_eq!(row["time"][SENSOR_TIME], stamp_nanos(frame as u64), "sensor_time of {} frame {frame}", cloud_path(n));
+            assert_eq!(
+                row["time"][SENSOR_TIME],
+                stamp_nanos(frame as u64),
+                "sensor_time of {} frame {frame}",
+                cloud_path(n)
+            );
             let positions = &row["data"]["Points3D:positions"];
             assert_eq!(positions["len"], n, "{} frame {frame}", cloud_path(n));
             let truth = cloud(n, frame as u64);
@@ -195,8 +228,15 @@ fn pypi_reader_sees_entities_counts_points_and_timelines() {
         let since = timed(&d, &format!("/latency/since_stamp_ms/points_{n}"), "Scalars:scalars");
         assert_eq!(since.len(), FRAMES as usize, "end-to-end latency is logged per frame");
     }
-    let radius = |n: usize| timed(&d, &cloud_path(n), "Points3D:positions")[&0]["data"]["Points3D:radii"]["values"][0].as_f64().expect("radius");
-    assert!(radius(1024) > radius(4096) && radius(4096) > radius(16384), "radii shrink with density");
+    let radius = |n: usize| {
+        timed(&d, &cloud_path(n), "Points3D:positions")[&0]["data"]["Points3D:radii"]["values"][0]
+            .as_f64()
+            .expect("radius")
+    };
+    assert!(
+        radius(1024) > radius(4096) && radius(4096) > radius(16384),
+        "radii shrink with density"
+    );
 
     let images = timed(&d, IMAGE_PATH, "Image:buffer");
     assert_eq!(images.keys().copied().collect::<Vec<_>>(), frames);
@@ -217,11 +257,17 @@ fn pypi_reader_sees_entities_counts_points_and_timelines() {
         .iter()
         .find(|r| r["entity"] == IMAGE_PATH && r["data"].get("Pinhole:image_from_camera").is_some())
         .expect("a pinhole at the image");
-    assert_eq!(pinhole["data"]["Pinhole:image_from_camera"]["first"], serde_json::json!([30.0, 0.0, 0.0, 0.0, 31.0, 0.0, 15.5, 11.5, 1.0]));
+    assert_eq!(
+        pinhole["data"]["Pinhole:image_from_camera"]["first"],
+        serde_json::json!([30.0, 0.0, 0.0, 0.0, 31.0, 0.0, 15.5, 11.5, 1.0])
+    );
     assert_eq!(pinhole["data"]["Pinhole:resolution"]["first"], serde_json::json!([32.0, 24.0]));
 
     let drop_rows = timed(&d, "/drops", "Scalars:scalars");
-    assert_eq!(drop_rows.iter().map(|(&f, r)| (f, scalar(r) as u64)).collect::<Vec<_>>(), vec![(0, drops(0)), (1, drops(1))]);
+    assert_eq!(
+        drop_rows.iter().map(|(&f, r)| (f, scalar(r) as u64)).collect::<Vec<_>>(),
+        vec![(0, drops(0)), (1, drops(1))]
+    );
 
     // The blueprint: image view, one 3-D view per level, the latency plots.
     let mut views = BTreeSet::new();
@@ -238,9 +284,15 @@ fn pypi_reader_sees_entities_counts_points_and_timelines() {
             queries.insert(q["values"][0].as_str().expect("query").to_owned());
         }
     }
-    let want: BTreeSet<String> = ["2D /camera/image", "3D /world", "TimeSeries /latency/inference_ms", "TimeSeries /latency/since_stamp_ms", "TimeSeries /drops"]
-        .map(String::from)
-        .into();
+    let want: BTreeSet<String> = [
+        "2D /camera/image",
+        "3D /world",
+        "TimeSeries /latency/inference_ms",
+        "TimeSeries /latency/since_stamp_ms",
+        "TimeSeries /drops",
+    ]
+    .map(String::from)
+    .into();
     assert_eq!(views, want);
     assert_eq!(views_3d, 3, "one 3-D view per level");
     for n in [1024, 4096, 16384] {
@@ -275,7 +327,8 @@ fn crate_decoder_reads_the_same_file() {
     let positions = rerun::Points3D::descriptor_positions().component;
     let mut kinds = BTreeSet::new();
     // entity → [(frame, sensor_time, point count, first point)]
-    #[allow(clippy::type_complexity)] // entity → (frame, stamp, points, first point), read once below
+    #[allow(clippy::type_complexity)]
+    // entity → (frame, stamp, points, first point), read once below
     let mut seen: BTreeMap<String, Vec<(i64, i64, usize, [f32; 3])>> = BTreeMap::new();
     for msg in DecoderApp::decode_eager(BufReader::new(file)).expect("an .rrd") {
         let msg = msg.expect("decodes");
@@ -289,7 +342,12 @@ fn crate_decoder_reads_the_same_file() {
         if !entity.starts_with("/world/cloud_") {
             continue;
         }
-        let indices = |t: &'static str| chunk.iter_component_indices(t.into(), positions).map(|(t, _)| t.as_i64()).collect::<Vec<_>>();
+        let indices = |t: &'static str| {
+            chunk
+                .iter_component_indices(t.into(), positions)
+                .map(|(t, _)| t.as_i64())
+                .collect::<Vec<_>>()
+        };
         let (frames, stamps) = (indices(FRAME), indices(SENSOR_TIME));
         let clouds = chunk.iter_component::<rerun::components::Position3D>(positions);
         for ((frame, stamp), pts) in frames.into_iter().zip(stamps).zip(clouds) {
@@ -301,7 +359,8 @@ fn crate_decoder_reads_the_same_file() {
     for n in LEVELS {
         let mut rows = seen.remove(&cloud_path(n)).unwrap_or_default();
         rows.sort_by_key(|r| r.0);
-        let want: Vec<_> = (0..FRAMES).map(|f| (f as i64, stamp_nanos(f), n, cloud(n, f)[0])).collect();
+        let want: Vec<_> =
+            (0..FRAMES).map(|f| (f as i64, stamp_nanos(f), n, cloud(n, f)[0])).collect();
         assert_eq!(rows, want, "{}", cloud_path(n));
     }
     assert!(seen.is_empty(), "unexpected clouds {:?}", seen.keys());
@@ -310,20 +369,26 @@ fn crate_decoder_reads_the_same_file() {
 #[test]
 fn spawning_a_missing_viewer_says_how_to_get_one() {
     // A port of our own so a viewer that happens to run on 9876 is not picked up instead.
-    let port = std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).expect("free port").port();
+    let port = std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("free port")
+        .port();
     let options = |exe: &str| RerunOptions {
         viewer_executable: Some(exe.into()),
         viewer_port: Some(port),
         ..RerunOptions::default()
     };
-    let Err(e) = RerunSink::new(&RerunTarget::Spawn, options("densepcr-no-such-rerun-viewer")) else {
+    let Err(e) = RerunSink::new(&RerunTarget::Spawn, options("densepcr-no-such-rerun-viewer"))
+    else {
         panic!("spawned a viewer that does not exist")
     };
     assert!(matches!(e, RerunError::ViewerNotInstalled { .. }), "{e:?}");
     let msg = e.to_string();
     assert!(msg.contains("pip install rerun-sdk==0.36.3") && msg.contains("save=PATH"), "{msg}");
 
-    let Err(e) = RerunSink::new(&RerunTarget::Spawn, options("/nonexistent/rerun")) else { panic!("spawned /nonexistent/rerun") };
+    let Err(e) = RerunSink::new(&RerunTarget::Spawn, options("/nonexistent/rerun")) else {
+        panic!("spawned /nonexistent/rerun")
+    };
     assert!(matches!(e, RerunError::ViewerMissing { .. }), "{e:?}");
     assert!(e.to_string().contains("save=PATH"), "{e}");
 }
@@ -338,7 +403,8 @@ fn cost_per_frame() {
     let rgb = vec![128u8; 640 * 480 * 3];
     let clouds: Vec<Vec<[f32; 3]>> = LEVELS.iter().map(|&n| cloud(n, 0)).collect();
     let frames = 100u64;
-    let (mut t_image, mut t_levels, mut t_finest) = (Duration::ZERO, Duration::ZERO, Duration::ZERO);
+    let (mut t_image, mut t_levels, mut t_finest) =
+        (Duration::ZERO, Duration::ZERO, Duration::ZERO);
     for frame in 0..frames {
         let h = header(frame);
         let t = Instant::now();
@@ -346,7 +412,14 @@ fn cost_per_frame() {
         t_image += t.elapsed();
         for (index, points) in clouds.iter().enumerate() {
             let t = Instant::now();
-            sink.level(&Level { index, points, header: &h, sequence: frame, elapsed: elapsed(index) }).expect("level");
+            sink.level(&Level {
+                index,
+                points,
+                header: &h,
+                sequence: frame,
+                elapsed: elapsed(index),
+            })
+            .expect("level");
             t_levels += t.elapsed();
             if index == 2 {
                 t_finest += t.elapsed();

@@ -27,7 +27,11 @@ pub fn densepcr_bin() -> PathBuf {
     let exe = std::env::current_exe().expect("test executable");
     let profile_dir = exe.parent().and_then(Path::parent).expect("target/<profile>/deps");
     let bin = profile_dir.join(format!("densepcr{}", std::env::consts::EXE_SUFFIX));
-    assert!(bin.exists(), "no {} (build it first: cargo build -p densepcr-node, or set DENSEPCR_BIN)", bin.display());
+    assert!(
+        bin.exists(),
+        "no {} (build it first: cargo build -p densepcr-node, or set DENSEPCR_BIN)",
+        bin.display()
+    );
     bin
 }
 
@@ -40,12 +44,16 @@ pub fn venv_python(name: &str) -> Option<PathBuf> {
     let python = match given {
         Some(p) if p.is_dir() => p.join("bin/python"),
         Some(p) => p,
-        None => PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(format!(".cache/densepcr/venv-{name}/bin/python")),
+        None => PathBuf::from(std::env::var_os("HOME").unwrap_or_default())
+            .join(format!(".cache/densepcr/venv-{name}/bin/python")),
     };
     if python.exists() {
         return Some(python);
     }
-    let how = format!("no {name} venv python at {} (scripts/py-venvs makes it; or set {var})", python.display());
+    let how = format!(
+        "no {name} venv python at {} (scripts/py-venvs makes it; or set {var})",
+        python.display()
+    );
     assert!(std::env::var_os("CI").is_none(), "{how}");
     eprintln!("SKIPPED (not in CI): {how}");
     None

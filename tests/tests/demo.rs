@@ -37,7 +37,10 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
     let n = sample.payloads(Some(&[cam])).count();
     assert!(n >= 4, "sample bag has {n} frames");
     for level in [1024, 4096, 16384] {
-        assert!(stdout.contains(&format!("| {level} | {n}/{n} |")), "level {level} row missing:\n{stdout}");
+        assert!(
+            stdout.contains(&format!("| {level} | {n}/{n} |")),
+            "level {level} row missing:\n{stdout}"
+        );
     }
     assert!(stdout.contains("every level arrived for every frame"), "{stdout}");
 
@@ -49,7 +52,9 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
         let (raw, p) = m.expect("message");
         let topic = bag.topics[raw.topic].name.clone();
         let entry = match p {
-            Payload::Image(i) => (i.header.stamp.sec, i.header.stamp.nanosec, (i.width * i.height) as usize),
+            Payload::Image(i) => {
+                (i.header.stamp.sec, i.header.stamp.nanosec, (i.width * i.height) as usize)
+            }
             Payload::PointCloud2(c) => {
                 assert_eq!(c.header.frame_id, "camera_optical_frame");
                 (c.header.stamp.sec, c.header.stamp.nanosec, (c.width * c.height) as usize)
@@ -60,10 +65,12 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
     }
     // The player stamps each frame when it sends it, as a live camera would; every level
     // carries its image's stamp.
-    let stamps: Vec<(i32, u32)> = by_topic["/camera/image_raw"].iter().map(|g| (g.0, g.1)).collect();
+    let stamps: Vec<(i32, u32)> =
+        by_topic["/camera/image_raw"].iter().map(|g| (g.0, g.1)).collect();
     assert_eq!(stamps.len(), n);
     assert!(stamps.windows(2).all(|w| w[0] < w[1]), "stamps not increasing: {stamps:?}");
-    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_secs() as i32;
+    let now = std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).unwrap().as_secs()
+        as i32;
     assert!((now - stamps[0].0).abs() < 600, "frames were not stamped now: {stamps:?}");
     for level in [1024usize, 4096, 16384] {
         let got = &by_topic[&format!("/densepcr/points_{level}")];
@@ -74,7 +81,11 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
 
     // Independent readers agree on every message (the script exits 1 otherwise).
     if let Some(py) = common::venv_python("bags") {
-        let r = Command::new(py).arg(repo().join("bags/tests/py/read_bag.py")).arg(out.join("demo-out.mcap")).output().expect("read_bag.py");
+        let r = Command::new(py)
+            .arg(repo().join("bags/tests/py/read_bag.py"))
+            .arg(out.join("demo-out.mcap"))
+            .output()
+            .expect("read_bag.py");
         assert!(r.status.success(), "independent readers: {}", String::from_utf8_lossy(&r.stderr));
         let v: Value = serde_json::from_slice(&r.stdout).expect("json");
         let file = &v["mcap"]["files"][0];
@@ -88,13 +99,22 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
     // The Rerun reader: the three level entities with every frame's points, and the image (the
     // binary has the `rerun` feature: this crate's node dependency turns it on).
     if let Some(py) = common::venv_python("rerun") {
-        let r = Command::new(py).arg(repo().join("tests/py/rrd_summary.py")).arg(out.join("demo.rrd")).output().expect("rrd_summary.py");
+        let r = Command::new(py)
+            .arg(repo().join("tests/py/rrd_summary.py"))
+            .arg(out.join("demo.rrd"))
+            .output()
+            .expect("rrd_summary.py");
         assert!(r.status.success(), "rerun reader: {}", String::from_utf8_lossy(&r.stderr));
         let v: Value = serde_json::from_slice(&r.stdout).expect("json");
         assert_eq!(v["recordings"], 1, "{v}");
         for level in [1024u64, 4096, 16384] {
             let e = &v["entities"][format!("/world/cloud_{level}")];
-            let pts: Vec<u64> = e["points"].as_array().unwrap_or_else(|| panic!("no /world/cloud_{level} in {v}")).iter().map(|p| p.as_u64().unwrap()).collect();
+            let pts: Vec<u64> = e["points"]
+                .as_array()
+                .unwrap_or_else(|| panic!("no /world/cloud_{level} in {v}"))
+                .iter()
+                .map(|p| p.as_u64().unwrap())
+                .collect();
             assert_eq!(pts, vec![level; n], "points of /world/cloud_{level}");
         }
         assert!(v["entities"].get("/camera/image").is_some(), "no /camera/image: {v}");

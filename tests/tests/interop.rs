@@ -52,13 +52,19 @@ fn py_dir() -> PathBuf {
 }
 
 fn scratch(name: &str) -> PathBuf {
-    let dir = Path::new(env!("CARGO_TARGET_TMPDIR")).join("interop").join(format!("{name}-{}", std::process::id()));
+    let dir = Path::new(env!("CARGO_TARGET_TMPDIR"))
+        .join("interop")
+        .join(format!("{name}-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("scratch dir");
     dir
 }
 
 fn start_node(domain_id: u16, checkpoint: &Path) -> RunningNode {
-    let params = NodeParams { checkpoint: checkpoint.display().to_string(), iceoryx2: false, ..NodeParams::default() };
+    let params = NodeParams {
+        checkpoint: checkpoint.display().to_string(),
+        iceoryx2: false,
+        ..NodeParams::default()
+    };
     let dds = DdsOptions::default().domain_id(domain_id).localhost_only(true);
     let node = RunningNode::start(NodeConfig::new(dds, params)).expect("node starts");
     assert_eq!(node.input_topic, "/image");
@@ -81,9 +87,19 @@ const INHERITED_DDS_VARS: [&str; 9] = [
 
 /// Runs a peer script to its end and returns its JSON lines. Panics with its events and stderr
 /// when it fails, and kills it (then panics) when it runs past `limit`.
-fn run_peer(python: &Path, script: &str, args: &[String], env: &[(&str, String)], limit: Duration) -> Vec<Value> {
+fn run_peer(
+    python: &Path,
+    script: &str,
+    args: &[String],
+    env: &[(&str, String)],
+    limit: Duration,
+) -> Vec<Value> {
     let mut cmd = Command::new(python);
-    cmd.arg(py_dir().join(script)).args(args).stdin(Stdio::null()).stdout(Stdio::piped()).stderr(Stdio::piped());
+    cmd.arg(py_dir().join(script))
+        .args(args)
+        .stdin(Stdio::null())
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped());
     for k in INHERITED_DDS_VARS {
         cmd.env_remove(k);
     }
@@ -117,7 +133,10 @@ fn run_peer(python: &Path, script: &str, args: &[String], env: &[(&str, String)]
         match rx.recv_timeout(left.min(Duration::from_millis(500))) {
             Ok(line) => {
                 eprintln!("{script} +{:.1}s: {line}", started.elapsed().as_secs_f64());
-                events.push(serde_json::from_str(&line).unwrap_or_else(|_| json!({ "event": "text", "line": line })));
+                events.push(
+                    serde_json::from_str(&line)
+                        .unwrap_or_else(|_| json!({ "event": "text", "line": line })),
+                );
             }
             Err(mpsc::RecvTimeoutError::Timeout) => {}
             Err(mpsc::RecvTimeoutError::Disconnected) => break,
@@ -138,8 +157,16 @@ fn run_peer(python: &Path, script: &str, args: &[String], env: &[(&str, String)]
     let _ = out_thread.join();
     let stderr = err_thread.join().unwrap_or_default();
     let shown: Vec<String> = events.iter().map(Value::to_string).collect();
-    assert!(!timed_out, "{script} killed after {limit:?}\nevents:\n{}\nstderr:\n{stderr}", shown.join("\n"));
-    assert!(status.success(), "{script} failed ({status})\nevents:\n{}\nstderr:\n{stderr}", shown.join("\n"));
+    assert!(
+        !timed_out,
+        "{script} killed after {limit:?}\nevents:\n{}\nstderr:\n{stderr}",
+        shown.join("\n")
+    );
+    assert!(
+        status.success(),
+        "{script} failed ({status})\nevents:\n{}\nstderr:\n{stderr}",
+        shown.join("\n")
+    );
     events
 }
 
@@ -164,7 +191,11 @@ fn level<'a>(clouds: &[&'a Value], n: usize, stamp: [u64; 2], frame_id: &str) ->
     assert_eq!(c["stamp"], json!(stamp), "{what}");
     assert_eq!(c["frame_id"], frame_id, "{what}");
     assert_eq!((&c["height"], &c["width"]), (&json!(1), &json!(n)), "{what}");
-    assert_eq!((&c["point_step"], &c["row_step"], &c["data_len"]), (&json!(16), &json!(16 * n), &json!(16 * n)), "{what}");
+    assert_eq!(
+        (&c["point_step"], &c["row_step"], &c["data_len"]),
+        (&json!(16), &json!(16 * n), &json!(16 * n)),
+        "{what}"
+    );
     assert_eq!(c["fields"], json!([["x", 0, 7, 1], ["y", 4, 7, 1], ["z", 8, 7, 1]]), "{what}");
     assert_eq!(c["is_dense"], true, "{what}");
     c
@@ -179,14 +210,31 @@ fn cyclone_dds_sends_images_and_receives_every_level_with_ros_type_names() {
 
     let config = py_dir().join("cyclonedds-lo.xml");
     let timeout = PEER_TIMEOUT.as_secs().to_string();
-    let args = ["--stamp-sec", "1234", "--stamp-nanosec", "567", "--frame-id", "cyclone_camera", "--timeout", &timeout].map(str::to_owned);
-    let env = [("CYCLONEDDS_URI", format!("file://{}", config.display())), ("ROS_DOMAIN_ID", d.to_string())];
+    let args = [
+        "--stamp-sec",
+        "1234",
+        "--stamp-nanosec",
+        "567",
+        "--frame-id",
+        "cyclone_camera",
+        "--timeout",
+        &timeout,
+    ]
+    .map(str::to_owned);
+    let env = [
+        ("CYCLONEDDS_URI", format!("file://{}", config.display())),
+        ("ROS_DOMAIN_ID", d.to_string()),
+    ];
     let ev = run_peer(&python, "interop_cyclone.py", &args, &env, PEER_TIMEOUT + GRACE);
     let stats = node.shutdown();
 
     // The names ROS 2 matches on: one type per topic, exactly rosidl's DDS names; and the QoS.
     let announced = |kind: &str, topic: &str| -> Vec<Value> {
-        events(&ev, kind).into_iter().filter(|e| e["topic"] == topic).map(|e| json!([e["type_name"], e["reliability"], e["durability"]])).collect()
+        events(&ev, kind)
+            .into_iter()
+            .filter(|e| e["topic"] == topic)
+            .map(|e| json!([e["type_name"], e["reliability"], e["durability"]]))
+            .collect()
     };
     for n in LEVELS {
         let topic = format!("rt/densepcr/points_{n}");
@@ -225,8 +273,20 @@ fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
     let get = "frame_id,levels,image_transport,checkpoint,iceoryx2,lazy";
     let timeout = PEER_TIMEOUT.as_secs().to_string();
     let args = [
-        "--get", get, "--stamp-sec", "4321", "--stamp-nanosec", "89", "--frame-id", "rclpy_camera",
-        "--set-frame-id", "object_from_rclpy", "--diagnostic-name", "densepcr: reconstruction", "--timeout", &timeout,
+        "--get",
+        get,
+        "--stamp-sec",
+        "4321",
+        "--stamp-nanosec",
+        "89",
+        "--frame-id",
+        "rclpy_camera",
+        "--set-frame-id",
+        "object_from_rclpy",
+        "--diagnostic-name",
+        "densepcr: reconstruction",
+        "--timeout",
+        &timeout,
     ]
     .map(str::to_owned);
     let env = [
@@ -245,9 +305,14 @@ fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
 
     // ros2 node info: the graph by node, with rosidl's type names demangled from the DDS ones.
     let graph = one(&ev, "graph");
-    let has = |list: &str, topic: &str, ty: &str| graph[list].as_array().expect(list).contains(&json!([topic, [ty]]));
+    let has = |list: &str, topic: &str, ty: &str| {
+        graph[list].as_array().expect(list).contains(&json!([topic, [ty]]))
+    };
     for n in LEVELS {
-        assert!(has("publishers", &format!("/densepcr/points_{n}"), "sensor_msgs/msg/PointCloud2"), "{graph:#}");
+        assert!(
+            has("publishers", &format!("/densepcr/points_{n}"), "sensor_msgs/msg/PointCloud2"),
+            "{graph:#}"
+        );
     }
     assert!(has("publishers", "/diagnostics", "diagnostic_msgs/msg/DiagnosticArray"), "{graph:#}");
     assert!(has("subscriptions", "/image", "sensor_msgs/msg/Image"), "{graph:#}");
@@ -260,14 +325,20 @@ fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
         assert!(has("services", &format!("/densepcr/{srv}"), ty), "{graph:#}");
     }
     // ros2 topic info -v: the endpoint GIDs map to the node (ros_discovery_info), QoS as offered.
-    let endpoint = |node: &str, ty: &str, reliability: &str| {
-        json!([{ "node": node, "namespace": "/", "type": ty, "reliability": reliability, "durability": "VOLATILE" }])
-    };
+    let endpoint = |node: &str, ty: &str, reliability: &str| json!([{ "node": node, "namespace": "/", "type": ty, "reliability": reliability, "durability": "VOLATILE" }]);
     for n in LEVELS {
         let topic = format!("/densepcr/points_{n}");
-        assert_eq!(graph["endpoints"][&topic], endpoint("densepcr", "sensor_msgs/msg/PointCloud2", "RELIABLE"), "{topic}");
+        assert_eq!(
+            graph["endpoints"][&topic],
+            endpoint("densepcr", "sensor_msgs/msg/PointCloud2", "RELIABLE"),
+            "{topic}"
+        );
     }
-    assert_eq!(graph["endpoints"]["/image"], endpoint("densepcr", "sensor_msgs/msg/Image", "BEST_EFFORT"), "/image");
+    assert_eq!(
+        graph["endpoints"]["/image"],
+        endpoint("densepcr", "sensor_msgs/msg/Image", "BEST_EFFORT"),
+        "/image"
+    );
 
     // ros2 param list / get
     let names = one(&ev, "list_params")["names"].as_array().expect("names").clone();
@@ -296,7 +367,10 @@ fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
     let set = one(&ev, "set_param");
     assert_eq!(set["frame_id"], json!([true, ""]), "{set}");
     assert_eq!(set["checkpoint"][0], false, "setting checkpoint at runtime was accepted: {set}");
-    assert!(set["checkpoint"][1].as_str().is_some_and(|r| r.contains("read-only")), "no reason given: {set}");
+    assert!(
+        set["checkpoint"][1].as_str().is_some_and(|r| r.contains("read-only")),
+        "no reason given: {set}"
+    );
     assert_eq!(set["after"]["frame_id"], string("object_from_rclpy"), "{set}");
     assert_eq!(set["after"]["checkpoint"], string(&ck.display().to_string()), "{set}");
     assert_eq!(frame_after, "object_from_rclpy");
@@ -314,7 +388,10 @@ fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
     assert_eq!(diag["values"]["input topic"], "/image", "{diag}");
     assert_eq!(diag["values"]["inputs rejected"], "0", "{diag}");
     for n in LEVELS {
-        let published: u64 = diag["values"][format!("points_{n} published")].as_str().and_then(|v| v.parse().ok()).unwrap_or(0);
+        let published: u64 = diag["values"][format!("points_{n} published")]
+            .as_str()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(0);
         assert!(published >= 2, "points_{n}: {diag}");
     }
     one(&ev, "done");
@@ -332,16 +409,23 @@ fn the_readme_rclpy_example_works_as_written() {
     let d = domain(2);
     let dir = scratch("readme");
     let ck = common::random_checkpoint(&dir.join("model.safetensors"));
-    let params = NodeParams { checkpoint: ck.display().to_string(), iceoryx2: false, ..NodeParams::default() };
+    let params = NodeParams {
+        checkpoint: ck.display().to_string(),
+        iceoryx2: false,
+        ..NodeParams::default()
+    };
     let dds = DdsOptions::default().domain_id(d).localhost_only(true);
     let mut cfg = NodeConfig::new(dds, params);
-    cfg.remap = std::sync::Arc::new(|t: &str| if t == "/image" { "/camera/image_raw".to_owned() } else { t.to_owned() });
+    cfg.remap = std::sync::Arc::new(|t: &str| {
+        if t == "/image" { "/camera/image_raw".to_owned() } else { t.to_owned() }
+    });
     let node = RunningNode::start(cfg).expect("node starts");
     assert_eq!(node.input_topic, "/camera/image_raw");
     let ros_home = dir.join("ros_home");
     std::fs::create_dir_all(&ros_home).expect("ROS_HOME");
     let readme = Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md");
-    let args = [readme.display().to_string(), "--timeout".into(), PEER_TIMEOUT.as_secs().to_string()];
+    let args =
+        [readme.display().to_string(), "--timeout".into(), PEER_TIMEOUT.as_secs().to_string()];
     let env = [
         ("ROS_DOMAIN_ID", d.to_string()),
         ("ROS_HOME", ros_home.display().to_string()),
@@ -352,6 +436,9 @@ fn the_readme_rclpy_example_works_as_written() {
     let done = one(&ev, "done");
     assert!(done["clouds"].as_u64().is_some_and(|n| n >= 1), "{done}");
     let first = done["first"].as_str().expect("a printed line");
-    assert!(first.contains("builtin_interfaces.msg.Time(sec=") && first.ends_with("16384 points"), "{first}");
+    assert!(
+        first.contains("builtin_interfaces.msg.Time(sec=") && first.ends_with("16384 points"),
+        "{first}"
+    );
     assert!(stats.processed >= 1);
 }

@@ -30,9 +30,15 @@ impl Netns {
     /// Two namespaces `a` (10.213.N.1) and `b` (10.213.N.2) and the veth between them.
     fn new() -> Option<Self> {
         let id = std::process::id() % 10000;
-        let n = Self { names: [format!("dpcr-a-{id}"), format!("dpcr-b-{id}")], links: [format!("dpa{id}"), format!("dpb{id}")] };
+        let n = Self {
+            names: [format!("dpcr-a-{id}"), format!("dpcr-b-{id}")],
+            links: [format!("dpa{id}"), format!("dpb{id}")],
+        };
         if !ip(&["netns", "add", &n.names[0]]) {
-            assert!(std::env::var_os("CI").is_none(), "cannot create a network namespace (needs root and iproute2)");
+            assert!(
+                std::env::var_os("CI").is_none(),
+                "cannot create a network namespace (needs root and iproute2)"
+            );
             eprintln!("SKIPPED (not in CI): cannot create a network namespace (needs root)");
             return None;
         }
@@ -94,12 +100,51 @@ fn a_cut_link_between_two_hosts_heals_without_restarts() {
     let dir = std::env::temp_dir().join(format!("densepcr-multihost-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("dir");
     let ck = common::random_checkpoint(&dir.join("model.safetensors"));
-    let sample: PathBuf = [env!("CARGO_MANIFEST_DIR"), "..", "bags", "samples", "sample.mcap"].iter().collect();
+    let sample: PathBuf =
+        [env!("CARGO_MANIFEST_DIR"), "..", "bags", "samples", "sample.mcap"].iter().collect();
     let out = dir.join("clouds.mcap");
 
-    let mut node = net.spawn(0, &["node", "--ros-args", "-r", "image:=/camera/image_raw", "-p", &format!("checkpoint:={}", ck.display()), "-p", "iceoryx2:=false"], &dir.join("node.log"));
-    let mut viewer = net.spawn(1, &["bag", "record", "-o", out.to_str().unwrap(), "--duration", "42", "/densepcr/points_1024"], &dir.join("record.log"));
-    let mut camera = net.spawn(1, &["bag", "play", sample.to_str().unwrap(), "--loop", "--rate", "2", "--topics", "/camera/image_raw"], &dir.join("play.log"));
+    let mut node = net.spawn(
+        0,
+        &[
+            "node",
+            "--ros-args",
+            "-r",
+            "image:=/camera/image_raw",
+            "-p",
+            &format!("checkpoint:={}", ck.display()),
+            "-p",
+            "iceoryx2:=false",
+        ],
+        &dir.join("node.log"),
+    );
+    let mut viewer = net.spawn(
+        1,
+        &[
+            "bag",
+            "record",
+            "-o",
+            out.to_str().unwrap(),
+            "--duration",
+            "42",
+            "/densepcr/points_1024",
+        ],
+        &dir.join("record.log"),
+    );
+    let mut camera = net.spawn(
+        1,
+        &[
+            "bag",
+            "play",
+            sample.to_str().unwrap(),
+            "--loop",
+            "--rate",
+            "2",
+            "--topics",
+            "/camera/image_raw",
+        ],
+        &dir.join("play.log"),
+    );
 
     // ~14 s of service (discovery included), a 10 s cut, then the rest of the 42 s.
     std::thread::sleep(Duration::from_secs(14));
@@ -127,7 +172,8 @@ fn a_cut_link_between_two_hosts_heals_without_restarts() {
 
     // Arrival (log) times of the clouds the viewer got, relative to the cut.
     let bag = densepcr_bags::read::Bag::open(&out).expect("the viewer's bag");
-    let times: Vec<f64> = bag.messages(None).map(|m| m.expect("message").log_time as f64 / 1e9).collect();
+    let times: Vec<f64> =
+        bag.messages(None).map(|m| m.expect("message").log_time as f64 / 1e9).collect();
     let before = times.iter().filter(|&&t| t < cut).count();
     let during = times.iter().filter(|&&t| t > cut + 1.0 && t < restored).count();
     let after: Vec<f64> = times.iter().copied().filter(|&t| t >= restored).collect();
@@ -140,6 +186,11 @@ fn a_cut_link_between_two_hosts_heals_without_restarts() {
     );
     assert!(before >= 5, "too few clouds before the cut: {before}\n{}", log("node.log"));
     assert_eq!(during, 0, "clouds crossed a cut link?");
-    assert!(after.len() >= 5, "delivery did not resume: {} after\n{}", after.len(), log("node.log"));
+    assert!(
+        after.len() >= 5,
+        "delivery did not resume: {} after\n{}",
+        after.len(),
+        log("node.log")
+    );
     std::fs::remove_dir_all(&dir).ok();
 }

@@ -39,7 +39,8 @@ fn clouds(path: &Path) -> BTreeMap<(String, i32, u32), Vec<[f32; 3]>> {
     for m in bag.payloads(None) {
         let (raw, p) = m.expect("message");
         if let Payload::PointCloud2(c) = p {
-            let key = (bag.topics[raw.topic].name.clone(), c.header.stamp.sec, c.header.stamp.nanosec);
+            let key =
+                (bag.topics[raw.topic].name.clone(), c.header.stamp.sec, c.header.stamp.nanosec);
             out.insert(key, points_from_point_cloud2(&c).expect("cloud"));
         }
     }
@@ -57,7 +58,8 @@ fn replay_is_byte_identical_across_runs_and_thread_counts() {
     replay(&a, None, "2");
     replay(&b, None, "2");
     replay(&c, None, "1");
-    let (ba, bb, bc) = (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), std::fs::read(&c).unwrap());
+    let (ba, bb, bc) =
+        (std::fs::read(&a).unwrap(), std::fs::read(&b).unwrap(), std::fs::read(&c).unwrap());
     assert!(ba == bb, "two runs gave different bytes");
     assert!(ba == bc, "1 and 2 threads gave different bytes");
     let got = clouds(&a);
@@ -72,7 +74,11 @@ fn shipped_model_on_the_sample_bag_gives_the_golden_clouds() {
     let out = dir.join("out.mcap");
     replay(&out, None, "2");
     let (want, got) = (clouds(&golden), clouds(&out));
-    assert_eq!(want.keys().collect::<Vec<_>>(), got.keys().collect::<Vec<_>>(), "topics and stamps");
+    assert_eq!(
+        want.keys().collect::<Vec<_>>(),
+        got.keys().collect::<Vec<_>>(),
+        "topics and stamps"
+    );
     // The network is continuous but for the dense stages' ball query (strict `<` on the
     // distance): an input point 1e-6 away on another GEMM kernel (AVX-512 vs AVX2, another
     // blocking) can enter or leave a ball, which moves that centre's 4 children by up to the
@@ -98,20 +104,39 @@ fn shipped_model_on_the_sample_bag_gives_the_golden_clouds() {
                 continue;
             }
             let stage = (n / cfg.coarse_points).trailing_zeros() as usize / 2; // 4096 → 1, 16384 → 2
-            assert!(stage >= 1, "{stamp:?}: level {n} (the FC output) moved at {} points", bad.len());
+            assert!(
+                stage >= 1,
+                "{stamp:?}: level {n} (the FC output) moved at {} points",
+                bad.len()
+            );
             let spec = &cfg.dense[stage - 1];
             let (wi, gi) = levels[&(n / 4)];
-            let gw = densepcr_model::ops::ball_query::ball_query(wi, wi, spec.radius, spec.k).expect("ball query");
-            let gg = densepcr_model::ops::ball_query::ball_query(gi, gi, spec.radius, spec.k).expect("ball query");
+            let gw = densepcr_model::ops::ball_query::ball_query(wi, wi, spec.radius, spec.k)
+                .expect("ball query");
+            let gg = densepcr_model::ops::ball_query::ball_query(gi, gi, spec.radius, spec.k)
+                .expect("ball query");
             for j in bad {
                 let c = j / 4;
-                let (mw, mg) = (&gw.idx[c * spec.k..(c + 1) * spec.k], &gg.idx[c * spec.k..(c + 1) * spec.k]);
-                let explained = mw != mg || std::iter::once(c as u32).chain(mw.iter().copied()).any(|i| moved(&wi[i as usize], &gi[i as usize]));
-                assert!(explained, "{stamp:?} level {n} point {j}: {:?} vs golden {:?}, and its ball group did not change", g[j], w[j]);
+                let (mw, mg) =
+                    (&gw.idx[c * spec.k..(c + 1) * spec.k], &gg.idx[c * spec.k..(c + 1) * spec.k]);
+                let explained = mw != mg
+                    || std::iter::once(c as u32)
+                        .chain(mw.iter().copied())
+                        .any(|i| moved(&wi[i as usize], &gi[i as usize]));
+                assert!(
+                    explained,
+                    "{stamp:?} level {n} point {j}: {:?} vs golden {:?}, and its ball group did not change",
+                    g[j], w[j]
+                );
             }
         }
     }
-    eprintln!("{over} of {total} points differ from the golden clouds by more than 1e-4, each from a changed ball group");
-    assert!(over * 1000 <= total, "{over} of {total} points differ: more than ball-query boundary cases");
+    eprintln!(
+        "{over} of {total} points differ from the golden clouds by more than 1e-4, each from a changed ball group"
+    );
+    assert!(
+        over * 1000 <= total,
+        "{over} of {total} points differ: more than ball-query boundary cases"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }

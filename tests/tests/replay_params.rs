@@ -34,10 +34,21 @@ fn scratch() -> PathBuf {
 fn image(stamp_sec: i32) -> Image {
     let (w, h) = (200u32, 150u32);
     let data = (0..h)
-        .flat_map(|y| (0..w).flat_map(move |x| [(x * 7 + y) as u8, (y * 5 + x * x / 50) as u8, (stamp_sec as u32 * 40 + x / 3) as u8]))
+        .flat_map(|y| {
+            (0..w).flat_map(move |x| {
+                [
+                    (x * 7 + y) as u8,
+                    (y * 5 + x * x / 50) as u8,
+                    (stamp_sec as u32 * 40 + x / 3) as u8,
+                ]
+            })
+        })
         .collect();
     Image {
-        header: Header { stamp: Time { sec: stamp_sec, nanosec: 7 }, frame_id: "camera_optical".into() },
+        header: Header {
+            stamp: Time { sec: stamp_sec, nanosec: 7 },
+            frame_id: "camera_optical".into(),
+        },
         height: h,
         width: w,
         encoding: "rgb8".into(),
@@ -57,7 +68,10 @@ fn clouds(path: &Path) -> Clouds {
         let (raw, p) = m.expect("message");
         if let Payload::PointCloud2(c) = p {
             let pts = points_from_point_cloud2(&c).expect("cloud");
-            out.insert((bag.topics[raw.topic].name.clone(), c.header.stamp.sec), (c.header.frame_id.clone(), pts));
+            out.insert(
+                (bag.topics[raw.topic].name.clone(), c.header.stamp.sec),
+                (c.header.frame_id.clone(), pts),
+            );
         }
     }
     out
@@ -95,21 +109,33 @@ fn replay_with_the_node_arguments_gives_the_live_node_clouds() {
     .map(str::to_owned)
     .to_vec();
     let mut node_args = args.clone();
-    node_args.extend(["-p", "iceoryx2:=false", "-p", "image_reliability:=reliable", "-p"].map(str::to_owned));
+    node_args.extend(
+        ["-p", "iceoryx2:=false", "-p", "image_reliability:=reliable", "-p"].map(str::to_owned),
+    );
     node_args.push(format!("record:={}", recording.display()));
     let launch = Launch::from_ros_args(&node_args).expect("node arguments");
 
     let domain = 100 + (std::process::id() as u16).wrapping_mul(7) % 100;
-    let dds = DdsOptions::default().domain_id(domain).localhost_only(true).namespace(&launch.namespace).node_name(&launch.name);
+    let dds = DdsOptions::default()
+        .domain_id(domain)
+        .localhost_only(true)
+        .namespace(&launch.namespace)
+        .node_name(&launch.name);
     let mut cfg = NodeConfig::new(dds, launch.params.clone());
     cfg.remap = launch.remap();
     let node = RunningNode::start(cfg).expect("node starts");
     assert_eq!(node.input_topic, "/robot/image");
     assert_eq!(node.cloud_topics, ["/robot/densepcr/points_1024", "/robot/densepcr/points_16384"]);
 
-    let ctx = DdsContext::new(DdsOptions::default().domain_id(domain).node_name("peer").localhost_only(true)).expect("context");
+    let ctx = DdsContext::new(
+        DdsOptions::default().domain_id(domain).node_name("peer").localhost_only(true),
+    )
+    .expect("context");
     let t = ctx.topic::<PointCloud2>("/robot/densepcr/points_16384", &cloud_qos(5)).expect("topic");
-    let finest = ctx.node().create_subscription::<PointCloud2>(&t, Some(cloud_qos(5))).expect("subscription");
+    let finest = ctx
+        .node()
+        .create_subscription::<PointCloud2>(&t, Some(cloud_qos(5)))
+        .expect("subscription");
     // Reliable, as the node subscribes with `image_reliability:=reliable`.
     let camera = ctx.publisher::<Image>("/robot/image", &cloud_qos(5)).expect("camera");
     for stamp in [1, 2, 3] {
@@ -133,15 +159,21 @@ fn replay_with_the_node_arguments_gives_the_live_node_clouds() {
 
     let live = clouds(&recording);
     let keys: Vec<(String, i32)> = live.keys().cloned().collect();
-    let want: Vec<(String, i32)> =
-        ["/robot/densepcr/points_1024", "/robot/densepcr/points_16384"].iter().flat_map(|t| (1..=3).map(move |s| (t.to_string(), s))).collect();
+    let want: Vec<(String, i32)> = ["/robot/densepcr/points_1024", "/robot/densepcr/points_16384"]
+        .iter()
+        .flat_map(|t| (1..=3).map(move |s| (t.to_string(), s)))
+        .collect();
     assert_eq!(keys, want, "the live node's clouds: the chosen levels, every stamp");
     assert!(live.values().all(|(f, _)| f == "object"));
 
     let same = dir.join("replay.mcap");
     replay(&recording, &same, &args);
     let replayed = clouds(&same);
-    assert_eq!(replayed.keys().collect::<Vec<_>>(), live.keys().collect::<Vec<_>>(), "topics and stamps");
+    assert_eq!(
+        replayed.keys().collect::<Vec<_>>(),
+        live.keys().collect::<Vec<_>>(),
+        "topics and stamps"
+    );
     for (k, (frame, pts)) in &live {
         let (rf, rp) = &replayed[k];
         assert_eq!(rf, frame, "{k:?} frame id");
@@ -150,11 +182,20 @@ fn replay_with_the_node_arguments_gives_the_live_node_clouds() {
 
     // Without the arguments: the default topics and levels, the image's frame and other points.
     let plain = dir.join("plain.mcap");
-    replay(&recording, &plain, &[format!("checkpoint:={}", ck.display())].iter().flat_map(|p| ["-p".to_owned(), p.clone()]).collect::<Vec<_>>());
+    replay(
+        &recording,
+        &plain,
+        &[format!("checkpoint:={}", ck.display())]
+            .iter()
+            .flat_map(|p| ["-p".to_owned(), p.clone()])
+            .collect::<Vec<_>>(),
+    );
     let other = clouds(&plain);
     let (frame, pts) = &other[&("/densepcr/points_16384".to_owned(), 2)];
     assert_eq!(frame, "camera_optical");
-    assert!(pts != &live[&("/robot/densepcr/points_16384".to_owned(), 2)].1, "the arguments changed nothing");
+    assert!(
+        pts != &live[&("/robot/densepcr/points_16384".to_owned(), 2)].1,
+        "the arguments changed nothing"
+    );
     let _ = std::fs::remove_dir_all(&dir);
 }
-

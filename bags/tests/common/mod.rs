@@ -15,7 +15,10 @@ use densepcr_msgs::sensor_msgs::{CompressedImage, Image, PointCloud2};
 use densepcr_msgs::std_msgs::Header;
 
 pub fn header(i: u64, frame: &str) -> Header {
-    Header { stamp: Time::from_nanos(1_700_000_000_000_000_000 + i as i64 * 33_000_000), frame_id: frame.into() }
+    Header {
+        stamp: Time::from_nanos(1_700_000_000_000_000_000 + i as i64 * 33_000_000),
+        frame_id: frame.into(),
+    }
 }
 
 pub fn image(i: u64) -> Image {
@@ -32,11 +35,16 @@ pub fn image(i: u64) -> Image {
 }
 
 pub fn compressed(i: u64) -> CompressedImage {
-    CompressedImage { header: header(i, "camera"), format: "jpeg".into(), data: vec![0xff, 0xd8, i as u8, 0xff, 0xd9] }
+    CompressedImage {
+        header: header(i, "camera"),
+        format: "jpeg".into(),
+        data: vec![0xff, 0xd8, i as u8, 0xff, 0xd9],
+    }
 }
 
 pub fn cloud(i: u64, n: usize) -> PointCloud2 {
-    let pts: Vec<[f32; 3]> = (0..n).map(|k| [k as f32 * 0.001, -(i as f32), (k % 7) as f32 + 0.25]).collect();
+    let pts: Vec<[f32; 3]> =
+        (0..n).map(|k| [k as f32 * 0.001, -(i as f32), (k % 7) as f32 + 0.25]).collect();
     to_point_cloud2(&pts, header(i, "object")).expect("cloud")
 }
 
@@ -61,9 +69,14 @@ pub fn log_time(i: u64) -> u64 {
 /// A bag with every type we carry: `frames` images, compressed images, clouds, diagnostics, clocks.
 pub fn write_sample(w: &mut BagWriter, frames: u64, points: usize) {
     let ti = w.add_topic("/camera/image_raw", Kind::Image, &[Qos::sensor_data()]).expect("topic");
-    let tc = w.add_topic("/camera/image_raw/compressed", Kind::CompressedImage, &[Qos::sensor_data()]).expect("topic");
-    let tp = w.add_topic("/densepcr/points_1024", Kind::PointCloud2, &[Qos::reliable(5)]).expect("topic");
-    let td = w.add_topic("/diagnostics", Kind::DiagnosticArray, &[Qos::reliable(10)]).expect("topic");
+    let tc = w
+        .add_topic("/camera/image_raw/compressed", Kind::CompressedImage, &[Qos::sensor_data()])
+        .expect("topic");
+    let tp = w
+        .add_topic("/densepcr/points_1024", Kind::PointCloud2, &[Qos::reliable(5)])
+        .expect("topic");
+    let td =
+        w.add_topic("/diagnostics", Kind::DiagnosticArray, &[Qos::reliable(10)]).expect("topic");
     let tk = w.add_topic("/clock", Kind::Clock, &[]).expect("topic");
     for i in 0..frames {
         w.write(ti, &image(i), log_time(i)).expect("write");
@@ -89,7 +102,8 @@ pub fn scratch(name: &str) -> PathBuf {
 /// loud note) when it is missing outside CI; a panic in CI.
 pub fn python() -> Option<PathBuf> {
     let p = std::env::var_os("DENSEPCR_PY_BAGS").map(PathBuf::from).unwrap_or_else(|| {
-        PathBuf::from(std::env::var_os("HOME").unwrap_or_default()).join(".cache/densepcr/venv-bags/bin/python")
+        PathBuf::from(std::env::var_os("HOME").unwrap_or_default())
+            .join(".cache/densepcr/venv-bags/bin/python")
     });
     if p.exists() {
         return Some(p);
@@ -112,7 +126,8 @@ pub fn py_dir() -> PathBuf {
 
 /// Runs `read_bag.py` on `path` and returns its JSON.
 pub fn read_with_python(py: &Path, path: &Path) -> serde_json::Value {
-    let out = Command::new(py).arg(py_dir().join("read_bag.py")).arg(path).output().expect("run python");
+    let out =
+        Command::new(py).arg(py_dir().join("read_bag.py")).arg(path).output().expect("run python");
     assert!(
         out.status.success(),
         "read_bag.py failed on {}:\n{}\n{}",

@@ -79,18 +79,27 @@ mod tests {
             let unflipped = render_mesh(&mesh, &cam, &light, &Background::White, &opts).into_raw();
             let mut flipped = unflipped.clone();
             mirror_image(&mut flipped, 64, 3);
-            let truth = render_mesh(&mirrored, &cam_m, &light_m, &Background::White, &opts).into_raw();
+            let truth =
+                render_mesh(&mirrored, &cam_m, &light_m, &Background::White, &opts).into_raw();
             let diff: Vec<u8> = flipped.iter().zip(&truth).map(|(a, b)| a.abs_diff(*b)).collect();
             let off = diff.iter().filter(|&&d| d > 2).count();
             // Exact but for pixels a triangle edge passes through the sample centre of (the
             // rasteriser's edge rule is not symmetric): a handful of 12,288 values.
-            assert!(off * 200 < diff.len(), "azimuth {az}: {off} of {} values differ by more than 2", diff.len());
+            assert!(
+                off * 200 < diff.len(),
+                "azimuth {az}: {off} of {} values differ by more than 2",
+                diff.len()
+            );
             // …and the object is really lopsided: the flip is not the unflipped view. Counted
             // over the values the object covers in either image, since the white background
             // is most of a side view.
-            let object = unflipped.iter().zip(&truth).filter(|(a, b)| **a < 255 || **b < 255).count();
+            let object =
+                unflipped.iter().zip(&truth).filter(|(a, b)| **a < 255 || **b < 255).count();
             let apart = unflipped.iter().zip(&truth).filter(|(a, b)| a.abs_diff(**b) > 2).count();
-            assert!(apart * 4 > object, "azimuth {az}: the test object looks symmetric ({apart} of {object} values differ)");
+            assert!(
+                apart * 4 > object,
+                "azimuth {az}: the test object looks symmetric ({apart} of {object} values differ)"
+            );
         }
     }
 }

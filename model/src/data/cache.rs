@@ -30,7 +30,9 @@ use super::camera::{Camera, ViewSampling, random_camera};
 use super::error::DataError;
 use super::mesh::{Normalization, TriMesh};
 use super::published::{PublishedView, composite};
-use super::render::{Background, Light, RenderOptions, random_background, random_light, render_mesh};
+use super::render::{
+    Background, Light, RenderOptions, random_background, random_light, render_mesh,
+};
 use super::rng::{Rng, derive_seed};
 use super::sample::{fps_order, sample_surface, write_points};
 use super::source::{MeshSource, ModelInfo};
@@ -89,7 +91,9 @@ impl Default for BuildParams {
 impl BuildParams {
     /// Checks the parameters.
     pub fn validate(&self) -> Result<(), DataError> {
-        let bad = |name: &'static str, reason: &str| Err(DataError::InvalidOption { name, reason: reason.into() });
+        let bad = |name: &'static str, reason: &str| {
+            Err(DataError::InvalidOption { name, reason: reason.into() })
+        };
         if self.views == 0 || self.views > 1000 {
             return bad("views", "must be 1..=1000");
         }
@@ -362,8 +366,10 @@ pub fn worker_threads() -> usize {
 
 /// `~/.cache/densepcr/data`.
 pub fn default_cache_root() -> Result<PathBuf, DataError> {
-    let home = std::env::var_os("HOME")
-        .ok_or(DataError::InvalidOption { name: "out", reason: "HOME is not set: pass an output folder".into() })?;
+    let home = std::env::var_os("HOME").ok_or(DataError::InvalidOption {
+        name: "out",
+        reason: "HOME is not set: pass an output folder".into(),
+    })?;
     Ok(PathBuf::from(home).join(".cache/densepcr/data"))
 }
 
@@ -400,7 +406,8 @@ fn process_with(
     mesh.validate(id)?;
     let normalization = mesh.normalize(id)?;
     let points = |mesh: &TriMesh| {
-        let samples = sample_surface(mesh, params.surface_samples, seed_for(params, b"points", id, 0))?;
+        let samples =
+            sample_surface(mesh, params.surface_samples, seed_for(params, b"points", id, 0))?;
         fps_order(&samples, params.points)
     };
     timed_output(normalization, mesh, points, views)
@@ -431,14 +438,22 @@ fn timed_output(
 }
 
 /// A source's published views laid over the build's background, with their records.
-fn composite_views(id: &str, views: Vec<PublishedView>, params: &BuildParams) -> (Vec<image::RgbImage>, Vec<ViewRecord>) {
+fn composite_views(
+    id: &str,
+    views: Vec<PublishedView>,
+    params: &BuildParams,
+) -> (Vec<image::RgbImage>, Vec<ViewRecord>) {
     let count = views.len();
     views
         .into_par_iter()
         .enumerate()
         .map(|(v, pv)| {
             let mut rng = Rng::new(seed_for(params, b"view", id, v as u64));
-            let background = if params.random_background { random_background(&mut rng) } else { Background::White };
+            let background = if params.random_background {
+                random_background(&mut rng)
+            } else {
+                Background::White
+            };
             let img = composite(&pv.image, params.image_size, &background);
             let record = ViewRecord {
                 index: v,
@@ -455,7 +470,10 @@ fn composite_views(id: &str, views: Vec<PublishedView>, params: &BuildParams) ->
 }
 
 fn no_published_view(id: &str) -> DataError {
-    DataError::Cache { path: id.into(), reason: "the source published no view of this model".into() }
+    DataError::Cache {
+        path: id.into(),
+        reason: "the source published no view of this model".into(),
+    }
 }
 
 /// Normalises a canonical mesh and makes its points, with `views` (a source's published
@@ -499,12 +517,21 @@ pub fn process_published_points(
         });
     }
     let normalization = Normalization::normalize_points(&mut cloud, id)?;
-    timed_output(normalization, TriMesh::default(), |_| fps_order(&cloud, params.points), |_| composite_views(id, views, params))
+    timed_output(
+        normalization,
+        TriMesh::default(),
+        |_| fps_order(&cloud, params.points),
+        |_| composite_views(id, views, params),
+    )
 }
 
 /// Normalises a canonical mesh and makes its points and views (no files). Deterministic in
 /// `(params, id, mesh)`.
-pub fn process_mesh(id: &str, mesh: TriMesh, params: &BuildParams) -> Result<ModelOutput, DataError> {
+pub fn process_mesh(
+    id: &str,
+    mesh: TriMesh,
+    params: &BuildParams,
+) -> Result<ModelOutput, DataError> {
     process_with(id, mesh, params, |mesh| {
         let verts = mesh.used_vertices();
         let opts = RenderOptions { supersample: params.supersample };
@@ -512,9 +539,19 @@ pub fn process_mesh(id: &str, mesh: TriMesh, params: &BuildParams) -> Result<Mod
             .into_par_iter()
             .map(|v| {
                 let mut rng = Rng::new(seed_for(params, b"view", id, v as u64));
-                let camera = random_camera(&mut rng, &verts, &params.view_sampling, params.image_size, params.image_size);
+                let camera = random_camera(
+                    &mut rng,
+                    &verts,
+                    &params.view_sampling,
+                    params.image_size,
+                    params.image_size,
+                );
                 let light = random_light(&mut rng, &camera);
-                let background = if params.random_background { random_background(&mut rng) } else { Background::White };
+                let background = if params.random_background {
+                    random_background(&mut rng)
+                } else {
+                    Background::White
+                };
                 let img = render_mesh(mesh, &camera, &light, &background, &opts);
                 let record = ViewRecord {
                     index: v,
@@ -533,7 +570,8 @@ pub fn process_mesh(id: &str, mesh: TriMesh, params: &BuildParams) -> Result<Mod
 }
 
 fn write_json<T: Serialize>(path: &Path, value: &T) -> Result<(), DataError> {
-    let text = serde_json::to_string_pretty(value).map_err(|source| DataError::Json { path: path.into(), source })?;
+    let text = serde_json::to_string_pretty(value)
+        .map_err(|source| DataError::Json { path: path.into(), source })?;
     std::fs::write(path, text).map_err(|e| DataError::io(path, e))
 }
 
@@ -560,7 +598,12 @@ pub fn read_manifest(cache_dir: &Path) -> Result<Manifest, DataError> {
 /// Whether `model_dir` holds a complete model built with `params` for `id`: its meta, points,
 /// cameras and every view its cameras list — `params.views` of them for rendered views, one to
 /// `params.views` for a source's published views. Returns the number of views.
-pub fn complete_views(model_dir: &Path, id: &str, params: &BuildParams, published: bool) -> Option<usize> {
+pub fn complete_views(
+    model_dir: &Path,
+    id: &str,
+    params: &BuildParams,
+    published: bool,
+) -> Option<usize> {
     let meta = read_meta(model_dir).ok()?;
     let cams = read_cameras(model_dir).ok()?;
     let n = cams.views.len();
@@ -569,7 +612,11 @@ pub fn complete_views(model_dir: &Path, id: &str, params: &BuildParams, publishe
         && meta.build == *params
         && count_ok
         && model_dir.join(POINTS_FILE).is_file()
-        && cams.views.iter().enumerate().all(|(i, v)| v.index == i && model_dir.join(&v.file).is_file()))
+        && cams
+            .views
+            .iter()
+            .enumerate()
+            .all(|(i, v)| v.index == i && model_dir.join(&v.file).is_file()))
     .then_some(n)
 }
 
@@ -655,7 +702,15 @@ fn build_one(
         let load_s = t0.elapsed().as_secs_f64();
         let out = process_published_points(&info.id, loaded.points, views, &opts.params)?;
         let timings = Timings { load_s, ..out.timings };
-        let timings = write_model(&opts.out_dir, &dir_name, info, &opts.params, &out, timings, loaded.warnings.clone())?;
+        let timings = write_model(
+            &opts.out_dir,
+            &dir_name,
+            info,
+            &opts.params,
+            &out,
+            timings,
+            loaded.warnings.clone(),
+        )?;
         return Ok(ModelOutcome::Built { timings, warnings: loaded.warnings });
     }
     let loaded = source.load(index)?;
@@ -670,7 +725,15 @@ fn build_one(
         None => process_mesh(&info.id, loaded.mesh, &opts.params)?,
     };
     let timings = Timings { load_s, ..out.timings };
-    let timings = write_model(&opts.out_dir, &dir_name, info, &opts.params, &out, timings, loaded.warnings.clone())?;
+    let timings = write_model(
+        &opts.out_dir,
+        &dir_name,
+        info,
+        &opts.params,
+        &out,
+        timings,
+        loaded.warnings.clone(),
+    )?;
     Ok(ModelOutcome::Built { timings, warnings: loaded.warnings })
 }
 
@@ -741,7 +804,11 @@ pub fn build_cache(
                 Ok(Ok(o)) => o,
                 Ok(Err(e)) => ModelOutcome::Failed { error: e.to_string() },
                 Err(p) => ModelOutcome::Failed {
-                    error: DataError::Panicked { id: info.id.clone(), message: panic_message(p.as_ref()) }.to_string(),
+                    error: DataError::Panicked {
+                        id: info.id.clone(),
+                        message: panic_message(p.as_ref()),
+                    }
+                    .to_string(),
                 },
             };
             progress(&BuildEvent::Finished { index: i, id: &info.id, outcome: &outcome });
@@ -777,8 +844,13 @@ pub fn build_cache(
             license: info.license.clone(),
             // A published source's models have as many views as it published (up to `views`).
             views: if published {
-                complete_views(&opts.out_dir.join(model_dir_name(&info.id)), &info.id, &opts.params, true)
-                    .unwrap_or(opts.params.views)
+                complete_views(
+                    &opts.out_dir.join(model_dir_name(&info.id)),
+                    &info.id,
+                    &opts.params,
+                    true,
+                )
+                .unwrap_or(opts.params.views)
             } else {
                 opts.params.views
             },

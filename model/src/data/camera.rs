@@ -62,7 +62,8 @@ impl Camera {
         height: u32,
     ) -> Self {
         let (az, el) = (azimuth_deg.to_radians(), elevation_deg.to_radians());
-        let c = [distance * el.cos() * az.sin(), distance * el.sin(), distance * el.cos() * az.cos()];
+        let c =
+            [distance * el.cos() * az.sin(), distance * el.sin(), distance * el.cos() * az.cos()];
         let f = norm([-c[0], -c[1], -c[2]]);
         let r = norm(cross(f, [0.0, 1.0, 0.0]));
         let d = cross(f, r);
@@ -161,7 +162,9 @@ impl Default for ViewSampling {
 impl ViewSampling {
     /// Checks the ranges.
     pub fn validate(&self) -> Result<(), DataError> {
-        let bad = |reason: &str| Err(DataError::InvalidOption { name: "view sampling", reason: reason.into() });
+        let bad = |reason: &str| {
+            Err(DataError::InvalidOption { name: "view sampling", reason: reason.into() })
+        };
         let (e0, e1) = self.elevation_deg;
         let (f0, f1) = self.fov_deg;
         let (c0, c1) = self.coverage;
@@ -190,9 +193,13 @@ pub fn fit_camera(
     height: u32,
     coverage: f64,
 ) -> Camera {
-    let radius =
-        pts.iter().map(|p| ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) as f64).sqrt()).fold(0.0f64, f64::max).max(1e-6);
-    let cam = |d: f64| Camera::look_at_origin(azimuth_deg, elevation_deg, d, fov_deg, width, height);
+    let radius = pts
+        .iter()
+        .map(|p| ((p[0] * p[0] + p[1] * p[1] + p[2] * p[2]) as f64).sqrt())
+        .fold(0.0f64, f64::max)
+        .max(1e-6);
+    let cam =
+        |d: f64| Camera::look_at_origin(azimuth_deg, elevation_deg, d, fov_deg, width, height);
     let cov = |d: f64| cam(d).coverage_of(pts);
     let mut lo = radius * 1.02 + 1e-3;
     let mut d = if cov(lo) <= coverage {
@@ -210,8 +217,9 @@ pub fn fit_camera(
         hi
     };
     let inside = |c: &Camera| {
-        c.projected_bbox(pts)
-            .is_some_and(|b| b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= width as f64 && b[3] <= height as f64)
+        c.projected_bbox(pts).is_some_and(|b| {
+            b[0] >= 0.0 && b[1] >= 0.0 && b[2] <= width as f64 && b[3] <= height as f64
+        })
     };
     let mut c = cam(d);
     let mut tries = 0;
@@ -225,7 +233,13 @@ pub fn fit_camera(
 }
 
 /// A random camera: azimuth over the full circle, the other parameters from `sampling`.
-pub fn random_camera(rng: &mut Rng, pts: &[Point], sampling: &ViewSampling, width: u32, height: u32) -> Camera {
+pub fn random_camera(
+    rng: &mut Rng,
+    pts: &[Point],
+    sampling: &ViewSampling,
+    width: u32,
+    height: u32,
+) -> Camera {
     let az = rng.range(0.0, 360.0);
     let el = rng.range(sampling.elevation_deg.0, sampling.elevation_deg.1);
     let fov = rng.range(sampling.fov_deg.0, sampling.fov_deg.1);

@@ -102,7 +102,10 @@ impl Subset {
         if n > item.entry.points {
             return Err(DataError::InvalidOption {
                 name: "points",
-                reason: format!("{n} points asked for, `{}` stores {}", item.entry.id, item.entry.points),
+                reason: format!(
+                    "{n} points asked for, `{}` stores {}",
+                    item.entry.id, item.entry.points
+                ),
             });
         }
         read_points(&dir.join(POINTS_FILE), Some(n))
@@ -113,17 +116,26 @@ impl Subset {
         if view >= item.entry.views {
             return Err(DataError::InvalidOption {
                 name: "view",
-                reason: format!("view {view} asked for, `{}` has {}", item.entry.id, item.entry.views),
+                reason: format!(
+                    "view {view} asked for, `{}` has {}",
+                    item.entry.id, item.entry.views
+                ),
             });
         }
         let width = item.entry.views.saturating_sub(1).to_string().len().max(2);
         let path = dir.join(format!("views/{view:0width$}.png"));
-        let img = image::open(&path).map_err(|source| DataError::Image { path: path.display().to_string(), source })?;
+        let img = image::open(&path)
+            .map_err(|source| DataError::Image { path: path.display().to_string(), source })?;
         let rgb = img.to_rgb8();
         if rgb.width() != self.image_size || rgb.height() != self.image_size {
             return Err(DataError::Cache {
                 path,
-                reason: format!("image is {}×{}, the manifest says {}", rgb.width(), rgb.height(), self.image_size),
+                reason: format!(
+                    "image is {}×{}, the manifest says {}",
+                    rgb.width(),
+                    rgb.height(),
+                    self.image_size
+                ),
             });
         }
         Ok(rgb.into_raw().into_iter().map(f32::from).collect())
@@ -201,7 +213,10 @@ fn check_fraction(f: f64) -> Result<(), DataError> {
     if (0.0..=1.0).contains(&f) {
         Ok(())
     } else {
-        Err(DataError::InvalidOption { name: "validation fraction", reason: format!("{f} is not in [0, 1]") })
+        Err(DataError::InvalidOption {
+            name: "validation fraction",
+            reason: format!("{f} is not in [0, 1]"),
+        })
     }
 }
 
@@ -213,7 +228,10 @@ impl Dataset {
         if manifest.format != FORMAT_VERSION {
             return Err(DataError::Cache {
                 path: root.to_path_buf(),
-                reason: format!("cache format {} (this version reads {FORMAT_VERSION}): rebuild it", manifest.format),
+                reason: format!(
+                    "cache format {} (this version reads {FORMAT_VERSION}): rebuild it",
+                    manifest.format
+                ),
             });
         }
         let mut items = Vec::with_capacity(manifest.models.len());
@@ -222,7 +240,10 @@ impl Dataset {
             if e.split != rule {
                 return Err(DataError::Cache {
                     path: root.to_path_buf(),
-                    reason: format!("manifest puts `{}` in {} but the split rule says {}", e.id, e.split, rule),
+                    reason: format!(
+                        "manifest puts `{}` in {} but the split rule says {}",
+                        e.id, e.split, rule
+                    ),
                 });
             }
             items.push(Item { entry: e });
@@ -253,17 +274,17 @@ impl Dataset {
     /// `validation_fraction` (0 for none; see [`is_validation`]).
     pub fn train(&self, validation_fraction: f64) -> Result<TrainSet, DataError> {
         check_fraction(validation_fraction)?;
-        Ok(TrainSet(
-            self.subset(Part::Train, |i| i.split() == Split::Train && !is_validation(i.id(), validation_fraction)),
-        ))
+        Ok(TrainSet(self.subset(Part::Train, |i| {
+            i.split() == Split::Train && !is_validation(i.id(), validation_fraction)
+        })))
     }
 
     /// The validation hold-out of the train split for `validation_fraction`.
     pub fn validation(&self, validation_fraction: f64) -> Result<EvalSet, DataError> {
         check_fraction(validation_fraction)?;
-        Ok(EvalSet(
-            self.subset(Part::Validation, |i| i.split() == Split::Train && is_validation(i.id(), validation_fraction)),
-        ))
+        Ok(EvalSet(self.subset(Part::Validation, |i| {
+            i.split() == Split::Train && is_validation(i.id(), validation_fraction)
+        })))
     }
 
     /// The test split (evaluation only).

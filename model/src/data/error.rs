@@ -65,7 +65,9 @@ pub enum DataError {
         reason: String,
     },
     /// The file given as Sweet Home 3D's jar has no default catalog.
-    #[error("{path}: not Sweet Home 3D's jar (com/eteks/sweethome3d/io/DefaultFurnitureCatalog.properties): {reason}")]
+    #[error(
+        "{path}: not Sweet Home 3D's jar (com/eteks/sweethome3d/io/DefaultFurnitureCatalog.properties): {reason}"
+    )]
     NotSh3dJar {
         /// The file.
         path: PathBuf,

@@ -46,7 +46,10 @@ impl FolderSource {
     /// Lists the meshes under `root`.
     pub fn open(root: &Path) -> Result<Self, DataError> {
         if !root.is_dir() {
-            return Err(DataError::io(root, std::io::Error::new(std::io::ErrorKind::NotFound, "not a folder")));
+            return Err(DataError::io(
+                root,
+                std::io::Error::new(std::io::ErrorKind::NotFound, "not a folder"),
+            ));
         }
         let mut files = Vec::new();
         walk(root, &mut files)?;
@@ -54,18 +57,22 @@ impl FolderSource {
         let mut warnings = Vec::new();
         for f in files {
             let Ok(rel) = f.strip_prefix(root) else { continue };
-            let parts: Vec<String> = rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
+            let parts: Vec<String> =
+                rel.components().map(|c| c.as_os_str().to_string_lossy().into_owned()).collect();
             let id = parts.join("/");
             let ext = f.extension().map(|e| e.to_string_lossy().to_lowercase()).unwrap_or_default();
             if !MESH_EXTENSIONS.contains(&ext.as_str()) {
                 if UNSUPPORTED_MESH_EXTENSIONS.contains(&ext.as_str()) {
                     let read = MESH_EXTENSIONS.join(", ");
-                    warnings.push(format!("{id}: .{ext} meshes are not read in this version (only {read}); skipped"));
+                    warnings.push(format!(
+                        "{id}: .{ext} meshes are not read in this version (only {read}); skipped"
+                    ));
                 }
                 continue;
             }
             let category = if parts.len() > 1 { parts[0].clone() } else { "uncategorized".into() };
-            let name = f.file_stem().map_or_else(|| id.clone(), |s| s.to_string_lossy().into_owned());
+            let name =
+                f.file_stem().map_or_else(|| id.clone(), |s| s.to_string_lossy().into_owned());
             infos.push(ModelInfo {
                 id,
                 name,
@@ -84,9 +91,14 @@ impl FolderSource {
 
 impl MeshSource for FolderSource {
     fn cache_name(&self) -> String {
-        let base = self.root.file_name().map_or_else(|| "root".into(), |n| n.to_string_lossy().into_owned());
-        let clean: String =
-            base.chars().map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' }).collect();
+        let base = self
+            .root
+            .file_name()
+            .map_or_else(|| "root".into(), |n| n.to_string_lossy().into_owned());
+        let clean: String = base
+            .chars()
+            .map(|c| if c.is_ascii_alphanumeric() || c == '-' || c == '_' { c } else { '_' })
+            .collect();
         format!("folder-{clean}")
     }
 
@@ -95,10 +107,10 @@ impl MeshSource for FolderSource {
     }
 
     fn load(&self, index: usize) -> Result<LoadedModel, DataError> {
-        let info = self
-            .infos
-            .get(index)
-            .ok_or(DataError::InvalidOption { name: "index", reason: format!("no model {index}") })?;
+        let info = self.infos.get(index).ok_or(DataError::InvalidOption {
+            name: "index",
+            reason: format!("no model {index}"),
+        })?;
         let mut reader = DirReader::new(&self.root);
         let mut warnings = Vec::new();
         let ext = info.id.rsplit('.').next().unwrap_or_default().to_lowercase();

@@ -85,7 +85,8 @@ impl fmt::Display for Front {
 impl FromStr for Front {
     type Err = String;
     fn from_str(s: &str) -> Result<Self, Self::Err> {
-        let not_front = || format!("`{}` is not a front axis: use +x, -x, +z or -z (up is +y)", s.trim());
+        let not_front =
+            || format!("`{}` is not a front axis: use +x, -x, +z or -z (up is +y)", s.trim());
         s.parse::<Axis>().ok().and_then(Axis::as_front).ok_or_else(not_front)
     }
 }
@@ -146,7 +147,9 @@ impl Axis {
     }
 
     fn from_vector(v: [f32; 3]) -> Option<Axis> {
-        [Axis::PosX, Axis::NegX, Axis::PosY, Axis::NegY, Axis::PosZ, Axis::NegZ].into_iter().find(|a| a.vector() == v)
+        [Axis::PosX, Axis::NegX, Axis::PosY, Axis::NegY, Axis::PosZ, Axis::NegZ]
+            .into_iter()
+            .find(|a| a.vector() == v)
     }
 }
 
@@ -252,7 +255,8 @@ mod tests {
             assert_eq!(apply(m, axis), [0.0, 0.0, 1.0], "{front}");
             assert_eq!(apply(m, [0.0, 1.0, 0.0]), [0.0, 1.0, 0.0], "{front}");
             // A rotation, not a mirror: det = +1.
-            let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+            let det = m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+                - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
                 + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0]);
             assert_eq!(det, 1.0, "{front}");
             assert_eq!(front.to_string().parse::<Front>().unwrap(), front);
@@ -261,7 +265,8 @@ mod tests {
     }
 
     fn det(m: [[f32; 3]; 3]) -> f32 {
-        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1]) - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
+        m[0][0] * (m[1][1] * m[2][2] - m[1][2] * m[2][1])
+            - m[0][1] * (m[1][0] * m[2][2] - m[1][2] * m[2][0])
             + m[0][2] * (m[1][0] * m[2][1] - m[1][1] * m[2][0])
     }
 
@@ -282,11 +287,19 @@ mod tests {
                     // A mesh of three points on the file's up, front and their cross axes.
                     let u = up.vector();
                     let f = front.vector();
-                    let r = [u[1] * f[2] - u[2] * f[1], u[2] * f[0] - u[0] * f[2], u[0] * f[1] - u[1] * f[0]];
+                    let r = [
+                        u[1] * f[2] - u[2] * f[1],
+                        u[2] * f[0] - u[0] * f[2],
+                        u[0] * f[1] - u[1] * f[0],
+                    ];
                     let mut mesh = TriMesh { positions: vec![u, f, r], ..Default::default() };
                     o.apply(&mut mesh);
                     // y × z = x: the cross axis lands on +x, the turn being proper.
-                    assert_eq!(mesh.positions, vec![[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]], "up {up} front {front}");
+                    assert_eq!(
+                        mesh.positions,
+                        vec![[0.0, 1.0, 0.0], [0.0, 0.0, 1.0], [1.0, 0.0, 0.0]],
+                        "up {up} front {front}"
+                    );
                 }
             }
         }
@@ -295,6 +308,10 @@ mod tests {
         Orientation::new(PosZ, None).unwrap().apply(&mut m);
         assert_eq!(m.positions[0], [0.0, 0.0, 1.0]);
         assert_eq!(Orientation::new(PosY, None).unwrap(), Orientation::default());
-        assert!(Orientation::new(PosY, Some(PosY)).unwrap_err().contains("not a front axis when up is +y"));
+        assert!(
+            Orientation::new(PosY, Some(PosY))
+                .unwrap_err()
+                .contains("not a front axis when up is +y")
+        );
     }
 }

@@ -7,7 +7,10 @@
 /// class file, or a pool cut short or with an unknown tag.
 pub fn utf8_constants(bytes: &[u8]) -> Result<Vec<String>, String> {
     let u2 = |i: usize| -> Result<usize, String> {
-        bytes.get(i..i + 2).map(|b| usize::from(u16::from_be_bytes([b[0], b[1]]))).ok_or_else(|| format!("cut short at byte {i}"))
+        bytes
+            .get(i..i + 2)
+            .map(|b| usize::from(u16::from_be_bytes([b[0], b[1]])))
+            .ok_or_else(|| format!("cut short at byte {i}"))
     };
     if bytes.get(..4) != Some(&[0xca, 0xfe, 0xba, 0xbe][..]) {
         return Err("not a Java class file (no 0xCAFEBABE)".into());
@@ -16,11 +19,14 @@ pub fn utf8_constants(bytes: &[u8]) -> Result<Vec<String>, String> {
     let mut out = Vec::new();
     let (mut i, mut slot) = (10usize, 1usize);
     while slot < count {
-        let tag = *bytes.get(i).ok_or_else(|| format!("constant pool cut short at entry {slot}"))?;
+        let tag =
+            *bytes.get(i).ok_or_else(|| format!("constant pool cut short at entry {slot}"))?;
         let (size, slots) = match tag {
             1 => {
                 let len = u2(i + 1)?;
-                let s = bytes.get(i + 3..i + 3 + len).ok_or_else(|| format!("string constant {slot} cut short"))?;
+                let s = bytes
+                    .get(i + 3..i + 3 + len)
+                    .ok_or_else(|| format!("string constant {slot} cut short"))?;
                 out.push(String::from_utf8_lossy(s).into_owned());
                 (3 + len, 1)
             }

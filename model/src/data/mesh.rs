@@ -112,7 +112,10 @@ impl Normalization {
         let extent = [hi[0] - lo[0], hi[1] - lo[1], hi[2] - lo[2]];
         let longest = extent[0].max(extent[1]).max(extent[2]);
         if !(longest.is_finite() && longest > 0.0) {
-            return Err(DataError::BadMesh { what: what.to_owned(), reason: "zero-size bounding box".into() });
+            return Err(DataError::BadMesh {
+                what: what.to_owned(),
+                reason: "zero-size bounding box".into(),
+            });
         }
         let center = [(lo[0] + hi[0]) * 0.5, (lo[1] + hi[1]) * 0.5, (lo[2] + hi[2]) * 0.5];
         Ok(Normalization { center, scale: 1.0 / longest, extent })
@@ -130,9 +133,10 @@ impl Normalization {
     /// Normalises a point cloud by its own bounding box (as [`TriMesh::normalize`] a mesh).
     pub fn normalize_points(points: &mut [Point], what: &str) -> Result<Self, DataError> {
         let mut it = points.iter();
-        let first = *it
-            .next()
-            .ok_or_else(|| DataError::BadMesh { what: what.to_owned(), reason: "no points".into() })?;
+        let first = *it.next().ok_or_else(|| DataError::BadMesh {
+            what: what.to_owned(),
+            reason: "no points".into(),
+        })?;
         let (lo, hi) = it.fold((first, first), |(mut lo, mut hi), p| {
             for k in 0..3 {
                 lo[k] = lo[k].min(p[k]);
@@ -210,8 +214,10 @@ impl TriMesh {
 
     /// Moves the bounding-box centre to the origin and scales the longest side to 1.
     pub fn normalize(&mut self, what: &str) -> Result<Normalization, DataError> {
-        let (lo, hi) =
-            self.bbox().ok_or_else(|| DataError::BadMesh { what: what.to_owned(), reason: "no triangles".into() })?;
+        let (lo, hi) = self.bbox().ok_or_else(|| DataError::BadMesh {
+            what: what.to_owned(),
+            reason: "no triangles".into(),
+        })?;
         let n = Normalization::of_bbox(lo, hi, what)?;
         n.apply(&mut self.positions);
         Ok(n)
@@ -248,7 +254,11 @@ impl TriMesh {
         }
         for f in &other.faces {
             let material = if had_materials { m0 + f.material } else { m0 };
-            self.faces.push(Face { v: [f.v[0] + v0, f.v[1] + v0, f.v[2] + v0], uv: f.uv, material });
+            self.faces.push(Face {
+                v: [f.v[0] + v0, f.v[1] + v0, f.v[2] + v0],
+                uv: f.uv,
+                material,
+            });
         }
     }
 

@@ -24,15 +24,23 @@ pub fn load_stl(bytes: &[u8], path: &str) -> Result<TriMesh, DataError> {
     if !bytes.starts_with(b"solid") && bytes.len() >= 84 {
         let claimed = u32::from_le_bytes([bytes[80], bytes[81], bytes[82], bytes[83]]) as usize;
         if claimed.saturating_mul(50) > bytes.len() - 84 {
-            return Err(bad(path, format!("STL: header claims {claimed} triangles, the file holds {}", (bytes.len() - 84) / 50)));
+            return Err(bad(
+                path,
+                format!(
+                    "STL: header claims {claimed} triangles, the file holds {}",
+                    (bytes.len() - 84) / 50
+                ),
+            ));
         }
     }
-    let stl = stl_io::read_stl(&mut Cursor::new(bytes)).map_err(|e| bad(path, format!("STL: {e}")))?;
+    let stl =
+        stl_io::read_stl(&mut Cursor::new(bytes)).map_err(|e| bad(path, format!("STL: {e}")))?;
     let positions = stl.vertices.iter().map(|v| [v[0], v[1], v[2]]).collect();
     let mut faces = Vec::with_capacity(stl.faces.len());
     for t in &stl.faces {
         let [a, b, c] = t.vertices;
-        let idx = |i: usize| u32::try_from(i).map_err(|_| bad(path, "STL: too many vertices".into()));
+        let idx =
+            |i: usize| u32::try_from(i).map_err(|_| bad(path, "STL: too many vertices".into()));
         faces.push(Face { v: [idx(a)?, idx(b)?, idx(c)?], uv: None, material: 0 });
     }
     let mesh = TriMesh { positions, faces, materials: Vec::new() };
@@ -96,7 +104,11 @@ fn ply_channel(p: &ply_rs_bw::ply::Property) -> Option<f32> {
 
 /// The `red green blue` (or `r g b`, or `diffuse_red …`) colour of a PLY element, if it has one.
 fn ply_colour(e: &ply_rs_bw::ply::DefaultElement) -> Option<[f32; 3]> {
-    for names in [["red", "green", "blue"], ["r", "g", "b"], ["diffuse_red", "diffuse_green", "diffuse_blue"]] {
+    for names in [
+        ["red", "green", "blue"],
+        ["r", "g", "b"],
+        ["diffuse_red", "diffuse_green", "diffuse_blue"],
+    ] {
         if let (Some(r), Some(g), Some(b)) = (e.get(names[0]), e.get(names[1]), e.get(names[2])) {
             return Some([ply_channel(r)?, ply_channel(g)?, ply_channel(b)?]);
         }
@@ -110,8 +122,10 @@ fn ply_colour(e: &ply_rs_bw::ply::DefaultElement) -> Option<[f32; 3]> {
 /// has them, else the mean of its corners' vertex colours, else the default material's grey.
 pub fn load_ply(bytes: &[u8], path: &str) -> Result<TriMesh, DataError> {
     let parser = ply_rs_bw::parser::Parser::<ply_rs_bw::ply::DefaultElement>::new();
-    let ply = parser.read_ply(&mut Cursor::new(bytes)).map_err(|e| bad(path, format!("PLY: {e}")))?;
-    let vertices = ply.payload.get("vertex").ok_or_else(|| bad(path, "PLY: no `vertex` element".into()))?;
+    let ply =
+        parser.read_ply(&mut Cursor::new(bytes)).map_err(|e| bad(path, format!("PLY: {e}")))?;
+    let vertices =
+        ply.payload.get("vertex").ok_or_else(|| bad(path, "PLY: no `vertex` element".into()))?;
     let mut positions = Vec::with_capacity(vertices.len());
     let mut vertex_colours = Vec::with_capacity(vertices.len());
     for (i, v) in vertices.iter().enumerate() {
@@ -123,16 +137,25 @@ pub fn load_ply(bytes: &[u8], path: &str) -> Result<TriMesh, DataError> {
         positions.push([coord("x")?, coord("y")?, coord("z")?]);
         vertex_colours.push(ply_colour(v));
     }
-    let polys = ply.payload.get("face").ok_or_else(|| bad(path, "PLY: no `face` element (a point cloud, not a mesh)".into()))?;
+    let polys = ply
+        .payload
+        .get("face")
+        .ok_or_else(|| bad(path, "PLY: no `face` element (a point cloud, not a mesh)".into()))?;
     let mut polygons = Polygons::default();
     for (i, f) in polys.iter().enumerate() {
         let idx = f
             .get("vertex_indices")
             .or_else(|| f.get("vertex_index"))
             .and_then(|p| p.to_u32_list())
-            .ok_or_else(|| bad(path, format!("PLY: face {i} has no non-negative integer `vertex_indices` list")))?;
+            .ok_or_else(|| {
+                bad(
+                    path,
+                    format!("PLY: face {i} has no non-negative integer `vertex_indices` list"),
+                )
+            })?;
         let corners: Vec<usize> = idx.iter().map(|&v| v as usize).collect();
-        let rgb = ply_colour(f).or_else(|| FaceColours::mean(&corners, |c| vertex_colours.get(c).copied().flatten()));
+        let rgb = ply_colour(f)
+            .or_else(|| FaceColours::mean(&corners, |c| vertex_colours.get(c).copied().flatten()));
         polygons.push(&idx, rgb);
     }
     let mesh = polygons.into_mesh(positions);
@@ -199,12 +222,22 @@ impl Polygons {
 /// 0–255 integers or 0–1 floats, with or without alpha (tried in that order: `off-rs` parses
 /// one format per file).
 pub fn load_off(bytes: &[u8], path: &str) -> Result<TriMesh, DataError> {
-    use off_rs::parser::{color_format::ColorFormat, error::Kind, options::{Limits, Options}};
-    let text = std::str::from_utf8(bytes).map_err(|e| bad(path, format!("OFF: not text ({e}); binary OFF is not read")))?;
+    use off_rs::parser::{
+        color_format::ColorFormat,
+        error::Kind,
+        options::{Limits, Options},
+    };
+    let text = std::str::from_utf8(bytes)
+        .map_err(|e| bad(path, format!("OFF: not text ({e}); binary OFF is not read")))?;
     let text = off_header(text).map_err(|reason| bad(path, format!("OFF: {reason}")))?;
     let mut last = None;
     let mut parsed = None;
-    for color_format in [ColorFormat::RGBInteger, ColorFormat::RGBAInteger, ColorFormat::RGBFloat, ColorFormat::RGBAFloat] {
+    for color_format in [
+        ColorFormat::RGBInteger,
+        ColorFormat::RGBAInteger,
+        ColorFormat::RGBFloat,
+        ColorFormat::RGBAFloat,
+    ] {
         // The file's own size bounds what it can hold; off-rs's default limits (10,000 vertices,
         // 1,000 faces) would refuse most real meshes.
         let options = Options { color_format, limits: Limits::MAX };
@@ -213,7 +246,9 @@ pub fn load_off(bytes: &[u8], path: &str) -> Result<TriMesh, DataError> {
                 parsed = Some(m);
                 break;
             }
-            Err(off_rs::Error::ParserError(e)) if e.kind == Kind::InvalidColor => last = Some(e.to_string()),
+            Err(off_rs::Error::ParserError(e)) if e.kind == Kind::InvalidColor => {
+                last = Some(e.to_string())
+            }
             Err(e) => return Err(bad(path, format!("OFF: {e}"))),
         }
     }
@@ -222,15 +257,20 @@ pub fn load_off(bytes: &[u8], path: &str) -> Result<TriMesh, DataError> {
     if u32::try_from(n).is_err() {
         return Err(bad(path, "OFF: too many vertices".into()));
     }
-    let positions: Vec<[f32; 3]> = off.vertices.iter().map(|v| [v.position.x, v.position.y, v.position.z]).collect();
-    let vertex_colour = |i: usize| off.vertices.get(i).and_then(|v| v.color).map(|c| [c.red, c.green, c.blue]);
+    let positions: Vec<[f32; 3]> =
+        off.vertices.iter().map(|v| [v.position.x, v.position.y, v.position.z]).collect();
+    let vertex_colour =
+        |i: usize| off.vertices.get(i).and_then(|v| v.color).map(|c| [c.red, c.green, c.blue]);
     let mut polygons = Polygons::default();
     for (i, f) in off.faces.iter().enumerate() {
         if let Some(&v) = f.vertices.iter().find(|&&v| v >= n) {
             return Err(bad(path, format!("OFF: face {i} refers to vertex {v} of {n}")));
         }
         let idx: Vec<u32> = f.vertices.iter().map(|&v| v as u32).collect();
-        let rgb = f.color.map(|c| [c.red, c.green, c.blue]).or_else(|| FaceColours::mean(&f.vertices, vertex_colour));
+        let rgb = f
+            .color
+            .map(|c| [c.red, c.green, c.blue])
+            .or_else(|| FaceColours::mean(&f.vertices, vertex_colour));
         polygons.push(&idx, rgb);
     }
     let mesh = polygons.into_mesh(positions);
@@ -263,10 +303,13 @@ fn off_header(text: &str) -> Result<std::borrow::Cow<'_, str>, String> {
         return match keyword {
             "OFF" if fused.is_empty() && tail.is_empty() => Ok(Cow::Borrowed(text)),
             "OFF" | "COFF" => {
-                let counts: Vec<&str> = std::iter::once(fused).filter(|s| !s.is_empty()).chain(tail).collect();
+                let counts: Vec<&str> =
+                    std::iter::once(fused).filter(|s| !s.is_empty()).chain(tail).collect();
                 Ok(Cow::Owned(format!("{}OFF\n{}\n{rest}", &text[..offset], counts.join(" "))))
             }
-            _ if first.ends_with("OFF") => Err(format!("`{first}` files (normals, texture coordinates or other dimensions on each vertex) are not read; OFF and COFF are")),
+            _ if first.ends_with("OFF") => Err(format!(
+                "`{first}` files (normals, texture coordinates or other dimensions on each vertex) are not read; OFF and COFF are"
+            )),
             _ => Err(format!("the first line is `{content}`, not an OFF header")),
         };
     }
@@ -275,7 +318,11 @@ fn off_header(text: &str) -> Result<std::borrow::Cow<'_, str>, String> {
 
 /// Reads glTF 2.0 (`.gltf` with its buffers, or `.glb`): every triangle primitive of the default
 /// scene (or the first), placed by its node's world transform, with its material's base colour.
-pub fn load_gltf(file: &Path, path: &str, warnings: &mut Vec<String>) -> Result<TriMesh, DataError> {
+pub fn load_gltf(
+    file: &Path,
+    path: &str,
+    warnings: &mut Vec<String>,
+) -> Result<TriMesh, DataError> {
     let (doc, buffers, images) = gltf::import(file).map_err(|e| bad(path, format!("glTF: {e}")))?;
     let scene = doc
         .default_scene()
@@ -283,8 +330,10 @@ pub fn load_gltf(file: &Path, path: &str, warnings: &mut Vec<String>) -> Result<
         .ok_or_else(|| bad(path, "glTF: no scene".into()))?;
     let mut mesh = TriMesh::default();
     let mut material_of = std::collections::HashMap::new();
-    let identity = [[1.0f32, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
-    let mut stack: Vec<(gltf::Node, [[f32; 4]; 4])> = scene.nodes().map(|n| (n, identity)).collect();
+    let identity =
+        [[1.0f32, 0.0, 0.0, 0.0], [0.0, 1.0, 0.0, 0.0], [0.0, 0.0, 1.0, 0.0], [0.0, 0.0, 0.0, 1.0]];
+    let mut stack: Vec<(gltf::Node, [[f32; 4]; 4])> =
+        scene.nodes().map(|n| (n, identity)).collect();
     let mut skipped = 0usize;
     while let Some((node, parent)) = stack.pop() {
         let world = mat_mul(&parent, &node.transform().matrix());
@@ -299,7 +348,8 @@ pub fn load_gltf(file: &Path, path: &str, warnings: &mut Vec<String>) -> Result<
             }
             let reader = prim.reader(|b| buffers.get(b.index()).map(|d| &d.0[..]));
             let Some(pos) = reader.read_positions() else { continue };
-            let base = u32::try_from(mesh.positions.len()).map_err(|_| bad(path, "glTF: too many vertices".into()))?;
+            let base = u32::try_from(mesh.positions.len())
+                .map_err(|_| bad(path, "glTF: too many vertices".into()))?;
             let start = mesh.positions.len();
             mesh.positions.extend(pos.map(|p| transform_point(&world, p)));
             let n = (mesh.positions.len() - start) as u32;
@@ -339,14 +389,19 @@ pub fn load_gltf(file: &Path, path: &str, warnings: &mut Vec<String>) -> Result<
                 .filter(|t: &Vec<[f32; 2]>| t.len() == n as usize);
             for t in idx.chunks_exact(3) {
                 let uv = uvs.as_ref().and_then(|uvs| {
-                    Some([*uvs.get(t[0] as usize)?, *uvs.get(t[1] as usize)?, *uvs.get(t[2] as usize)?])
+                    Some([
+                        *uvs.get(t[0] as usize)?,
+                        *uvs.get(t[1] as usize)?,
+                        *uvs.get(t[2] as usize)?,
+                    ])
                 });
                 mesh.faces.push(Face { v: [base + t[0], base + t[1], base + t[2]], uv, material });
             }
         }
     }
     if skipped > 0 {
-        warnings.push(format!("{path}: {skipped} glTF primitives that are not triangle lists skipped"));
+        warnings
+            .push(format!("{path}: {skipped} glTF primitives that are not triangle lists skipped"));
     }
     mesh.validate(path)?;
     Ok(mesh)

@@ -27,8 +27,8 @@ pub mod npy;
 pub mod obj;
 pub mod pix3d;
 pub mod procedural;
-pub mod published;
 pub mod properties;
+pub mod published;
 pub mod render;
 pub mod rng;
 pub mod sample;
@@ -38,7 +38,8 @@ pub mod source;
 pub mod split;
 
 pub use cache::{
-    BuildEvent, BuildOptions, BuildParams, BuildReport, Manifest, ModelOutcome, build_cache, process_mesh,
+    BuildEvent, BuildOptions, BuildParams, BuildReport, Manifest, ModelOutcome, build_cache,
+    process_mesh,
 };
 pub use camera::{Camera, ViewSampling};
 pub use dataset::{Dataset, EvalSet, Item, Part, TrainSet};

@@ -40,9 +40,12 @@ pub fn read_npy_points(path: &Path) -> Result<Vec<Point>, DataError> {
         )));
     }
     let values: Vec<f64> = match dtype {
-        DType::Plain(t) if t.type_char() == TypeChar::Float && t.size_field() == 4 => {
-            npy.into_vec::<f32>().map_err(|e| bad(e.to_string()))?.into_iter().map(f64::from).collect()
-        }
+        DType::Plain(t) if t.type_char() == TypeChar::Float && t.size_field() == 4 => npy
+            .into_vec::<f32>()
+            .map_err(|e| bad(e.to_string()))?
+            .into_iter()
+            .map(f64::from)
+            .collect(),
         DType::Plain(t) if t.type_char() == TypeChar::Float && t.size_field() == 8 => {
             npy.into_vec::<f64>().map_err(|e| bad(e.to_string()))?
         }

@@ -87,10 +87,15 @@ impl ZipReader {
 
 impl FileReader for ZipReader {
     fn read(&mut self, path: &str) -> Result<Vec<u8>, DataError> {
-        let name = self
-            .lookup(path)
-            .ok_or_else(|| DataError::MissingFile { container: self.describe(), path: path.to_owned() })?;
-        let zerr = |source| DataError::Zip { path: self.path.clone(), what: format!("reading `{name}`"), source };
+        let name = self.lookup(path).ok_or_else(|| DataError::MissingFile {
+            container: self.describe(),
+            path: path.to_owned(),
+        })?;
+        let zerr = |source| DataError::Zip {
+            path: self.path.clone(),
+            what: format!("reading `{name}`"),
+            source,
+        };
         let mut f = self.archive.by_name(&name).map_err(zerr)?;
         let mut buf = Vec::with_capacity(f.size() as usize);
         f.read_to_end(&mut buf).map_err(|e| DataError::io(self.path.join(&name), e))?;
@@ -172,7 +177,9 @@ pub fn hoist_vertex_data(text: &str) -> Option<String> {
                 data.push('\n');
             }
             kw => {
-                if matches!(kw, "f" | "l" | "p") && line.split_whitespace().skip(1).any(|t| t.contains('-')) {
+                if matches!(kw, "f" | "l" | "p")
+                    && line.split_whitespace().skip(1).any(|t| t.contains('-'))
+                {
                     return None;
                 }
                 rest.push_str(line);
@@ -203,7 +210,8 @@ pub fn strip_face_attributes(text: &str) -> String {
 }
 
 fn decode_texture(bytes: &[u8], path: &str) -> Result<Texture, DataError> {
-    let img = image::load_from_memory(bytes).map_err(|source| DataError::Image { path: path.to_owned(), source })?;
+    let img = image::load_from_memory(bytes)
+        .map_err(|source| DataError::Image { path: path.to_owned(), source })?;
     let rgb = img.to_rgb8();
     Ok(Texture { width: rgb.width(), height: rgb.height(), rgb: rgb.into_raw() })
 }
@@ -214,7 +222,11 @@ const FALLBACK_MTLLIB: &str = "<fallback materials>";
 
 /// Loads an OBJ (with its MTL files and diffuse textures) from a container. Problems that still
 /// leave a usable mesh (a missing MTL or texture) go to `warnings`.
-pub fn load_obj(reader: &mut dyn FileReader, obj_path: &str, warnings: &mut Vec<String>) -> Result<TriMesh, DataError> {
+pub fn load_obj(
+    reader: &mut dyn FileReader,
+    obj_path: &str,
+    warnings: &mut Vec<String>,
+) -> Result<TriMesh, DataError> {
     load_obj_with_fallback(reader, obj_path, None, warnings)
 }
 
@@ -311,7 +323,8 @@ pub fn load_obj_with_fallback(
                 Ok(r) => r,
                 Err(_) => {
                     let stripped = strip_face_attributes(&obj_text);
-                    let r = parse(&stripped).map_err(|source| DataError::Obj { path: obj_path.clone(), source })?;
+                    let r = parse(&stripped)
+                        .map_err(|source| DataError::Obj { path: obj_path.clone(), source })?;
                     warnings.push(format!("{e}: read without texture coordinates and normals"));
                     r
                 }
@@ -336,13 +349,16 @@ pub fn load_obj_with_fallback(
                     let file = texture_file(spec).replace('\\', "/");
                     let base = file.rsplit('/').next().unwrap_or(&file);
                     let bytes = reader.read(&tex_path).or_else(|e| match e {
-                        DataError::MissingFile { .. } if base != file => reader.read(&resolve_path(dir, base)),
+                        DataError::MissingFile { .. } if base != file => {
+                            reader.read(&resolve_path(dir, base))
+                        }
                         other => Err(other),
                     });
                     let t = match bytes.and_then(|b| decode_texture(&b, &tex_path)) {
                         Ok(t) => Some(Arc::new(t)),
                         Err(e) => {
-                            warnings.push(format!("texture of material `{}`: {e}; Kd used", m.name));
+                            warnings
+                                .push(format!("texture of material `{}`: {e}; Kd used", m.name));
                             None
                         }
                     };
@@ -367,11 +383,15 @@ pub fn load_obj_with_fallback(
         let v0 = mesh.positions.len() as u32;
         let nverts = m.positions.len() / 3;
         mesh.positions.extend(m.positions.chunks_exact(3).map(|c| [c[0], c[1], c[2]]));
-        let material = m.material_id.filter(|&i| i < tmats.len()).map_or(default_material, |i| i as u32);
+        let material =
+            m.material_id.filter(|&i| i < tmats.len()).map_or(default_material, |i| i as u32);
         let has_uv = !m.texcoords.is_empty() && m.texcoord_indices.len() == m.indices.len();
         for (t, tri) in m.indices.chunks_exact(3).enumerate() {
             if tri.iter().any(|&i| i as usize >= nverts) {
-                return Err(DataError::BadMesh { what: obj_path.clone(), reason: "face index out of range".into() });
+                return Err(DataError::BadMesh {
+                    what: obj_path.clone(),
+                    reason: "face index out of range".into(),
+                });
             }
             let uv = if has_uv {
                 let mut uv = [[0.0f32; 2]; 3];

@@ -52,7 +52,8 @@ pub struct Pix3dSource {
 
 /// A relative path that stays inside the dataset (no root, no `..`).
 fn inside(p: &str) -> bool {
-    !p.is_empty() && Path::new(p).components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
+    !p.is_empty()
+        && Path::new(p).components().all(|c| matches!(c, Component::Normal(_) | Component::CurDir))
 }
 
 fn text<'a>(r: &'a Value, key: &str) -> Option<&'a str> {
@@ -65,8 +66,8 @@ impl Pix3dSource {
     pub fn open(root: &Path, all_images: bool, front: Option<Front>) -> Result<Self, DataError> {
         let path = root.join(PIX3D_JSON);
         let bytes = std::fs::read(&path).map_err(|e| DataError::io(&path, e))?;
-        let records: Vec<Value> =
-            serde_json::from_slice(&bytes).map_err(|source| DataError::Json { path: path.clone(), source })?;
+        let records: Vec<Value> = serde_json::from_slice(&bytes)
+            .map_err(|source| DataError::Json { path: path.clone(), source })?;
         let mut by_model: BTreeMap<String, (String, Vec<Photo>)> = BTreeMap::new();
         let (mut bad, mut hidden) = (Vec::new(), 0usize);
         for (i, r) in records.iter().enumerate() {
@@ -112,8 +113,15 @@ impl Pix3dSource {
                     pose.insert(k.into(), v.clone());
                 }
             }
-            let slot = by_model.entry(model.to_owned()).or_insert_with(|| (category.to_owned(), Vec::new()));
-            slot.1.push(Photo { img: img.to_owned(), mask: mask.to_owned(), bbox, pose: Value::Object(pose) });
+            let slot = by_model
+                .entry(model.to_owned())
+                .or_insert_with(|| (category.to_owned(), Vec::new()));
+            slot.1.push(Photo {
+                img: img.to_owned(),
+                mask: mask.to_owned(),
+                bbox,
+                pose: Value::Object(pose),
+            });
         }
         let mut warnings = Vec::new();
         if hidden > 0 {
@@ -123,7 +131,11 @@ impl Pix3dSource {
         }
         if !bad.is_empty() {
             let head: Vec<&str> = bad.iter().take(5).map(String::as_str).collect();
-            warnings.push(format!("{} records of {PIX3D_JSON} skipped: {}", bad.len(), head.join("; ")));
+            warnings.push(format!(
+                "{} records of {PIX3D_JSON} skipped: {}",
+                bad.len(),
+                head.join("; ")
+            ));
         }
         let mut infos = Vec::new();
         let mut photos = Vec::new();
@@ -146,27 +158,40 @@ impl Pix3dSource {
             });
             photos.push(list);
         }
-        Ok(Pix3dSource { root: root.into(), front: front.unwrap_or(Front::PosZ), infos, photos, warnings })
+        Ok(Pix3dSource {
+            root: root.into(),
+            front: front.unwrap_or(Front::PosZ),
+            infos,
+            photos,
+            warnings,
+        })
     }
 
     fn check(&self, index: usize) -> Result<(&ModelInfo, &[Photo]), DataError> {
         match (self.infos.get(index), self.photos.get(index)) {
             (Some(i), Some(p)) => Ok((i, p)),
-            _ => Err(DataError::InvalidOption { name: "index", reason: format!("no model {index}") }),
+            _ => {
+                Err(DataError::InvalidOption { name: "index", reason: format!("no model {index}") })
+            }
         }
     }
 
     fn frame(&self, photo: &Photo, image_size: u32) -> Result<image::Rgba32FImage, DataError> {
         let open = |rel: &str| {
             let p = self.root.join(rel);
-            image::open(&p).map_err(|source| DataError::Image { path: p.display().to_string(), source })
+            image::open(&p)
+                .map_err(|source| DataError::Image { path: p.display().to_string(), source })
         };
         let img = open(&photo.img)?.to_rgb8();
         let mask = open(&photo.mask)?.to_luma8();
         if img.dimensions() != mask.dimensions() {
             return Err(DataError::Cache {
                 path: self.root.join(&photo.mask),
-                reason: format!("mask is {:?}, its image {:?}", mask.dimensions(), img.dimensions()),
+                reason: format!(
+                    "mask is {:?}, its image {:?}",
+                    mask.dimensions(),
+                    img.dimensions()
+                ),
             });
         }
         let (w, h) = img.dimensions();
@@ -216,13 +241,22 @@ impl MeshSource for Pix3dSource {
         true
     }
 
-    fn published_views(&self, index: usize, max_views: usize, image_size: u32) -> Result<Vec<PublishedView>, DataError> {
+    fn published_views(
+        &self,
+        index: usize,
+        max_views: usize,
+        image_size: u32,
+    ) -> Result<Vec<PublishedView>, DataError> {
         let (_, photos) = self.check(index)?;
         photos
             .iter()
             .take(max_views)
             .map(|p| {
-                Ok(PublishedView { image: self.frame(p, image_size)?, origin: p.img.clone(), source_camera: p.pose.clone() })
+                Ok(PublishedView {
+                    image: self.frame(p, image_size)?,
+                    origin: p.img.clone(),
+                    source_camera: p.pose.clone(),
+                })
             })
             .collect()
     }

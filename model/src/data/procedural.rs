@@ -20,10 +20,15 @@ pub fn box_mesh(center: [f32; 3], size: [f32; 3], colour: [f32; 3]) -> TriMesh {
     let h = [size[0] * 0.5, size[1] * 0.5, size[2] * 0.5];
     for i in 0..8u32 {
         let s = |bit: u32| if i & bit != 0 { 1.0 } else { -1.0 };
-        m.positions.push([center[0] + s(1) * h[0], center[1] + s(2) * h[1], center[2] + s(4) * h[2]]);
+        m.positions.push([
+            center[0] + s(1) * h[0],
+            center[1] + s(2) * h[1],
+            center[2] + s(4) * h[2],
+        ]);
     }
     // Quads as (a, b, c, d) counter-clockwise seen from outside.
-    let quads = [[0, 4, 6, 2], [1, 3, 7, 5], [0, 1, 5, 4], [2, 6, 7, 3], [0, 2, 3, 1], [4, 5, 7, 6]];
+    let quads =
+        [[0, 4, 6, 2], [1, 3, 7, 5], [0, 1, 5, 4], [2, 6, 7, 3], [0, 2, 3, 1], [4, 5, 7, 6]];
     for q in quads {
         m.faces.push(Face { v: [q[0], q[1], q[2]], uv: None, material: 0 });
         m.faces.push(Face { v: [q[0], q[2], q[3]], uv: None, material: 0 });
@@ -170,7 +175,11 @@ pub fn procedural_model(seed: u64, index: usize) -> (ModelInfo, TriMesh) {
                 m.append(&box_mesh(c, [leg, seat_h, leg], frame));
             }
             // The backrest is at the back (-z): the chair faces +z.
-            m.append(&box_mesh([0.0, seat_h + back_h * 0.5, -d * 0.5 + t * 0.5], [w, back_h, t], seat));
+            m.append(&box_mesh(
+                [0.0, seat_h + back_h * 0.5, -d * 0.5 + t * 0.5],
+                [w, back_h, t],
+                seat,
+            ));
             m
         }
         _ => {
@@ -226,7 +235,10 @@ impl MeshSource for ProceduralSource {
 
     fn load(&self, index: usize) -> Result<LoadedModel, DataError> {
         if index >= self.infos.len() {
-            return Err(DataError::InvalidOption { name: "index", reason: format!("no model {index}") });
+            return Err(DataError::InvalidOption {
+                name: "index",
+                reason: format!("no model {index}"),
+            });
         }
         Ok(LoadedModel { mesh: procedural_model(self.seed, index).1, warnings: Vec::new() })
     }

@@ -195,11 +195,14 @@ fn unescape(chars: &[char], line: usize) -> Result<String, DataError> {
         if e == 'u' {
             let hex: String = chars.iter().skip(i).take(4).collect();
             if hex.chars().count() != 4 || !hex.chars().all(|h| h.is_ascii_hexdigit()) {
-                return Err(DataError::Properties { line, reason: format!("malformed \\uxxxx escape `\\u{hex}`") });
+                return Err(DataError::Properties {
+                    line,
+                    reason: format!("malformed \\uxxxx escape `\\u{hex}`"),
+                });
             }
             i += 4;
-            let unit =
-                u16::from_str_radix(&hex, 16).map_err(|e| DataError::Properties { line, reason: e.to_string() })?;
+            let unit = u16::from_str_radix(&hex, 16)
+                .map_err(|e| DataError::Properties { line, reason: e.to_string() })?;
             match unit {
                 0xD800..=0xDBFF => {
                     flush_high(&mut out, &mut pending_high);
@@ -207,7 +210,8 @@ fn unescape(chars: &[char], line: usize) -> Result<String, DataError> {
                 }
                 0xDC00..=0xDFFF => match pending_high.take() {
                     Some(high) => {
-                        let cp = 0x10000 + (((high as u32) - 0xD800) << 10) + ((unit as u32) - 0xDC00);
+                        let cp =
+                            0x10000 + (((high as u32) - 0xD800) << 10) + ((unit as u32) - 0xDC00);
                         out.push(char::from_u32(cp).unwrap_or(char::REPLACEMENT_CHARACTER));
                     }
                     None => out.push(char::REPLACEMENT_CHARACTER),

@@ -27,7 +27,12 @@ pub fn premultiply(img: &RgbaImage) -> Rgba32FImage {
     Rgba32FImage::from_fn(img.width(), img.height(), |x, y| {
         let p = img.get_pixel(x, y).0;
         let a = f32::from(p[3]) / 255.0;
-        Rgba([f32::from(p[0]) / 255.0 * a, f32::from(p[1]) / 255.0 * a, f32::from(p[2]) / 255.0 * a, a])
+        Rgba([
+            f32::from(p[0]) / 255.0 * a,
+            f32::from(p[1]) / 255.0 * a,
+            f32::from(p[2]) / 255.0 * a,
+            a,
+        ])
     })
 }
 
@@ -72,7 +77,9 @@ mod tests {
     fn transparent_colour_does_not_bleed_and_background_shows_through() {
         // Left half opaque red, right half transparent *black*: over white, resized down, the
         // boundary column is a red/white mix, never darkened.
-        let img = RgbaImage::from_fn(8, 8, |x, _| if x < 4 { Rgba([255, 0, 0, 255]) } else { Rgba([0, 0, 0, 0]) });
+        let img = RgbaImage::from_fn(8, 8, |x, _| {
+            if x < 4 { Rgba([255, 0, 0, 255]) } else { Rgba([0, 0, 0, 0]) }
+        });
         let out = composite(&premultiply(&img), 4, &Background::White);
         assert_eq!(out.get_pixel(0, 0).0, [255, 0, 0]);
         assert_eq!(out.get_pixel(3, 0).0, [255, 255, 255]);
@@ -90,8 +97,10 @@ mod tests {
         // 20×10 opaque → longest 8 on a 16 canvas: 8×4 at (4, 6).
         let img = premultiply(&RgbaImage::from_pixel(20, 10, Rgba([0, 255, 0, 255])));
         let out = fit_centered(&img, 16, 8);
-        let opaque: Vec<(u32, u32)> =
-            (0..16).flat_map(|y| (0..16).map(move |x| (x, y))).filter(|&(x, y)| out.get_pixel(x, y).0[3] > 0.5).collect();
+        let opaque: Vec<(u32, u32)> = (0..16)
+            .flat_map(|y| (0..16).map(move |x| (x, y)))
+            .filter(|&(x, y)| out.get_pixel(x, y).0[3] > 0.5)
+            .collect();
         assert_eq!(opaque.len(), 32);
         assert_eq!(opaque.first(), Some(&(4, 6)));
         assert_eq!(opaque.last(), Some(&(11, 9)));

@@ -89,14 +89,22 @@ pub fn random_light(rng: &mut Rng, camera: &Camera) -> Light {
     let az = (camera.azimuth_deg + rng.range(-75.0, 75.0)).to_radians();
     let el = rng.range(15.0, 75.0).to_radians();
     let direction = [(el.cos() * az.sin()) as f32, el.sin() as f32, (el.cos() * az.cos()) as f32];
-    Light { direction, intensity: rng.range(0.55, 1.0) as f32, ambient: rng.range(0.15, 0.4) as f32 }
+    Light {
+        direction,
+        intensity: rng.range(0.55, 1.0) as f32,
+        ambient: rng.range(0.15, 0.4) as f32,
+    }
 }
 
 /// A random background: a solid colour or a vertical gradient, either equally likely.
 pub fn random_background(rng: &mut Rng) -> Background {
     let mut c = || [rng.below(256) as u8, rng.below(256) as u8, rng.below(256) as u8];
     let (a, b) = (c(), c());
-    if rng.below(2) == 0 { Background::Solid { rgb: a } } else { Background::Gradient { top: a, bottom: b } }
+    if rng.below(2) == 0 {
+        Background::Solid { rgb: a }
+    } else {
+        Background::Gradient { top: a, bottom: b }
+    }
 }
 
 struct Target {
@@ -172,7 +180,11 @@ pub fn render_mesh(
         .map(|p| {
             let c = camera.to_camera([p[0] as f64, p[1] as f64, p[2] as f64]);
             let z = c[2] as f32;
-            if z <= near { [f32::NAN; 3] } else { [fx * c[0] as f32 / z + cx, fy * c[1] as f32 / z + cy, 1.0 / z] }
+            if z <= near {
+                [f32::NAN; 3]
+            } else {
+                [fx * c[0] as f32 / z + cx, fy * c[1] as f32 / z + cy, 1.0 / z]
+            }
         })
         .collect();
     let eye = camera.position().map(|x| x as f32);
@@ -272,9 +284,13 @@ pub fn render_points_preview(
     let s = opts.supersample.max(1) as usize;
     let (w, h) = (camera.width as usize * s, camera.height as usize * s);
     let mut t = Target::new(w, h, background);
-    let proj: Vec<[f64; 3]> =
-        points.iter().filter_map(|p| camera.project([p[0] as f64, p[1] as f64, p[2] as f64])).collect();
-    let (zmin, zmax) = proj.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), q| (a.min(q[2]), b.max(q[2])));
+    let proj: Vec<[f64; 3]> = points
+        .iter()
+        .filter_map(|p| camera.project([p[0] as f64, p[1] as f64, p[2] as f64]))
+        .collect();
+    let (zmin, zmax) = proj
+        .iter()
+        .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), q| (a.min(q[2]), b.max(q[2])));
     let span = (zmax - zmin).max(1e-9);
     let r = (radius_px * s as f32).max(0.5);
     for q in &proj {
@@ -282,8 +298,10 @@ pub fn render_points_preview(
         let iz = (1.0 / q[2]) as f32;
         let depth = ((q[2] - zmin) / span) as f32;
         let col = [0.15 + 0.5 * depth, 0.35 + 0.45 * depth, 0.75 + 0.2 * depth];
-        let (xa, xb) = ((u - r).floor().max(0.0) as usize, ((u + r).ceil().max(0.0) as usize).min(w));
-        let (ya, yb) = ((v - r).floor().max(0.0) as usize, ((v + r).ceil().max(0.0) as usize).min(h));
+        let (xa, xb) =
+            ((u - r).floor().max(0.0) as usize, ((u + r).ceil().max(0.0) as usize).min(w));
+        let (ya, yb) =
+            ((v - r).floor().max(0.0) as usize, ((v + r).ceil().max(0.0) as usize).min(h));
         for y in ya..yb {
             for x in xa..xb {
                 let (dx, dy) = (x as f32 + 0.5 - u, y as f32 + 0.5 - v);

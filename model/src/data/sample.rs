@@ -22,7 +22,10 @@ pub fn sample_surface(mesh: &TriMesh, n: usize, seed: u64) -> Result<Vec<Point>,
         cdf.push(total);
     }
     if !(total.is_finite() && total > 0.0) {
-        return Err(DataError::BadMesh { what: "surface sampling".into(), reason: "zero surface area".into() });
+        return Err(DataError::BadMesh {
+            what: "surface sampling".into(),
+            reason: "zero surface area".into(),
+        });
     }
     let mut rng = Rng::new(seed);
     let mut out = Vec::with_capacity(n);
@@ -59,15 +62,23 @@ pub fn fps_order(samples: &[Point], m: usize) -> Result<Vec<Point>, DataError> {
 }
 
 /// Writes `points` as safetensors `points` `[N, 3]` f32 (metadata: `order = fps`), via a temp file.
-pub fn write_points(path: &Path, points: &[Point], metadata: HashMap<String, String>) -> Result<(), DataError> {
+pub fn write_points(
+    path: &Path,
+    points: &[Point],
+    metadata: HashMap<String, String>,
+) -> Result<(), DataError> {
     let mut bytes = Vec::with_capacity(points.len() * 12);
     for p in points {
         for c in p {
             bytes.extend_from_slice(&c.to_le_bytes());
         }
     }
-    let st_err = |e: safetensors::SafeTensorError| DataError::Safetensors { path: path.into(), reason: e.to_string() };
-    let view = safetensors::tensor::TensorView::new(Dtype::F32, vec![points.len(), 3], &bytes).map_err(st_err)?;
+    let st_err = |e: safetensors::SafeTensorError| DataError::Safetensors {
+        path: path.into(),
+        reason: e.to_string(),
+    };
+    let view = safetensors::tensor::TensorView::new(Dtype::F32, vec![points.len(), 3], &bytes)
+        .map_err(st_err)?;
     let mut meta = metadata;
     meta.insert("order".into(), "fps".into());
     let data = safetensors::serialize([("points", view)], Some(meta)).map_err(st_err)?;
@@ -89,6 +100,8 @@ pub fn read_points(path: &Path, n: Option<usize>) -> Result<Vec<Point>, DataErro
         return Err(bad(format!("{n} points asked for, the file holds {total}")));
     }
     let data = t.data();
-    let f = |i: usize| f32::from_le_bytes([data[4 * i], data[4 * i + 1], data[4 * i + 2], data[4 * i + 3]]);
+    let f = |i: usize| {
+        f32::from_le_bytes([data[4 * i], data[4 * i + 1], data[4 * i + 2], data[4 * i + 3]])
+    };
     Ok((0..n).map(|i| [f(3 * i), f(3 * i + 1), f(3 * i + 2)]).collect())
 }

@@ -25,7 +25,8 @@ pub const CATALOG_FILE: &str = "PluginFurnitureCatalog.properties";
 pub const SYSTEM_DIR: &str = "/usr/share/sweethome3d/furniture";
 
 /// The default catalog inside Sweet Home 3D's jar.
-pub const DEFAULT_CATALOG_FILE: &str = "com/eteks/sweethome3d/io/DefaultFurnitureCatalog.properties";
+pub const DEFAULT_CATALOG_FILE: &str =
+    "com/eteks/sweethome3d/io/DefaultFurnitureCatalog.properties";
 
 /// Where Debian's `sweethome3d` puts the jar holding [`DEFAULT_CATALOG_FILE`].
 pub const SYSTEM_JAR: &str = "/usr/share/sweethome3d/sweethome3d.jar";
@@ -69,8 +70,12 @@ pub struct Catalog {
 }
 
 fn parse_floats<const N: usize>(s: &str) -> Option<[f32; N]> {
-    let v: Vec<f32> =
-        s.split([' ', ',', '\t']).filter(|t| !t.is_empty()).map(str::parse).collect::<Result<_, _>>().ok()?;
+    let v: Vec<f32> = s
+        .split([' ', ',', '\t'])
+        .filter(|t| !t.is_empty())
+        .map(str::parse)
+        .collect::<Result<_, _>>()
+        .ok()?;
     let arr: [f32; N] = v.try_into().ok()?;
     arr.iter().all(|x| x.is_finite()).then_some(arr)
 }
@@ -110,17 +115,20 @@ pub fn parse_catalog(props: &Properties, library: &str) -> Catalog {
             Some(r) => match parse_rotation(r) {
                 Some(m) => Some(m),
                 None => {
-                    cat.skipped.push(format!("{library}: entry #{n} ({id}): bad modelRotation `{r}`"));
+                    cat.skipped
+                        .push(format!("{library}: entry #{n} ({id}): bad modelRotation `{r}`"));
                     continue;
                 }
             },
         };
         let dims = [get("width"), get("height"), get("depth")];
         let size_cm = match dims {
-            [Some(w), Some(h), Some(d)] => match (w.parse::<f32>(), h.parse::<f32>(), d.parse::<f32>()) {
-                (Ok(w), Ok(h), Ok(d)) if w > 0.0 && h > 0.0 && d > 0.0 => Some([w, h, d]),
-                _ => None,
-            },
+            [Some(w), Some(h), Some(d)] => {
+                match (w.parse::<f32>(), h.parse::<f32>(), d.parse::<f32>()) {
+                    (Ok(w), Ok(h), Ok(d)) if w > 0.0 && h > 0.0 && d > 0.0 => Some([w, h, d]),
+                    _ => None,
+                }
+            }
             _ => None,
         };
         let model_path = resolve_path("", model);
@@ -150,10 +158,13 @@ pub fn parse_catalog(props: &Properties, library: &str) -> Catalog {
 pub fn read_library(path: &Path) -> Result<Catalog, DataError> {
     let mut zip = ZipReader::open(path)?;
     let names = zip.names();
-    let is_jar = !names.iter().any(|n| n == CATALOG_FILE) && names.iter().any(|n| n == DEFAULT_CATALOG_FILE);
+    let is_jar =
+        !names.iter().any(|n| n == CATALOG_FILE) && names.iter().any(|n| n == DEFAULT_CATALOG_FILE);
     let bytes = zip.read(if is_jar { DEFAULT_CATALOG_FILE } else { CATALOG_FILE })?;
     let props = Properties::parse_bytes(&bytes)?;
-    let lib = path.file_name().map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
+    let lib = path
+        .file_name()
+        .map_or_else(|| path.display().to_string(), |n| n.to_string_lossy().into_owned());
     let mut cat = parse_catalog(&props, &lib);
     cat.default_catalog = is_jar;
     // Should the jar's catalog name no licence, its models have the jar's.
@@ -171,7 +182,9 @@ pub fn read_library(path: &Path) -> Result<Catalog, DataError> {
         let prefix = format!("{dir}/");
         e.info.license_files = names
             .iter()
-            .filter(|n| n.starts_with(&prefix) && !n.ends_with('/') && n.to_lowercase().contains("licen"))
+            .filter(|n| {
+                n.starts_with(&prefix) && !n.ends_with('/') && n.to_lowercase().contains("licen")
+            })
             .cloned()
             .collect();
         e.info.license_files.sort();
@@ -184,7 +197,10 @@ pub fn read_library(path: &Path) -> Result<Catalog, DataError> {
 pub fn default_jars() -> Vec<PathBuf> {
     let mut v = vec![PathBuf::from(SYSTEM_JAR)];
     if let Some(home) = std::env::var_os("HOME") {
-        v.push(PathBuf::from(home).join(".cache/densepcr/sh3d/root/usr/share/sweethome3d/sweethome3d.jar"));
+        v.push(
+            PathBuf::from(home)
+                .join(".cache/densepcr/sh3d/root/usr/share/sweethome3d/sweethome3d.jar"),
+        );
     }
     v
 }
@@ -219,7 +235,9 @@ pub fn find_jar(jar: Option<&Path>) -> Result<PathBuf, DataError> {
 pub fn default_dirs() -> Vec<PathBuf> {
     let mut v = vec![PathBuf::from(SYSTEM_DIR)];
     if let Some(home) = std::env::var_os("HOME") {
-        v.push(PathBuf::from(home).join(".cache/densepcr/sh3d/root/usr/share/sweethome3d/furniture"));
+        v.push(
+            PathBuf::from(home).join(".cache/densepcr/sh3d/root/usr/share/sweethome3d/furniture"),
+        );
     }
     v
 }
@@ -256,7 +274,8 @@ impl Sh3dSource {
             None => default_dirs(),
         };
         let Some(libs) = candidates.iter().map(|d| sh3f_files(d)).find(|l| !l.is_empty()) else {
-            let searched = candidates.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
+            let searched =
+                candidates.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
             return Err(DataError::Sh3dMissing { searched });
         };
         Self::from_libraries(&libs)
@@ -270,17 +289,24 @@ impl Sh3dSource {
             Some(d) => vec![d.to_path_buf()],
             None => default_dirs(),
         };
-        let mut libs = candidates.iter().map(|d| sh3f_files(d)).find(|l| !l.is_empty()).unwrap_or_default();
+        let mut libs =
+            candidates.iter().map(|d| sh3f_files(d)).find(|l| !l.is_empty()).unwrap_or_default();
         let no_libraries = libs.is_empty();
         libs.push(jar.to_path_buf());
         let not_jar = |reason: String| DataError::NotSh3dJar { path: jar.to_path_buf(), reason };
         if !read_library(jar).map_err(|e| not_jar(e.to_string()))?.default_catalog {
-            return Err(not_jar(format!("it has a {CATALOG_FILE}: pass its folder as the libraries' instead")));
+            return Err(not_jar(format!(
+                "it has a {CATALOG_FILE}: pass its folder as the libraries' instead"
+            )));
         }
         let mut src = Self::from_libraries(&libs)?;
         if no_libraries {
-            let searched = candidates.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
-            src.warnings.insert(0, format!("no .sh3f libraries in {searched}: only the jar's default catalog"));
+            let searched =
+                candidates.iter().map(|d| d.display().to_string()).collect::<Vec<_>>().join(", ");
+            src.warnings.insert(
+                0,
+                format!("no .sh3f libraries in {searched}: only the jar's default catalog"),
+            );
         }
         Ok(src)
     }
@@ -313,15 +339,25 @@ impl Sh3dSource {
             if cat.default_catalog {
                 match jar_materials(lib) {
                     Ok(m) => src.fallback_mtl[li] = Some(m),
-                    Err(e) => src.warnings.push(format!("{e}: the default catalog's `usemtl` names render grey")),
+                    Err(e) => src
+                        .warnings
+                        .push(format!("{e}: the default catalog's `usemtl` names render grey")),
                 }
             }
             for e in cat.entries {
                 if !seen.insert(e.info.id.clone()) {
-                    src.warnings.push(format!("{}: duplicate id `{}` skipped", lib.display(), e.info.id));
+                    src.warnings.push(format!(
+                        "{}: duplicate id `{}` skipped",
+                        lib.display(),
+                        e.info.id
+                    ));
                     continue;
                 }
-                let shape = (li, e.model_path.to_lowercase(), format!("{:?} {:?}", e.info.size_cm, e.rotation));
+                let shape = (
+                    li,
+                    e.model_path.to_lowercase(),
+                    format!("{:?} {:?}", e.info.size_cm, e.rotation),
+                );
                 if let Some(first) = shapes.get(&shape) {
                     src.warnings.push(format!(
                         "{}: `{}` skipped: the same model, size and turn as `{first}`",
@@ -337,7 +373,11 @@ impl Sh3dSource {
         }
         if src.infos.is_empty() && !src.warnings.is_empty() {
             return Err(DataError::Catalog {
-                library: libs.iter().map(|l| l.display().to_string()).collect::<Vec<_>>().join(", "),
+                library: libs
+                    .iter()
+                    .map(|l| l.display().to_string())
+                    .collect::<Vec<_>>()
+                    .join(", "),
                 index: 0,
                 reason: format!("no usable entries: {}", src.warnings.join("; ")),
             });
@@ -368,14 +408,19 @@ impl MeshSource for Sh3dSource {
     }
 
     fn load(&self, index: usize) -> Result<LoadedModel, DataError> {
-        let (li, e) = self
-            .entries
-            .get(index)
-            .ok_or(DataError::InvalidOption { name: "index", reason: format!("no model {index}") })?;
+        let (li, e) = self.entries.get(index).ok_or(DataError::InvalidOption {
+            name: "index",
+            reason: format!("no model {index}"),
+        })?;
         let lib = &self.libraries[*li];
         let mut zip = ZipReader::open(lib)?;
         let mut warnings = Vec::new();
-        let mut mesh = load_obj_with_fallback(&mut zip, &e.model_path, self.fallback_mtl[*li].as_deref(), &mut warnings)?;
+        let mut mesh = load_obj_with_fallback(
+            &mut zip,
+            &e.model_path,
+            self.fallback_mtl[*li].as_deref(),
+            &mut warnings,
+        )?;
         if let Some(r) = &e.rotation {
             mesh.transform_linear(r);
         }

@@ -38,9 +38,9 @@ use serde_json::json;
 
 use super::error::DataError;
 use super::frame::Front;
+use super::npy::read_npy_points;
 use super::obj::{DirReader, load_obj};
 use super::published::{PublishedView, premultiply};
-use super::npy::read_npy_points;
 use super::source::{LoadedModel, LoadedPoints, MeshSource, ModelInfo};
 
 /// The 13 synsets 3D-R2N2 rendered and their names (`shapenet_taxonomy.py`).
@@ -114,7 +114,8 @@ pub struct ShapeNetSource {
 
 fn sorted_dirs(dir: &Path) -> Result<Vec<PathBuf>, DataError> {
     let rd = std::fs::read_dir(dir).map_err(|e| DataError::io(dir, e))?;
-    let mut v: Vec<PathBuf> = rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
+    let mut v: Vec<PathBuf> =
+        rd.filter_map(|e| e.ok().map(|e| e.path())).filter(|p| p.is_dir()).collect();
     v.sort();
     Ok(v)
 }
@@ -128,7 +129,11 @@ impl ShapeNetSource {
     /// `renderings_dir`, only models that have R2N2 renderings are listed (the rest are named in
     /// a listing warning) and their views are those renderings. `front` overrides the layout's
     /// front axis.
-    pub fn open(shapenet_dir: &Path, renderings_dir: Option<&Path>, front: Option<Front>) -> Result<Self, DataError> {
+    pub fn open(
+        shapenet_dir: &Path,
+        renderings_dir: Option<&Path>,
+        front: Option<Front>,
+    ) -> Result<Self, DataError> {
         Self::list(shapenet_dir, renderings_dir, front, false)
     }
 
@@ -136,7 +141,11 @@ impl ShapeNetSource {
     /// model folders holding `pointcloud_16k.npy`), with the 3D-R2N2 renderings under
     /// `renderings_dir` as their views (there is no mesh to render). Models without both are
     /// named in a listing warning. `front` overrides the clouds' front axis (+x, v1's).
-    pub fn open_point_clouds(pointclouds_dir: &Path, renderings_dir: &Path, front: Option<Front>) -> Result<Self, DataError> {
+    pub fn open_point_clouds(
+        pointclouds_dir: &Path,
+        renderings_dir: &Path,
+        front: Option<Front>,
+    ) -> Result<Self, DataError> {
         Self::list(pointclouds_dir, Some(renderings_dir), front, true)
     }
 
@@ -207,7 +216,11 @@ impl ShapeNetSource {
         }
         let list = |v: &[String]| {
             let head: Vec<&str> = v.iter().take(5).map(String::as_str).collect();
-            format!("{}{}", head.join(", "), if v.len() > 5 { format!(" and {} more", v.len() - 5) } else { String::new() })
+            format!(
+                "{}{}",
+                head.join(", "),
+                if v.len() > 5 { format!(" and {} more", v.len() - 5) } else { String::new() }
+            )
         };
         if !no_mesh.is_empty() {
             let what = if point_clouds {
@@ -215,7 +228,11 @@ impl ShapeNetSource {
             } else {
                 "neither model.obj (v1) nor models/model_normalized.obj (v2)".to_owned()
             };
-            warnings.push(format!("{} model folders have {what}; skipped: {}", no_mesh.len(), list(&no_mesh)));
+            warnings.push(format!(
+                "{} model folders have {what}; skipped: {}",
+                no_mesh.len(),
+                list(&no_mesh)
+            ));
         }
         if !no_render.is_empty() {
             warnings.push(format!(
@@ -224,11 +241,20 @@ impl ShapeNetSource {
                 list(&no_render)
             ));
         }
-        Ok(ShapeNetSource { renderings: renderings_dir.is_some(), point_clouds, front, infos, entries, warnings })
+        Ok(ShapeNetSource {
+            renderings: renderings_dir.is_some(),
+            point_clouds,
+            front,
+            infos,
+            entries,
+            warnings,
+        })
     }
 
     fn entry(&self, index: usize) -> Result<&Entry, DataError> {
-        self.entries.get(index).ok_or(DataError::InvalidOption { name: "index", reason: format!("no model {index}") })
+        self.entries
+            .get(index)
+            .ok_or(DataError::InvalidOption { name: "index", reason: format!("no model {index}") })
     }
 }
 
@@ -257,7 +283,10 @@ fn rendering_files(dir: &Path) -> Result<Vec<String>, DataError> {
 fn r2n2_crop(img: &image::RgbaImage, what: &str) -> Result<image::RgbaImage, DataError> {
     let (w, h) = img.dimensions();
     if w <= 9 || h <= 9 {
-        return Err(DataError::Cache { path: what.into(), reason: format!("a {w}×{h} rendering is too small to crop") });
+        return Err(DataError::Cache {
+            path: what.into(),
+            reason: format!("a {w}×{h} rendering is too small to crop"),
+        });
     }
     Ok(image::imageops::crop_imm(img, 4, 4, w - 9, h - 9).to_image())
 }
@@ -309,16 +338,22 @@ impl MeshSource for ShapeNetSource {
         Ok(LoadedPoints { points, warnings: Vec::new() })
     }
 
-    fn published_views(&self, index: usize, max_views: usize, _image_size: u32) -> Result<Vec<PublishedView>, DataError> {
+    fn published_views(
+        &self,
+        index: usize,
+        max_views: usize,
+        _image_size: u32,
+    ) -> Result<Vec<PublishedView>, DataError> {
         let e = self.entry(index)?;
-        let dir = e
-            .rendering_dir
-            .as_ref()
-            .ok_or(DataError::InvalidOption { name: "renderings", reason: "no renderings folder given".into() })?;
+        let dir = e.rendering_dir.as_ref().ok_or(DataError::InvalidOption {
+            name: "renderings",
+            reason: "no renderings folder given".into(),
+        })?;
         let files = rendering_files(dir)?;
         let meta_path = dir.join("rendering_metadata.txt");
         let meta: Vec<String> = if meta_path.is_file() {
-            let text = std::fs::read_to_string(&meta_path).map_err(|e| DataError::io(&meta_path, e))?;
+            let text =
+                std::fs::read_to_string(&meta_path).map_err(|e| DataError::io(&meta_path, e))?;
             text.lines().map(str::trim).filter(|l| !l.is_empty()).map(str::to_owned).collect()
         } else {
             Vec::new()
@@ -336,7 +371,8 @@ impl MeshSource for ShapeNetSource {
             let cropped = r2n2_crop(&img, &path.display().to_string())?;
             let source_camera = match meta.get(i) {
                 Some(line) => {
-                    let v: Vec<f64> = line.split_whitespace().filter_map(|t| t.parse().ok()).collect();
+                    let v: Vec<f64> =
+                        line.split_whitespace().filter_map(|t| t.parse().ok()).collect();
                     if v.len() >= 5 {
                         json!({
                             "format": "3D-R2N2 rendering_metadata.txt",
@@ -352,7 +388,10 @@ impl MeshSource for ShapeNetSource {
             out.push(PublishedView { image: premultiply(&cropped), origin: rel(f), source_camera });
         }
         if out.is_empty() {
-            return Err(DataError::Cache { path: dir.clone(), reason: "no rendering listed".into() });
+            return Err(DataError::Cache {
+                path: dir.clone(),
+                reason: "no rendering listed".into(),
+            });
         }
         Ok(out)
     }

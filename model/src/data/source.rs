@@ -88,13 +88,24 @@ pub trait MeshSource: Sync {
     /// The published points of model `index` in the canonical orientation. Only called when
     /// [`MeshSource::publishes_points`].
     fn published_points(&self, index: usize) -> Result<LoadedPoints, DataError> {
-        Err(DataError::InvalidOption { name: "index", reason: format!("model {index}: this source publishes no points") })
+        Err(DataError::InvalidOption {
+            name: "index",
+            reason: format!("model {index}: this source publishes no points"),
+        })
     }
     /// The first `max_views` published views of model `index`, framed for `image_size`-pixel
     /// images (3D-R2N2 renderings, Pix3D photographs). Only called when
     /// [`MeshSource::publishes_views`]; a model must have at least one.
-    fn published_views(&self, index: usize, max_views: usize, image_size: u32) -> Result<Vec<PublishedView>, DataError> {
+    fn published_views(
+        &self,
+        index: usize,
+        max_views: usize,
+        image_size: u32,
+    ) -> Result<Vec<PublishedView>, DataError> {
         let _ = (max_views, image_size);
-        Err(DataError::InvalidOption { name: "index", reason: format!("model {index}: this source publishes no views") })
+        Err(DataError::InvalidOption {
+            name: "index",
+            reason: format!("model {index}: this source publishes no views"),
+        })
     }
 }

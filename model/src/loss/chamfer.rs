@@ -28,17 +28,23 @@ pub struct NnPairs {
 impl NnPairs {
     /// `mean(ab_d2) + mean(ba_d2)` (f64 accumulation, f32 result): the training Chamfer.
     pub fn chamfer_squared(&self) -> f32 {
-        (mean(self.ab_d2.iter().map(|&d| d as f64)) + mean(self.ba_d2.iter().map(|&d| d as f64))) as f32
+        (mean(self.ab_d2.iter().map(|&d| d as f64)) + mean(self.ba_d2.iter().map(|&d| d as f64)))
+            as f32
     }
 
     /// `mean(sqrt ab_d2) + mean(sqrt ba_d2)`: the non-squared Chamfer metric (not ×100).
     pub fn chamfer_metric(&self) -> f32 {
-        (mean(self.ab_d2.iter().map(|&d| (d as f64).sqrt())) + mean(self.ba_d2.iter().map(|&d| (d as f64).sqrt())))
-            as f32
+        (mean(self.ab_d2.iter().map(|&d| (d as f64).sqrt()))
+            + mean(self.ba_d2.iter().map(|&d| (d as f64).sqrt()))) as f32
     }
 
     /// Gradient of `grad_out · chamfer_squared` w.r.t. both clouds, nearest neighbours held fixed.
-    pub fn chamfer_squared_backward(&self, a: &[Point], b: &[Point], grad_out: f32) -> (Vec<Point>, Vec<Point>) {
+    pub fn chamfer_squared_backward(
+        &self,
+        a: &[Point],
+        b: &[Point],
+        grad_out: f32,
+    ) -> (Vec<Point>, Vec<Point>) {
         let (n, m) = (a.len(), b.len());
         let mut ga = vec![[0.0f64; 3]; n];
         let mut gb = vec![[0.0f64; 3]; m];
@@ -82,7 +88,11 @@ pub fn nn_pairs(a: &[Point], b: &[Point]) -> Result<NnPairs, PointError> {
 }
 
 /// [`nn_pairs`] with an explicit thread count (1 = all on the calling thread).
-pub fn nn_pairs_with_threads(a: &[Point], b: &[Point], threads: usize) -> Result<NnPairs, PointError> {
+pub fn nn_pairs_with_threads(
+    a: &[Point],
+    b: &[Point],
+    threads: usize,
+) -> Result<NnPairs, PointError> {
     check_cloud(a, "chamfer a")?;
     check_cloud(b, "chamfer b")?;
     let ((ab_idx, ab_d2), (ba_idx, ba_d2)) = if threads >= 2 {

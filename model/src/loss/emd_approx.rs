@@ -36,7 +36,8 @@ use crate::error::{PointError, check_cloud};
 use crate::{Point, loss::default_threads};
 
 /// The 10 annealing levels of the kernel: `-4^j` for j = 7..-1, then 0.
-pub const LEVELS: [f32; 10] = [-16384.0, -4096.0, -1024.0, -256.0, -64.0, -16.0, -4.0, -1.0, -0.25, 0.0];
+pub const LEVELS: [f32; 10] =
+    [-16384.0, -4096.0, -1024.0, -256.0, -64.0, -16.0, -4.0, -1.0, -0.25, 0.0];
 
 /// Largest dense match [`approx_match`] will allocate (entries; 1 GiB of f32).
 pub const MAX_DENSE_MATCH: usize = 1 << 28;
@@ -96,7 +97,13 @@ pub fn exp_f32(x: f32) -> f32 {
     // Below -87.3 the result would be within 4 % of FLT_MIN: return 0, and clamp the argument so the
     // (discarded) lanes never compute a subnormal, which costs a ~100-cycle microcode assist.
     let under = x < -87.3;
-    let xc = if under { -87.3 } else if x > 88.722_83 { 88.722_83 } else { x };
+    let xc = if under {
+        -87.3
+    } else if x > 88.722_83 {
+        88.722_83
+    } else {
+        x
+    };
     let t = xc * LOG2E + MAGIC;
     let n = t - MAGIC;
     // n as an integer from t's mantissa bits (t = 1.5·2^23 + n exactly): no float→int cast,
@@ -127,7 +134,11 @@ struct Soa {
 
 impl Soa {
     fn new(p: &[Point]) -> Soa {
-        Soa { x: p.iter().map(|q| q[0]).collect(), y: p.iter().map(|q| q[1]).collect(), z: p.iter().map(|q| q[2]).collect() }
+        Soa {
+            x: p.iter().map(|q| q[0]).collect(),
+            y: p.iter().map(|q| q[1]).collect(),
+            z: p.iter().map(|q| q[2]).collect(),
+        }
     }
 }
 
@@ -136,7 +147,9 @@ impl Soa {
 fn e_row(a: &[Point], b: &Soa, k: usize, level: f32, l0: usize, out: &mut [f32]) {
     let [x1, y1, z1] = a[k];
     let l1 = l0 + out.len();
-    for (((o, &x2), &y2), &z2) in out.iter_mut().zip(&b.x[l0..l1]).zip(&b.y[l0..l1]).zip(&b.z[l0..l1]) {
+    for (((o, &x2), &y2), &z2) in
+        out.iter_mut().zip(&b.x[l0..l1]).zip(&b.y[l0..l1]).zip(&b.z[l0..l1])
+    {
         let dx = x2 - x1;
         let dy = y2 - y1;
         let dz = z2 - z1;
@@ -374,7 +387,8 @@ fn worker(
                 let [x1, y1, z1] = a[k];
                 let mut cl = [0.0f32; 8];
                 for c0 in (0..body).step_by(8) {
-                    let (w8, x8, y8, z8) = (&wrow[c0..c0 + 8], &bx[c0..c0 + 8], &by[c0..c0 + 8], &bz[c0..c0 + 8]);
+                    let (w8, x8, y8, z8) =
+                        (&wrow[c0..c0 + 8], &bx[c0..c0 + 8], &by[c0..c0 + 8], &bz[c0..c0 + 8]);
                     for q in 0..8 {
                         let dx = x8[q] - x1;
                         let dy = y8[q] - y1;
@@ -395,7 +409,8 @@ fn worker(
                     grad_row(&[x1, y1, z1], &wrow, bx, by, bz, &mut out.ga[r], &mut out.gb);
                 }
             }
-            let suml = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5])) + ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]));
+            let suml = ((lanes[0] + lanes[4]) + (lanes[1] + lanes[5]))
+                + ((lanes[2] + lanes[6]) + (lanes[3] + lanes[7]));
             rem_l[r] = (rem_l[r] - suml).max(0.0);
         }
     }
@@ -410,7 +425,8 @@ fn worker(
                 let [x1, y1, z1] = a[k];
                 let mut cl = [0.0f32; 8];
                 for c0 in (0..body).step_by(8) {
-                    let (w8, x8, y8, z8) = (&row[c0..c0 + 8], &bx[c0..c0 + 8], &by[c0..c0 + 8], &bz[c0..c0 + 8]);
+                    let (w8, x8, y8, z8) =
+                        (&row[c0..c0 + 8], &bx[c0..c0 + 8], &by[c0..c0 + 8], &bz[c0..c0 + 8]);
                     for q in 0..8 {
                         let dx = x8[q] - x1;
                         let dy = y8[q] - y1;
@@ -437,7 +453,15 @@ fn worker(
 /// `matchcostgrad` for one row: `Σ_l w_l (a_k − b_l) / sqrt(max(d2, 1e-20))` into `ga`, the
 /// opposite into `gb` (SoA, f64).
 #[inline]
-fn grad_row(p: &Point, w: &[f32], bx: &[f32], by: &[f32], bz: &[f32], ga: &mut [f64; 3], gb: &mut [f64]) {
+fn grad_row(
+    p: &Point,
+    w: &[f32],
+    bx: &[f32],
+    by: &[f32],
+    bz: &[f32],
+    ga: &mut [f64; 3],
+    gb: &mut [f64],
+) {
     let m = w.len();
     let [x1, y1, z1] = *p;
     let (gbx, rest) = gb.split_at_mut(m);
@@ -489,14 +513,26 @@ fn run(a: &[Point], b: &[Point], opts: &ApproxOptions, sink: Sink) -> Result<Out
     check_cloud(a, "approxmatch a")?;
     check_cloud(b, "approxmatch b")?;
     if opts.threads == 0 {
-        return Err(PointError::InvalidParameter { name: "threads", reason: "must be at least 1".into() });
+        return Err(PointError::InvalidParameter {
+            name: "threads",
+            reason: "must be at least 1".into(),
+        });
     }
     let (n, m) = (a.len(), b.len());
-    let nm = n.checked_mul(m).ok_or(PointError::TooLarge { what: "approxmatch n·m", got: usize::MAX, max: MAX_DENSE_MATCH })?;
+    let nm = n.checked_mul(m).ok_or(PointError::TooLarge {
+        what: "approxmatch n·m",
+        got: usize::MAX,
+        max: MAX_DENSE_MATCH,
+    })?;
     if sink == Sink::Match && nm > MAX_DENSE_MATCH {
-        return Err(PointError::TooLarge { what: "approx_match dense match n·m", got: nm, max: MAX_DENSE_MATCH });
+        return Err(PointError::TooLarge {
+            what: "approx_match dense match n·m",
+            got: nm,
+            max: MAX_DENSE_MATCH,
+        });
     }
-    let (multi_l, multi_r) = if n >= m { (1.0f32, n as f32 / m as f32) } else { (m as f32 / n as f32, 1.0f32) };
+    let (multi_l, multi_r) =
+        if n >= m { (1.0f32, n as f32 / m as f32) } else { (m as f32 / n as f32, 1.0f32) };
     let bs = Soa::new(b);
     let cached = nm.saturating_mul(4) <= opts.max_cache_bytes;
     // With room for the dense match too, accumulate it (as the kernel does) and take cost and
@@ -514,7 +550,12 @@ fn run(a: &[Point], b: &[Point], opts: &ApproxOptions, sink: Sink) -> Result<Out
     };
     let job = Job { a, bs: &bs, m, sink, dense, multi_l, multi_r, simd: opts.simd };
     // Each worker gets its rows of the E cache and of the match.
-    fn split<'v>(v: &'v mut [f32], on: bool, row_rs: &[(usize, usize)], m: usize) -> Vec<Option<&'v mut [f32]>> {
+    fn split<'v>(
+        v: &'v mut [f32],
+        on: bool,
+        row_rs: &[(usize, usize)],
+        m: usize,
+    ) -> Vec<Option<&'v mut [f32]>> {
         let mut out: Vec<Option<&mut [f32]>> = Vec::new();
         if on {
             let mut rest = v;
@@ -535,8 +576,11 @@ fn run(a: &[Point], b: &[Point], opts: &ApproxOptions, sink: Sink) -> Result<Out
         let (job, shared, barrier, row_rs, col_rs) = (&job, &shared, &barrier, &row_rs, &col_rs);
         let mut it = cache_parts.into_iter().zip(match_parts).enumerate();
         let first = it.next();
-        let handles: Vec<_> =
-            it.map(|(t, (c, mr))| sc.spawn(move || run_worker(job, t, row_rs[t], col_rs[t], c, mr, shared, barrier))).collect();
+        let handles: Vec<_> = it
+            .map(|(t, (c, mr))| {
+                sc.spawn(move || run_worker(job, t, row_rs[t], col_rs[t], c, mr, shared, barrier))
+            })
+            .collect();
         let mut outs = Vec::with_capacity(workers);
         if let Some((t, (c, mr))) = first {
             outs.push(run_worker(job, t, row_rs[t], col_rs[t], c, mr, shared, barrier));
@@ -577,7 +621,11 @@ pub fn approxmatch_emd(a: &[Point], b: &[Point]) -> Result<f32, PointError> {
 }
 
 /// [`approxmatch_emd`] with explicit options.
-pub fn approxmatch_emd_with(a: &[Point], b: &[Point], opts: &ApproxOptions) -> Result<f32, PointError> {
+pub fn approxmatch_emd_with(
+    a: &[Point],
+    b: &[Point],
+    opts: &ApproxOptions,
+) -> Result<f32, PointError> {
     Ok(run(a, b, opts, Sink::Cost)?.cost as f32)
 }
 
@@ -588,7 +636,11 @@ pub fn approxmatch_emd_with_grad(a: &[Point], b: &[Point]) -> Result<EmdGrad, Po
 }
 
 /// [`approxmatch_emd_with_grad`] with explicit options.
-pub fn approxmatch_emd_with_grad_with(a: &[Point], b: &[Point], opts: &ApproxOptions) -> Result<EmdGrad, PointError> {
+pub fn approxmatch_emd_with_grad_with(
+    a: &[Point],
+    b: &[Point],
+    opts: &ApproxOptions,
+) -> Result<EmdGrad, PointError> {
     let o = run(a, b, opts, Sink::Grad)?;
     Ok(EmdGrad { cost: o.cost as f32, grad_a: cast3(o.grad_a), grad_b: cast3(o.grad_b) })
 }
@@ -599,7 +651,11 @@ pub fn approx_match(a: &[Point], b: &[Point]) -> Result<ApproxMatch, PointError>
 }
 
 /// [`approx_match`] with explicit options.
-pub fn approx_match_with(a: &[Point], b: &[Point], opts: &ApproxOptions) -> Result<ApproxMatch, PointError> {
+pub fn approx_match_with(
+    a: &[Point],
+    b: &[Point],
+    opts: &ApproxOptions,
+) -> Result<ApproxMatch, PointError> {
     let o = run(a, b, opts, Sink::Match)?;
     Ok(ApproxMatch { n: a.len(), m: b.len(), data: o.matching })
 }
@@ -608,13 +664,25 @@ fn check_match(a: &[Point], b: &[Point], mt: &ApproxMatch) -> Result<(), PointEr
     check_cloud(a, "match_cost a")?;
     check_cloud(b, "match_cost b")?;
     if mt.n != a.len() {
-        return Err(PointError::SizeMismatch { what: "match rows vs a", expected: a.len(), got: mt.n });
+        return Err(PointError::SizeMismatch {
+            what: "match rows vs a",
+            expected: a.len(),
+            got: mt.n,
+        });
     }
     if mt.m != b.len() {
-        return Err(PointError::SizeMismatch { what: "match columns vs b", expected: b.len(), got: mt.m });
+        return Err(PointError::SizeMismatch {
+            what: "match columns vs b",
+            expected: b.len(),
+            got: mt.m,
+        });
     }
     if mt.data.len() != mt.n * mt.m {
-        return Err(PointError::SizeMismatch { what: "match data length", expected: mt.n * mt.m, got: mt.data.len() });
+        return Err(PointError::SizeMismatch {
+            what: "match data length",
+            expected: mt.n * mt.m,
+            got: mt.data.len(),
+        });
     }
     Ok(())
 }
@@ -633,7 +701,11 @@ pub fn match_cost(a: &[Point], b: &[Point], mt: &ApproxMatch) -> Result<f32, Poi
 }
 
 /// `matchcostgrad`: gradient of [`match_cost`] w.r.t. `a` and `b`, the match held constant.
-pub fn match_cost_grad(a: &[Point], b: &[Point], mt: &ApproxMatch) -> Result<(Vec<Point>, Vec<Point>), PointError> {
+pub fn match_cost_grad(
+    a: &[Point],
+    b: &[Point],
+    mt: &ApproxMatch,
+) -> Result<(Vec<Point>, Vec<Point>), PointError> {
     check_match(a, b, mt)?;
     let m = b.len();
     let mut ga = vec![[0.0f64; 3]; a.len()];
@@ -645,7 +717,8 @@ pub fn match_cost_grad(a: &[Point], b: &[Point], mt: &ApproxMatch) -> Result<(Ve
                 continue;
             }
             let d = [p[0] - q[0], p[1] - q[1], p[2] - q[2]];
-            let inv = w as f64 / ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).max(1e-20) as f64).sqrt();
+            let inv =
+                w as f64 / ((d[0] * d[0] + d[1] * d[1] + d[2] * d[2]).max(1e-20) as f64).sqrt();
             for c in 0..3 {
                 ga[k][c] += d[c] as f64 * inv;
                 gb[l][c] -= d[c] as f64 * inv;

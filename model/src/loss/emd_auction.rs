@@ -61,7 +61,13 @@ pub struct AuctionOptions {
 
 impl Default for AuctionOptions {
     fn default() -> Self {
-        AuctionOptions { rel_gap: 0.01, eps0_factor: 2.0, eps_scale: 6.0, max_phases: 40, dense_max_points: 1024 }
+        AuctionOptions {
+            rel_gap: 0.01,
+            eps0_factor: 2.0,
+            eps_scale: 6.0,
+            max_phases: 40,
+            dense_max_points: 1024,
+        }
     }
 }
 
@@ -201,10 +207,13 @@ impl PriceTree {
                 }
                 continue;
             }
-            let axis = (0..3).fold(0, |best, a| if mx[a] - mn[a] > mx[best] - mn[best] { a } else { best });
+            let axis = (0..3)
+                .fold(0, |best, a| if mx[a] - mn[a] > mx[best] - mn[best] { a } else { best });
             let mid = lo + (hi - lo) / 2;
             if hi - lo > 1 {
-                order[lo..hi].select_nth_unstable_by(mid - lo, |&x, &y| b[x as usize][axis].total_cmp(&b[y as usize][axis]));
+                order[lo..hi].select_nth_unstable_by(mid - lo, |&x, &y| {
+                    b[x as usize][axis].total_cmp(&b[y as usize][axis])
+                });
             }
             t.lo_pos[2 * node] = lo as u32;
             t.hi_pos[2 * node] = mid as u32;
@@ -218,7 +227,16 @@ impl PriceTree {
         t.ys32 = order.iter().map(|&j| b[j as usize][1]).collect();
         t.zs32 = order.iter().map(|&j| b[j as usize][2]).collect();
         // The boxes come from f32 coordinates, so the f32 copies are exact.
-        t.n32 = t.n64.iter().map(|d| Node32 { mn: d.mn.map(|x| x as f32), minp: 0.0, mx: d.mx.map(|x| x as f32), _pad: 0.0 }).collect();
+        t.n32 = t
+            .n64
+            .iter()
+            .map(|d| Node32 {
+                mn: d.mn.map(|x| x as f32),
+                minp: 0.0,
+                mx: d.mx.map(|x| x as f32),
+                _pad: 0.0,
+            })
+            .collect();
         t.order = order;
         // Empty nodes (possible for tiny n) never win: +inf minimum price.
         for node in 1..nodes {
@@ -290,9 +308,15 @@ impl PriceTree {
         for node in (1..nodes).rev() {
             let (m, m32) = if node >= nodes / 2 {
                 let (lo, hi) = (self.lo_pos[node] as usize, self.hi_pos[node] as usize);
-                (self.price[lo..hi].iter().copied().fold(f64::INFINITY, f64::min), self.price32[lo..hi].iter().copied().fold(f32::INFINITY, f32::min))
+                (
+                    self.price[lo..hi].iter().copied().fold(f64::INFINITY, f64::min),
+                    self.price32[lo..hi].iter().copied().fold(f32::INFINITY, f32::min),
+                )
             } else {
-                (self.n64[2 * node].minp.min(self.n64[2 * node + 1].minp), self.n32[2 * node].minp.min(self.n32[2 * node + 1].minp))
+                (
+                    self.n64[2 * node].minp.min(self.n64[2 * node + 1].minp),
+                    self.n32[2 * node].minp.min(self.n32[2 * node + 1].minp),
+                )
             };
             self.n64[node].minp = m;
             self.n32[node].minp = m32;
@@ -330,7 +354,12 @@ impl PriceTree {
             if node >= leaf_base {
                 let (lo, hi) = (self.lo_pos[node] as usize, self.hi_pos[node] as usize);
                 let len = (hi - lo).min(vals.len());
-                let (xs, ys, zs, ps) = (&self.xs32[lo..lo + len], &self.ys32[lo..lo + len], &self.zs32[lo..lo + len], &self.price32[lo..lo + len]);
+                let (xs, ys, zs, ps) = (
+                    &self.xs32[lo..lo + len],
+                    &self.ys32[lo..lo + len],
+                    &self.zs32[lo..lo + len],
+                    &self.price32[lo..lo + len],
+                );
                 for t in 0..len {
                     let dx = q[0] - xs[t];
                     let dy = q[1] - ys[t];
@@ -364,7 +393,12 @@ impl PriceTree {
     /// f64 search. `bid == None`: the exact minimum `(position, value, +inf)`. `bid == Some(δ)`: a
     /// bid search like [`Self::query32`]: `(j, v_j, w)` with `v_j` within δ of the best and
     /// `w = second − δ` a lower bound on every other object's value.
-    fn query(&self, q: &[f64; 3], bid: Option<f64>, stack: &mut Vec<(u32, f64)>) -> (usize, f64, f64) {
+    fn query(
+        &self,
+        q: &[f64; 3],
+        bid: Option<f64>,
+        stack: &mut Vec<(u32, f64)>,
+    ) -> (usize, f64, f64) {
         let (mut bp, mut bv, mut sv) = (0usize, f64::INFINITY, f64::INFINITY);
         let leaf_base = 1usize << self.depth;
         let thr = |bv: f64, sv: f64| match bid {
@@ -433,7 +467,9 @@ impl DenseCosts {
         let n = a.len();
         let mut c = vec![0.0f32; n * n];
         for (row, q) in c.chunks_exact_mut(n).zip(a) {
-            for (((v, &x), &y), &z) in row.iter_mut().zip(&tree.xs32).zip(&tree.ys32).zip(&tree.zs32) {
+            for (((v, &x), &y), &z) in
+                row.iter_mut().zip(&tree.xs32).zip(&tree.ys32).zip(&tree.zs32)
+            {
                 let (dx, dy, dz) = (q[0] - x, q[1] - y, q[2] - z);
                 *v = (dx * dx + dy * dy + dz * dz).sqrt();
             }
@@ -465,7 +501,11 @@ impl DenseCosts {
         let (mut bp, mut bv, mut sv) = (0usize, f32::INFINITY, f32::INFINITY);
         let base = self.n - tail_c.len();
         let lanes = (0..LANES).map(|l| (i1[l] as usize, b1[l], b2[l]));
-        let tail = tail_c.iter().zip(tail_p).enumerate().map(|(t, (&c, &p))| (base + t, c + p, f32::INFINITY));
+        let tail = tail_c
+            .iter()
+            .zip(tail_p)
+            .enumerate()
+            .map(|(t, (&c, &p))| (base + t, c + p, f32::INFINITY));
         for (p, v, second) in lanes.chain(tail) {
             if v < bv {
                 sv = bv.min(second);
@@ -484,7 +524,11 @@ impl DenseCosts {
         let row = &self.c[i * self.n..(i + 1) * self.n];
         let mut m = [f32::INFINITY; LANES];
         let (rc, pc) = (row.chunks_exact(LANES), price.chunks_exact(LANES));
-        let tail = rc.remainder().iter().zip(pc.remainder()).fold(f32::INFINITY, |m, (&c, &p)| m.min(c + p));
+        let tail = rc
+            .remainder()
+            .iter()
+            .zip(pc.remainder())
+            .fold(f32::INFINITY, |m, (&c, &p)| m.min(c + p));
         for (cr, pr) in rc.zip(pc) {
             for l in 0..LANES {
                 let v = cr[l] + pr[l];
@@ -522,21 +566,42 @@ fn certify(tree: &PriceTree, qs: &[[f64; 3]], u: &mut [f64], threads: usize) {
 /// same number of points. Errors: empty, non-finite or unequal clouds; `eps_scale ≤ 1`;
 /// `rel_gap < 0`; `eps0_factor ≤ 0`.
 #[allow(clippy::needless_range_loop)]
-pub fn emd_auction(a: &[Point], b: &[Point], opts: &AuctionOptions) -> Result<AuctionEmd, PointError> {
+pub fn emd_auction(
+    a: &[Point],
+    b: &[Point],
+    opts: &AuctionOptions,
+) -> Result<AuctionEmd, PointError> {
     check_pair(a, b, "emd_auction")?;
     if opts.eps_scale.is_nan() || opts.eps_scale <= 1.0 {
-        return Err(PointError::InvalidParameter { name: "eps_scale", reason: "must be > 1".into() });
+        return Err(PointError::InvalidParameter {
+            name: "eps_scale",
+            reason: "must be > 1".into(),
+        });
     }
     if opts.rel_gap.is_nan() || opts.rel_gap < 0.0 {
-        return Err(PointError::InvalidParameter { name: "rel_gap", reason: "must be >= 0".into() });
+        return Err(PointError::InvalidParameter {
+            name: "rel_gap",
+            reason: "must be >= 0".into(),
+        });
     }
     if opts.eps0_factor.is_nan() || opts.eps0_factor <= 0.0 {
-        return Err(PointError::InvalidParameter { name: "eps0_factor", reason: "must be > 0".into() });
+        return Err(PointError::InvalidParameter {
+            name: "eps0_factor",
+            reason: "must be > 0".into(),
+        });
     }
     let n = a.len();
     if n == 1 {
         let total = cost64(&a[0], &b[0]);
-        return Ok(AuctionEmd { assignment: vec![0], total, lower_bound: total, eps: 0.0, phases: 0, bids: 0, phase_bids: Vec::new() });
+        return Ok(AuctionEmd {
+            assignment: vec![0],
+            total,
+            lower_bound: total,
+            eps: 0.0,
+            phases: 0,
+            bids: 0,
+            phase_bids: Vec::new(),
+        });
     }
     let mut tree = PriceTree::new(b);
     let qs: Vec<[f64; 3]> = a.iter().map(|p| p.map(|x| x as f64)).collect();
@@ -549,7 +614,10 @@ pub fn emd_auction(a: &[Point], b: &[Point], opts: &AuctionOptions) -> Result<Au
         Some(d) => (0..n).map(|i| d.row_min_lower(i, &tree.price32)).sum::<f64>() / n as f64,
         None => qs.iter().map(|q| tree.query(q, None, &mut stack).1).sum::<f64>() / n as f64,
     };
-    let scale = a.iter().chain(b).fold(0.0f64, |m, p| m.max(p[0].abs().max(p[1].abs()).max(p[2].abs()) as f64));
+    let scale = a
+        .iter()
+        .chain(b)
+        .fold(0.0f64, |m, p| m.max(p[0].abs().max(p[1].abs()).max(p[2].abs()) as f64));
     let eps_floor = (scale * 1e-12).max(1e-300);
     let mut eps = (mean_nn * opts.eps0_factor).max(eps_floor);
     // owner[position] = person, assigned[person] = position.
@@ -637,15 +705,29 @@ pub fn emd_auction(a: &[Point], b: &[Point], opts: &AuctionOptions) -> Result<Au
                 best_assignment[i] = tree.order[assigned[i] as usize];
             }
         }
-        let done = best_total - best_lb <= opts.rel_gap * best_lb || phases >= opts.max_phases || eps <= eps_floor;
+        let done = best_total - best_lb <= opts.rel_gap * best_lb
+            || phases >= opts.max_phases
+            || eps <= eps_floor;
         if done {
             break;
         }
         // Next ε: divide by eps_scale, or by less when the certified gap is already close to the
         // target (the gap scales like n·ε), so the last phase does not overshoot needlessly.
         let gap = if best_lb > 0.0 { (best_total - best_lb) / best_lb } else { f64::INFINITY };
-        let div = if opts.rel_gap > 0.0 { (gap / (0.6 * opts.rel_gap)).clamp(2.0, opts.eps_scale.max(2.0)) } else { opts.eps_scale };
+        let div = if opts.rel_gap > 0.0 {
+            (gap / (0.6 * opts.rel_gap)).clamp(2.0, opts.eps_scale.max(2.0))
+        } else {
+            opts.eps_scale
+        };
         eps = (eps / div).max(eps_floor);
     }
-    Ok(AuctionEmd { assignment: best_assignment, total: best_total, lower_bound: best_lb.min(best_total), eps, phases, bids, phase_bids })
+    Ok(AuctionEmd {
+        assignment: best_assignment,
+        total: best_total,
+        lower_bound: best_lb.min(best_total),
+        eps,
+        phases,
+        bids,
+        phase_bids,
+    })
 }

@@ -50,7 +50,11 @@ pub(crate) fn check_pair(a: &[Point], b: &[Point], what: &'static str) -> Result
     check_cloud(a, what)?;
     check_cloud(b, what)?;
     if a.len() != b.len() {
-        return Err(PointError::SizeMismatch { what: "EMD needs clouds of equal size", expected: a.len(), got: b.len() });
+        return Err(PointError::SizeMismatch {
+            what: "EMD needs clouds of equal size",
+            expected: a.len(),
+            got: b.len(),
+        });
     }
     Ok(())
 }
@@ -70,7 +74,9 @@ pub fn emd_exact(a: &[Point], b: &[Point]) -> Result<ExactEmd, PointError> {
         Vec::new()
     };
     // 1-based rows/columns as in the classic formulation; index 0 is the virtual source.
-    let cost = |i: usize, j: usize| if dense.is_empty() { cost64(&a[i - 1], &b[j - 1]) } else { dense[(i - 1) * n + (j - 1)] };
+    let cost = |i: usize, j: usize| {
+        if dense.is_empty() { cost64(&a[i - 1], &b[j - 1]) } else { dense[(i - 1) * n + (j - 1)] }
+    };
     let mut u = vec![0.0f64; n + 1];
     let mut v = vec![0.0f64; n + 1];
     let mut p = vec![0usize; n + 1]; // p[j]: row matched to column j (0 = free)
@@ -159,7 +165,11 @@ pub fn emd_brute_force(a: &[Point], b: &[Point]) -> Result<ExactEmd, PointError>
     check_pair(a, b, "emd_brute_force")?;
     let n = a.len();
     if n > BRUTE_FORCE_MAX {
-        return Err(PointError::TooLarge { what: "emd_brute_force n", got: n, max: BRUTE_FORCE_MAX });
+        return Err(PointError::TooLarge {
+            what: "emd_brute_force n",
+            got: n,
+            max: BRUTE_FORCE_MAX,
+        });
     }
     let mut perm: Vec<u32> = (0..n as u32).collect();
     let mut best = perm.clone();

@@ -13,10 +13,14 @@ pub mod emd_approx;
 pub mod emd_auction;
 pub mod emd_exact;
 
-pub use chamfer::{ChamferGrad, NnPairs, chamfer_metric, chamfer_squared, chamfer_squared_with_grad, nn_pairs, nn_pairs_with_threads};
+pub use chamfer::{
+    ChamferGrad, NnPairs, chamfer_metric, chamfer_squared, chamfer_squared_with_grad, nn_pairs,
+    nn_pairs_with_threads,
+};
 pub use emd_approx::{
-    ApproxMatch, ApproxOptions, EmdGrad, approx_match, approx_match_with, approxmatch_emd, approxmatch_emd_with, approxmatch_emd_with_grad,
-    approxmatch_emd_with_grad_with, match_cost, match_cost_grad,
+    ApproxMatch, ApproxOptions, EmdGrad, approx_match, approx_match_with, approxmatch_emd,
+    approxmatch_emd_with, approxmatch_emd_with_grad, approxmatch_emd_with_grad_with, match_cost,
+    match_cost_grad,
 };
 pub use emd_auction::{AuctionEmd, AuctionOptions, emd_auction};
 pub use emd_exact::{ExactEmd, assignment_cost, cost64, emd_brute_force, emd_exact};

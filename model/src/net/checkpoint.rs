@@ -64,7 +64,14 @@ impl StoredDtype {
 struct ShapeRecorder(Mutex<BTreeMap<String, Vec<usize>>>);
 
 impl SimpleBackend for ShapeRecorder {
-    fn get(&self, s: Shape, name: &str, _: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+    fn get(
+        &self,
+        s: Shape,
+        name: &str,
+        _: Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
         if let Ok(mut m) = self.0.lock() {
             m.insert(name.to_owned(), s.dims().to_vec());
         }
@@ -83,10 +90,22 @@ pub fn expected_tensors(cfg: &Config) -> candle_core::Result<BTreeMap<String, Ve
     let recorder = std::sync::Arc::new(ShapeRecorder(Mutex::new(BTreeMap::new())));
     struct Shared(std::sync::Arc<ShapeRecorder>);
     impl SimpleBackend for Shared {
-        fn get(&self, s: Shape, name: &str, h: Init, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        fn get(
+            &self,
+            s: Shape,
+            name: &str,
+            h: Init,
+            dtype: DType,
+            dev: &Device,
+        ) -> candle_core::Result<Tensor> {
             self.0.get(s, name, h, dtype, dev)
         }
-        fn get_unchecked(&self, name: &str, dtype: DType, dev: &Device) -> candle_core::Result<Tensor> {
+        fn get_unchecked(
+            &self,
+            name: &str,
+            dtype: DType,
+            dev: &Device,
+        ) -> candle_core::Result<Tensor> {
             self.0.get_unchecked(name, dtype, dev)
         }
         fn contains_tensor(&self, name: &str) -> bool {
@@ -114,26 +133,44 @@ pub struct Checkpoint {
 impl Checkpoint {
     /// Reads and validates `path`. The config comes from the file unless `config` is given.
     pub fn load(path: &Path, config: Option<&Config>) -> Result<Self, CheckpointError> {
-        let bytes = std::fs::read(path).map_err(|source| CheckpointError::Io { path: path.into(), source })?;
+        let bytes = std::fs::read(path)
+            .map_err(|source| CheckpointError::Io { path: path.into(), source })?;
         Self::from_bytes(&bytes, path, config)
     }
 
-    pub fn from_bytes(bytes: &[u8], path: &Path, config: Option<&Config>) -> Result<Self, CheckpointError> {
-        let not_st = |e: safetensors::SafeTensorError| CheckpointError::NotSafetensors { path: path.into(), reason: e.to_string() };
+    pub fn from_bytes(
+        bytes: &[u8],
+        path: &Path,
+        config: Option<&Config>,
+    ) -> Result<Self, CheckpointError> {
+        let not_st = |e: safetensors::SafeTensorError| CheckpointError::NotSafetensors {
+            path: path.into(),
+            reason: e.to_string(),
+        };
         let (_, header) = SafeTensors::read_metadata(bytes).map_err(not_st)?;
         let st = SafeTensors::deserialize(bytes).map_err(not_st)?;
-        let metadata: BTreeMap<String, String> = header.metadata().clone().unwrap_or_default().into_iter().collect();
+        let metadata: BTreeMap<String, String> =
+            header.metadata().clone().unwrap_or_default().into_iter().collect();
         let config = match config {
             Some(c) => c.clone(),
             None => {
-                let text = metadata.get(CONFIG_KEY).ok_or_else(|| CheckpointError::NoConfig { path: path.into() })?;
-                serde_json::from_str(text).map_err(|e| CheckpointError::BadConfig { path: path.into(), reason: e.to_string() })?
+                let text = metadata
+                    .get(CONFIG_KEY)
+                    .ok_or_else(|| CheckpointError::NoConfig { path: path.into() })?;
+                serde_json::from_str(text).map_err(|e| CheckpointError::BadConfig {
+                    path: path.into(),
+                    reason: e.to_string(),
+                })?
             }
         };
         let expected = expected_tensors(&config)?;
         for name in st.names() {
             if !expected.contains_key(name) {
-                return Err(CheckpointError::Extra { path: path.into(), name: name.to_string(), config: config.name.clone() });
+                return Err(CheckpointError::Extra {
+                    path: path.into(),
+                    name: name.to_string(),
+                    config: config.name.clone(),
+                });
             }
         }
         let mut tensors = HashMap::with_capacity(expected.len());
@@ -157,11 +194,16 @@ impl Checkpoint {
                 Dtype::F16 => DType::F16,
                 Dtype::BF16 => DType::BF16,
                 other => {
-                    return Err(CheckpointError::Dtype { path: path.into(), name: name.clone(), dtype: format!("{other:?}") });
+                    return Err(CheckpointError::Dtype {
+                        path: path.into(),
+                        name: name.clone(),
+                        dtype: format!("{other:?}"),
+                    });
                 }
             };
             stored = format!("{:?}", view.dtype());
-            let t = Tensor::from_raw_buffer(view.data(), dtype, shape, &Device::Cpu)?.to_dtype(DType::F32)?;
+            let t = Tensor::from_raw_buffer(view.data(), dtype, shape, &Device::Cpu)?
+                .to_dtype(DType::F32)?;
             tensors.insert(name.clone(), t);
         }
         Ok(Self { config, metadata, stored, tensors })
@@ -185,9 +227,17 @@ impl Checkpoint {
     /// As `load_into`, but variables whose name starts with one of `skip` keep their value (a
     /// fresh initialisation, e.g. `dense.` for stages whose output means something else now).
     pub fn load_into_except(&self, varmap: &VarMap, skip: &[String]) -> candle_core::Result<()> {
-        let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?;
-        for (name, var) in data.iter().filter(|(name, _)| !skip.iter().any(|p| name.starts_with(p.as_str()))) {
-            let t = self.tensors.get(name).ok_or_else(|| candle_core::Error::CannotFindTensor { path: name.clone() })?;
+        let data = varmap
+            .data()
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?;
+        for (name, var) in
+            data.iter().filter(|(name, _)| !skip.iter().any(|p| name.starts_with(p.as_str())))
+        {
+            let t = self
+                .tensors
+                .get(name)
+                .ok_or_else(|| candle_core::Error::CannotFindTensor { path: name.clone() })?;
             var.set(t)?;
         }
         Ok(())
@@ -204,20 +254,25 @@ pub fn save(
     dtype: StoredDtype,
     path: &Path,
 ) -> Result<(), CheckpointError> {
-    let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?;
+    let data =
+        varmap.data().lock().map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?;
     let mut tensors: Vec<(String, Tensor)> = Vec::with_capacity(data.len());
     for (name, var) in data.iter() {
         tensors.push((name.clone(), var.as_tensor().to_dtype(dtype.candle())?));
     }
     drop(data);
     tensors.sort_by(|a, b| a.0.cmp(&b.0));
-    let mut meta: HashMap<String, String> = extra.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
-    let config = serde_json::to_string(cfg).map_err(|e| CheckpointError::BadConfig { path: path.into(), reason: e.to_string() })?;
+    let mut meta: HashMap<String, String> =
+        extra.iter().map(|(k, v)| (k.clone(), v.clone())).collect();
+    let config = serde_json::to_string(cfg)
+        .map_err(|e| CheckpointError::BadConfig { path: path.into(), reason: e.to_string() })?;
     meta.insert(CONFIG_KEY.into(), config);
     meta.insert(FORMAT_KEY.into(), FORMAT_VERSION.into());
     let tmp = path.with_extension("safetensors.tmp");
-    safetensors::serialize_to_file(tensors, Some(meta), &tmp)
-        .map_err(|e| CheckpointError::NotSafetensors { path: tmp.clone(), reason: e.to_string() })?;
-    std::fs::rename(&tmp, path).map_err(|source| CheckpointError::Io { path: path.into(), source })?;
+    safetensors::serialize_to_file(tensors, Some(meta), &tmp).map_err(|e| {
+        CheckpointError::NotSafetensors { path: tmp.clone(), reason: e.to_string() }
+    })?;
+    std::fs::rename(&tmp, path)
+        .map_err(|source| CheckpointError::Io { path: path.into(), source })?;
     Ok(())
 }

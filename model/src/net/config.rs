@@ -76,7 +76,8 @@ pub const INPUT_SIDE: usize = 128;
 
 /// The 16 convs of the released code (and of PSGN's 128×128 R2N2 model).
 fn paper_convs(div: usize) -> Vec<ConvSpec> {
-    let spec = |c: usize, kernel: usize, stride: usize| ConvSpec { out_channels: c / div, kernel, stride };
+    let spec =
+        |c: usize, kernel: usize, stride: usize| ConvSpec { out_channels: c / div, kernel, stride };
     vec![
         spec(32, 3, 1),
         spec(32, 3, 1),
@@ -142,7 +143,11 @@ impl Config {
     pub fn psgn_fc_div(div: usize) -> Self {
         let base = Self::paper_div(div);
         Self {
-            name: if div.max(1) == 1 { "psgn-fc".into() } else { format!("psgn-fc-div{}", div.max(1)) },
+            name: if div.max(1) == 1 {
+                "psgn-fc".into()
+            } else {
+                format!("psgn-fc-div{}", div.max(1))
+            },
             arch: Arch::PsgnFc,
             coarse_points: 16384,
             dense: vec![],
@@ -170,8 +175,15 @@ impl Config {
     }
 
     /// The preset names `preset` knows (with example divisors).
-    pub const PRESETS: [&'static str; 7] =
-        ["paper", "paper-literal", "residual", "psgn-fc", "paper-div4", "paper-div8", "psgn-fc-div8"];
+    pub const PRESETS: [&'static str; 7] = [
+        "paper",
+        "paper-literal",
+        "residual",
+        "psgn-fc",
+        "paper-div4",
+        "paper-div8",
+        "psgn-fc-div8",
+    ];
 
     /// Point count at every level: [1024, 4096, 16384] for the paper.
     pub fn levels(&self) -> Vec<usize> {

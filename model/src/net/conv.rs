@@ -16,7 +16,9 @@
 
 use std::sync::{Arc, OnceLock};
 
-use candle_core::{CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor};
+use candle_core::{
+    CpuStorage, CustomOp1, CustomOp2, CustomOp3, DType, Layout, Module, Result, Shape, Tensor,
+};
 use candle_nn::{Init, VarBuilder};
 
 pub use super::conv_geom::{ConvGeom, same_padding};
@@ -38,7 +40,8 @@ fn im2col_rows(g: &ConvGeom, input: &[f32], col: &mut [f32], first: usize) {
             for kx in 0..g.kernel {
                 let dst = &mut row[(ky * g.kernel + kx) * c..(ky * g.kernel + kx + 1) * c];
                 match g.source(oy, ox, ky, kx) {
-                    Some((y, x)) => dst.copy_from_slice(&image[(y * g.width + x) * c..(y * g.width + x + 1) * c]),
+                    Some((y, x)) => dst
+                        .copy_from_slice(&image[(y * g.width + x) * c..(y * g.width + x + 1) * c]),
                     None => dst.fill(0.0),
                 }
             }
@@ -53,7 +56,9 @@ pub fn im2col(g: &ConvGeom, input: &[f32]) -> Vec<f32> {
     // Every element is written below, so the zero fill is only the allocation's (calloc).
     let mut col = vec![0f32; g.rows() * cols];
     let per = rows_per_task(cols);
-    col.par_chunks_mut(per * cols).enumerate().for_each(|(i, chunk)| im2col_rows(g, input, chunk, i * per));
+    col.par_chunks_mut(per * cols)
+        .enumerate()
+        .for_each(|(i, chunk)| im2col_rows(g, input, chunk, i * per));
     col
 }
 
@@ -80,12 +85,25 @@ fn chunk_rows(rows: usize, cols: usize) -> Option<usize> {
 
 /// `im2col(x)·W` as a row-major `[M, N]`, `W` row-major `[k·k·C, N]`.
 /// `epilogue` runs on blocks of whole output rows (bias + ReLU), each while it is in cache.
-pub fn conv_gemm(g: &ConvGeom, x: &[f32], w: &[f32], n: usize, epilogue: &(dyn Fn(&mut [f32]) + Sync)) -> std::result::Result<Vec<f32>, GemmError> {
+pub fn conv_gemm(
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    n: usize,
+    epilogue: &(dyn Fn(&mut [f32]) + Sync),
+) -> std::result::Result<Vec<f32>, GemmError> {
     conv_gemm_in(g, x, w, n, chunk_rows(g.rows(), g.cols()), epilogue)
 }
 
 /// [`conv_gemm`] with the block size given (`None`: the whole matrix at once).
-fn conv_gemm_in(g: &ConvGeom, x: &[f32], w: &[f32], n: usize, per: Option<usize>, epilogue: &(dyn Fn(&mut [f32]) + Sync)) -> std::result::Result<Vec<f32>, GemmError> {
+fn conv_gemm_in(
+    g: &ConvGeom,
+    x: &[f32],
+    w: &[f32],
+    n: usize,
+    per: Option<usize>,
+    epilogue: &(dyn Fn(&mut [f32]) + Sync),
+) -> std::result::Result<Vec<f32>, GemmError> {
     use rayon::prelude::*;
     let (m, k) = (g.rows(), g.cols());
     let w = Mat::row_major(w, k, n)?;
@@ -112,12 +130,29 @@ fn conv_gemm_in(g: &ConvGeom, x: &[f32], w: &[f32], n: usize, per: Option<usize>
 
 /// dW = im2col(x)ᵀ·dY as a row-major `[k·k·C, N]`; in blocks when the im2col matrix is big
 /// and the `[k·k·C, N]` partial sums each thread keeps stay small (≤ 1 MiB).
-pub fn conv_weight_grad(g: &ConvGeom, x: &[f32], dy: &[f32], n: usize) -> std::result::Result<Vec<f32>, GemmError> {
-    conv_weight_grad_in(g, x, dy, n, chunk_rows(g.rows(), g.cols()).filter(|_| g.cols() * n <= 1 << 18))
+pub fn conv_weight_grad(
+    g: &ConvGeom,
+    x: &[f32],
+    dy: &[f32],
+    n: usize,
+) -> std::result::Result<Vec<f32>, GemmError> {
+    conv_weight_grad_in(
+        g,
+        x,
+        dy,
+        n,
+        chunk_rows(g.rows(), g.cols()).filter(|_| g.cols() * n <= 1 << 18),
+    )
 }
 
 /// [`conv_weight_grad`] with the block size given (`None`: the whole matrix at once).
-fn conv_weight_grad_in(g: &ConvGeom, x: &[f32], dy: &[f32], n: usize, per: Option<usize>) -> std::result::Result<Vec<f32>, GemmError> {
+fn conv_weight_grad_in(
+    g: &ConvGeom,
+    x: &[f32],
+    dy: &[f32],
+    n: usize,
+    per: Option<usize>,
+) -> std::result::Result<Vec<f32>, GemmError> {
     use rayon::prelude::*;
     let (m, k) = (g.rows(), g.cols());
     let Some(per) = per else {
@@ -133,7 +168,12 @@ fn conv_weight_grad_in(g: &ConvGeom, x: &[f32], dy: &[f32], n: usize, per: Optio
                 let rows = dy.len() / n;
                 let col = &mut buf[..rows * k];
                 im2col_rows(g, x, col, i * per);
-                sgemm::matmul_into_serial(&mut acc, Mat::row_major(col, rows, k)?.t(), Mat::row_major(dy, rows, n)?, true)?;
+                sgemm::matmul_into_serial(
+                    &mut acc,
+                    Mat::row_major(col, rows, k)?.t(),
+                    Mat::row_major(dy, rows, n)?,
+                    true,
+                )?;
                 Ok((acc, buf))
             },
         )
@@ -149,13 +189,24 @@ fn conv_weight_grad_in(g: &ConvGeom, x: &[f32], dy: &[f32], n: usize, per: Optio
 
 /// dX = col2im(dY·Wᵀ) as NHWC `[B, H, W, C]`; image by image when the per-image GEMM is
 /// tall enough, so that each image's dcol block is scattered while it is in cache.
-pub fn conv_input_grad(g: &ConvGeom, dy: &[f32], w: &[f32], n: usize) -> std::result::Result<Vec<f32>, GemmError> {
+pub fn conv_input_grad(
+    g: &ConvGeom,
+    dy: &[f32],
+    w: &[f32],
+    n: usize,
+) -> std::result::Result<Vec<f32>, GemmError> {
     let by_image = g.rows() * g.cols() >= CHUNK_ABOVE_VALUES && g.out_h * g.out_w >= MIN_CHUNK_ROWS;
     conv_input_grad_in(g, dy, w, n, by_image)
 }
 
 /// [`conv_input_grad`], image by image or not as told.
-fn conv_input_grad_in(g: &ConvGeom, dy: &[f32], w: &[f32], n: usize, by_image: bool) -> std::result::Result<Vec<f32>, GemmError> {
+fn conv_input_grad_in(
+    g: &ConvGeom,
+    dy: &[f32],
+    w: &[f32],
+    n: usize,
+    by_image: bool,
+) -> std::result::Result<Vec<f32>, GemmError> {
     use rayon::prelude::*;
     let (m, k) = (g.rows(), g.cols());
     let wt = Mat::row_major(w, k, n)?.t();
@@ -186,7 +237,9 @@ pub fn col2im(g: &ConvGeom, col: &[f32]) -> Vec<f32> {
     let rows = g.out_h * g.out_w * g.cols();
     let one = ConvGeom { batch: 1, ..*g };
     // One task per image: images never overlap, rows of one image do.
-    out.par_chunks_mut(image_len).zip(col.par_chunks(rows.max(1))).for_each(|(image, col)| col2im_into(&one, col, image));
+    out.par_chunks_mut(image_len)
+        .zip(col.par_chunks(rows.max(1)))
+        .for_each(|(image, col)| col2im_into(&one, col, image));
     out
 }
 
@@ -219,7 +272,10 @@ impl CustomOp1 for Im2Col {
         let input = contiguous_f32(storage, layout, self.name())?;
         let g = &self.0;
         if input.len() != g.batch * g.height * g.width * g.channels {
-            return Err(candle_core::Error::Msg(format!("im2col: input shape {:?} does not match {g:?}", layout.dims())));
+            return Err(candle_core::Error::Msg(format!(
+                "im2col: input shape {:?} does not match {g:?}",
+                layout.dims()
+            )));
         }
         Ok((CpuStorage::F32(im2col(g, input)), Shape::from((g.rows(), g.cols()))))
     }
@@ -241,7 +297,10 @@ impl CustomOp1 for Col2Im {
         let col = contiguous_f32(storage, layout, self.name())?;
         let g = &self.0;
         if col.len() != g.rows() * g.cols() {
-            return Err(candle_core::Error::Msg(format!("col2im: shape {:?} does not match {g:?}", layout.dims())));
+            return Err(candle_core::Error::Msg(format!(
+                "col2im: shape {:?} does not match {g:?}",
+                layout.dims()
+            )));
         }
         Ok((CpuStorage::F32(col2im(g, col)), Shape::from((g.batch, g.height, g.width, g.channels))))
     }
@@ -258,20 +317,40 @@ impl CustomOp2 for BiasAct {
         if self.relu { "bias-relu" } else { "bias" }
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let x = contiguous_f32(s1, l1, self.name())?;
         let bias = contiguous_f32(s2, l2, self.name())?;
         let n = bias.len();
         if n == 0 || x.len() % n != 0 {
-            return Err(candle_core::Error::Msg(format!("{}: {:?} vs bias {n}", self.name(), l1.dims())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: {:?} vs bias {n}",
+                self.name(),
+                l1.dims()
+            )));
         }
         let mut y = x.to_vec();
         bias_act(&mut y, bias, self.relu);
         Ok((CpuStorage::F32(y), l1.shape().clone()))
     }
 
-    fn bwd(&self, _x: &Tensor, _bias: &Tensor, res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let dx = if self.relu { grad.contiguous()?.apply_op2_no_bwd(&res.contiguous()?, &ReluMask)? } else { grad.clone() };
+    fn bwd(
+        &self,
+        _x: &Tensor,
+        _bias: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let dx = if self.relu {
+            grad.contiguous()?.apply_op2_no_bwd(&res.contiguous()?, &ReluMask)?
+        } else {
+            grad.clone()
+        };
         // candle's sum over a leading dim does a divmod per element; this is one pass.
         let db = dx.contiguous()?.apply_op1_no_bwd(&ColumnSum)?;
         Ok((Some(dx), Some(db)))
@@ -303,10 +382,13 @@ impl CustomOp1 for ColumnSum {
                 }
                 acc
             })
-            .reduce(|| vec![0f32; n], |mut a, b| {
-                a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-                a
-            });
+            .reduce(
+                || vec![0f32; n],
+                |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                },
+            );
         Ok((CpuStorage::F32(sums), Shape::from(n)))
     }
 }
@@ -319,7 +401,13 @@ impl CustomOp2 for ReluMask {
         "relu-mask"
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         use rayon::prelude::*;
         let g = contiguous_f32(s1, l1, self.name())?;
         let y = contiguous_f32(s2, l2, self.name())?;
@@ -361,7 +449,10 @@ impl CustomOp3 for ConvOp {
         let x = contiguous_f32(xs, xl, self.name())?;
         let bias = contiguous_f32(bs, bl, self.name())?;
         let (k, n) = (g.cols(), bias.len());
-        if x.len() != g.batch * g.height * g.width * g.channels || wl.shape().elem_count() != k * n || !wl.is_contiguous() {
+        if x.len() != g.batch * g.height * g.width * g.channels
+            || wl.shape().elem_count() != k * n
+            || !wl.is_contiguous()
+        {
             return Err(candle_core::Error::Msg(format!(
                 "{}: input {:?} / weight {:?} / bias {n} do not match {g:?}",
                 self.name(),
@@ -375,16 +466,29 @@ impl CustomOp3 for ConvOp {
         Ok((CpuStorage::F32(y), Shape::from((g.batch, g.out_h, g.out_w, n))))
     }
 
-    fn bwd(&self, x: &Tensor, w: &Tensor, _b: &Tensor, res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let g = self.g;
         let n = res.dim(3)?;
         let grad = grad.contiguous()?;
-        let dy = if self.relu { grad.apply_op2_no_bwd(&res.contiguous()?, &ReluMask)? } else { grad };
+        let dy =
+            if self.relu { grad.apply_op2_no_bwd(&res.contiguous()?, &ReluMask)? } else { grad };
         let dy = dy.reshape((g.rows(), n))?; // [M, C_out]
         let db = dy.apply_op1_no_bwd(&ColumnSum)?;
-        let dw = x.detach().contiguous()?.apply_op2_no_bwd(&dy, &WeightGrad(g))?.reshape(w.shape())?;
+        let dw =
+            x.detach().contiguous()?.apply_op2_no_bwd(&dy, &WeightGrad(g))?.reshape(w.shape())?;
         // The input image of the first layer needs no gradient: skip its GEMM and scatter.
-        let dx = if x.track_op() { Some(dy.apply_op2_no_bwd(&w.detach().contiguous()?, &InputGrad(g))?) } else { None };
+        let dx = if x.track_op() {
+            Some(dy.apply_op2_no_bwd(&w.detach().contiguous()?, &InputGrad(g))?)
+        } else {
+            None
+        };
         Ok((dx, Some(dw), Some(db)))
     }
 }
@@ -410,20 +514,31 @@ impl CustomOp2 for InferenceConvOp<'_> {
         }
     }
 
-    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, bs: &CpuStorage, bl: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let g = &self.g;
         let x = contiguous_f32(xs, xl, self.name())?;
         let bias = contiguous_f32(bs, bl, self.name())?;
         let y = match self.kernel {
-            InferenceKernel::Winograd(w) => {
-                super::winograd::conv3x3(g, x, w, bias, self.relu).map_err(|e| candle_core::Error::Msg(e.to_string()))?
-            }
+            InferenceKernel::Winograd(w) => super::winograd::conv3x3(g, x, w, bias, self.relu)
+                .map_err(|e| candle_core::Error::Msg(e.to_string()))?,
             InferenceKernel::Half(w) => {
                 if x.len() != g.batch * g.height * g.width * g.channels {
-                    return Err(candle_core::Error::Msg(format!("{}: input {:?} does not match {g:?}", self.name(), xl.dims())));
+                    return Err(candle_core::Error::Msg(format!(
+                        "{}: input {:?} does not match {g:?}",
+                        self.name(),
+                        xl.dims()
+                    )));
                 }
                 let col = im2col(g, x);
-                let mut y = w.matmul(Mat::row_major(&col, g.rows(), g.cols()).map_err(gemm_err)?).map_err(gemm_err)?;
+                let mut y = w
+                    .matmul(Mat::row_major(&col, g.rows(), g.cols()).map_err(gemm_err)?)
+                    .map_err(gemm_err)?;
                 bias_act(&mut y, bias, self.relu);
                 y
             }
@@ -441,14 +556,25 @@ impl CustomOp2 for WeightGrad {
         "conv2d-same-nhwc-weight-grad"
     }
 
-    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, ds: &CpuStorage, dl: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ds: &CpuStorage,
+        dl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let g = &self.0;
         let x = contiguous_f32(xs, xl, self.name())?;
         let dy = contiguous_f32(ds, dl, self.name())?;
         let (m, k) = (g.rows(), g.cols());
         let n = dy.len() / m.max(1);
         if x.len() != g.batch * g.height * g.width * g.channels || dy.len() != m * n {
-            return Err(candle_core::Error::Msg(format!("{}: input {:?} / grad {:?} do not match {g:?}", self.name(), xl.dims(), dl.dims())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: input {:?} / grad {:?} do not match {g:?}",
+                self.name(),
+                xl.dims(),
+                dl.dims()
+            )));
         }
         let dw = conv_weight_grad(g, x, dy, n).map_err(gemm_err)?;
         Ok((CpuStorage::F32(dw), Shape::from((k, n))))
@@ -463,14 +589,25 @@ impl CustomOp2 for InputGrad {
         "conv2d-same-nhwc-input-grad"
     }
 
-    fn cpu_fwd(&self, ds: &CpuStorage, dl: &Layout, ws: &CpuStorage, wl: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        ds: &CpuStorage,
+        dl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let g = &self.0;
         let dy = contiguous_f32(ds, dl, self.name())?;
         let w = contiguous_f32(ws, wl, self.name())?;
         let (m, k, c_in) = (g.rows(), g.cols(), g.channels);
         let n = dy.len() / m.max(1);
         if dy.len() != m * n || w.len() != k * n {
-            return Err(candle_core::Error::Msg(format!("{}: grad {:?} / weight {:?} do not match {g:?}", self.name(), dl.dims(), wl.dims())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: grad {:?} / weight {:?} do not match {g:?}",
+                self.name(),
+                dl.dims(),
+                wl.dims()
+            )));
         }
         let shape = Shape::from((g.batch, g.height, g.width, c_in));
         if g.stride == 1 && g.kernel % 2 == 1 && n <= 64 && c_in >= 16 {
@@ -539,7 +676,14 @@ pub const WINOGRAD_MIN_CHANNELS: usize = 32;
 pub const WINOGRAD_MIN_TILES: usize = 64;
 
 impl Conv2dSame {
-    pub fn new(c_in: usize, c_out: usize, kernel: usize, stride: usize, relu: bool, vb: VarBuilder) -> Result<Self> {
+    pub fn new(
+        c_in: usize,
+        c_out: usize,
+        kernel: usize,
+        stride: usize,
+        relu: bool,
+        vb: VarBuilder,
+    ) -> Result<Self> {
         Self::with_init_scale(c_in, c_out, kernel, stride, relu, 1.0, vb)
     }
 
@@ -557,9 +701,21 @@ impl Conv2dSame {
         // He-uniform over the fan-in, suited to the ReLUs that follow.
         let fan_in = (kernel * kernel * c_in) as f64;
         let bound = scale * (6.0 / fan_in).sqrt();
-        let weight = vb.get_with_hints((kernel, kernel, c_in, c_out), "weight", Init::Uniform { lo: -bound, up: bound })?;
+        let weight = vb.get_with_hints(
+            (kernel, kernel, c_in, c_out),
+            "weight",
+            Init::Uniform { lo: -bound, up: bound },
+        )?;
         let bias = vb.get_with_hints(c_out, "bias", Init::Const(0.0))?;
-        Ok(Self { weight, bias, kernel, stride, relu, winograd: Arc::default(), half: Arc::default() })
+        Ok(Self {
+            weight,
+            bias,
+            kernel,
+            stride,
+            relu,
+            winograd: Arc::default(),
+            half: Arc::default(),
+        })
     }
 
     pub fn weight(&self) -> &Tensor {
@@ -581,17 +737,26 @@ impl Module for Conv2dSame {
         let (b, h, w, c) = xs.dims4()?;
         let (k, _, c_in, _) = self.weight.dims4()?;
         if c != c_in {
-            return Err(candle_core::Error::Msg(format!("conv: input has {c} channels, weight expects {c_in}")));
+            return Err(candle_core::Error::Msg(format!(
+                "conv: input has {c} channels, weight expects {c_in}"
+            )));
         }
         let g = ConvGeom::same(b, h, w, c, self.kernel.max(k), self.stride);
         let op = ConvOp { g, relu: self.relu };
         if self.weight.is_variable() {
             xs.contiguous()?.apply_op3(&self.weight, &self.bias, op)
         } else if let Some(kernel) = self.inference_kernel(&g, xs)? {
-            xs.contiguous()?.apply_op2_no_bwd(&self.bias.contiguous()?, &InferenceConvOp { g, kernel, relu: self.relu })
+            xs.contiguous()?.apply_op2_no_bwd(
+                &self.bias.contiguous()?,
+                &InferenceConvOp { g, kernel, relu: self.relu },
+            )
         } else {
             // Constant weights (inference): the same forward, no backward to record.
-            xs.contiguous()?.apply_op3_no_bwd(&self.weight.contiguous()?, &self.bias.contiguous()?, &op)
+            xs.contiguous()?.apply_op3_no_bwd(
+                &self.weight.contiguous()?,
+                &self.bias.contiguous()?,
+                &op,
+            )
         }
     }
 }
@@ -602,8 +767,15 @@ impl Conv2dSame {
     pub fn forward_im2col(&self, xs: &Tensor) -> Result<Tensor> {
         let (b, h, w, c) = xs.dims4()?;
         let (k, _, _, _) = self.weight.dims4()?;
-        let op = ConvOp { g: ConvGeom::same(b, h, w, c, self.kernel.max(k), self.stride), relu: self.relu };
-        xs.contiguous()?.apply_op3_no_bwd(&self.weight.detach().contiguous()?, &self.bias.detach().contiguous()?, &op)
+        let op = ConvOp {
+            g: ConvGeom::same(b, h, w, c, self.kernel.max(k), self.stride),
+            relu: self.relu,
+        };
+        xs.contiguous()?.apply_op3_no_bwd(
+            &self.weight.detach().contiguous()?,
+            &self.bias.detach().contiguous()?,
+            &op,
+        )
     }
 
     /// The kernel in the inference form that suits geometry `g` (Winograd, or f16 for the
@@ -616,7 +788,9 @@ impl Conv2dSame {
         if self.winograd_suits(g) {
             if self.winograd.get().is_none() {
                 let (_, _, c_in, c_out) = self.weight.dims4()?;
-                let built = WinogradWeights::new(&self.weight.flatten_all()?.to_vec1()?, c_in, c_out).map_err(|e| e.to_string());
+                let built =
+                    WinogradWeights::new(&self.weight.flatten_all()?.to_vec1()?, c_in, c_out)
+                        .map_err(|e| e.to_string());
                 let _ = self.winograd.set(built);
             }
             return match self.winograd.get() {
@@ -637,7 +811,10 @@ impl Conv2dSame {
 
     /// Whether inference with constant weights takes the Winograd path for input geometry `g`.
     pub fn winograd_suits(&self, g: &ConvGeom) -> bool {
-        g.kernel == 3 && g.stride == 1 && g.channels >= WINOGRAD_MIN_CHANNELS && g.batch * g.out_h.div_ceil(2) * g.out_w.div_ceil(2) >= WINOGRAD_MIN_TILES
+        g.kernel == 3
+            && g.stride == 1
+            && g.channels >= WINOGRAD_MIN_CHANNELS
+            && g.batch * g.out_h.div_ceil(2) * g.out_w.div_ceil(2) >= WINOGRAD_MIN_TILES
     }
 
     /// The plain tensor path under candle's autograd: im2col, candle's matmul, bias + ReLU —
@@ -661,7 +838,13 @@ mod tests {
     use super::*;
 
     fn values(len: usize, seed: u32) -> Vec<f32> {
-        (0..len).map(|i| ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32 / (1u32 << 24) as f32 - 0.5).collect()
+        (0..len)
+            .map(|i| {
+                ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32
+                    / (1u32 << 24) as f32
+                    - 0.5
+            })
+            .collect()
     }
 
     fn assert_close(a: &[f32], b: &[f32], what: &str) {
@@ -679,7 +862,12 @@ mod tests {
     fn blocked_products_match_the_whole_matrix() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
         pool.install(|| {
-            for (b, h, w, c, k, s, n) in [(2, 9, 7, 5, 3, 1, 6), (3, 8, 8, 4, 3, 2, 5), (1, 5, 11, 3, 1, 1, 4), (2, 6, 6, 2, 5, 1, 3)] {
+            for (b, h, w, c, k, s, n) in [
+                (2, 9, 7, 5, 3, 1, 6),
+                (3, 8, 8, 4, 3, 2, 5),
+                (1, 5, 11, 3, 1, 1, 4),
+                (2, 6, 6, 2, 5, 1, 3),
+            ] {
                 let g = ConvGeom::same(b, h, w, c, k, s);
                 let x = values(b * h * w * c, 1);
                 let wt = values(g.cols() * n, 2);
@@ -689,10 +877,22 @@ mod tests {
                 let whole = conv_gemm_in(&g, &x, &wt, n, None, &epi).unwrap();
                 let dw_whole = conv_weight_grad_in(&g, &x, &dy, n, None).unwrap();
                 for per in [1, 7, 16] {
-                    assert_close(&conv_gemm_in(&g, &x, &wt, n, Some(per), &epi).unwrap(), &whole, "forward");
-                    assert_close(&conv_weight_grad_in(&g, &x, &dy, n, Some(per)).unwrap(), &dw_whole, "dW");
+                    assert_close(
+                        &conv_gemm_in(&g, &x, &wt, n, Some(per), &epi).unwrap(),
+                        &whole,
+                        "forward",
+                    );
+                    assert_close(
+                        &conv_weight_grad_in(&g, &x, &dy, n, Some(per)).unwrap(),
+                        &dw_whole,
+                        "dW",
+                    );
                 }
-                assert_close(&conv_input_grad_in(&g, &dy, &wt, n, true).unwrap(), &conv_input_grad_in(&g, &dy, &wt, n, false).unwrap(), "dX");
+                assert_close(
+                    &conv_input_grad_in(&g, &dy, &wt, n, true).unwrap(),
+                    &conv_input_grad_in(&g, &dy, &wt, n, false).unwrap(),
+                    "dX",
+                );
             }
         });
     }

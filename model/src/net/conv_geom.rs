@@ -28,7 +28,14 @@ pub struct ConvGeom {
 }
 
 impl ConvGeom {
-    pub fn same(batch: usize, height: usize, width: usize, channels: usize, kernel: usize, stride: usize) -> Self {
+    pub fn same(
+        batch: usize,
+        height: usize,
+        width: usize,
+        channels: usize,
+        kernel: usize,
+        stride: usize,
+    ) -> Self {
         let (pad_top, _) = same_padding(height, kernel, stride);
         let (pad_left, _) = same_padding(width, kernel, stride);
         Self {
@@ -57,7 +64,13 @@ impl ConvGeom {
 
     /// Input pixel (y, x) read by output (oy, ox) at tap (ky, kx), if inside the image.
     #[inline]
-    pub(crate) fn source(&self, oy: usize, ox: usize, ky: usize, kx: usize) -> Option<(usize, usize)> {
+    pub(crate) fn source(
+        &self,
+        oy: usize,
+        ox: usize,
+        ky: usize,
+        kx: usize,
+    ) -> Option<(usize, usize)> {
         let y = (oy * self.stride + ky).checked_sub(self.pad_top)?;
         let x = (ox * self.stride + kx).checked_sub(self.pad_left)?;
         (y < self.height && x < self.width).then_some((y, x))
@@ -71,7 +84,11 @@ pub(crate) fn rows_per_task(cols: usize) -> usize {
 
 /// The contiguous f32 data a CPU custom op was handed (candle passes the whole storage and a
 /// layout); shared by the custom ops of this crate.
-pub(crate) fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &str) -> Result<&'a [f32]> {
+pub(crate) fn contiguous_f32<'a>(
+    storage: &'a CpuStorage,
+    layout: &Layout,
+    op: &str,
+) -> Result<&'a [f32]> {
     let CpuStorage::F32(data) = storage else {
         return Err(candle_core::Error::Msg(format!("{op}: only f32 is supported")));
     };
@@ -82,7 +99,11 @@ pub(crate) fn contiguous_f32<'a>(storage: &'a CpuStorage, layout: &Layout, op: &
 }
 
 /// As [`contiguous_f32`], for the destination of an in-place op.
-pub(crate) fn contiguous_f32_mut<'a>(storage: &'a mut CpuStorage, layout: &Layout, op: &str) -> Result<&'a mut [f32]> {
+pub(crate) fn contiguous_f32_mut<'a>(
+    storage: &'a mut CpuStorage,
+    layout: &Layout,
+    op: &str,
+) -> Result<&'a mut [f32]> {
     let CpuStorage::F32(data) = storage else {
         return Err(candle_core::Error::Msg(format!("{op}: only f32 is supported")));
     };

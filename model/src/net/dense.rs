@@ -61,7 +61,8 @@ impl DenseStage {
         let global = mlp(&GLOBAL, 3, true, vb.pp("global"))?;
         let local = mlp(&LOCAL, 3, true, vb.pp("local"))?;
         let decoder = mlp(&DECODER, 3 + GLOBAL[2] + 2 + LOCAL[2], false, vb.pp("decoder"))?;
-        let grid = fold_grid(cfg.grid_half_side, cfg.upsample, vb.device())?.to_dtype(vb.dtype())?;
+        let grid =
+            fold_grid(cfg.grid_half_side, cfg.upsample, vb.device())?.to_dtype(vb.dtype())?;
         Ok(Self {
             global,
             local,
@@ -83,15 +84,22 @@ impl DenseStage {
         let mut centres = Vec::with_capacity(b * n);
         let mut members = Vec::with_capacity(b * n * k);
         for bi in 0..b {
-            let cloud: Vec<[f32; 3]> = flat[bi * n * 3..(bi + 1) * n * 3].chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
-            let point_err = |e: crate::PointError| candle_core::Error::Msg(format!("dense stage: {e}"));
+            let cloud: Vec<[f32; 3]> = flat[bi * n * 3..(bi + 1) * n * 3]
+                .chunks_exact(3)
+                .map(|p| [p[0], p[1], p[2]])
+                .collect();
+            let point_err =
+                |e: crate::PointError| candle_core::Error::Msg(format!("dense stage: {e}"));
             let order: Vec<u32> = match self.order {
                 CentreOrder::Aligned => (0..n as u32).collect(),
-                CentreOrder::Fps => crate::ops::fps::farthest_point_sample(&cloud, n).map_err(point_err)?,
+                CentreOrder::Fps => {
+                    crate::ops::fps::farthest_point_sample(&cloud, n).map_err(point_err)?
+                }
             };
             let centre_pts: Vec<[f32; 3]> = order.iter().map(|&i| cloud[i as usize]).collect();
             let groups =
-                crate::ops::ball_query::ball_query(&cloud, &centre_pts, self.spec.radius, k).map_err(point_err)?;
+                crate::ops::ball_query::ball_query(&cloud, &centre_pts, self.spec.radius, k)
+                    .map_err(point_err)?;
             let base = (bi * n) as u32;
             centres.extend(order.iter().map(|&i| base + i));
             members.extend(groups.idx.iter().map(|&i| base + i));
@@ -106,7 +114,9 @@ impl DenseStage {
             Some(w) => {
                 let (b, n, _) = pts.dims3()?;
                 let flat: Vec<f32> = pts.flatten_all()?.to_vec1()?;
-                let out = w.forward(&flat, b, &groups.centres, &groups.members).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+                let out = w
+                    .forward(&flat, b, &groups.centres, &groups.members)
+                    .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
                 Tensor::from_vec(out, (b, n * self.upsample, 3), pts.device())
             }
             None => self.forward_autograd(pts, groups),
@@ -120,10 +130,19 @@ impl DenseStage {
         }
         if self.inference.get().is_none() {
             let layers = || self.global.iter().chain(&self.local).chain(&self.decoder);
-            let constant_f32 = |t: &Tensor| !t.is_variable() && t.dtype() == DType::F32 && t.device().is_cpu();
+            let constant_f32 =
+                |t: &Tensor| !t.is_variable() && t.dtype() == DType::F32 && t.device().is_cpu();
             let weights = if layers().all(|l| constant_f32(l.weight()) && constant_f32(l.bias())) {
                 let plain = |ls: &[FusedLinear]| -> Result<Vec<Dense>> {
-                    ls.iter().map(|l| Ok(Dense::new(l.weight().flatten_all()?.to_vec1()?, l.bias().to_vec1()?, l.relu()))).collect()
+                    ls.iter()
+                        .map(|l| {
+                            Ok(Dense::new(
+                                l.weight().flatten_all()?.to_vec1()?,
+                                l.bias().to_vec1()?,
+                                l.relu(),
+                            ))
+                        })
+                        .collect()
                 };
                 Some(StageWeights {
                     global: plain(&self.global)?,
@@ -210,7 +229,13 @@ impl Module for DenseStage {
 pub fn fold_grid(half_side: f32, upsample: usize, dev: &Device) -> Result<Tensor> {
     let side = (upsample as f64).sqrt().round() as usize;
     let lin: Vec<f32> = (0..side)
-        .map(|i| if side == 1 { 0.0 } else { -half_side + 2.0 * half_side * i as f32 / (side - 1) as f32 })
+        .map(|i| {
+            if side == 1 {
+                0.0
+            } else {
+                -half_side + 2.0 * half_side * i as f32 / (side - 1) as f32
+            }
+        })
         .collect();
     let mut data = Vec::with_capacity(side * side * 2);
     for y in &lin {

@@ -75,7 +75,8 @@ impl Dense {
         if c_out <= 4 {
             // N = 3 (xyz out): dot products along the contiguous rows of both operands.
             for (o, xr) in out.chunks_exact_mut(c_out).zip(x.chunks_exact(c_in)) {
-                for ((ov, w), b) in o.iter_mut().zip(self.weight.chunks_exact(c_in)).zip(&self.bias) {
+                for ((ov, w), b) in o.iter_mut().zip(self.weight.chunks_exact(c_in)).zip(&self.bias)
+                {
                     let s = dot(xr, w) + b;
                     *ov = if self.relu { s.max(0.0) } else { s };
                 }
@@ -136,7 +137,13 @@ fn grow(v: &mut Vec<f32>, len: usize) -> &mut [f32] {
 
 /// Runs `layers` over `x` (`rows` rows) through the two ping-pong buffers; the result is in
 /// the returned buffer.
-fn run_layers<'s>(layers: &[Dense], x: &[f32], rows: usize, a: &'s mut Vec<f32>, b: &'s mut Vec<f32>) -> Result<&'s [f32], GemmError> {
+fn run_layers<'s>(
+    layers: &[Dense],
+    x: &[f32],
+    rows: usize,
+    a: &'s mut Vec<f32>,
+    b: &'s mut Vec<f32>,
+) -> Result<&'s [f32], GemmError> {
     let widest = layers.iter().map(Dense::c_out).max().unwrap_or(0).max(x.len() / rows.max(1));
     grow(a, rows * widest);
     grow(b, rows * widest);
@@ -159,8 +166,12 @@ impl StageWeights {
     fn check(&self) -> Result<(usize, usize, usize), FusedError> {
         let g = self.global.last().map_or(0, Dense::c_out);
         let l = self.local.last().map_or(0, Dense::c_out);
-        let first = self.decoder.first().ok_or_else(|| FusedError::Layout("no decoder layers".into()))?;
-        if first.c_in() != 3 + g + 2 + l || self.grid.len() != self.upsample * 2 || self.decoder.last().map(Dense::c_out) != Some(3) {
+        let first =
+            self.decoder.first().ok_or_else(|| FusedError::Layout("no decoder layers".into()))?;
+        if first.c_in() != 3 + g + 2 + l
+            || self.grid.len() != self.upsample * 2
+            || self.decoder.last().map(Dense::c_out) != Some(3)
+        {
             return Err(FusedError::Layout(format!(
                 "decoder input {} for xyz 3 + global {g} + grid 2 + local {l}, grid of {} values for {} copies, output {:?}",
                 first.c_in(),
@@ -174,12 +185,22 @@ impl StageWeights {
 
     /// `pts` `[B·N, 3]` (batch-major), the ball-query groups (`centres` `[B·N]`, `members`
     /// `[B·N·k]`, indices into the flat cloud) → `[B·N·upsample, 3]`, output `upsample·i + g`.
-    pub fn forward(&self, pts: &[f32], batch: usize, centres: &[u32], members: &[u32]) -> Result<Vec<f32>, FusedError> {
+    pub fn forward(
+        &self,
+        pts: &[f32],
+        batch: usize,
+        centres: &[u32],
+        members: &[u32],
+    ) -> Result<Vec<f32>, FusedError> {
         let (gw, lw, c1) = self.check()?;
         let (k, up) = (self.k, self.upsample);
         let total = pts.len() / 3;
         let n = total / batch.max(1);
-        if centres.len() != total || members.len() != total * k || n * batch != total || pts.len() != total * 3 {
+        if centres.len() != total
+            || members.len() != total * k
+            || n * batch != total
+            || pts.len() != total * 3
+        {
             return Err(FusedError::Layout(format!(
                 "{} values for {batch} clouds, {} centres, {} group members (k = {k})",
                 pts.len(),
@@ -189,7 +210,9 @@ impl StageWeights {
         }
         // Every index is checked once here, so the block loop can index freely.
         if let Some(&bad) = centres.iter().chain(members).find(|&&i| i as usize >= total) {
-            return Err(FusedError::Layout(format!("group index {bad} outside the {total} points")));
+            return Err(FusedError::Layout(format!(
+                "group index {bad} outside the {total} points"
+            )));
         }
         let first = &self.decoder[0];
         let cin1 = first.c_in();
@@ -197,72 +220,110 @@ impl StageWeights {
         // The grid part of the first decoder layer, one row per copy: [up, c1].
         let per_copy: Vec<f32> = (0..up)
             .flat_map(|g| (0..c1).map(move |j| (g, j)))
-            .map(|(g, j)| self.grid[2 * g] * w_at(j, 3 + gw) + self.grid[2 * g + 1] * w_at(j, 3 + gw + 1))
+            .map(|(g, j)| {
+                self.grid[2 * g] * w_at(j, 3 + gw) + self.grid[2 * g + 1] * w_at(j, 3 + gw + 1)
+            })
             .collect();
         // The local part's weight as a [lw, c1] view of the first layer (its transpose in place).
         let w_loc = Mat::strided(&first.weight[3 + gw + 2..], c1, lw, cin1, 1)?.t();
 
         let mut out = vec![0f32; total * up * 3];
-        out.par_chunks_mut(n * up * 3).zip(pts.par_chunks(n * 3)).enumerate().try_for_each(|(bi, (out_b, pts_b))| {
-            // Global feature of this cloud, then its part of the first decoder layer plus the
-            // bias: [c1], shared by every point of the cloud.
-            let global = self.global_feature(pts_b, n)?;
-            let shared: Vec<f32> =
-                (0..c1).map(|j| first.bias[j] + (0..gw).map(|c| global[c] * w_at(j, 3 + c)).sum::<f32>()).collect();
-            let base = bi * n;
-            out_b.par_chunks_mut(CENTRES_PER_BLOCK * up * 3).enumerate().try_for_each_init(Scratch::default, |s, (blk, out_blk)| {
-                let i0 = base + blk * CENTRES_PER_BLOCK;
-                let cn = out_blk.len() / (up * 3);
-                let rows = cn * k;
-                // Offsets of each group member from its centre: [cn·k, 3].
-                let offsets = grow(&mut s.input, rows * 3);
-                for i in 0..cn {
-                    let c = centres[i0 + i] as usize;
-                    for (j, &m) in members[(i0 + i) * k..(i0 + i + 1) * k].iter().enumerate() {
-                        for t in 0..3 {
-                            offsets[(i * k + j) * 3 + t] = pts[m as usize * 3 + t] - pts[c * 3 + t];
+        out.par_chunks_mut(n * up * 3).zip(pts.par_chunks(n * 3)).enumerate().try_for_each(
+            |(bi, (out_b, pts_b))| {
+                // Global feature of this cloud, then its part of the first decoder layer plus the
+                // bias: [c1], shared by every point of the cloud.
+                let global = self.global_feature(pts_b, n)?;
+                let shared: Vec<f32> = (0..c1)
+                    .map(|j| {
+                        first.bias[j] + (0..gw).map(|c| global[c] * w_at(j, 3 + c)).sum::<f32>()
+                    })
+                    .collect();
+                let base = bi * n;
+                out_b.par_chunks_mut(CENTRES_PER_BLOCK * up * 3).enumerate().try_for_each_init(
+                    Scratch::default,
+                    |s, (blk, out_blk)| {
+                        let i0 = base + blk * CENTRES_PER_BLOCK;
+                        let cn = out_blk.len() / (up * 3);
+                        let rows = cn * k;
+                        // Offsets of each group member from its centre: [cn·k, 3].
+                        let offsets = grow(&mut s.input, rows * 3);
+                        for i in 0..cn {
+                            let c = centres[i0 + i] as usize;
+                            for (j, &m) in
+                                members[(i0 + i) * k..(i0 + i + 1) * k].iter().enumerate()
+                            {
+                                for t in 0..3 {
+                                    offsets[(i * k + j) * 3 + t] =
+                                        pts[m as usize * 3 + t] - pts[c * 3 + t];
+                                }
+                            }
                         }
-                    }
-                }
-                let feat = run_layers(&self.local, &s.input[..rows * 3], rows, &mut s.a, &mut s.b)?; // [cn·k, lw]
-                // Max over each group: [cn, lw].
-                let local = grow(&mut s.local, cn * lw);
-                for (l, group) in local.chunks_exact_mut(lw).zip(feat.chunks_exact(k * lw)) {
-                    l.copy_from_slice(&group[..lw]);
-                    for row in group.chunks_exact(lw).skip(1) {
-                        l.iter_mut().zip(row).for_each(|(a, &b)| *a = a.max(b));
-                    }
-                }
-                // First decoder layer per point: xyz part + local part + the shared part.
-                let pp = grow(&mut s.per_point, cn * c1);
-                sgemm::matmul_into_serial(pp, Mat::row_major(local, cn, lw)?, w_loc, false)?;
-                for (i, row) in pp.chunks_exact_mut(c1).enumerate() {
-                    let p = &pts[(i0 + i) * 3..(i0 + i) * 3 + 3];
-                    for (j, v) in row.iter_mut().enumerate() {
-                        *v += shared[j] + p[0] * w_at(j, 0) + p[1] * w_at(j, 1) + p[2] * w_at(j, 2);
-                    }
-                }
-                // The copies: h[up·i + g] = relu(pp[i] + per_copy[g]), [cn·up, c1].
-                let h = grow(&mut s.input, cn * up * c1);
-                for (i, row) in pp.chunks_exact(c1).enumerate() {
-                    for g in 0..up {
-                        let dst = &mut h[(i * up + g) * c1..(i * up + g + 1) * c1];
-                        for ((d, &a), &b) in dst.iter_mut().zip(row).zip(&per_copy[g * c1..(g + 1) * c1]) {
-                            *d = (a + b).max(0.0);
+                        let feat = run_layers(
+                            &self.local,
+                            &s.input[..rows * 3],
+                            rows,
+                            &mut s.a,
+                            &mut s.b,
+                        )?; // [cn·k, lw]
+                        // Max over each group: [cn, lw].
+                        let local = grow(&mut s.local, cn * lw);
+                        for (l, group) in local.chunks_exact_mut(lw).zip(feat.chunks_exact(k * lw))
+                        {
+                            l.copy_from_slice(&group[..lw]);
+                            for row in group.chunks_exact(lw).skip(1) {
+                                l.iter_mut().zip(row).for_each(|(a, &b)| *a = a.max(b));
+                            }
                         }
-                    }
-                }
-                let xyz = run_layers(&self.decoder[1..], &s.input[..cn * up * c1], cn * up, &mut s.a, &mut s.b)?;
-                out_blk.copy_from_slice(xyz);
-                if self.residual {
-                    for (i, copies) in out_blk.chunks_exact_mut(up * 3).enumerate() {
-                        let p = &pts[(i0 + i) * 3..(i0 + i) * 3 + 3];
-                        copies.chunks_exact_mut(3).for_each(|q| q.iter_mut().zip(p).for_each(|(q, &p)| *q += p));
-                    }
-                }
-                Ok::<_, FusedError>(())
-            })
-        })?;
+                        // First decoder layer per point: xyz part + local part + the shared part.
+                        let pp = grow(&mut s.per_point, cn * c1);
+                        sgemm::matmul_into_serial(
+                            pp,
+                            Mat::row_major(local, cn, lw)?,
+                            w_loc,
+                            false,
+                        )?;
+                        for (i, row) in pp.chunks_exact_mut(c1).enumerate() {
+                            let p = &pts[(i0 + i) * 3..(i0 + i) * 3 + 3];
+                            for (j, v) in row.iter_mut().enumerate() {
+                                *v += shared[j]
+                                    + p[0] * w_at(j, 0)
+                                    + p[1] * w_at(j, 1)
+                                    + p[2] * w_at(j, 2);
+                            }
+                        }
+                        // The copies: h[up·i + g] = relu(pp[i] + per_copy[g]), [cn·up, c1].
+                        let h = grow(&mut s.input, cn * up * c1);
+                        for (i, row) in pp.chunks_exact(c1).enumerate() {
+                            for g in 0..up {
+                                let dst = &mut h[(i * up + g) * c1..(i * up + g + 1) * c1];
+                                for ((d, &a), &b) in
+                                    dst.iter_mut().zip(row).zip(&per_copy[g * c1..(g + 1) * c1])
+                                {
+                                    *d = (a + b).max(0.0);
+                                }
+                            }
+                        }
+                        let xyz = run_layers(
+                            &self.decoder[1..],
+                            &s.input[..cn * up * c1],
+                            cn * up,
+                            &mut s.a,
+                            &mut s.b,
+                        )?;
+                        out_blk.copy_from_slice(xyz);
+                        if self.residual {
+                            for (i, copies) in out_blk.chunks_exact_mut(up * 3).enumerate() {
+                                let p = &pts[(i0 + i) * 3..(i0 + i) * 3 + 3];
+                                copies
+                                    .chunks_exact_mut(3)
+                                    .for_each(|q| q.iter_mut().zip(p).for_each(|(q, &p)| *q += p));
+                            }
+                        }
+                        Ok::<_, FusedError>(())
+                    },
+                )
+            },
+        )?;
         Ok(out)
     }
 
@@ -274,7 +335,8 @@ impl StageWeights {
             .try_fold(
                 || (vec![f32::NEG_INFINITY; gw], Scratch::default()),
                 |(mut best, mut s), chunk| {
-                    let feat = run_layers(&self.global, chunk, chunk.len() / 3, &mut s.a, &mut s.b)?;
+                    let feat =
+                        run_layers(&self.global, chunk, chunk.len() / 3, &mut s.a, &mut s.b)?;
                     for row in feat.chunks_exact(gw) {
                         best.iter_mut().zip(row).for_each(|(a, &b)| *a = a.max(b));
                     }
@@ -298,7 +360,11 @@ mod tests {
     use super::*;
 
     fn layer(c_in: usize, c_out: usize, relu: bool) -> Dense {
-        Dense::new((0..c_in * c_out).map(|i| (i as f32 * 0.37).sin()).collect(), vec![0.1; c_out], relu)
+        Dense::new(
+            (0..c_in * c_out).map(|i| (i as f32 * 0.37).sin()).collect(),
+            vec![0.1; c_out],
+            relu,
+        )
     }
 
     fn stage() -> StageWeights {
@@ -325,6 +391,11 @@ mod tests {
         assert!(s.forward(&pts, 2, &[0, 1], &[0, 1, 1, 0]).is_ok(), "two clouds of one point");
         assert!(s.forward(&pts, 3, &[0, 1], &[0, 1, 1, 0]).is_err());
         let bad = StageWeights { decoder: vec![layer(12, 5, true), layer(5, 3, false)], ..stage() };
-        assert!(bad.forward(&pts, 1, &[0, 1], &[0, 1, 1, 0]).unwrap_err().to_string().contains("decoder input 12"));
+        assert!(
+            bad.forward(&pts, 1, &[0, 1], &[0, 1, 1, 0])
+                .unwrap_err()
+                .to_string()
+                .contains("decoder input 12")
+        );
     }
 }

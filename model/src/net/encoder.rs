@@ -59,8 +59,12 @@ impl Module for ImageEncoder {
         let xs = xs.flatten_from(1)?; // [B, H'·W'·C']
         match self.fc_half(&xs)? {
             Some(w) => {
-                let bias = self.fc.bias().ok_or_else(|| candle_core::Error::Msg("encoder fc: no bias".into()))?;
-                xs.contiguous()?.apply_op2_no_bwd(&bias.contiguous()?, &HalfLinearOp { w, relu: true })
+                let bias = self
+                    .fc
+                    .bias()
+                    .ok_or_else(|| candle_core::Error::Msg("encoder fc: no bias".into()))?;
+                xs.contiguous()?
+                    .apply_op2_no_bwd(&bias.contiguous()?, &HalfLinearOp { w, relu: true })
             }
             None => self.fc.forward(&xs)?.relu(),
         }
@@ -73,7 +77,11 @@ impl ImageEncoder {
     pub fn forward_reference(&self, img: &Tensor) -> Result<Tensor> {
         let mut xs = img.clone();
         for conv in &self.convs {
-            xs = if conv.weight().is_variable() { conv.forward(&xs)? } else { conv.forward_im2col(&xs)? };
+            xs = if conv.weight().is_variable() {
+                conv.forward(&xs)?
+            } else {
+                conv.forward_im2col(&xs)?
+            };
         }
         self.fc.forward(&xs.flatten_from(1)?)?.relu()
     }
@@ -81,7 +89,13 @@ impl ImageEncoder {
     /// The f16 FC weight, where a small constant-weight batch reads it so.
     fn fc_half(&self, xs: &Tensor) -> Result<Option<&HalfColumns>> {
         let w = self.fc.weight();
-        if xs.dim(0)? > HALF_MAX_ROWS || w.is_variable() || w.dtype() != DType::F32 || xs.dtype() != DType::F32 || xs.track_op() || !xs.device().is_cpu() {
+        if xs.dim(0)? > HALF_MAX_ROWS
+            || w.is_variable()
+            || w.dtype() != DType::F32
+            || xs.dtype() != DType::F32
+            || xs.track_op()
+            || !xs.device().is_cpu()
+        {
             return Ok(None);
         }
         if self.fc_half.get().is_none() {
@@ -108,7 +122,8 @@ impl FcDecoder {
             hidden.push(linear(c_in, c, vb.pp(format!("fc.{i}")))?);
             c_in = c;
         }
-        let out = linear(c_in, cfg.coarse_points * 3, vb.pp(format!("fc.{}", cfg.decoder_hidden.len())))?;
+        let out =
+            linear(c_in, cfg.coarse_points * 3, vb.pp(format!("fc.{}", cfg.decoder_hidden.len())))?;
         Ok(Self { hidden, out, points: cfg.coarse_points })
     }
 }

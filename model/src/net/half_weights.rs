@@ -116,7 +116,12 @@ impl candle_core::CustomOp2 for HalfLinearOp<'_> {
         let bias = contiguous_f32(bs, bl, self.name())?;
         let (m, k) = xl.shape().dims2()?;
         if bias.len() != self.w.n {
-            return Err(candle_core::Error::Msg(format!("{}: bias {} for {} outputs", self.name(), bias.len(), self.w.n)));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: bias {} for {} outputs",
+                self.name(),
+                bias.len(),
+                self.w.n
+            )));
         }
         let mut y = self.w.matmul(Mat::row_major(x, m, k).map_err(gemm_err)?).map_err(gemm_err)?;
         bias_act(&mut y, bias, self.relu);
@@ -131,7 +136,14 @@ mod tests {
 
     fn halfs(len: usize, seed: u32) -> Vec<f32> {
         (0..len)
-            .map(|i| f16::from_f32(((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32 / (1u32 << 24) as f32 - 0.5).to_f32())
+            .map(|i| {
+                f16::from_f32(
+                    ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32
+                        / (1u32 << 24) as f32
+                        - 0.5,
+                )
+                .to_f32()
+            })
             .collect()
     }
 
@@ -142,7 +154,11 @@ mod tests {
             for (m, k, n) in [(1, 70, 37), (16, 300, 16), (5, 9, 3), (64, 33, 50)] {
                 let a = halfs(m * k, 1);
                 let w = halfs(k * n, 2);
-                let want = sgemm::matmul(Mat::row_major(&a, m, k).unwrap(), Mat::row_major(&w, k, n).unwrap()).unwrap();
+                let want = sgemm::matmul(
+                    Mat::row_major(&a, m, k).unwrap(),
+                    Mat::row_major(&w, k, n).unwrap(),
+                )
+                .unwrap();
                 let kn = HalfColumns::from_kn(&w, k, n).expect("f16-exact");
                 let got = kn.matmul(Mat::row_major(&a, m, k).unwrap()).unwrap();
                 let wt: Vec<f32> = (0..n * k).map(|i| w[(i % k) * n + i / k]).collect(); // [n, k]

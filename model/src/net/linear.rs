@@ -30,7 +30,8 @@ impl FusedLinear {
     /// candle's `linear(c_in, c_out, vb)` variables, with or without a ReLU after.
     pub fn new(c_in: usize, c_out: usize, relu: bool, vb: VarBuilder) -> Result<Self> {
         let l = candle_nn::linear(c_in, c_out, vb)?;
-        let bias = l.bias().cloned().ok_or_else(|| candle_core::Error::Msg("linear: no bias".into()))?;
+        let bias =
+            l.bias().cloned().ok_or_else(|| candle_core::Error::Msg("linear: no bias".into()))?;
         Ok(Self { weight: l.weight().clone(), bias, relu })
     }
 
@@ -66,7 +67,9 @@ impl Module for FusedLinear {
         let (c_out, c_in) = self.weight.dims2()?;
         let dims = xs.dims();
         if dims.last() != Some(&c_in) {
-            return Err(candle_core::Error::Msg(format!("linear: input {dims:?}, weight expects {c_in} features")));
+            return Err(candle_core::Error::Msg(format!(
+                "linear: input {dims:?}, weight expects {c_in} features"
+            )));
         }
         let mut out_dims = dims.to_vec();
         if let Some(last) = out_dims.last_mut() {
@@ -85,7 +88,12 @@ impl Module for FusedLinear {
 }
 
 /// `x [M, in]`, `w [out, in]`, `b [out]` → `act(x·wᵀ + b)` `[M, out]`.
-fn linear_forward(x: &[f32], w: &[f32], bias: &[f32], relu: bool) -> std::result::Result<Vec<f32>, GemmError> {
+fn linear_forward(
+    x: &[f32],
+    w: &[f32],
+    bias: &[f32],
+    relu: bool,
+) -> std::result::Result<Vec<f32>, GemmError> {
     use rayon::prelude::*;
     let n = bias.len();
     let c_in = w.len() / n.max(1);
@@ -98,11 +106,13 @@ fn linear_forward(x: &[f32], w: &[f32], bias: &[f32], relu: bool) -> std::result
         return Ok(y);
     }
     let mut y = vec![0f32; m * n];
-    y.par_chunks_mut(BLOCK_ROWS * n).zip(x.par_chunks(BLOCK_ROWS * c_in)).try_for_each(|(out, x)| {
-        sgemm::matmul_into_serial(out, Mat::row_major(x, x.len() / c_in, c_in)?, wt, false)?;
-        bias_act_rows(out, bias, relu);
-        Ok::<_, GemmError>(())
-    })?;
+    y.par_chunks_mut(BLOCK_ROWS * n).zip(x.par_chunks(BLOCK_ROWS * c_in)).try_for_each(
+        |(out, x)| {
+            sgemm::matmul_into_serial(out, Mat::row_major(x, x.len() / c_in, c_in)?, wt, false)?;
+            bias_act_rows(out, bias, relu);
+            Ok::<_, GemmError>(())
+        },
+    )?;
     Ok(y)
 }
 
@@ -115,25 +125,50 @@ impl CustomOp3 for LinearOp {
         if self.relu { "linear-relu" } else { "linear" }
     }
 
-    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, ws: &CpuStorage, wl: &Layout, bs: &CpuStorage, bl: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+        bs: &CpuStorage,
+        bl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let x = contiguous_f32(xs, xl, self.name())?;
         let w = contiguous_f32(ws, wl, self.name())?;
         let bias = contiguous_f32(bs, bl, self.name())?;
         let (m, c_in) = xl.shape().dims2()?;
         let n = bias.len();
         if wl.dims() != [n, c_in] {
-            return Err(candle_core::Error::Msg(format!("{}: input {:?} / weight {:?} / bias {n}", self.name(), xl.dims(), wl.dims())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: input {:?} / weight {:?} / bias {n}",
+                self.name(),
+                xl.dims(),
+                wl.dims()
+            )));
         }
         let y = linear_forward(x, w, bias, self.relu).map_err(gemm_err)?;
         Ok((CpuStorage::F32(y), Shape::from((m, n))))
     }
 
-    fn bwd(&self, x: &Tensor, w: &Tensor, _b: &Tensor, res: &Tensor, grad: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
+    fn bwd(
+        &self,
+        x: &Tensor,
+        w: &Tensor,
+        _b: &Tensor,
+        res: &Tensor,
+        grad: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>, Option<Tensor>)> {
         let grad = grad.contiguous()?;
-        let dy = if self.relu { grad.apply_op2_no_bwd(&res.contiguous()?, &ReluMask)? } else { grad }; // [M, out]
+        let dy =
+            if self.relu { grad.apply_op2_no_bwd(&res.contiguous()?, &ReluMask)? } else { grad }; // [M, out]
         let db = dy.apply_op1_no_bwd(&ColumnSum)?;
         let dw = dy.apply_op2_no_bwd(&x.detach().contiguous()?, &LinearWeightGrad)?; // [out, in]
-        let dx = if x.track_op() { Some(dy.apply_op2_no_bwd(&w.detach().contiguous()?, &LinearInputGrad)?) } else { None };
+        let dx = if x.track_op() {
+            Some(dy.apply_op2_no_bwd(&w.detach().contiguous()?, &LinearInputGrad)?)
+        } else {
+            None
+        };
         Ok((dx, Some(dw), Some(db)))
     }
 }
@@ -147,14 +182,25 @@ impl CustomOp2 for LinearWeightGrad {
         "linear-weight-grad"
     }
 
-    fn cpu_fwd(&self, ds: &CpuStorage, dl: &Layout, xs: &CpuStorage, xl: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        ds: &CpuStorage,
+        dl: &Layout,
+        xs: &CpuStorage,
+        xl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         use rayon::prelude::*;
         let dy = contiguous_f32(ds, dl, self.name())?;
         let x = contiguous_f32(xs, xl, self.name())?;
         let (m, n) = dl.shape().dims2()?;
         let (m2, c_in) = xl.shape().dims2()?;
         if m != m2 {
-            return Err(candle_core::Error::Msg(format!("{}: grad {:?} / input {:?}", self.name(), dl.dims(), xl.dims())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: grad {:?} / input {:?}",
+                self.name(),
+                dl.dims(),
+                xl.dims()
+            )));
         }
         let threads = rayon::current_num_threads();
         let whole = || sgemm::matmul(Mat::row_major(dy, m, n)?.t(), Mat::row_major(x, m, c_in)?);
@@ -168,7 +214,12 @@ impl CustomOp2 for LinearWeightGrad {
                     || vec![0f32; n * c_in],
                     |mut acc, (dy, x)| {
                         let rows = dy.len() / n;
-                        sgemm::matmul_into_serial(&mut acc, Mat::row_major(dy, rows, n)?.t(), Mat::row_major(x, rows, c_in)?, true)?;
+                        sgemm::matmul_into_serial(
+                            &mut acc,
+                            Mat::row_major(dy, rows, n)?.t(),
+                            Mat::row_major(x, rows, c_in)?,
+                            true,
+                        )?;
                         Ok(acc)
                     },
                 )
@@ -193,15 +244,30 @@ impl CustomOp2 for LinearInputGrad {
         "linear-input-grad"
     }
 
-    fn cpu_fwd(&self, ds: &CpuStorage, dl: &Layout, ws: &CpuStorage, wl: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        ds: &CpuStorage,
+        dl: &Layout,
+        ws: &CpuStorage,
+        wl: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let dy = contiguous_f32(ds, dl, self.name())?;
         let w = contiguous_f32(ws, wl, self.name())?;
         let (m, n) = dl.shape().dims2()?;
         let (n2, c_in) = wl.shape().dims2()?;
         if n != n2 {
-            return Err(candle_core::Error::Msg(format!("{}: grad {:?} / weight {:?}", self.name(), dl.dims(), wl.dims())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: grad {:?} / weight {:?}",
+                self.name(),
+                dl.dims(),
+                wl.dims()
+            )));
         }
-        let dx = sgemm::matmul(Mat::row_major(dy, m, n).map_err(gemm_err)?, Mat::row_major(w, n, c_in).map_err(gemm_err)?).map_err(gemm_err)?;
+        let dx = sgemm::matmul(
+            Mat::row_major(dy, m, n).map_err(gemm_err)?,
+            Mat::row_major(w, n, c_in).map_err(gemm_err)?,
+        )
+        .map_err(gemm_err)?;
         Ok((CpuStorage::F32(dx), Shape::from((m, c_in))))
     }
 }
@@ -214,7 +280,13 @@ mod tests {
     use candle_nn::VarMap;
 
     fn values(len: usize, seed: u32) -> Vec<f32> {
-        (0..len).map(|i| ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32 / (1u32 << 24) as f32 - 0.5).collect()
+        (0..len)
+            .map(|i| {
+                ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32
+                    / (1u32 << 24) as f32
+                    - 0.5
+            })
+            .collect()
     }
 
     fn assert_close(a: &Tensor, b: &Tensor, what: &str) {
@@ -233,20 +305,34 @@ mod tests {
     fn fused_linear_matches_candle_linear_and_its_gradients() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
         pool.install(|| {
-            for (shape, c_in, c_out, relu) in [(vec![5, 3], 3, 32, true), (vec![2, 1000, 35], 35, 64, true), (vec![3000, 64], 64, 3, false), (vec![1, 2049, 128], 128, 128, true)] {
+            for (shape, c_in, c_out, relu) in [
+                (vec![5, 3], 3, 32, true),
+                (vec![2, 1000, 35], 35, 64, true),
+                (vec![3000, 64], 64, 3, false),
+                (vec![1, 2049, 128], 128, 128, true),
+            ] {
                 let vm = VarMap::new();
                 let vb = VarBuilder::from_varmap(&vm, DType::F32, &Device::Cpu);
                 let l = FusedLinear::new(c_in, c_out, relu, vb).unwrap();
                 let n: usize = shape.iter().product();
-                let x = Var::from_tensor(&Tensor::from_vec(values(n, 7), shape.clone(), &Device::Cpu).unwrap()).unwrap();
+                let x = Var::from_tensor(
+                    &Tensor::from_vec(values(n, 7), shape.clone(), &Device::Cpu).unwrap(),
+                )
+                .unwrap();
                 let mut out_shape = shape.clone();
                 *out_shape.last_mut().unwrap() = c_out;
-                let probe = Tensor::from_vec(values(n / c_in * c_out, 9), out_shape, &Device::Cpu).unwrap();
+                let probe =
+                    Tensor::from_vec(values(n / c_in * c_out, 9), out_shape, &Device::Cpu).unwrap();
                 let fused = l.forward(x.as_tensor()).unwrap();
                 let reference = l.forward_reference(x.as_tensor()).unwrap();
                 assert_close(&fused, &reference, "forward");
-                let g1 = fused.mul(&probe).and_then(|t| t.sum_all()).and_then(|t| t.backward()).unwrap();
-                let g2 = reference.mul(&probe).and_then(|t| t.sum_all()).and_then(|t| t.backward()).unwrap();
+                let g1 =
+                    fused.mul(&probe).and_then(|t| t.sum_all()).and_then(|t| t.backward()).unwrap();
+                let g2 = reference
+                    .mul(&probe)
+                    .and_then(|t| t.sum_all())
+                    .and_then(|t| t.backward())
+                    .unwrap();
                 for (t, what) in [(x.as_tensor(), "dx"), (l.weight(), "dW"), (l.bias(), "db")] {
                     assert_close(g1.get(t).unwrap(), g2.get(t).unwrap(), what);
                 }
@@ -289,7 +375,11 @@ impl candle_core::CustomOp1 for MiddleMax {
     }
 
     fn bwd(&self, arg: &Tensor, res: &Tensor, grad: &Tensor) -> Result<Option<Tensor>> {
-        Ok(Some(arg.detach().contiguous()?.apply_op2_no_bwd(&res.contiguous()?, &MiddleMaxGrad(grad.contiguous()?))?))
+        Ok(Some(
+            arg.detach()
+                .contiguous()?
+                .apply_op2_no_bwd(&res.contiguous()?, &MiddleMaxGrad(grad.contiguous()?))?,
+        ))
     }
 }
 
@@ -301,37 +391,56 @@ impl CustomOp2 for MiddleMaxGrad {
         "max-over-middle-grad"
     }
 
-    fn cpu_fwd(&self, xs: &CpuStorage, xl: &Layout, ms: &CpuStorage, ml: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        xs: &CpuStorage,
+        xl: &Layout,
+        ms: &CpuStorage,
+        ml: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         use rayon::prelude::*;
         let x = contiguous_f32(xs, xl, self.name())?;
         let max = contiguous_f32(ms, ml, self.name())?;
         let (grad_storage, grad_layout) = self.0.storage_and_layout();
         let candle_core::Storage::Cpu(grad_storage) = &*grad_storage else {
-            return Err(candle_core::Error::Msg(format!("{}: the gradient is not on the CPU", self.name())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: the gradient is not on the CPU",
+                self.name()
+            )));
         };
         let grad = contiguous_f32(grad_storage, grad_layout, self.name())?;
         let (r, k, c) = xl.shape().dims3()?;
         if max.len() != r * c || grad.len() != r * c {
-            return Err(candle_core::Error::Msg(format!("{}: {:?} vs {:?}", self.name(), xl.dims(), ml.dims())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: {:?} vs {:?}",
+                self.name(),
+                xl.dims(),
+                ml.dims()
+            )));
         }
         let c1 = c.max(1);
         let mut dx = vec![0f32; r * k * c];
-        dx.par_chunks_mut((k * c).max(1)).zip(x.par_chunks((k * c).max(1))).zip(max.par_chunks(c1).zip(grad.par_chunks(c1))).for_each_init(
-            || vec![0u32; c],
-            |ties, ((dx, x), (m, g))| {
-                ties.fill(0);
-                for row in x.chunks_exact(c1) {
-                    ties.iter_mut().zip(row.iter().zip(m)).for_each(|(t, (v, m))| *t += u32::from(v == m));
-                }
-                for (drow, row) in dx.chunks_exact_mut(c1).zip(x.chunks_exact(c1)) {
-                    for j in 0..c {
-                        if row[j] == m[j] {
-                            drow[j] = g[j] / ties[j] as f32;
+        dx.par_chunks_mut((k * c).max(1))
+            .zip(x.par_chunks((k * c).max(1)))
+            .zip(max.par_chunks(c1).zip(grad.par_chunks(c1)))
+            .for_each_init(
+                || vec![0u32; c],
+                |ties, ((dx, x), (m, g))| {
+                    ties.fill(0);
+                    for row in x.chunks_exact(c1) {
+                        ties.iter_mut()
+                            .zip(row.iter().zip(m))
+                            .for_each(|(t, (v, m))| *t += u32::from(v == m));
+                    }
+                    for (drow, row) in dx.chunks_exact_mut(c1).zip(x.chunks_exact(c1)) {
+                        for j in 0..c {
+                            if row[j] == m[j] {
+                                drow[j] = g[j] / ties[j] as f32;
+                            }
                         }
                     }
-                }
-            },
-        );
+                },
+            );
         Ok((CpuStorage::F32(dx), xl.shape().clone()))
     }
 }
@@ -357,14 +466,16 @@ mod max_tests {
                 v[(g * k + 3) * c + j] = src;
             }
         }
-        let x = Var::from_tensor(&Tensor::from_vec(v.clone(), (r, k, c), &Device::Cpu).unwrap()).unwrap();
+        let x = Var::from_tensor(&Tensor::from_vec(v.clone(), (r, k, c), &Device::Cpu).unwrap())
+            .unwrap();
         let y = max_over_middle(x.as_tensor()).unwrap();
         let want = x.as_tensor().max(1).unwrap();
         assert_eq!(y.to_vec2::<f32>().unwrap(), want.to_vec2::<f32>().unwrap());
         let probe: Vec<f32> = (0..r * c).map(|i| (i as f32 * 0.3).sin()).collect();
         let probe_t = Tensor::from_vec(probe.clone(), (r, c), &Device::Cpu).unwrap();
         let grads = y.mul(&probe_t).and_then(|t| t.sum_all()).and_then(|t| t.backward()).unwrap();
-        let dx: Vec<f32> = grads.get(x.as_tensor()).unwrap().flatten_all().and_then(|t| t.to_vec1()).unwrap();
+        let dx: Vec<f32> =
+            grads.get(x.as_tensor()).unwrap().flatten_all().and_then(|t| t.to_vec1()).unwrap();
         let maxes = want.flatten_all().and_then(|t| t.to_vec1::<f32>()).unwrap();
         let mut tied_somewhere = false;
         for g in 0..r {
@@ -373,7 +484,11 @@ mod max_tests {
                 let ties = (0..k).filter(|&i| v[(g * k + i) * c + j] == m).count();
                 tied_somewhere |= ties > 1;
                 for i in 0..k {
-                    let want = if v[(g * k + i) * c + j] == m { probe[g * c + j] / ties as f32 } else { 0.0 };
+                    let want = if v[(g * k + i) * c + j] == m {
+                        probe[g * c + j] / ties as f32
+                    } else {
+                        0.0
+                    };
                     assert_eq!(dx[(g * k + i) * c + j], want, "group {g} row {i} channel {j}");
                 }
             }

@@ -7,7 +7,11 @@ use candle_core::{CpuStorage, CustomOp2, Layout, Result, Shape, Tensor};
 
 use crate::Point;
 
-fn points_of(storage: &CpuStorage, layout: &Layout, what: &str) -> Result<(usize, usize, Vec<Point>)> {
+fn points_of(
+    storage: &CpuStorage,
+    layout: &Layout,
+    what: &str,
+) -> Result<(usize, usize, Vec<Point>)> {
     let CpuStorage::F32(data) = storage else {
         return Err(candle_core::Error::Msg(format!("{what}: point losses take f32 clouds")));
     };
@@ -50,11 +54,20 @@ impl CustomOp2 for PairLoss {
         }
     }
 
-    fn cpu_fwd(&self, s1: &CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<(CpuStorage, Shape)> {
+    fn cpu_fwd(
+        &self,
+        s1: &CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<(CpuStorage, Shape)> {
         let (b, n, a) = points_of(s1, l1, self.name())?;
         let (b2, m, g) = points_of(s2, l2, self.name())?;
         if b != b2 {
-            return Err(candle_core::Error::Msg(format!("{}: batch sizes differ ({b} vs {b2})", self.name())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: batch sizes differ ({b} vs {b2})",
+                self.name()
+            )));
         }
         let mut losses = Vec::with_capacity(b);
         let mut ga = Vec::with_capacity(b * n);
@@ -81,10 +94,22 @@ impl CustomOp2 for PairLoss {
         Ok((CpuStorage::F32(losses), Shape::from(b)))
     }
 
-    fn bwd(&self, a: &Tensor, b: &Tensor, _res: &Tensor, grad_res: &Tensor) -> Result<(Option<Tensor>, Option<Tensor>)> {
-        let slot = self.grads.lock().map_err(|_| candle_core::Error::Msg("loss gradient lock poisoned".into()))?;
+    fn bwd(
+        &self,
+        a: &Tensor,
+        b: &Tensor,
+        _res: &Tensor,
+        grad_res: &Tensor,
+    ) -> Result<(Option<Tensor>, Option<Tensor>)> {
+        let slot = self
+            .grads
+            .lock()
+            .map_err(|_| candle_core::Error::Msg("loss gradient lock poisoned".into()))?;
         let Some((ga, gb)) = slot.as_ref() else {
-            return Err(candle_core::Error::Msg(format!("{}: backward before forward", self.name())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: backward before forward",
+                self.name()
+            )));
         };
         let flat = |g: &[Point], like: &Tensor| -> Result<Tensor> {
             let v: Vec<f32> = g.iter().flat_map(|p| p.iter().copied()).collect();

@@ -61,10 +61,12 @@ impl DensePcr {
 
     /// Dense stage `stage` (0-based): `[B, N, 3]` → `[B, 4N, 3]`.
     pub fn densify(&self, stage: usize, pts: &Tensor) -> Result<Tensor> {
-        let s = self
-            .stages
-            .get(stage)
-            .ok_or_else(|| candle_core::Error::Msg(format!("no dense stage {stage} (model has {})", self.stages.len())))?;
+        let s = self.stages.get(stage).ok_or_else(|| {
+            candle_core::Error::Msg(format!(
+                "no dense stage {stage} (model has {})",
+                self.stages.len()
+            ))
+        })?;
         s.forward(pts)
     }
 

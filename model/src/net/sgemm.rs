@@ -20,7 +20,9 @@ const COLUMN_ALIGN: usize = 16;
 
 #[derive(Debug, Clone, thiserror::Error, PartialEq, Eq)]
 pub enum GemmError {
-    #[error("matmul: {what} is {rows}×{cols} with strides ({rs}, {cs}), which does not fit in its {len} values")]
+    #[error(
+        "matmul: {what} is {rows}×{cols} with strides ({rs}, {cs}), which does not fit in its {len} values"
+    )]
     OutOfBounds { what: &'static str, rows: usize, cols: usize, rs: usize, cs: usize, len: usize },
     #[error("matmul: shapes {m}×{k} · {k2}×{n} into {len} values")]
     Shapes { m: usize, k: usize, k2: usize, n: usize, len: usize },
@@ -43,13 +45,30 @@ impl<'a> Mat<'a> {
     }
 
     /// Any strides, checked: every element must lie inside `data`.
-    pub fn strided(data: &'a [f32], rows: usize, cols: usize, rs: usize, cs: usize) -> Result<Self, GemmError> {
+    pub fn strided(
+        data: &'a [f32],
+        rows: usize,
+        cols: usize,
+        rs: usize,
+        cs: usize,
+    ) -> Result<Self, GemmError> {
         let fits = rows == 0
             || cols == 0
-            || (rows - 1).checked_mul(rs).zip((cols - 1).checked_mul(cs)).and_then(|(a, b)| a.checked_add(b)).is_some_and(|last| last < data.len());
+            || (rows - 1)
+                .checked_mul(rs)
+                .zip((cols - 1).checked_mul(cs))
+                .and_then(|(a, b)| a.checked_add(b))
+                .is_some_and(|last| last < data.len());
         // Strides also feed `isize` pointer offsets.
         if !fits || isize::try_from(rs).is_err() || isize::try_from(cs).is_err() {
-            return Err(GemmError::OutOfBounds { what: "an operand", rows, cols, rs, cs, len: data.len() });
+            return Err(GemmError::OutOfBounds {
+                what: "an operand",
+                rows,
+                cols,
+                rs,
+                cs,
+                len: data.len(),
+            });
         }
         Ok(Self { data, rows, cols, rs, cs })
     }
@@ -88,26 +107,67 @@ pub fn matmul_into(dst: &mut [f32], a: Mat, b: Mat, accumulate: bool) -> Result<
                     // columns j0..j0+w of `b` lie inside it; `dst` holds m·n values (checked
                     // above) and this task writes only columns j0..j0+w of it, which no other
                     // task of the scope touches; the scope outlives no borrow.
-                    unsafe { raw(dst_at.at(j0), n, a, b.data.as_ptr().add(j0 * b.cs), b.rs, b.cs, (m, k, w), accumulate, Parallelism::None) }
+                    unsafe {
+                        raw(
+                            dst_at.at(j0),
+                            n,
+                            a,
+                            b.data.as_ptr().add(j0 * b.cs),
+                            b.rs,
+                            b.cs,
+                            (m, k, w),
+                            accumulate,
+                            Parallelism::None,
+                        )
+                    }
                 });
             }
         });
     } else {
         // SAFETY: as above, with the whole of `dst` (m·n values, checked) as the one writer.
-        unsafe { raw(dst.as_mut_ptr(), n, a, b.data.as_ptr(), b.rs, b.cs, (m, k, n), accumulate, Parallelism::Rayon(0)) }
+        unsafe {
+            raw(
+                dst.as_mut_ptr(),
+                n,
+                a,
+                b.data.as_ptr(),
+                b.rs,
+                b.cs,
+                (m, k, n),
+                accumulate,
+                Parallelism::Rayon(0),
+            )
+        }
     }
     Ok(())
 }
 
 /// [`matmul_into`] on the calling thread only: for callers that already split the work
 /// over the threads (the conv's row chunks).
-pub fn matmul_into_serial(dst: &mut [f32], a: Mat, b: Mat, accumulate: bool) -> Result<(), GemmError> {
+pub fn matmul_into_serial(
+    dst: &mut [f32],
+    a: Mat,
+    b: Mat,
+    accumulate: bool,
+) -> Result<(), GemmError> {
     if !checked_work(dst, a, b, accumulate)? {
         return Ok(());
     }
     let (m, k, n) = (a.rows, a.cols, b.cols);
     // SAFETY: `a`, `b` are checked views, `dst` holds m·n values (checked), one writer.
-    unsafe { raw(dst.as_mut_ptr(), n, a, b.data.as_ptr(), b.rs, b.cs, (m, k, n), accumulate, Parallelism::None) }
+    unsafe {
+        raw(
+            dst.as_mut_ptr(),
+            n,
+            a,
+            b.data.as_ptr(),
+            b.rs,
+            b.cs,
+            (m, k, n),
+            accumulate,
+            Parallelism::None,
+        )
+    }
     Ok(())
 }
 
@@ -153,7 +213,17 @@ unsafe impl Sync for DstPtr {}
 /// `dst` must be valid for writes of rows `0..m` × columns `0..n` at row stride `dst_rs`;
 /// `rhs` for reads of `k × n` at strides (`rhs_rs`, `rhs_cs`); `a` is a checked view.
 #[allow(clippy::too_many_arguments)]
-unsafe fn raw(dst: *mut f32, dst_rs: usize, a: Mat, rhs: *const f32, rhs_rs: usize, rhs_cs: usize, (m, k, n): (usize, usize, usize), accumulate: bool, par: Parallelism) {
+unsafe fn raw(
+    dst: *mut f32,
+    dst_rs: usize,
+    a: Mat,
+    rhs: *const f32,
+    rhs_rs: usize,
+    rhs_cs: usize,
+    (m, k, n): (usize, usize, usize),
+    accumulate: bool,
+    par: Parallelism,
+) {
     // Strides fit in isize: `Mat::strided` checked them, and dst_rs = n ≤ the slice length.
     let is = |v: usize| v as isize;
     // SAFETY: the caller's contract; `gemm::gemm` reads `lhs` m × k and `rhs` k × n and writes
@@ -192,20 +262,33 @@ mod tests {
         let mut out = vec![0f64; a.rows * b.cols];
         for i in 0..a.rows {
             for j in 0..b.cols {
-                out[i * b.cols + j] = (0..a.cols).map(|l| a.data[i * a.rs + l * a.cs] as f64 * b.data[l * b.rs + j * b.cs] as f64).sum();
+                out[i * b.cols + j] = (0..a.cols)
+                    .map(|l| {
+                        a.data[i * a.rs + l * a.cs] as f64 * b.data[l * b.rs + j * b.cs] as f64
+                    })
+                    .sum();
             }
         }
         out
     }
 
     fn values(len: usize, seed: u32) -> Vec<f32> {
-        (0..len).map(|i| ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32 / (1u32 << 24) as f32 - 0.5).collect()
+        (0..len)
+            .map(|i| {
+                ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32
+                    / (1u32 << 24) as f32
+                    - 0.5
+            })
+            .collect()
     }
 
     fn close(got: &[f32], want: &[f64], k: usize) {
         assert_eq!(got.len(), want.len());
         for (i, (g, w)) in got.iter().zip(want).enumerate() {
-            assert!((*g as f64 - w).abs() <= 1e-5 * (k as f64).sqrt() * 4.0, "element {i}: {g} vs {w}");
+            assert!(
+                (*g as f64 - w).abs() <= 1e-5 * (k as f64).sqrt() * 4.0,
+                "element {i}: {g} vs {w}"
+            );
         }
     }
 
@@ -216,7 +299,9 @@ mod tests {
     fn products_match_a_triple_loop_in_every_layout() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
         pool.install(|| {
-            for (m, k, n) in [(1, 7, 1), (3, 5, 70), (16, 300, 100), (64, 96, 512), (600, 40, 33), (700, 17, 16)] {
+            for (m, k, n) in
+                [(1, 7, 1), (3, 5, 70), (16, 300, 100), (64, 96, 512), (600, 40, 33), (700, 17, 16)]
+            {
                 let a_data = values(m * k, 1);
                 let b_data = values(k * n, 2);
                 let a = Mat::row_major(&a_data, m, k).unwrap();

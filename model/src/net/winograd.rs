@@ -50,10 +50,16 @@ impl std::fmt::Debug for WinogradWeights {
 impl WinogradWeights {
     pub fn new(w: &[f32], c: usize, n: usize) -> Result<Self, WinogradError> {
         if w.len() != 9 * c * n {
-            return Err(WinogradError::Shape(format!("a 3×3×{c}×{n} kernel has {} values, not {}", w.len(), 9 * c * n)));
+            return Err(WinogradError::Shape(format!(
+                "a 3×3×{c}×{n} kernel has {} values, not {}",
+                w.len(),
+                9 * c * n
+            )));
         }
         let mut u = vec![0f32; POS * c * n];
-        let tap = |ky: usize, kx: usize, ci: usize| &w[((ky * 3 + kx) * c + ci) * n..((ky * 3 + kx) * c + ci + 1) * n];
+        let tap = |ky: usize, kx: usize, ci: usize| {
+            &w[((ky * 3 + kx) * c + ci) * n..((ky * 3 + kx) * c + ci + 1) * n]
+        };
         for ci in 0..c {
             for j in 0..n {
                 let g = |ky, kx| tap(ky, kx, ci)[j];
@@ -101,7 +107,14 @@ impl Tiling {
 
 /// `V` of tiles `first..first + tiles` into `v` `[16, tiles, C]`, a whole channel vector at
 /// a time (slice arithmetic the compiler vectorises).
-fn input_transform(g: &ConvGeom, tl: &Tiling, x: &[f32], first: usize, tiles: usize, v: &mut [f32]) {
+fn input_transform(
+    g: &ConvGeom,
+    tl: &Tiling,
+    x: &[f32],
+    first: usize,
+    tiles: usize,
+    v: &mut [f32],
+) {
     let c = g.channels;
     let zeros = vec![0f32; c];
     let mut r = vec![0f32; POS * c]; // Bᵀ d, row-major 4 × 4 of channel vectors
@@ -111,7 +124,11 @@ fn input_transform(g: &ConvGeom, tl: &Tiling, x: &[f32], first: usize, tiles: us
         // The 4×4 input patch at rows 2ty − 1 .. 2ty + 2 (SAME padding of 1), zero outside.
         let px = |i: usize, j: usize| -> &[f32] {
             let (y, xx) = ((2 * ty + i).wrapping_sub(1), (2 * tx + j).wrapping_sub(1));
-            if y < g.height && xx < g.width { &image[(y * g.width + xx) * c..(y * g.width + xx + 1) * c] } else { &zeros }
+            if y < g.height && xx < g.width {
+                &image[(y * g.width + xx) * c..(y * g.width + xx + 1) * c]
+            } else {
+                &zeros
+            }
         };
         // Bᵀ d, column by column: rows d0 − d2, d1 + d2, d2 − d1, d1 − d3.
         for j in 0..4 {
@@ -144,9 +161,16 @@ fn input_transform(g: &ConvGeom, tl: &Tiling, x: &[f32], first: usize, tiles: us
             let (lo, hi) = v.split_at_mut(at(2));
             let (v0, v1) = lo.split_at_mut(at(1));
             let (v2, v3) = hi.split_at_mut(at(3) - at(2));
-            let (v0, v1, v2, v3) = (&mut v0[at(0)..at(0) + c], &mut v1[..c], &mut v2[..c], &mut v3[..c]);
-            for ((((((o0, o1), o2), o3), &a), &b), (&cc, &d)) in
-                v0.iter_mut().zip(v1.iter_mut()).zip(v2.iter_mut()).zip(v3.iter_mut()).zip(e0).zip(e1).zip(e2.iter().zip(e3))
+            let (v0, v1, v2, v3) =
+                (&mut v0[at(0)..at(0) + c], &mut v1[..c], &mut v2[..c], &mut v3[..c]);
+            for ((((((o0, o1), o2), o3), &a), &b), (&cc, &d)) in v0
+                .iter_mut()
+                .zip(v1.iter_mut())
+                .zip(v2.iter_mut())
+                .zip(v3.iter_mut())
+                .zip(e0)
+                .zip(e1)
+                .zip(e2.iter().zip(e3))
             {
                 *o0 = a - cc;
                 *o1 = b + cc;
@@ -160,7 +184,16 @@ fn input_transform(g: &ConvGeom, tl: &Tiling, x: &[f32], first: usize, tiles: us
 /// `Y = Aᵀ M A` of tiles `first..` from `m` `[16, tiles, N]`, plus bias and ReLU, into the
 /// NHWC output, a whole channel vector at a time.
 #[allow(clippy::too_many_arguments)]
-fn output_transform(g: &ConvGeom, tl: &Tiling, m: &[f32], first: usize, tiles: usize, bias: &[f32], relu: bool, y: &mut OutRows) {
+fn output_transform(
+    g: &ConvGeom,
+    tl: &Tiling,
+    m: &[f32],
+    first: usize,
+    tiles: usize,
+    bias: &[f32],
+    relu: bool,
+    y: &mut OutRows,
+) {
     let n = bias.len();
     let mut r = vec![0f32; 8 * n]; // Aᵀ M: 2 × 4 of channel vectors
     let mut px = vec![0f32; n];
@@ -171,8 +204,12 @@ fn output_transform(g: &ConvGeom, tl: &Tiling, m: &[f32], first: usize, tiles: u
         for col in 0..4 {
             let (m0, m1, m2, m3) = (mrow(col), mrow(4 + col), mrow(8 + col), mrow(12 + col));
             let (top, bottom) = r.split_at_mut(4 * n);
-            for ((((o0, o1), &a), &b), (&cc, &d)) in
-                top[col * n..(col + 1) * n].iter_mut().zip(&mut bottom[col * n..(col + 1) * n]).zip(m0).zip(m1).zip(m2.iter().zip(m3))
+            for ((((o0, o1), &a), &b), (&cc, &d)) in top[col * n..(col + 1) * n]
+                .iter_mut()
+                .zip(&mut bottom[col * n..(col + 1) * n])
+                .zip(m0)
+                .zip(m1)
+                .zip(m2.iter().zip(m3))
             {
                 *o0 = a + b + cc;
                 *o1 = b - cc - d;
@@ -190,7 +227,9 @@ fn output_transform(g: &ConvGeom, tl: &Tiling, m: &[f32], first: usize, tiles: u
                 if ox >= g.out_w {
                     continue;
                 }
-                for ((((o, &a), &b), &cc), (&d, &bi)) in px.iter_mut().zip(e0).zip(e1).zip(e2).zip(e3.iter().zip(bias)) {
+                for ((((o, &a), &b), &cc), (&d, &bi)) in
+                    px.iter_mut().zip(e0).zip(e1).zip(e2).zip(e3.iter().zip(bias))
+                {
                     let s = if jj == 0 { a + b + cc } else { b - cc - d } + bi;
                     *o = if relu { s.max(0.0) } else { s };
                 }
@@ -225,9 +264,20 @@ fn block_tiles(tl: &Tiling, c: usize, n: usize) -> usize {
 }
 
 /// Conv 3×3, stride 1, TF SAME, NHWC `x` `[B, H, W, C]` → `[B, H, W, N]`, with bias and ReLU.
-pub fn conv3x3(g: &ConvGeom, x: &[f32], w: &WinogradWeights, bias: &[f32], relu: bool) -> Result<Vec<f32>, WinogradError> {
+pub fn conv3x3(
+    g: &ConvGeom,
+    x: &[f32],
+    w: &WinogradWeights,
+    bias: &[f32],
+    relu: bool,
+) -> Result<Vec<f32>, WinogradError> {
     let (c, n) = (w.c, w.n);
-    if g.kernel != 3 || g.stride != 1 || g.channels != c || bias.len() != n || x.len() != g.batch * g.height * g.width * c {
+    if g.kernel != 3
+        || g.stride != 1
+        || g.channels != c
+        || bias.len() != n
+        || x.len() != g.batch * g.height * g.width * c
+    {
         return Err(WinogradError::Shape(format!(
             "{g:?} with {} input values and {} biases does not fit a 3×3 stride-1 {c}→{n} kernel",
             x.len(),
@@ -262,10 +312,24 @@ pub fn conv3x3(g: &ConvGeom, x: &[f32], w: &WinogradWeights, bias: &[f32], relu:
                 input_transform(g, &tl, x, first, tiles, v);
                 for p in 0..POS {
                     let vp = Mat::row_major(&v[p * tiles * c..(p + 1) * tiles * c], tiles, c)?;
-                    sgemm::matmul_into_serial(&mut m[p * tiles * n..(p + 1) * tiles * n], vp, u(p)?, false)?;
+                    sgemm::matmul_into_serial(
+                        &mut m[p * tiles * n..(p + 1) * tiles * n],
+                        vp,
+                        u(p)?,
+                        false,
+                    )?;
                 }
                 let offset = (b * image_rows + k * rows_per_block) * row_len;
-                output_transform(g, &tl, m, first, tiles, bias, relu, &mut OutRows { data: out, offset, g: *g, n });
+                output_transform(
+                    g,
+                    &tl,
+                    m,
+                    first,
+                    tiles,
+                    bias,
+                    relu,
+                    &mut OutRows { data: out, offset, g: *g, n },
+                );
                 Ok::<_, WinogradError>(())
             },
         )?;
@@ -275,10 +339,21 @@ pub fn conv3x3(g: &ConvGeom, x: &[f32], w: &WinogradWeights, bias: &[f32], relu:
         let mut v = vec![0f32; POS * tiles * c];
         let mut m = vec![0f32; POS * tiles * n];
         input_transform(g, &tl, x, 0, tiles, &mut v);
-        m.par_chunks_mut(tiles * n).zip(v.par_chunks(tiles * c)).enumerate().try_for_each(|(p, (mp, vp))| {
-            sgemm::matmul_into_serial(mp, Mat::row_major(vp, tiles, c)?, u(p)?, false)
-        })?;
-        output_transform(g, &tl, &m, 0, tiles, bias, relu, &mut OutRows { data: &mut y, offset: 0, g: *g, n });
+        m.par_chunks_mut(tiles * n).zip(v.par_chunks(tiles * c)).enumerate().try_for_each(
+            |(p, (mp, vp))| {
+                sgemm::matmul_into_serial(mp, Mat::row_major(vp, tiles, c)?, u(p)?, false)
+            },
+        )?;
+        output_transform(
+            g,
+            &tl,
+            &m,
+            0,
+            tiles,
+            bias,
+            relu,
+            &mut OutRows { data: &mut y, offset: 0, g: *g, n },
+        );
     }
     Ok(y)
 }
@@ -291,7 +366,13 @@ mod tests {
     use crate::net::conv_geom::bias_act_rows;
 
     fn values(len: usize, seed: u32) -> Vec<f32> {
-        (0..len).map(|i| ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32 / (1u32 << 24) as f32 - 0.5).collect()
+        (0..len)
+            .map(|i| {
+                ((i as u32).wrapping_mul(2654435761).wrapping_add(seed) >> 8) as f32
+                    / (1u32 << 24) as f32
+                    - 0.5
+            })
+            .collect()
     }
 
     /// Winograd against the im2col product (itself checked against candle's conv2d in
@@ -301,17 +382,27 @@ mod tests {
     fn winograd_matches_im2col() {
         let pool = rayon::ThreadPoolBuilder::new().num_threads(3).build().unwrap();
         pool.install(|| {
-            for (b, h, w, c, n) in [(1, 8, 8, 16, 8), (2, 9, 7, 5, 6), (2, 20, 20, 300, 300), (1, 21, 19, 300, 260), (3, 1, 1, 4, 3)] {
+            for (b, h, w, c, n) in [
+                (1, 8, 8, 16, 8),
+                (2, 9, 7, 5, 6),
+                (2, 20, 20, 300, 300),
+                (1, 21, 19, 300, 260),
+                (3, 1, 1, 4, 3),
+            ] {
                 let g = ConvGeom::same(b, h, w, c, 3, 1);
                 let x = values(b * h * w * c, 1);
                 let wt = values(9 * c * n, 2);
                 let bias = values(n, 3);
-                let want = conv_gemm(&g, &x, &wt, n, &|rows| bias_act_rows(rows, &bias, false)).unwrap();
+                let want =
+                    conv_gemm(&g, &x, &wt, n, &|rows| bias_act_rows(rows, &bias, false)).unwrap();
                 let ww = WinogradWeights::new(&wt, c, n).unwrap();
                 let got = conv3x3(&g, &x, &ww, &bias, false).unwrap();
                 let scale = want.iter().fold(0f32, |m, v| m.max(v.abs()));
                 let err = got.iter().zip(&want).fold(0f32, |m, (a, b)| m.max((a - b).abs()));
-                assert!(err <= 2e-6 * scale.max(1.0) * (c as f32).sqrt(), "{b}×{h}×{w}×{c}→{n}: max error {err} (scale {scale})");
+                assert!(
+                    err <= 2e-6 * scale.max(1.0) * (c as f32).sqrt(),
+                    "{b}×{h}×{w}×{c}→{n}: max error {err} (scale {scale})"
+                );
                 let relu = conv3x3(&g, &x, &ww, &bias, true).unwrap();
                 assert!(relu.iter().zip(&got).all(|(r, v)| *r == v.max(0.0)), "ReLU");
             }
@@ -325,7 +416,9 @@ mod tests {
         let g = ConvGeom::same(1, 4, 4, 2, 3, 1);
         assert!(conv3x3(&g, &[0.0; 31], &ww, &[0.0; 3], true).is_err());
         assert!(conv3x3(&g, &[0.0; 32], &ww, &[0.0; 2], true).is_err());
-        assert!(conv3x3(&ConvGeom::same(1, 4, 4, 2, 3, 2), &[0.0; 32], &ww, &[0.0; 3], true).is_err());
+        assert!(
+            conv3x3(&ConvGeom::same(1, 4, 4, 2, 3, 2), &[0.0; 32], &ww, &[0.0; 3], true).is_err()
+        );
         assert_eq!(conv3x3(&g, &[0.0; 32], &ww, &[1.0; 3], true).unwrap(), vec![1.0; 48]);
     }
 }

@@ -52,9 +52,17 @@ pub fn cuda_ball_hit(centre: &Point, p: &Point, radius: f32) -> bool {
     d < radius
 }
 
-fn validate(xyz: &[Point], centres: &[Point], radius: f32, nsample: usize) -> Result<(), PointError> {
+fn validate(
+    xyz: &[Point],
+    centres: &[Point],
+    radius: f32,
+    nsample: usize,
+) -> Result<(), PointError> {
     if nsample == 0 {
-        return Err(PointError::InvalidParameter { name: "nsample", reason: "must be at least 1".into() });
+        return Err(PointError::InvalidParameter {
+            name: "nsample",
+            reason: "must be at least 1".into(),
+        });
     }
     if radius.is_nan() {
         return Err(PointError::InvalidParameter { name: "radius", reason: "is NaN".into() });
@@ -140,7 +148,14 @@ impl Grid {
         }
         let dims = [d[0] as usize, d[1] as usize, d[2] as usize];
         let ncell = dims[0] * dims[1] * dims[2];
-        let mut grid = Grid { min, inv_h, dims, starts: vec![0u32; ncell + 1], pts: Vec::new(), ids: Vec::new() };
+        let mut grid = Grid {
+            min,
+            inv_h,
+            dims,
+            starts: vec![0u32; ncell + 1],
+            pts: Vec::new(),
+            ids: Vec::new(),
+        };
         let cell_of: Vec<u32> = xyz
             .iter()
             .map(|p| {
@@ -237,7 +252,15 @@ impl Grid {
 
     /// Scans one cell for hits below the current limit; `best` is sorted, at most `k` long.
     #[inline(always)]
-    fn scan_cell(&self, cell: usize, c: &Point, radius: f32, k: usize, best: &mut [u32], len: &mut usize) {
+    fn scan_cell(
+        &self,
+        cell: usize,
+        c: &Point,
+        radius: f32,
+        k: usize,
+        best: &mut [u32],
+        len: &mut usize,
+    ) {
         let (s, e) = (self.starts[cell] as usize, self.starts[cell + 1] as usize);
         let mut limit = if *len == k { best[k - 1] } else { u32::MAX };
         for (p, &id) in self.pts[s..e].iter().zip(&self.ids[s..e]) {
@@ -332,7 +355,9 @@ impl Candidates {
         while at < n && len < k {
             let end = (at + CHUNK).min(n);
             let mut hit = [false; CHUNK];
-            for (((h, &x), &y), &z) in hit.iter_mut().zip(&self.x[at..end]).zip(&self.y[at..end]).zip(&self.z[at..end]) {
+            for (((h, &x), &y), &z) in
+                hit.iter_mut().zip(&self.x[at..end]).zip(&self.y[at..end]).zip(&self.z[at..end])
+            {
                 *h = cuda_ball_hit(c, &[x, y, z], radius);
             }
             for (&id, &h) in self.ids[at..end].iter().zip(&hit) {
@@ -359,7 +384,12 @@ const DENSE_CANDIDATES: usize = 512;
 /// `xyz`: the cloud searched; `centres`: the query centres (need not be points of `xyz`).
 /// Returns `centres.len() × nsample` indices and the counts. Errors: `nsample == 0`, NaN radius,
 /// empty `xyz` with centres to query, non-finite coordinates, more than `u32::MAX` points.
-pub fn ball_query(xyz: &[Point], centres: &[Point], radius: f32, nsample: usize) -> Result<BallQuery, PointError> {
+pub fn ball_query(
+    xyz: &[Point],
+    centres: &[Point],
+    radius: f32,
+    nsample: usize,
+) -> Result<BallQuery, PointError> {
     validate(xyz, centres, radius, nsample)?;
     let mut idx = vec![0u32; centres.len() * nsample];
     let mut count = vec![0u32; centres.len()];
@@ -390,9 +420,13 @@ pub fn ball_query(xyz: &[Point], centres: &[Point], radius: f32, nsample: usize)
     let mut counts = vec![0u32; order.len()];
     let per_task = order.len().div_ceil(4 * rayon::current_num_threads().max(1)).max(256);
     let mut tasks: Vec<(&[Run], &mut [u32], &mut [u32])> = Vec::new();
-    let (mut rest_runs, mut rest_rows, mut rest_counts) = (&runs[..], &mut rows[..], &mut counts[..]);
+    let (mut rest_runs, mut rest_rows, mut rest_counts) =
+        (&runs[..], &mut rows[..], &mut counts[..]);
     while let Some(&(first, _, _)) = rest_runs.first() {
-        let take = rest_runs.iter().position(|&(_, e, _)| e - first >= per_task).map_or(rest_runs.len(), |i| i + 1);
+        let take = rest_runs
+            .iter()
+            .position(|&(_, e, _)| e - first >= per_task)
+            .map_or(rest_runs.len(), |i| i + 1);
         let centres_in = rest_runs[take - 1].1 - first;
         let (r, rr) = rest_runs.split_at(take);
         let (o, ro) = std::mem::take(&mut rest_rows).split_at_mut(centres_in * nsample);
@@ -431,7 +465,8 @@ pub fn ball_query(xyz: &[Point], centres: &[Point], radius: f32, nsample: usize)
     });
     for (pos, &j) in order.iter().enumerate() {
         let j = j as usize;
-        idx[j * nsample..(j + 1) * nsample].copy_from_slice(&rows[pos * nsample..(pos + 1) * nsample]);
+        idx[j * nsample..(j + 1) * nsample]
+            .copy_from_slice(&rows[pos * nsample..(pos + 1) * nsample]);
         count[j] = counts[pos];
     }
     Ok(BallQuery { nsample, idx, count })

@@ -79,7 +79,9 @@ pub fn farthest_point_sample_brute_force(xyz: &[Point], m: usize) -> Result<Vec<
     for _ in 1..m {
         let c = xyz[cur];
         for (dd, p) in dist.iter_mut().zip(xyz) {
-            let d = (p[0] - c[0]) * (p[0] - c[0]) + (p[1] - c[1]) * (p[1] - c[1]) + (p[2] - c[2]) * (p[2] - c[2]);
+            let d = (p[0] - c[0]) * (p[0] - c[0])
+                + (p[1] - c[1]) * (p[1] - c[1])
+                + (p[2] - c[2]) * (p[2] - c[2]);
             *dd = dd.min(d);
         }
         let mut best = 0usize;

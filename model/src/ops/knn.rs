@@ -30,10 +30,11 @@ impl<'a> NnIndex<'a> {
     /// Builds the tree. Errors on an empty or non-finite cloud.
     pub fn new(pts: &'a [Point]) -> Result<Self, PointError> {
         check_cloud(pts, "NnIndex points")?;
-        let tree = ImmutableKdTree::new_from_slice(pts).map_err(|e| PointError::InvalidParameter {
-            name: "NnIndex points",
-            reason: format!("k-d tree construction failed: {e}"),
-        })?;
+        let tree =
+            ImmutableKdTree::new_from_slice(pts).map_err(|e| PointError::InvalidParameter {
+                name: "NnIndex points",
+                reason: format!("k-d tree construction failed: {e}"),
+            })?;
         Ok(NnIndex { pts, tree })
     }
 
@@ -70,7 +71,10 @@ impl<'a> NnIndex<'a> {
 }
 
 /// For every point of `query`, its nearest point in `reference`: `(indices, squared distances)`.
-pub fn nearest_neighbours(query: &[Point], reference: &[Point]) -> Result<(Vec<u32>, Vec<f32>), PointError> {
+pub fn nearest_neighbours(
+    query: &[Point],
+    reference: &[Point],
+) -> Result<(Vec<u32>, Vec<f32>), PointError> {
     crate::error::check_finite(query, "nearest_neighbours query")?;
     let index = NnIndex::new(reference)?;
     Ok(query.iter().map(|q| index.nearest(q)).unzip())

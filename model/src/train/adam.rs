@@ -4,7 +4,9 @@
 use std::collections::HashMap;
 
 use crate::net::conv_geom::{contiguous_f32, contiguous_f32_mut};
-use candle_core::{CpuStorage, DType, InplaceOp2, InplaceOp3, Layout, Result, Tensor, Var, backprop::GradStore};
+use candle_core::{
+    CpuStorage, DType, InplaceOp2, InplaceOp3, Layout, Result, Tensor, Var, backprop::GradStore,
+};
 
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AdamConfig {
@@ -57,7 +59,11 @@ impl Adam {
             // and its order, is the same as `m·β₁ + g·(1-β₁)` etc. with candle's `affine`.
             m.inplace_op2(&g, &Moment { beta: b1 as f32, square: false })?;
             v.inplace_op2(&g, &Moment { beta: b2 as f32, square: true })?;
-            var.as_tensor().inplace_op3(m, v, &Apply { lr: lr_t as f32, eps: self.cfg.eps as f32 })?;
+            var.as_tensor().inplace_op3(
+                m,
+                v,
+                &Apply { lr: lr_t as f32, eps: self.cfg.eps as f32 },
+            )?;
         }
         Ok(())
     }
@@ -77,10 +83,18 @@ impl Adam {
     /// Restores moments saved by [`Adam::state`]; every variable must be present.
     pub fn load_state(&mut self, tensors: &HashMap<String, Tensor>, step: u64) -> Result<()> {
         for (name, var) in &self.vars {
-            for (key, slot) in [(format!("adam.m.{name}"), &mut self.m), (format!("adam.v.{name}"), &mut self.v)] {
-                let t = tensors.get(&key).ok_or_else(|| candle_core::Error::CannotFindTensor { path: key.clone() })?;
+            for (key, slot) in
+                [(format!("adam.m.{name}"), &mut self.m), (format!("adam.v.{name}"), &mut self.v)]
+            {
+                let t = tensors
+                    .get(&key)
+                    .ok_or_else(|| candle_core::Error::CannotFindTensor { path: key.clone() })?;
                 if t.dims() != var.dims() {
-                    return Err(candle_core::Error::Msg(format!("{key}: shape {:?}, variable has {:?}", t.dims(), var.dims())));
+                    return Err(candle_core::Error::Msg(format!(
+                        "{key}: shape {:?}, variable has {:?}",
+                        t.dims(),
+                        var.dims()
+                    )));
                 }
                 // A copy of its own: the moments are updated in place.
                 slot.insert(name.clone(), t.to_dtype(DType::F32)?.copy()?);
@@ -105,12 +119,23 @@ impl InplaceOp2 for Moment {
         if self.square { "adam-second-moment" } else { "adam-first-moment" }
     }
 
-    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout) -> Result<()> {
+    fn cpu_fwd(
+        &self,
+        s1: &mut CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+    ) -> Result<()> {
         use rayon::prelude::*;
         let g = contiguous_f32(s2, l2, self.name())?;
         let m = contiguous_f32_mut(s1, l1, self.name())?;
         if m.len() != g.len() {
-            return Err(candle_core::Error::Msg(format!("{}: {} moments for {} gradients", self.name(), m.len(), g.len())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: {} moments for {} gradients",
+                self.name(),
+                m.len(),
+                g.len()
+            )));
         }
         let (beta, rest, square) = (self.beta, 1.0 - self.beta, self.square);
         m.par_chunks_mut(CHUNK).zip(g.par_chunks(CHUNK)).for_each(|(m, g)| {
@@ -134,20 +159,36 @@ impl InplaceOp3 for Apply {
         "adam-apply"
     }
 
-    fn cpu_fwd(&self, s1: &mut CpuStorage, l1: &Layout, s2: &CpuStorage, l2: &Layout, s3: &CpuStorage, l3: &Layout) -> Result<()> {
+    fn cpu_fwd(
+        &self,
+        s1: &mut CpuStorage,
+        l1: &Layout,
+        s2: &CpuStorage,
+        l2: &Layout,
+        s3: &CpuStorage,
+        l3: &Layout,
+    ) -> Result<()> {
         use rayon::prelude::*;
         let m = contiguous_f32(s2, l2, self.name())?;
         let v = contiguous_f32(s3, l3, self.name())?;
         let w = contiguous_f32_mut(s1, l1, self.name())?;
         if w.len() != m.len() || w.len() != v.len() {
-            return Err(candle_core::Error::Msg(format!("{}: {} weights, {} / {} moments", self.name(), w.len(), m.len(), v.len())));
+            return Err(candle_core::Error::Msg(format!(
+                "{}: {} weights, {} / {} moments",
+                self.name(),
+                w.len(),
+                m.len(),
+                v.len()
+            )));
         }
         let (lr, eps) = (self.lr, self.eps);
-        w.par_chunks_mut(CHUNK).zip(m.par_chunks(CHUNK).zip(v.par_chunks(CHUNK))).for_each(|(w, (m, v))| {
-            for ((w, &m), &v) in w.iter_mut().zip(m).zip(v) {
-                *w -= (m / (v.sqrt() + eps)) * lr;
-            }
-        });
+        w.par_chunks_mut(CHUNK).zip(m.par_chunks(CHUNK).zip(v.par_chunks(CHUNK))).for_each(
+            |(w, (m, v))| {
+                for ((w, &m), &v) in w.iter_mut().zip(m).zip(v) {
+                    *w -= (m / (v.sqrt() + eps)) * lr;
+                }
+            },
+        );
         Ok(())
     }
 }

@@ -33,7 +33,9 @@ pub enum AverageError {
     NotSafetensors { path: PathBuf, reason: String },
     #[error("{path}: {reason}")]
     BadState { path: PathBuf, reason: String },
-    #[error("{path} is a {found:?} snapshot but {first} is {expected:?}: only snapshots of one configuration can be averaged")]
+    #[error(
+        "{path} is a {found:?} snapshot but {first} is {expected:?}: only snapshots of one configuration can be averaged"
+    )]
     ConfigMismatch { path: PathBuf, first: PathBuf, expected: String, found: String },
     #[error(transparent)]
     Checkpoint(#[from] CheckpointError),
@@ -61,27 +63,45 @@ impl Snapshot {
 /// Reads a training state or a released checkpoint, checking that it holds every tensor its
 /// config builds, in the right shape (for a state, as `train` does when it resumes).
 pub fn load_snapshot(path: &Path) -> Result<Snapshot, AverageError> {
-    let bytes = std::fs::read(path).map_err(|source| AverageError::Io { path: path.into(), source })?;
+    let bytes =
+        std::fs::read(path).map_err(|source| AverageError::Io { path: path.into(), source })?;
     let (_, header) = SafeTensors::read_metadata(&bytes)
         .map_err(|e| AverageError::NotSafetensors { path: path.into(), reason: e.to_string() })?;
     let is_state = header.metadata().as_ref().is_some_and(|m| m.contains_key(state::META_KEY));
     if !is_state {
         let ck = Checkpoint::from_bytes(&bytes, path, None)?;
-        let provenance = ck.metadata.into_iter().filter(|(k, _)| k.starts_with("densepcr.train.")).collect();
-        return Ok(Snapshot { path: path.into(), config: ck.config, tensors: ck.tensors, provenance });
+        let provenance =
+            ck.metadata.into_iter().filter(|(k, _)| k.starts_with("densepcr.train.")).collect();
+        return Ok(Snapshot {
+            path: path.into(),
+            config: ck.config,
+            tensors: ck.tensors,
+            provenance,
+        });
     }
     let bad = |reason: String| AverageError::BadState { path: path.into(), reason };
     let (meta, tensors) = state::state_from_bytes(&bytes, path).map_err(|e| bad(e.to_string()))?;
     drop(bytes);
-    let config = meta.config.clone().ok_or_else(|| bad("the training state records no model config".into()))?;
+    let config = meta
+        .config
+        .clone()
+        .ok_or_else(|| bad("the training state records no model config".into()))?;
     // The weights as `train` resumes them: every variable the config builds, shape-checked.
     let varmap = model_vars(&config)?;
     state::restore_model(&varmap, &tensors).map_err(|e| bad(format!("model weights: {e}")))?;
-    let weights = varmap.data().lock().map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?
+    let weights = varmap
+        .data()
+        .lock()
+        .map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?
         .iter()
         .map(|(name, var)| (name.clone(), var.as_tensor().clone()))
         .collect();
-    Ok(Snapshot { path: path.into(), config, tensors: weights, provenance: state::provenance(&meta) })
+    Ok(Snapshot {
+        path: path.into(),
+        config,
+        tensors: weights,
+        provenance: state::provenance(&meta),
+    })
 }
 
 /// The element-wise mean of the snapshots' weights, all of one config. Its provenance is the
@@ -117,7 +137,8 @@ pub fn average(snapshots: &[Snapshot]) -> Result<Snapshot, AverageError> {
     let latest = snapshots.iter().max_by_key(|s| s.step().unwrap_or(0)).unwrap_or(first);
     let mut provenance = latest.provenance.clone();
     provenance.insert(AVERAGE_COUNT_KEY.into(), snapshots.len().to_string());
-    let steps: Vec<String> = snapshots.iter().map(|s| s.step().map_or_else(|| "?".into(), |v| v.to_string())).collect();
+    let steps: Vec<String> =
+        snapshots.iter().map(|s| s.step().map_or_else(|| "?".into(), |v| v.to_string())).collect();
     provenance.insert(AVERAGE_STEPS_KEY.into(), steps.join(","));
     Ok(Snapshot { path: PathBuf::new(), config: first.config.clone(), tensors, provenance })
 }

@@ -149,6 +149,10 @@ mod tests {
         let c = ActiveClock::start();
         std::thread::sleep(Duration::from_millis(450));
         let e = c.elapsed();
-        assert!(e >= Duration::from_millis(440) && c.suspended() == Duration::ZERO, "{e:?} {:?}", c.suspended());
+        assert!(
+            e >= Duration::from_millis(440) && c.suspended() == Duration::ZERO,
+            "{e:?} {:?}",
+            c.suspended()
+        );
     }
 }

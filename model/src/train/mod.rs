@@ -9,4 +9,6 @@ pub use adam::{Adam, AdamConfig};
 pub use schedule::{Batch, Stage, stage_loss, trained_vars};
 pub mod state;
 
-pub use state::{BatchSource, StateMeta, StepReport, TrainOptions, train, train_with_validation, validate};
+pub use state::{
+    BatchSource, StateMeta, StepReport, TrainOptions, train, train_with_validation, validate,
+};

@@ -38,11 +38,9 @@ impl std::str::FromStr for Stage {
             "base" => Ok(Self::Base),
             "finetune" => Ok(Self::Finetune),
             "psgn" => Ok(Self::Psgn),
-            _ => s
-                .strip_prefix("dense")
-                .and_then(|i| i.parse().ok())
-                .map(Self::Dense)
-                .ok_or_else(|| format!("unknown stage {s:?} (base, dense0, dense1, finetune, psgn)")),
+            _ => s.strip_prefix("dense").and_then(|i| i.parse().ok()).map(Self::Dense).ok_or_else(
+                || format!("unknown stage {s:?} (base, dense0, dense1, finetune, psgn)"),
+            ),
         }
     }
 }
@@ -69,8 +67,11 @@ pub fn trained_prefixes(stage: Stage) -> Vec<String> {
 pub fn trained_vars(varmap: &VarMap, stage: Stage) -> Vec<(String, Var)> {
     let prefixes = trained_prefixes(stage);
     let Ok(data) = varmap.data().lock() else { return Vec::new() };
-    let mut vars: Vec<(String, Var)> =
-        data.iter().filter(|(n, _)| prefixes.iter().any(|p| n.starts_with(p))).map(|(n, v)| (n.clone(), v.clone())).collect();
+    let mut vars: Vec<(String, Var)> = data
+        .iter()
+        .filter(|(n, _)| prefixes.iter().any(|p| n.starts_with(p)))
+        .map(|(n, v)| (n.clone(), v.clone()))
+        .collect();
     vars.sort_by(|a, b| a.0.cmp(&b.0));
     vars
 }
@@ -82,7 +83,9 @@ pub fn l2_regulariser(vars: &[(String, Var)]) -> Result<Option<Tensor>> {
     for (name, var) in vars {
         let wd = if name.starts_with("encoder.conv.") && name.ends_with(".weight") {
             1e-5
-        } else if (name.starts_with("encoder.fc.") || name.starts_with("decoder.")) && name.ends_with(".weight") {
+        } else if (name.starts_with("encoder.fc.") || name.starts_with("decoder."))
+            && name.ends_with(".weight")
+        {
             1e-3
         } else {
             continue;
@@ -97,9 +100,16 @@ pub fn l2_regulariser(vars: &[(String, Var)]) -> Result<Option<Tensor>> {
 }
 
 /// The loss of `stage` on `batch`, with its named parts for the log.
-pub fn stage_loss(model: &DensePcr, stage: Stage, batch: &Batch, vars: &[(String, Var)]) -> Result<(Tensor, Vec<(String, f32)>)> {
+pub fn stage_loss(
+    model: &DensePcr,
+    stage: Stage,
+    batch: &Batch,
+    vars: &[(String, Var)],
+) -> Result<(Tensor, Vec<(String, f32)>)> {
     let level = |i: usize| {
-        batch.gt.get(i).ok_or_else(|| candle_core::Error::Msg(format!("batch has no ground truth for level {i}")))
+        batch.gt.get(i).ok_or_else(|| {
+            candle_core::Error::Msg(format!("batch has no ground truth for level {i}"))
+        })
     };
     let mut parts = Vec::new();
     let mut scalar = |name: &str, t: &Tensor| -> Result<()> {
@@ -157,4 +167,3 @@ pub fn stage_loss(model: &DensePcr, stage: Stage, batch: &Batch, vars: &[(String
     parts.push(("loss".into(), loss.to_scalar::<f32>()?));
     Ok((loss, parts))
 }
-

@@ -79,7 +79,12 @@ pub struct StateMeta {
 pub const META_KEY: &str = "densepcr.train_state";
 
 /// Writes model variables, Adam moments and `meta` to `path` atomically.
-pub fn save_state(path: &Path, varmap: &VarMap, adam: &Adam, meta: &StateMeta) -> candle_core::Result<()> {
+pub fn save_state(
+    path: &Path,
+    varmap: &VarMap,
+    adam: &Adam,
+    meta: &StateMeta,
+) -> candle_core::Result<()> {
     let mut tensors: Vec<(String, Tensor)> = Vec::new();
     if let Ok(data) = varmap.data().lock() {
         for (name, var) in data.iter() {
@@ -89,12 +94,16 @@ pub fn save_state(path: &Path, varmap: &VarMap, adam: &Adam, meta: &StateMeta) -
     tensors.extend(adam.state());
     tensors.sort_by(|a, b| a.0.cmp(&b.0));
     let mut md = HashMap::new();
-    md.insert(META_KEY.to_owned(), serde_json::to_string(meta).map_err(|e| candle_core::Error::Msg(e.to_string()))?);
+    md.insert(
+        META_KEY.to_owned(),
+        serde_json::to_string(meta).map_err(|e| candle_core::Error::Msg(e.to_string()))?,
+    );
     let tmp = path.with_extension("tmp");
     if let Some(dir) = path.parent() {
         std::fs::create_dir_all(dir)?;
     }
-    safetensors::serialize_to_file(tensors, Some(md), &tmp).map_err(|e| candle_core::Error::Msg(e.to_string()))?;
+    safetensors::serialize_to_file(tensors, Some(md), &tmp)
+        .map_err(|e| candle_core::Error::Msg(e.to_string()))?;
     std::fs::rename(&tmp, path)?;
     Ok(())
 }
@@ -105,8 +114,12 @@ pub fn load_state(path: &Path) -> candle_core::Result<(StateMeta, HashMap<String
 }
 
 /// [`load_state`] of a file already read (`path` only names it in errors).
-pub fn state_from_bytes(bytes: &[u8], path: &Path) -> candle_core::Result<(StateMeta, HashMap<String, Tensor>)> {
-    let (_, header) = safetensors::SafeTensors::read_metadata(bytes).map_err(|e| candle_core::Error::Msg(format!("{}: {e}", path.display())))?;
+pub fn state_from_bytes(
+    bytes: &[u8],
+    path: &Path,
+) -> candle_core::Result<(StateMeta, HashMap<String, Tensor>)> {
+    let (_, header) = safetensors::SafeTensors::read_metadata(bytes)
+        .map_err(|e| candle_core::Error::Msg(format!("{}: {e}", path.display())))?;
     let meta: StateMeta = header
         .metadata()
         .as_ref()
@@ -114,17 +127,25 @@ pub fn state_from_bytes(bytes: &[u8], path: &Path) -> candle_core::Result<(State
         .map(|s| serde_json::from_str(s))
         .transpose()
         .map_err(|e| candle_core::Error::Msg(format!("{}: bad train state: {e}", path.display())))?
-        .ok_or_else(|| candle_core::Error::Msg(format!("{} is not a densepcr training state", path.display())))?;
+        .ok_or_else(|| {
+            candle_core::Error::Msg(format!("{} is not a densepcr training state", path.display()))
+        })?;
     let tensors = candle_core::safetensors::load_buffer(bytes, &Device::Cpu)?;
     Ok((meta, tensors))
 }
 
 /// Copies `model.*` tensors of a state into the variables of `varmap`.
-pub fn restore_model(varmap: &VarMap, tensors: &HashMap<String, Tensor>) -> candle_core::Result<()> {
-    let data = varmap.data().lock().map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?;
+pub fn restore_model(
+    varmap: &VarMap,
+    tensors: &HashMap<String, Tensor>,
+) -> candle_core::Result<()> {
+    let data =
+        varmap.data().lock().map_err(|_| candle_core::Error::Msg("varmap lock poisoned".into()))?;
     for (name, var) in data.iter() {
         let key = format!("model.{name}");
-        let t = tensors.get(&key).ok_or_else(|| candle_core::Error::CannotFindTensor { path: key.clone() })?;
+        let t = tensors
+            .get(&key)
+            .ok_or_else(|| candle_core::Error::CannotFindTensor { path: key.clone() })?;
         var.set(&t.to_dtype(DType::F32)?)?;
     }
     Ok(())
@@ -178,7 +199,11 @@ pub fn train_with_validation(
 ) -> candle_core::Result<StateMeta> {
     let vars = trained_vars(varmap, opts.stage);
     let mut adam = Adam::new(vars.clone(), opts.adam)?;
-    let mut meta = StateMeta { stage: Some(opts.stage), config: Some(model.config().clone()), ..StateMeta::default() };
+    let mut meta = StateMeta {
+        stage: Some(opts.stage),
+        config: Some(model.config().clone()),
+        ..StateMeta::default()
+    };
     if opts.state_path.exists() {
         let (saved, tensors) = load_state(&opts.state_path)?;
         restore_model(varmap, &tensors)?;
@@ -194,7 +219,10 @@ pub fn train_with_validation(
     let clock = ActiveClock::start();
     let mut last_save = Instant::now();
     let stopped = || opts.stop.as_ref().is_some_and(|s| s.load(Ordering::SeqCst));
-    while meta.step < opts.max_steps && opts.max_time.is_none_or(|t| clock.elapsed() < t) && !stopped() {
+    while meta.step < opts.max_steps
+        && opts.max_time.is_none_or(|t| clock.elapsed() < t)
+        && !stopped()
+    {
         let t0 = clock.elapsed();
         let batch = source.next_batch(opts.batch)?;
         let (loss, parts) = stage_loss(model, opts.stage, &batch, &vars)?;
@@ -205,10 +233,14 @@ pub fn train_with_validation(
         meta.images_seen += opts.batch as u64;
         meta.data_position = source.position();
         meta.train_secs += dt;
-        let finished = meta.step >= opts.max_steps || opts.max_time.is_some_and(|t| clock.elapsed() >= t);
-        let due = opts.validate_every.is_some_and(|k| k > 0 && (meta.step.is_multiple_of(k) || finished));
+        let finished =
+            meta.step >= opts.max_steps || opts.max_time.is_some_and(|t| clock.elapsed() >= t);
+        let due =
+            opts.validate_every.is_some_and(|k| k > 0 && (meta.step.is_multiple_of(k) || finished));
         let val = match (&mut validation, due) {
-            (Some(v), true) => Some(validate(model, opts.stage, &mut **v, opts.batch, opts.validation_batches)?),
+            (Some(v), true) => {
+                Some(validate(model, opts.stage, &mut **v, opts.batch, opts.validation_batches)?)
+            }
             _ => None,
         };
         on_step(&StepReport {
@@ -236,12 +268,23 @@ pub fn snapshot_path(dir: &Path, stage: Stage, step: u64) -> PathBuf {
     dir.join(format!("{stage}-step{step:07}.safetensors"))
 }
 
-fn save_snapshot(opts: &TrainOptions, varmap: &VarMap, cfg: &Config, meta: &StateMeta) -> candle_core::Result<()> {
+fn save_snapshot(
+    opts: &TrainOptions,
+    varmap: &VarMap,
+    cfg: &Config,
+    meta: &StateMeta,
+) -> candle_core::Result<()> {
     let Some(dir) = &opts.snapshot_dir else { return Ok(()) };
     std::fs::create_dir_all(dir)?;
     let path = snapshot_path(dir, opts.stage, meta.step);
-    crate::net::checkpoint::save(varmap, cfg, &provenance(meta), crate::net::checkpoint::StoredDtype::F32, &path)
-        .map_err(|e| candle_core::Error::Msg(format!("snapshot {}: {e}", path.display())))
+    crate::net::checkpoint::save(
+        varmap,
+        cfg,
+        &provenance(meta),
+        crate::net::checkpoint::StoredDtype::F32,
+        &path,
+    )
+    .map_err(|e| candle_core::Error::Msg(format!("snapshot {}: {e}", path.display())))
 }
 
 /// Provenance entries for a released checkpoint made from a training state.

@@ -48,7 +48,11 @@ pub fn shape_like(rng: &mut Rng, n: usize) -> Vec<Point> {
     for _ in 0..ns {
         let v = [rng.normal(), rng.normal(), rng.normal()];
         let r = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt().max(1e-12);
-        pts.push([(v[0] / r * 0.45) as f32, (v[1] / r * 0.45 + 0.1) as f32, (v[2] / r * 0.45) as f32]);
+        pts.push([
+            (v[0] / r * 0.45) as f32,
+            (v[1] / r * 0.45 + 0.1) as f32,
+            (v[2] / r * 0.45) as f32,
+        ]);
     }
     let size = [0.6, 0.12, 0.5];
     let centre = [0.0, -0.42, 0.0];
@@ -102,7 +106,10 @@ impl Fixture {
     pub fn f32(&self, name: &str) -> (Vec<usize>, Vec<f32>) {
         let (dt, shape, data) = self.view(name);
         assert_eq!(dt, safetensors::Dtype::F32, "{name} dtype");
-        (shape, data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+        (
+            shape,
+            data.chunks_exact(4).map(|c| f32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+        )
     }
 
     pub fn f64(&self, name: &str) -> (Vec<usize>, Vec<f64>) {
@@ -114,7 +121,10 @@ impl Fixture {
     pub fn i32(&self, name: &str) -> (Vec<usize>, Vec<i32>) {
         let (dt, shape, data) = self.view(name);
         assert_eq!(dt, safetensors::Dtype::I32, "{name} dtype");
-        (shape, data.chunks_exact(4).map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect())
+        (
+            shape,
+            data.chunks_exact(4).map(|c| i32::from_le_bytes([c[0], c[1], c[2], c[3]])).collect(),
+        )
     }
 
     /// A `[B, N, 3]` f32 tensor as B clouds.
@@ -122,7 +132,9 @@ impl Fixture {
         let (shape, v) = self.f32(name);
         assert_eq!(shape.len(), 3, "{name} shape {shape:?}");
         assert_eq!(shape[2], 3);
-        v.chunks_exact(shape[1] * 3).map(|c| c.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect()).collect()
+        v.chunks_exact(shape[1] * 3)
+            .map(|c| c.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect())
+            .collect()
     }
 
     /// A `[1]` scalar.

@@ -7,7 +7,9 @@ use std::path::PathBuf;
 use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use densepcr_msgs::rosgraph_msgs::Clock;
-use densepcr_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2, PointField, RegionOfInterest};
+use densepcr_msgs::sensor_msgs::{
+    CameraInfo, CompressedImage, Image, PointCloud2, PointField, RegionOfInterest,
+};
 use densepcr_msgs::std_msgs::Header;
 
 pub fn fixtures() -> PathBuf {
@@ -148,11 +150,22 @@ pub fn camera_info() -> CameraInfo {
         p: [525.0, 0.0, 319.5, 0.0, 0.0, 525.0, 239.5, 0.0, 0.0, 0.0, 1.0, 0.0],
         binning_x: 0,
         binning_y: 0,
-        roi: RegionOfInterest { x_offset: 10, y_offset: 20, height: 100, width: 200, do_rectify: true },
+        roi: RegionOfInterest {
+            x_offset: 10,
+            y_offset: 20,
+            height: 100,
+            width: 200,
+            do_rectify: true,
+        },
     }
 }
 pub fn camera_info_empty_d() -> CameraInfo {
-    CameraInfo { header: header(7, 8, "ab"), distortion_model: String::new(), d: vec![], ..camera_info() }
+    CameraInfo {
+        header: header(7, 8, "ab"),
+        distortion_model: String::new(),
+        d: vec![],
+        ..camera_info()
+    }
 }
 pub fn keyvalue() -> KeyValue {
     KeyValue::new("a", "bc")

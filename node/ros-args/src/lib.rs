@@ -231,10 +231,7 @@ pub fn split(
             }
         };
         let Some(value) = argv.get(i) else {
-            return Err(RosArgsError::MissingValue {
-                flag: arg.to_owned(),
-                expected,
-            });
+            return Err(RosArgsError::MissingValue { flag: arg.to_owned(), expected });
         };
         i += 1;
         let bad = |reason: String| RosArgsError::BadValue {
@@ -252,12 +249,8 @@ pub fn split(
             "-r" | "--remap" => ros.remaps.push(parse_remap(value).map_err(bad)?),
             "--params-file" => {
                 let path = PathBuf::from(value);
-                let text = std::fs::read_to_string(&path).map_err(|source| {
-                    RosArgsError::ParamsFileIo {
-                        path: path.clone(),
-                        source,
-                    }
-                })?;
+                let text = std::fs::read_to_string(&path)
+                    .map_err(|source| RosArgsError::ParamsFileIo { path: path.clone(), source })?;
                 load_params_yaml(&text, &path.display().to_string(), &mut ros.params)?;
                 ros.params_files.push(path);
             }
@@ -307,9 +300,7 @@ impl RosArgs {
                 .find(|r| r.kind == kind && r.node.as_deref().is_none_or(|n| n == default_name))
         };
         let name = first(RemapKind::NodeName).map_or(default_name, |r| r.to.as_str());
-        let mut ns = first(RemapKind::Namespace)
-            .map_or(default_ns, |r| r.to.as_str())
-            .to_owned();
+        let mut ns = first(RemapKind::Namespace).map_or(default_ns, |r| r.to.as_str()).to_owned();
         if !ns.starts_with('/') {
             ns.insert(0, '/');
         }
@@ -556,29 +547,12 @@ const STATES: [State; 32] = [
     (T_NONE, 0, &[(T_TILDE, b'/', b'/')]), // S2
     (10, 1, &[(4, b'_', b'_')]),         // S3
     (T_NONE, 0, &[(5, b'n', b'n')]),     // S4
-    (
-        T_NONE,
-        0,
-        &[(T_NS, b's', b's'), (6, b'o', b'o'), (7, b'a', b'a')],
-    ), // S5
+    (T_NONE, 0, &[(T_NS, b's', b's'), (6, b'o', b'o'), (7, b'a', b'a')]), // S5
     (T_NONE, 0, &[(8, b'd', b'd')]),     // S6
     (T_NONE, 0, &[(8, b'm', b'm')]),     // S7
     (T_NONE, 0, &[(T_NODE, b'e', b'e')]), // S8
-    (
-        T_TOKEN,
-        1,
-        &[
-            (9, b'a', b'z'),
-            (9, b'A', b'Z'),
-            (9, b'0', b'9'),
-            (10, b'_', b'_'),
-        ],
-    ), // S9
-    (
-        T_TOKEN,
-        1,
-        &[(9, b'a', b'z'), (9, b'A', b'Z'), (9, b'0', b'9')],
-    ), // S10
+    (T_TOKEN, 1, &[(9, b'a', b'z'), (9, b'A', b'Z'), (9, b'0', b'9'), (10, b'_', b'_')]), // S9
+    (T_TOKEN, 1, &[(9, b'a', b'z'), (9, b'A', b'Z'), (9, b'0', b'9')]), // S10
     (9, 1, &[(12, b'o', b'o')]),         // S11
     (9, 1, &[(13, b's', b's')]),         // S12
     (9, 1, &[(14, b't', b't'), (21, b's', b's')]), // S13
@@ -617,9 +591,7 @@ fn analyze(text: &[u8]) -> (Lexeme, usize) {
         // NUL or non-ASCII byte (C's `char` is signed there and matches no range either).
         let at_end = len >= text.len();
         let c = text.get(len).map_or(0, |&b| if b == 0 { 0xFF } else { b });
-        let hit = transitions
-            .iter()
-            .find(|&&(_, lo, hi)| !at_end && lo <= c && c <= hi);
+        let hit = transitions.iter().find(|&&(_, lo, hi)| !at_end && lo <= c && c <= hi);
         let movement = match hit {
             Some(&(to, _, _)) => {
                 state = to;
@@ -665,10 +637,7 @@ struct Lexer<'a> {
 
 impl<'a> Lexer<'a> {
     fn new(text: &'a str) -> Self {
-        Self {
-            text: text.as_bytes(),
-            pos: 0,
-        }
+        Self { text: text.as_bytes(), pos: 0 }
     }
 
     fn at(&self, pos: usize) -> (Lexeme, usize, usize) {
@@ -725,10 +694,7 @@ fn match_token(lx: &mut Lexer<'_>) -> Result<(), String> {
         Lexeme::WildOne | Lexeme::WildMulti => {
             Err("wildcards '*' and '**' are not implemented in remap rules (rcl)".into())
         }
-        _ => lx
-            .expect(Lexeme::Token)
-            .map(|_| ())
-            .map_err(|e| format!("expected a name: {e}")),
+        _ => lx.expect(Lexeme::Token).map(|_| ()).map_err(|e| format!("expected a name: {e}")),
     }
 }
 
@@ -739,10 +705,7 @@ fn replacement_token(lx: &mut Lexer<'_>) -> Result<(), String> {
             Ok(())
         }
         Lexeme::Backref => Err("backreferences are not implemented (rcl)".into()),
-        _ => lx
-            .expect(Lexeme::Token)
-            .map(|_| ())
-            .map_err(|e| format!("expected a name: {e}")),
+        _ => lx.expect(Lexeme::Token).map(|_| ()).map_err(|e| format!("expected a name: {e}")),
     }
 }
 
@@ -756,8 +719,7 @@ fn parse_remap(arg: &str) -> Result<RemapRule, String> {
         lx.expect(Lexeme::Colon)?;
     }
     let sep = |lx: &mut Lexer<'_>| {
-        lx.expect(Lexeme::Separator)
-            .map_err(|e| format!("expected ':=': {e}"))
+        lx.expect(Lexeme::Separator).map_err(|e| format!("expected ':=': {e}"))
     };
     let rule = match lx.peek().0 {
         Lexeme::Node => {
@@ -766,12 +728,7 @@ fn parse_remap(arg: &str) -> Result<RemapRule, String> {
             let (s, e) = lx
                 .expect(Lexeme::Token)
                 .map_err(|e| format!("the new node name must be a valid name: {e}"))?;
-            RemapRule {
-                node,
-                kind: RemapKind::NodeName,
-                from: String::new(),
-                to: lx.text_to(s, e),
-            }
+            RemapRule { node, kind: RemapKind::NodeName, from: String::new(), to: lx.text_to(s, e) }
         }
         Lexeme::Ns => {
             lx.accept();
@@ -815,20 +772,13 @@ fn parse_remap(arg: &str) -> Result<RemapRule, String> {
             }
             replacement_token(&mut lx)?;
             while lx.peek().0 != Lexeme::Eof {
-                lx.expect(Lexeme::ForwardSlash)
-                    .map_err(|e| format!("expected '/': {e}"))?;
+                lx.expect(Lexeme::ForwardSlash).map_err(|e| format!("expected '/': {e}"))?;
                 replacement_token(&mut lx)?;
             }
-            RemapRule {
-                node,
-                kind,
-                from,
-                to: lx.text_to(start, lx.pos),
-            }
+            RemapRule { node, kind, from, to: lx.text_to(start, lx.pos) }
         }
     };
-    lx.expect(Lexeme::Eof)
-        .map_err(|e| format!("trailing characters: {e}"))?;
+    lx.expect(Lexeme::Eof).map_err(|e| format!("trailing characters: {e}"))?;
     Ok(rule)
 }
 
@@ -863,8 +813,7 @@ fn parse_param_rule(arg: &str) -> Result<(String, String, &str), String> {
         if lx.peek().0 == Lexeme::Separator {
             break;
         }
-        lx.expect(Lexeme::Dot)
-            .map_err(|e| format!("expected '.' or ':=' in the name: {e}"))?;
+        lx.expect(Lexeme::Dot).map_err(|e| format!("expected '.' or ':=' in the name: {e}"))?;
     }
     let name = lx.text_to(start, lx.pos);
     lx.accept();
@@ -900,28 +849,18 @@ fn validate_absolute(name: &str, is_namespace: bool) -> Result<(), String> {
         return Err("must be absolute (start with '/')".into());
     }
     if name == "/" {
-        return if is_namespace {
-            Ok(())
-        } else {
-            Err("must not be just '/'".into())
-        };
+        return if is_namespace { Ok(()) } else { Err("must not be just '/'".into()) };
     }
     if name.ends_with('/') {
         return Err("must not end with '/'".into());
     }
-    if !name
-        .bytes()
-        .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'/')
-    {
+    if !name.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'/') {
         return Err("must contain only alphanumerics, '_' and '/'".into());
     }
     if name.contains("//") {
         return Err("must not contain repeated '/'".into());
     }
-    if name
-        .split('/')
-        .any(|t| t.starts_with(|c: char| c.is_ascii_digit()))
-    {
+    if name.split('/').any(|t| t.starts_with(|c: char| c.is_ascii_digit())) {
         return Err("a name token must not start with a number".into());
     }
     Ok(())
@@ -979,11 +918,7 @@ fn expand_topic_name(name: &str, node: &str, ns: &str) -> Result<String, String>
     validate_node_name(node).map_err(|e| format!("node name '{node}' {e}"))?;
     validate_absolute(ns, true).map_err(|e| format!("namespace '{ns}' {e}"))?;
     let join = |ns: &str, rest: &str| {
-        if ns == "/" {
-            format!("/{rest}")
-        } else {
-            format!("{ns}/{rest}")
-        }
+        if ns == "/" { format!("/{rest}") } else { format!("{ns}/{rest}") }
     };
     let mut out = match name.strip_prefix('~') {
         Some(rest) if ns == "/" => format!("/{node}{rest}"),
@@ -991,10 +926,7 @@ fn expand_topic_name(name: &str, node: &str, ns: &str) -> Result<String, String>
         None => name.to_owned(),
     };
     while let Some(open) = out.find('{') {
-        let close = out[open..]
-            .find('}')
-            .map(|c| open + c)
-            .ok_or("unmatched '{'")?;
+        let close = out[open..].find('}').map(|c| open + c).ok_or("unmatched '{'")?;
         let replacement = match &out[open + 1..close] {
             "node" => node,
             "ns" | "namespace" => ns,
@@ -1052,11 +984,7 @@ impl ParamStore {
 /// rclcpp `is_node_name_matched`: a leading `/` is added, then `/*` means one name and `/**`
 /// any number of names (the regexes `(/\w+)` and `(/\w+)*`), the rest matches literally.
 fn node_key_matches(key: &str, fqn: &str) -> bool {
-    let key = if key.starts_with('/') {
-        key.to_owned()
-    } else {
-        format!("/{key}")
-    };
+    let key = if key.starts_with('/') { key.to_owned() } else { format!("/{key}") };
     let (Some(pattern), Some(name)) = (key.strip_prefix('/'), fqn.strip_prefix('/')) else {
         return false;
     };
@@ -1087,10 +1015,7 @@ fn validate_node_key(key: &str) -> Result<(), String> {
         Some(p) => (&key[..p], &key[p + 1..]),
         None => ("", key),
     };
-    for seg in ns
-        .split('/')
-        .skip(usize::from(ns.starts_with('/') || ns.is_empty()))
-    {
+    for seg in ns.split('/').skip(usize::from(ns.starts_with('/') || ns.is_empty())) {
         if seg.is_empty() {
             return Err(format!("'{key}' contains a repeated '/'"));
         }
@@ -1137,12 +1062,7 @@ impl YamlCtx<'_> {
     /// was among them. `None` for an alias.
     fn raw(&self, node: &Node<'_>) -> Option<(String, bool)> {
         let (s, e) = (node.span.start.index(), node.span.end.index());
-        let raw: String = self
-            .src
-            .get(s..e.max(s))
-            .unwrap_or_default()
-            .iter()
-            .collect();
+        let raw: String = self.src.get(s..e.max(s)).unwrap_or_default().iter().collect();
         let mut rest = raw.as_str();
         let mut str_tag = false;
         loop {
@@ -1173,10 +1093,9 @@ impl YamlCtx<'_> {
         let text = match data {
             YamlData::Value(Scalar::String(s)) => s.to_string(),
             YamlData::Representation(s, _, _) => s.to_string(),
-            YamlData::Value(_) | YamlData::BadValue if quoted => raw
-                .get(1..raw.len().saturating_sub(1))
-                .unwrap_or_default()
-                .to_owned(),
+            YamlData::Value(_) | YamlData::BadValue if quoted => {
+                raw.get(1..raw.len().saturating_sub(1)).unwrap_or_default().to_owned()
+            }
             YamlData::Value(_) | YamlData::BadValue => raw,
             YamlData::Alias(_) => return Err(alias()),
             _ => return Err(self.err(node, "expected a scalar")),
@@ -1241,45 +1160,29 @@ impl YamlCtx<'_> {
         }
         let vals = values.into_iter().map(|(_, v)| v);
         Ok(match first_kind {
-            "bool" => ParameterValue::BooleanArray(
-                vals.filter_map(|v| {
-                    if let ParameterValue::Boolean(b) = v {
-                        Some(b)
-                    } else {
-                        None
-                    }
-                })
-                .collect(),
-            ),
-            "integer" => ParameterValue::IntegerArray(
-                vals.filter_map(|v| {
-                    if let ParameterValue::Integer(i) = v {
-                        Some(i)
-                    } else {
-                        None
-                    }
-                })
-                .collect(),
-            ),
+            "bool" => {
+                ParameterValue::BooleanArray(
+                    vals.filter_map(|v| {
+                        if let ParameterValue::Boolean(b) = v { Some(b) } else { None }
+                    })
+                    .collect(),
+                )
+            }
+            "integer" => {
+                ParameterValue::IntegerArray(
+                    vals.filter_map(|v| {
+                        if let ParameterValue::Integer(i) = v { Some(i) } else { None }
+                    })
+                    .collect(),
+                )
+            }
             "double" => ParameterValue::DoubleArray(
-                vals.filter_map(|v| {
-                    if let ParameterValue::Double(d) = v {
-                        Some(d)
-                    } else {
-                        None
-                    }
-                })
-                .collect(),
+                vals.filter_map(|v| if let ParameterValue::Double(d) = v { Some(d) } else { None })
+                    .collect(),
             ),
             _ => ParameterValue::StringArray(
-                vals.filter_map(|v| {
-                    if let ParameterValue::String(s) = v {
-                        Some(s)
-                    } else {
-                        None
-                    }
-                })
-                .collect(),
+                vals.filter_map(|v| if let ParameterValue::String(s) = v { Some(s) } else { None })
+                    .collect(),
             ),
         })
     }
@@ -1308,10 +1211,7 @@ impl YamlCtx<'_> {
         depth: usize,
     ) -> Result<(), RosArgsError> {
         let Some(entries) = mapping(map) else {
-            return Err(self.err(
-                map,
-                "expected a mapping from node names to 'ros__parameters'",
-            ));
+            return Err(self.err(map, "expected a mapping from node names to 'ros__parameters'"));
         };
         if depth > MAX_DEPTH {
             return Err(self.err(map, "nested too deeply"));
@@ -1425,10 +1325,7 @@ fn load_params_yaml(text: &str, origin: &str, store: &mut ParamStore) -> Result<
         line: e.marker().line(),
         message: e.info().to_owned(),
     })?;
-    let ctx = YamlCtx {
-        origin,
-        src: text.chars().collect(),
-    };
+    let ctx = YamlCtx { origin, src: text.chars().collect() };
     for doc in &docs {
         match &doc.data {
             // An empty document (a file of comments) gives nothing, as in rcl.
@@ -1444,10 +1341,7 @@ fn load_params_yaml(text: &str, origin: &str, store: &mut ParamStore) -> Result<
 fn parse_cli_value(text: &str) -> Result<ParameterValue, String> {
     let docs =
         MarkedYaml::load_from_str(text).map_err(|e| format!("invalid YAML value: {}", e.info()))?;
-    let ctx = YamlCtx {
-        origin: "",
-        src: text.chars().collect(),
-    };
+    let ctx = YamlCtx { origin: "", src: text.chars().collect() };
     let mut value = None;
     for doc in &docs {
         if matches!(doc.data, YamlData::BadValue) {
@@ -1455,7 +1349,7 @@ fn parse_cli_value(text: &str) -> Result<ParameterValue, String> {
         }
         if mapping(doc).is_some() {
             return Err(
-                "a mapping is not a parameter value (quote the value to make it a string)".into(),
+                "a mapping is not a parameter value (quote the value to make it a string)".into()
             );
         }
         value = Some(ctx.param_value(doc).map_err(|e| match e {
@@ -1469,12 +1363,10 @@ fn parse_cli_value(text: &str) -> Result<ParameterValue, String> {
 /// parse.c `get_value` for an unquoted, untagged scalar: bool words, then C `strtoll(…, 0)`,
 /// then C `strtod` (plus YAML's `.inf`/`.nan` spellings), else a string.
 fn typed_value(text: String) -> ParameterValue {
-    const TRUE: [&str; 11] = [
-        "Y", "y", "yes", "Yes", "YES", "true", "True", "TRUE", "on", "On", "ON",
-    ];
-    const FALSE: [&str; 11] = [
-        "N", "n", "no", "No", "NO", "false", "False", "FALSE", "off", "Off", "OFF",
-    ];
+    const TRUE: [&str; 11] =
+        ["Y", "y", "yes", "Yes", "YES", "true", "True", "TRUE", "on", "On", "ON"];
+    const FALSE: [&str; 11] =
+        ["N", "n", "no", "No", "NO", "false", "False", "FALSE", "off", "Off", "OFF"];
     if TRUE.contains(&text.as_str()) {
         return ParameterValue::Boolean(true);
     }
@@ -1521,11 +1413,8 @@ fn c_strtoll(s: &str) -> Option<i64> {
         return None;
     }
     let magnitude = u128::from_str_radix(digits, radix).ok()?;
-    let value = if neg {
-        -i128::try_from(magnitude).ok()?
-    } else {
-        i128::try_from(magnitude).ok()?
-    };
+    let value =
+        if neg { -i128::try_from(magnitude).ok()? } else { i128::try_from(magnitude).ok()? };
     i64::try_from(value).ok()
 }
 
@@ -1561,12 +1450,8 @@ fn c_strtod(s: &str) -> Option<f64> {
             if matches!(b.get(j), Some(b'+' | b'-')) {
                 j += 1;
             }
-            let exp = b
-                .get(j..)
-                .unwrap_or_default()
-                .iter()
-                .take_while(|c| c.is_ascii_digit())
-                .count();
+            let exp =
+                b.get(j..).unwrap_or_default().iter().take_while(|c| c.is_ascii_digit()).count();
             if exp > 0 {
                 i = j + exp;
             }
@@ -1575,10 +1460,7 @@ fn c_strtod(s: &str) -> Option<f64> {
             return None;
         }
         let v: f64 = body.parse().ok()?;
-        let nonzero_digits = body
-            .bytes()
-            .take(int + frac + 1)
-            .any(|c| (b'1'..=b'9').contains(&c));
+        let nonzero_digits = body.bytes().take(int + frac + 1).any(|c| (b'1'..=b'9').contains(&c));
         if v.is_infinite() || v.is_subnormal() || (v == 0.0 && nonzero_digits) {
             return None;
         }
@@ -1595,10 +1477,7 @@ mod tests {
     use proptest::prelude::*;
 
     fn args(list: &[&str]) -> Vec<String> {
-        std::iter::once("densepcr")
-            .chain(list.iter().copied())
-            .map(String::from)
-            .collect()
+        std::iter::once("densepcr").chain(list.iter().copied()).map(String::from).collect()
     }
 
     fn ros(list: &[&str]) -> RosArgs {
@@ -1606,29 +1485,19 @@ mod tests {
     }
 
     fn fixture(name: &str) -> String {
-        format!(
-            "{}/tests/fixtures/params/{name}",
-            env!("CARGO_MANIFEST_DIR")
-        )
+        format!("{}/tests/fixtures/params/{name}", env!("CARGO_MANIFEST_DIR"))
     }
 
     fn get(params: &[(String, V)], name: &str) -> Option<V> {
-        params
-            .iter()
-            .find(|(n, _)| n == name)
-            .map(|(_, v)| v.clone())
+        params.iter().find(|(n, _)| n == name).map(|(_, v)| v.clone())
     }
 
     fn yaml(text: &str, fqn: &str) -> Vec<(String, V)> {
-        parse_params_yaml(text, fqn)
-            .map_err(|e| e.to_string())
-            .unwrap()
+        parse_params_yaml(text, fqn).map_err(|e| e.to_string()).unwrap()
     }
 
     fn yaml_err(text: &str) -> String {
-        parse_params_yaml(text, "/densepcr")
-            .unwrap_err()
-            .to_string()
+        parse_params_yaml(text, "/densepcr").unwrap_err().to_string()
     }
 
     #[test]
@@ -1636,14 +1505,8 @@ mod tests {
         // rcl test_arguments.cpp cases (argv indices → the strings kept).
         let cases: &[(&[&str], &[&str])] = &[
             (&[], &["densepcr"]),
-            (
-                &["--ros-args", "-r", "/foo/bar:=/fiz/buz", "--", "--"],
-                &["densepcr", "--"],
-            ),
-            (
-                &["--ros-args", "--", "arg", "--ros-args"],
-                &["densepcr", "arg"],
-            ),
+            (&["--ros-args", "-r", "/foo/bar:=/fiz/buz", "--", "--"], &["densepcr", "--"]),
+            (&["--ros-args", "--", "arg", "--ros-args"], &["densepcr", "arg"]),
             (
                 &[
                     "a",
@@ -1732,11 +1595,7 @@ mod tests {
         for case in known {
             let mut v = vec!["--ros-args"];
             v.extend_from_slice(case);
-            assert!(
-                split(args(&v)).is_ok(),
-                "{case:?}: {:?}",
-                split(args(&v)).err()
-            );
+            assert!(split(args(&v)).is_ok(), "{case:?}: {:?}", split(args(&v)).err());
         }
         let unknown: &[&[&str]] = &[
             &["--custom-ros-arg"],
@@ -1829,59 +1688,31 @@ mod tests {
             v.extend_from_slice(case);
             let e = split(args(&v)).expect_err(&format!("{case:?} should be rejected"));
             assert!(!matches!(e, RosArgsError::UnknownArgs(_)), "{case:?}: {e}");
-            assert!(
-                e.to_string().contains(case[0]),
-                "{case:?}: message names the flag: {e}"
-            );
+            assert!(e.to_string().contains(case[0]), "{case:?}: message names the flag: {e}");
         }
     }
 
     #[test]
     fn error_messages_are_specific() {
-        let e = split(args(&["--ros-args", "--bogus", "-x"]))
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("'--bogus', '-x'") && e.contains("--remap"),
-            "{e}"
-        );
+        let e = split(args(&["--ros-args", "--bogus", "-x"])).unwrap_err().to_string();
+        assert!(e.contains("'--bogus', '-x'") && e.contains("--remap"), "{e}");
         let e = split(args(&["--ros-args", "-r"])).unwrap_err().to_string();
         assert!(e.contains("'-r'") && e.contains("remap rule"), "{e}");
-        let e = split(args(&["--ros-args", "-r", "__ns:=foo"]))
-            .unwrap_err()
-            .to_string();
-        assert!(
-            e.contains("__ns:=foo") && e.contains("start with '/'"),
-            "{e}"
-        );
-        let e = split(args(&["--ros-args", "-p", "a:=[1, 2.5]"]))
-            .unwrap_err()
-            .to_string();
+        let e = split(args(&["--ros-args", "-r", "__ns:=foo"])).unwrap_err().to_string();
+        assert!(e.contains("__ns:=foo") && e.contains("start with '/'"), "{e}");
+        let e = split(args(&["--ros-args", "-p", "a:=[1, 2.5]"])).unwrap_err().to_string();
         assert!(e.contains("one type"), "{e}");
         let bad = fixture("bad_mixed_array.yaml");
-        let e = split(args(&["--ros-args", "--params-file", &bad]))
-            .unwrap_err()
-            .to_string();
+        let e = split(args(&["--ros-args", "--params-file", &bad])).unwrap_err().to_string();
         assert!(e.starts_with(&format!("{bad}:6:")), "{e}");
     }
 
     #[test]
     fn node_name_and_namespace_remaps() {
         let r = ros(&["--ros-args", "-r", "__ns:=/robot", "-r", "__node:=pcr"]);
-        assert_eq!(
-            r.resolve_node("/", "densepcr").unwrap(),
-            ("/robot".into(), "pcr".into())
-        );
+        assert_eq!(r.resolve_node("/", "densepcr").unwrap(), ("/robot".into(), "pcr".into()));
         // The first matching rule wins; a node prefix must match the original name.
-        let r = ros(&[
-            "--ros-args",
-            "-r",
-            "other:__node:=x",
-            "-r",
-            "__name:=y",
-            "-r",
-            "__node:=z",
-        ]);
+        let r = ros(&["--ros-args", "-r", "other:__node:=x", "-r", "__name:=y", "-r", "__node:=z"]);
         assert_eq!(r.resolve_node("/", "densepcr").unwrap().1, "y");
         let r = ros(&["--ros-args", "-r", "densepcr:__ns:=/a", "-r", "__ns:=/b"]);
         assert_eq!(r.resolve_node("/", "densepcr").unwrap().0, "/a");
@@ -1889,10 +1720,7 @@ mod tests {
         assert_eq!(ros(&[]).resolve_node("", "densepcr").unwrap().0, "/");
         // rcl accepts a trailing '/' in the rule, but the node cannot be created with it.
         let r = ros(&["--ros-args", "-r", "__ns:=/a/"]);
-        assert!(matches!(
-            r.resolve_node("/", "densepcr"),
-            Err(RosArgsError::InvalidName { .. })
-        ));
+        assert!(matches!(r.resolve_node("/", "densepcr"), Err(RosArgsError::InvalidName { .. })));
     }
 
     #[test]
@@ -1925,15 +1753,8 @@ mod tests {
         assert_eq!(t("{node}/x", "/"), "/densepcr/x");
         // service-only rules leave topics alone and vice versa
         assert_eq!(t("~/get_parameters", "/"), "/densepcr/get_parameters");
-        assert_eq!(
-            r.resolve_service("~/get_parameters", "/", "densepcr")
-                .unwrap(),
-            "/params"
-        );
-        assert_eq!(
-            r.resolve_service("image", "/", "densepcr").unwrap(),
-            "/camera/color/image_raw"
-        );
+        assert_eq!(r.resolve_service("~/get_parameters", "/", "densepcr").unwrap(), "/params");
+        assert_eq!(r.resolve_service("image", "/", "densepcr").unwrap(), "/camera/color/image_raw");
         for bad in ["", "1a", "a/", "a//b", "a~", "~a", "a b", "{x}", "a/{node"] {
             assert!(r.resolve_topic(bad, "/", "densepcr").is_err(), "{bad:?}");
         }
@@ -1959,10 +1780,7 @@ mod tests {
         assert_eq!(r.log_level(), None);
         assert_eq!(
             r.logger_levels(),
-            &[
-                ("densepcr".into(), Severity::Fatal),
-                ("rcl.x".into(), Severity::Info)
-            ]
+            &[("densepcr".into(), Severity::Fatal), ("rcl.x".into(), Severity::Info)]
         );
         let r = ros(&["--ros-args", "--log-level", "unset"]);
         assert_eq!(r.log_level().and_then(Severity::to_log_level), None);
@@ -2009,10 +1827,7 @@ mod tests {
             ("08", V::Double(8.0)), // not octal, but strtod takes it
             ("9223372036854775807", V::Integer(i64::MAX)),
             ("-9223372036854775808", V::Integer(i64::MIN)),
-            (
-                "9223372036854775808",
-                V::Double(9_223_372_036_854_775_808.0),
-            ),
+            ("9223372036854775808", V::Double(9_223_372_036_854_775_808.0)),
             ("0.5", V::Double(0.5)),
             (".5", V::Double(0.5)),
             ("1.", V::Double(1.0)),
@@ -2039,10 +1854,7 @@ mod tests {
             ("[1, 2, 3]", V::IntegerArray(vec![1, 2, 3])),
             ("[1.5, 2.0]", V::DoubleArray(vec![1.5, 2.0])),
             ("[true, no]", V::BooleanArray(vec![true, false])),
-            (
-                "[a, 'b', \"1\"]",
-                V::StringArray(vec!["a".into(), "b".into(), "1".into()]),
-            ),
+            ("[a, 'b', \"1\"]", V::StringArray(vec!["a".into(), "b".into(), "1".into()])),
         ];
         for (text, want) in cases {
             let arg = format!("x:={text}");
@@ -2062,20 +1874,9 @@ mod tests {
     #[test]
     fn cli_node_prefix_is_a_root_node_name() {
         // rclcpp prefixes '/' to the key, so `densepcr:` matches /densepcr only.
-        let r = ros(&[
-            "--ros-args",
-            "-p",
-            "densepcr:a:=1",
-            "-p",
-            "b:=2",
-            "-p",
-            "other:c:=3",
-        ]);
+        let r = ros(&["--ros-args", "-p", "densepcr:a:=1", "-p", "b:=2", "-p", "other:c:=3"]);
         let root = r.parameters_for("/densepcr");
-        assert_eq!(
-            root,
-            vec![("a".into(), V::Integer(1)), ("b".into(), V::Integer(2))]
-        );
+        assert_eq!(root, vec![("a".into(), V::Integer(1)), ("b".into(), V::Integer(2))]);
         let in_ns = r.parameters_for("/robot/densepcr");
         assert_eq!(in_ns, vec![("b".into(), V::Integer(2))]);
     }
@@ -2088,10 +1889,7 @@ mod tests {
         let p = r.parameters_for("/densepcr");
         let want: &[(&str, V)] = &[
             ("use_sim_time", V::Boolean(false)),
-            (
-                "checkpoint",
-                V::String("/opt/densepcr/model.safetensors".into()),
-            ),
+            ("checkpoint", V::String("/opt/densepcr/model.safetensors".into())),
             ("image_transport", V::String("compressed".into())),
             ("image_reliability", V::String("best_effort".into())),
             ("frame_id", V::String("camera_optical_frame".into())),
@@ -2102,19 +1900,10 @@ mod tests {
             ("roi.margin", V::Double(0.1)),
             ("roi.min_size", V::Integer(32)),
             ("transform.apply", V::Boolean(false)),
-            (
-                "transform.rotation_rpy",
-                V::DoubleArray(vec![0.0, 0.0, 1.25]),
-            ),
+            ("transform.rotation_rpy", V::DoubleArray(vec![0.0, 0.0, 1.25])),
             ("transform.translation", V::DoubleArray(vec![0.0, 0.0, 0.0])),
-            (
-                "qos_overrides./densepcr/points_1024.publisher.depth",
-                V::Integer(5),
-            ),
-            (
-                "labels",
-                V::StringArray(vec!["chair".into(), "table".into(), "true".into()]),
-            ),
+            ("qos_overrides./densepcr/points_1024.publisher.depth", V::Integer(5)),
+            ("labels", V::StringArray(vec!["chair".into(), "table".into(), "true".into()])),
             ("one_level", V::Integer(1)),
         ];
         for (name, v) in want {
@@ -2129,23 +1918,11 @@ mod tests {
         assert_eq!(get(&p, "use_sim_time"), Some(V::Boolean(false)));
         // `/*` is one level only: the controller entry is for /controller_server.
         assert_eq!(
-            get(
-                &r.parameters_for("/controller_server"),
-                "controller_frequency"
-            ),
+            get(&r.parameters_for("/controller_server"), "controller_frequency"),
             Some(V::Double(20.0))
         );
-        assert_eq!(
-            get(
-                &r.parameters_for("/a/controller_server"),
-                "controller_frequency"
-            ),
-            None
-        );
-        assert_eq!(
-            get(&r.parameters_for("/x"), "one_level"),
-            Some(V::Integer(1))
-        );
+        assert_eq!(get(&r.parameters_for("/a/controller_server"), "controller_frequency"), None);
+        assert_eq!(get(&r.parameters_for("/x"), "one_level"), Some(V::Integer(1)));
         assert_eq!(get(&r.parameters_for("/a/x"), "one_level"), None);
     }
 
@@ -2168,10 +1945,7 @@ mod tests {
             "densepcr:record:=/tmp/run.mcap",
         ]);
         let p = r.parameters_for("/densepcr");
-        assert_eq!(
-            get(&p, "frame_id"),
-            Some(V::String("override_frame".into()))
-        );
+        assert_eq!(get(&p, "frame_id"), Some(V::String("override_frame".into())));
         assert_eq!(get(&p, "record"), Some(V::String("/tmp/run.mcap".into())));
         assert_eq!(get(&p, "use_sim_time"), Some(V::Boolean(true)));
         assert_eq!(get(&p, "iceoryx2"), Some(V::Boolean(true)));
@@ -2179,24 +1953,12 @@ mod tests {
         assert_eq!(get(&p, "roi.min_size"), Some(V::Double(48.5)));
         // rclcpp applies matching entries in first-seen order: `/**` (seen first) then
         // `densepcr`, so a node-specific file value beats a later `-p` (that goes to `/**`).
-        let r = ros(&[
-            "--ros-args",
-            "--params-file",
-            &base,
-            "-p",
-            "image_transport:=raw",
-        ]);
+        let r = ros(&["--ros-args", "--params-file", &base, "-p", "image_transport:=raw"]);
         assert_eq!(
             get(&r.parameters_for("/densepcr"), "image_transport"),
             Some(V::String("compressed".into()))
         );
-        let r = ros(&[
-            "--ros-args",
-            "--params-file",
-            &base,
-            "-p",
-            "densepcr:image_transport:=raw",
-        ]);
+        let r = ros(&["--ros-args", "--params-file", &base, "-p", "densepcr:image_transport:=raw"]);
         assert_eq!(
             get(&r.parameters_for("/densepcr"), "image_transport"),
             Some(V::String("raw".into()))
@@ -2208,14 +1970,8 @@ mod tests {
         // nested namespace keys, `/ns/node`, bare `node`, `ns/` ending with a slash
         let text = "robot:\n  densepcr:\n    ros__parameters:\n      a: 1\n  other:\n    ros__parameters:\n      b: 2\n\
                     /x/densepcr:\n  ros__parameters: {c: 3}\n/y/:\n  densepcr:\n    ros__parameters: {d: 4}\n";
-        assert_eq!(
-            yaml(text, "/robot/densepcr"),
-            vec![("a".into(), V::Integer(1))]
-        );
-        assert_eq!(
-            yaml(text, "/robot/other"),
-            vec![("b".into(), V::Integer(2))]
-        );
+        assert_eq!(yaml(text, "/robot/densepcr"), vec![("a".into(), V::Integer(1))]);
+        assert_eq!(yaml(text, "/robot/other"), vec![("b".into(), V::Integer(2))]);
         assert_eq!(yaml(text, "/x/densepcr"), vec![("c".into(), V::Integer(3))]);
         assert_eq!(yaml(text, "/y/densepcr"), vec![("d".into(), V::Integer(4))]);
         assert!(yaml(text, "/densepcr").is_empty());
@@ -2231,10 +1987,7 @@ mod tests {
             "/**:\n  ros__parameters: {a: 1}\n---\n/**:\n  ros__parameters: {a: 2, b: 'x'}\n";
         assert_eq!(
             yaml(text, "/densepcr"),
-            vec![
-                ("a".into(), V::Integer(2)),
-                ("b".into(), V::String("x".into()))
-            ]
+            vec![("a".into(), V::Integer(2)), ("b".into(), V::String("x".into()))]
         );
         assert!(yaml("# nothing\n", "/densepcr").is_empty());
         assert!(yaml("", "/densepcr").is_empty());
@@ -2245,10 +1998,7 @@ mod tests {
         assert_eq!(get(&p, "b"), Some(V::Integer(5)));
         assert_eq!(get(&p, "c"), Some(V::String("multi line".into())));
         // an anchor is fine, keys of other types are their text
-        let p = yaml(
-            "/**:\n  ros__parameters:\n    a: &k 3\n    1: x\n    true: z\n",
-            "/densepcr",
-        );
+        let p = yaml("/**:\n  ros__parameters:\n    a: &k 3\n    1: x\n    true: z\n", "/densepcr");
         assert_eq!(
             p,
             vec![
@@ -2267,42 +2017,21 @@ mod tests {
                 "/**:\n  ros__parameters:\n    a: [1, 2.5]\n",
                 "<yaml>:3: array items must all have one type",
             ),
-            (
-                "/**:\n  ros__parameters:\n    a: []\n",
-                "<yaml>:3: empty array",
-            ),
-            (
-                "/**:\n  ros__parameters:\n    a: {}\n",
-                "<yaml>:3: parameter 'a' is an empty map",
-            ),
-            (
-                "/**:\n  ros__parameters:\n    a: [[1]]\n",
-                "<yaml>:3: arrays may hold only scalars",
-            ),
-            (
-                "/**:\n  ros__parameters:\n    a: &x 1\n    b: *x\n",
-                "<yaml>:4: aliases",
-            ),
+            ("/**:\n  ros__parameters:\n    a: []\n", "<yaml>:3: empty array"),
+            ("/**:\n  ros__parameters:\n    a: {}\n", "<yaml>:3: parameter 'a' is an empty map"),
+            ("/**:\n  ros__parameters:\n    a: [[1]]\n", "<yaml>:3: arrays may hold only scalars"),
+            ("/**:\n  ros__parameters:\n    a: &x 1\n    b: *x\n", "<yaml>:4: aliases"),
             ("ros__parameters:\n  a: 1\n", "<yaml>:1: no node name"),
             ("/**:\n  a: 1\n", "<yaml>:2: 'a' needs a mapping"),
             (
                 "/**:\n  ros__parameters: 5\n",
                 "<yaml>:2: 'ros__parameters' of '/**' must hold a mapping",
             ),
-            (
-                "1node:\n  ros__parameters: {a: 1}\n",
-                "<yaml>:2: node name '1node' must not start",
-            ),
-            (
-                "/a//b:\n  ros__parameters: {a: 1}\n",
-                "<yaml>:2: '/a//b' contains a repeated '/'",
-            ),
+            ("1node:\n  ros__parameters: {a: 1}\n", "<yaml>:2: node name '1node' must not start"),
+            ("/a//b:\n  ros__parameters: {a: 1}\n", "<yaml>:2: '/a//b' contains a repeated '/'"),
             ("- a\n", "<yaml>:1: expected a mapping"),
             ("/**:\n  ros__parameters:\n    a: [1\n", "<yaml>:"),
-            (
-                "/**:\n  ros__parameters:\n    a: 1\n    a: 2\n",
-                "<yaml>:4: duplicated key",
-            ),
+            ("/**:\n  ros__parameters:\n    a: 1\n    a: 2\n", "<yaml>:4: duplicated key"),
         ];
         for (text, want) in cases {
             let e = yaml_err(text);
