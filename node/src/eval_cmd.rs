@@ -41,9 +41,10 @@ pub struct EvalArgs {
     /// Also write the results as JSON.
     #[arg(long)]
     pub json: Option<PathBuf>,
-    /// What the dense stages are given: `image` (the network end to end, every level) or
+    /// What the dense stages are given: `image` (the network end to end, every level),
     /// `ground-truth` (each dense stage gets the ground truth's FPS cloud of the level below, so
-    /// it is scored on its own; no image, one cloud per model, dense levels only).
+    /// it is scored on its own) or `ground-truth-coarse` (the ground truth's first 1024 points
+    /// through every dense stage in turn). No image then: one cloud per model, dense levels only.
     #[arg(long, value_enum, default_value_t = DenseInput::Image)]
     pub dense_input: DenseInput,
     /// Score the retrieval baseline instead of the network (Tatarchenko et al., CVPR 2019): each
@@ -119,6 +120,7 @@ impl Lookup {
 pub enum DenseInput {
     Image,
     GroundTruth,
+    GroundTruthCoarse,
 }
 
 pub fn run(args: &EvalArgs) -> Result<()> {
@@ -126,7 +128,8 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         .with_context(|| format!("loading {}", args.checkpoint.display()))?;
     let model = ck.model()?;
     let all_levels = model.config().levels();
-    let gt_input = args.dense_input == DenseInput::GroundTruth;
+    let gt_input = args.dense_input != DenseInput::Image;
+    let chained = args.dense_input == DenseInput::GroundTruthCoarse;
     if gt_input && all_levels.len() < 2 {
         bail!("--dense-input ground-truth: {} has no dense stages", ck.config.name);
     }
@@ -173,7 +176,17 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     for chunk in views.chunks(4 * rayon::current_num_threads().max(1)) {
         let mut jobs = Vec::new();
         for &(i, v) in chunk {
-            let preds: Vec<Tensor> = if gt_input {
+            let preds: Vec<Tensor> = if chained {
+                let coarse: Vec<f32> =
+                    set.points(i, all_levels[0])?.into_iter().flatten().collect();
+                let mut pts = Tensor::from_vec(coarse, (1, all_levels[0], 3), &Device::Cpu)?;
+                let mut out = Vec::new();
+                for s in 0..all_levels.len() - 1 {
+                    pts = model.densify(s, &pts)?;
+                    out.push(pts.clone());
+                }
+                out
+            } else if gt_input {
                 // Stage s gets the first levels[s] points of the FPS-ordered ground truth.
                 (0..all_levels.len() - 1)
                     .map(|s| {
@@ -231,7 +244,9 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         .collect();
     let means: Vec<MeanMetrics> = per_level.iter().map(metrics::mean_over_categories).collect();
 
-    let input = if gt_input {
+    let input = if chained {
+        " × the ground truth's first 1024 points through every dense stage".to_owned()
+    } else if gt_input {
         " × ground-truth input to each dense stage".to_owned()
     } else {
         format!(" × {} view(s)", args.views)
@@ -286,7 +301,11 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     if let Some(path) = &args.json {
         let v = serde_json::json!({
             "config": ck.config.name, "method": if args.retrieval { "retrieval" } else { "network" }, "split": args.split, "models": count, "views": per_model, "icp": args.icp,
-            "dense_input": if gt_input { "ground-truth" } else { "image" }, "fscore_taus": metrics::FSCORE_TAUS,
+            "dense_input": match args.dense_input {
+                DenseInput::Image => "image",
+                DenseInput::GroundTruth => "ground-truth",
+                DenseInput::GroundTruthCoarse => "ground-truth-coarse",
+            }, "fscore_taus": metrics::FSCORE_TAUS,
             "levels": levels, "per_level": per_level, "mean": means,
         });
         std::fs::write(path, serde_json::to_string_pretty(&v)?)

@@ -311,7 +311,7 @@ impl RerunSink {
     /// A sink over a stream the caller made (e.g. `RecordingStreamBuilder::memory` in tests);
     /// the blueprint is sent here too.
     pub fn from_stream(rec: RecordingStream, options: RerunOptions) -> Result<Self, RerunError> {
-        blueprint(&options.levels).send(&rec, rerun::blueprint::BlueprintActivation::default())?;
+        send_layout(&rec, blueprint(&options.levels), options.up)?;
         Self::init(rec, options)
     }
 
@@ -492,18 +492,21 @@ fn ramp(t: f32) -> [u8; 3] {
 /// Camera image and one 3-D view per level side by side on top (each level alone, so none hides
 /// another and each view frames its own cloud), the latency plots and the drop counter below. No
 /// views of its own beyond these: what else is logged stays out until the user adds it.
-pub fn blueprint(levels: &[usize]) -> Blueprint {
+pub fn blueprint(levels: &[usize]) -> Layout {
     const PAPER: [usize; 3] = [1024, 4096, 16384];
     let levels = if levels.is_empty() { &PAPER[..] } else { levels };
     let camera = Spatial2DView::new("camera").with_origin(IMAGE_PATH);
     let mut top: Vec<rerun::blueprint::ContainerLike> = vec![camera.into()];
+    let mut views_3d = Vec::new();
     for &n in levels {
-        top.push(
-            Spatial3DView::new(format!("{n} points"))
-                .with_origin("/world")
-                .with_contents([cloud_path(n)])
-                .into(),
-        );
+        let view: rerun::blueprint::ContainerLike = Spatial3DView::new(format!("{n} points"))
+            .with_origin("/world")
+            .with_contents([cloud_path(n)])
+            .into();
+        if let rerun::blueprint::ContainerLike::View(v) = &view {
+            views_3d.push(v.blueprint_path().to_string());
+        }
+        top.push(view);
     }
     let inference = TimeSeriesView::new("inference latency per level (ms)")
         .with_origin("/latency/inference_ms")
@@ -515,11 +518,74 @@ pub fn blueprint(levels: &[usize]) -> Blueprint {
         TimeSeriesView::new("frames dropped").with_origin(DROPS_PATH).with_contents([DROPS_PATH]);
     let top = Horizontal::new(top);
     let bottom = Horizontal::new([inference.into(), since_stamp.into(), drops.into()]);
-    Blueprint::new(Vertical::new([top.into(), bottom.into()]).with_row_shares([3.0, 1.0]))
-        .with_auto_views(false)
-        // The views get the room; both panels open with one click.
-        .with_time_panel(TimePanel::new().with_timeline(FRAME).with_state(PanelState::Collapsed))
-        .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed))
+    let blueprint =
+        Blueprint::new(Vertical::new([top.into(), bottom.into()]).with_row_shares([3.0, 1.0]))
+            .with_auto_views(false)
+            // The views get the room; both panels open with one click.
+            .with_time_panel(
+                TimePanel::new().with_timeline(FRAME).with_state(PanelState::Collapsed),
+            )
+            .with_selection_panel(SelectionPanel::new().with_state(PanelState::Collapsed));
+    Layout { blueprint, views_3d }
+}
+
+/// The blueprint and the ids of its 3-D views, which get an eye of their own.
+pub struct Layout {
+    pub blueprint: Blueprint,
+    /// The blueprint-store path of each 3-D view (`/view/<id>`).
+    pub views_3d: Vec<String>,
+}
+
+/// The eye each 3-D view opens with: in front, to the right and above, looking at the object's
+/// centre from about three of its (unit) sizes away.
+fn eye(up: UpAxis) -> rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D {
+    let (position, eye_up) = match up {
+        UpAxis::Y => ([1.2, 0.9, 1.6], [0.0, 1.0, 0.0]),
+        UpAxis::Z => ([1.6, -1.2, 0.9], [0.0, 0.0, 1.0]),
+    };
+    rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D::new()
+        .with_position(position)
+        .with_look_target([0.0, 0.0, 0.0])
+        .with_eye_up(eye_up)
+}
+
+/// Sends the layout with an explicit eye for each 3-D view. The viewer's automatic eye lands
+/// inside flat clouds (a table top), and the Rust SDK (0.36) has no `EyeControls3D` setter on
+/// `Spatial3DView` (the Python SDK's `eye_controls=`): so the blueprint is caught in a memory
+/// stream, the eyes are logged where the Python SDK puts them (`view/<id>/EyeControls3D`) into
+/// the same blueprint store, and all of it goes to the recording with the activation last.
+fn send_layout(rec: &RecordingStream, layout: Layout, up: UpAxis) -> Result<(), RerunError> {
+    use rerun::blueprint::BlueprintActivation;
+    use rerun::log::LogMsg;
+    let activation = BlueprintActivation { make_active: true, make_default: true };
+    let (catch, caught) = RecordingStreamBuilder::new(APPLICATION_ID).memory()?;
+    layout.blueprint.send(&catch, activation)?;
+    catch.flush_blocking()?;
+    let (mut msgs, mut command) = (Vec::new(), None);
+    for m in caught.take() {
+        match m {
+            LogMsg::BlueprintActivationCommand(c) => command = Some(c),
+            m if m.store_id().is_blueprint() => msgs.push(m),
+            _ => {} // the catching stream's own recording
+        }
+    }
+    let Some(command) = command else {
+        return Ok(layout.blueprint.send(rec, activation)?);
+    };
+    let (eyes, logged) = RecordingStreamBuilder::new(APPLICATION_ID).blueprint().memory()?;
+    eyes.set_time_sequence("blueprint", 0);
+    for id in &layout.views_3d {
+        eyes.log(format!("{id}/EyeControls3D"), &eye(up))?;
+    }
+    eyes.flush_blocking()?;
+    for mut m in logged.take() {
+        if let LogMsg::ArrowMsg(..) = m {
+            m.set_store_id(command.blueprint_id.clone());
+            msgs.push(m);
+        }
+    }
+    rec.send_blueprint(msgs, command);
+    Ok(())
 }
 
 #[cfg(test)]
@@ -572,6 +638,14 @@ mod tests {
         let hfov = 2.0 * (320.0 / k.fx).atan();
         assert!((hfov.to_degrees() - 60.0).abs() < 1e-3);
         assert_eq!((k.cx, k.cy), (320.0, 240.0));
+    }
+
+    #[test]
+    fn every_3d_view_gets_an_eye() {
+        let layout = blueprint(&[]);
+        assert_eq!(layout.views_3d.len(), 3);
+        let paths = &layout.views_3d;
+        assert!(paths.iter().all(|p| p.trim_start_matches('/').starts_with("view/")), "{paths:?}");
     }
 
     #[test]

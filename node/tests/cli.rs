@@ -366,6 +366,24 @@ fn data_build_train_export_info_end_to_end() {
         serde_json::from_slice(&std::fs::read(&json).expect("eval json")).expect("json");
     assert_eq!(v["levels"], serde_json::json!([4096, 16384]));
     assert_eq!(v["dense_input"], "ground-truth");
+    // …and the coarse ground truth through both stages in turn.
+    let o = densepcr(&[
+        "eval",
+        "--checkpoint",
+        e.to_str().expect("utf8"),
+        "--data",
+        d,
+        "--no-emd",
+        "--dense-input",
+        "ground-truth-coarse",
+    ]);
+    assert!(o.status.success(), "{:?}", text(&o));
+    assert!(
+        text(&o).0.contains("first 1024 points through every dense stage")
+            && text(&o).0.contains("F@1% @16384"),
+        "{:?}",
+        text(&o)
+    );
     // The retrieval baseline: every level of the nearest train model's ground truth.
     let o = densepcr(&[
         "eval",

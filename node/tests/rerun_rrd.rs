@@ -295,6 +295,14 @@ fn pypi_reader_sees_entities_counts_points_and_timelines() {
     .into();
     assert_eq!(views, want);
     assert_eq!(views_3d, 3, "one 3-D view per level");
+    // …each with its own eye, framing the object (the viewer's automatic one sits inside flat clouds).
+    let eyes = d["blueprint"]
+        .as_array()
+        .expect("rows")
+        .iter()
+        .filter(|r| r["data"].get("EyeControls3D:position").is_some())
+        .count();
+    assert_eq!(eyes, 3, "an EyeControls3D per 3-D view");
     for n in [1024, 4096, 16384] {
         assert!(queries.contains(&format!("/world/cloud_{n}")), "{queries:?}");
     }
