@@ -15,8 +15,9 @@ use ros2_client::Subscription;
 const DISCOVERY: Duration = Duration::from_secs(10);
 
 /// 100..=199, different per test process (and per test via `offset`), within DDS's 0..=232.
-fn domain(offset: u16) -> u16 {
-    100 + ((std::process::id() as u16).wrapping_add(offset * 37)) % 100
+fn domain(_offset: u16) -> u16 {
+    // A domain no other test process holds (densepcr_tests::dds_domain).
+    densepcr_tests::dds_domain()
 }
 
 fn loopback(domain_id: u16, node_name: &str) -> anyhow::Result<DdsContext> {

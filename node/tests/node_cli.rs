@@ -22,7 +22,8 @@ fn bin() -> Command {
 }
 
 fn domain() -> u16 {
-    100 + (std::process::id() as u16 % 7) * 13 % 100
+    // A domain no other test process holds (densepcr_tests::dds_domain).
+    densepcr_tests::dds_domain()
 }
 
 fn checkpoint() -> PathBuf {
@@ -247,7 +248,7 @@ fn a_node_killed_while_recording_leaves_a_recoverable_bag() {
     let dir = std::env::temp_dir().join(format!("densepcr-node-cli-kill-{}", std::process::id()));
     std::fs::create_dir_all(&dir).expect("tmp dir");
     let bag = dir.join("killed.mcap");
-    let d = domain() + 1;
+    let d = domain();
     let mut child = bin()
         .env("ROS_DOMAIN_ID", d.to_string())
         .args([
@@ -346,7 +347,7 @@ fn the_readme_jpeg_line_and_bag_play_clock_work_as_written() {
     std::fs::remove_dir_all(&dir).ok();
     std::fs::create_dir_all(&dir).expect("tmp dir");
     let (run, clk) = (dir.join("run.mcap"), dir.join("clock.mcap"));
-    let d = (domain() + 3).to_string();
+    let d = domain().to_string();
     let mut node = bin()
         .env("ROS_DOMAIN_ID", &d)
         .args(["node", "--ros-args", "-r", "image/compressed:=/camera/image_raw/compressed"])
@@ -489,7 +490,7 @@ fn feed_images(
 #[test]
 fn shm_echo_sees_the_node_and_its_replacement_after_sigkill() {
     let prefix = format!("densepcr_k9_{}", std::process::id());
-    let d = domain() + 5;
+    let d = domain();
     let start_node = || {
         let mut child = bin()
             .env("ROS_DOMAIN_ID", d.to_string())

@@ -22,8 +22,9 @@ use serde::{Deserialize, Serialize};
 
 const WAIT: Duration = Duration::from_secs(30);
 
-fn domain(offset: u16) -> u16 {
-    100 + ((std::process::id() as u16).wrapping_add(offset * 41)) % 100
+fn domain(_offset: u16) -> u16 {
+    // A domain no other test process holds (densepcr_tests::dds_domain).
+    densepcr_tests::dds_domain()
 }
 
 fn loopback(domain_id: u16, name: &str) -> DdsContext {

@@ -12,6 +12,30 @@ use candle_nn::{VarBuilder, VarMap};
 use densepcr_model::net::checkpoint::{StoredDtype, save};
 use densepcr_model::net::{Config, DensePcr};
 
+/// A DDS domain id (100–199) that no other live process of this machine holds, taken with a
+/// lock file per domain in the temp dir (its content: the holder's pid; a dead holder's file is
+/// taken over). Every call gives another domain, so one test can have several. Test processes
+/// that picked domains from their pid shared one now and then, and a node of one test then
+/// answered another test's listener.
+pub fn dds_domain() -> u16 {
+    use std::io::Write as _;
+    let pid = std::process::id();
+    for i in 0..200u32 {
+        let d = 100 + ((pid + i) % 100) as u16;
+        let path = std::env::temp_dir().join(format!("densepcr-dds-domain-{d}.lock"));
+        if let Ok(mut f) = std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
+            let _ = write!(f, "{pid}");
+            return d;
+        }
+        let holder = std::fs::read_to_string(&path).ok().and_then(|t| t.trim().parse::<u32>().ok());
+        let dead = holder.is_none_or(|h| h != pid && !Path::new(&format!("/proc/{h}")).exists());
+        if dead && i < 100 {
+            let _ = std::fs::remove_file(&path);
+        }
+    }
+    100 + (pid % 100) as u16
+}
+
 /// The repository's root.
 pub fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")

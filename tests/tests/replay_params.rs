@@ -115,9 +115,7 @@ fn replay_with_the_node_arguments_gives_the_live_node_clouds() {
     node_args.push(format!("record:={}", recording.display()));
     let launch = Launch::from_ros_args(&node_args).expect("node arguments");
 
-    // A range no other test uses (the node's tests draw from 100–199, the demo from 120–219,
-    // cli.rs from 60–89): a node on a shared domain could answer this test's listener.
-    let domain = 220 + (std::process::id() % 13) as u16;
+    let domain = densepcr_tests::dds_domain();
     let dds = DdsOptions::default()
         .domain_id(domain)
         .localhost_only(true)
