@@ -499,3 +499,15 @@ pub fn mean_over_categories(per_cat: &BTreeMap<String, MeanMetrics>) -> MeanMetr
         f2: mean(|m| m.f2),
     }
 }
+
+/// p-th percentile (0..=100) by nearest rank; `None` when empty. Latency reports and loss-curve
+/// smoothing both use it.
+pub fn percentile(values: &[f64], p: f64) -> Option<f64> {
+    if values.is_empty() {
+        return None;
+    }
+    let mut v = values.to_vec();
+    v.sort_by(f64::total_cmp);
+    let rank = ((p / 100.0) * v.len() as f64).ceil() as usize;
+    Some(v[rank.clamp(1, v.len()) - 1])
+}

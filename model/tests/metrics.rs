@@ -9,7 +9,7 @@ use densepcr_model::Point;
 use densepcr_model::metrics::{
     CloudMetrics, EmdSolver, EvalOptions, IcpMode, IcpOptions, RigidTransform, best_fit_transform,
     chamfer_x100, evaluate, fscore, icp, icp_align, jacobi_eigen_sym4, mean_over_categories,
-    per_category_means, renormalise_box, renormalise_unit_box,
+    per_category_means, percentile, renormalise_box, renormalise_unit_box,
 };
 
 fn random_rotation(rng: &mut Rng, max_angle: f64) -> [[f64; 3]; 3] {
@@ -269,4 +269,13 @@ fn fscore_matches_brute_force() {
         (m.f1 - fscore(&g, &p, 0.01).unwrap()).abs() < 1e-12
             && (m.f2 - fscore(&g, &p, 0.02).unwrap()).abs() < 1e-12
     );
+}
+
+#[test]
+fn percentiles_by_nearest_rank() {
+    let v = [5.0, 1.0, 3.0, 2.0, 4.0];
+    assert_eq!(percentile(&v, 50.0), Some(3.0));
+    assert_eq!(percentile(&v, 100.0), Some(5.0));
+    assert_eq!(percentile(&v, 0.0), Some(1.0));
+    assert_eq!(percentile(&[], 50.0), None);
 }

@@ -7,6 +7,7 @@
 use std::collections::BTreeMap;
 use std::time::{Duration, Instant};
 
+use densepcr_model::metrics::percentile;
 use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
 use densepcr_msgs::std_msgs::Header;
@@ -50,17 +51,6 @@ pub struct Stats {
     window_frames_in: u64,
     window_rejected: u64,
     last_input: Option<Instant>,
-}
-
-/// p-th percentile (0..=100) by nearest rank; `None` when empty.
-pub fn percentile(values: &[f64], p: f64) -> Option<f64> {
-    if values.is_empty() {
-        return None;
-    }
-    let mut v = values.to_vec();
-    v.sort_by(f64::total_cmp);
-    let rank = ((p / 100.0) * v.len() as f64).ceil() as usize;
-    Some(v[rank.clamp(1, v.len()) - 1])
 }
 
 /// now − `stamp` in ms (negative when the stamp is in the future).
@@ -299,15 +289,6 @@ mod tests {
         );
         assert!(s.set_graph(1, &[(1024, 1)]).expect("back").contains("1 publisher(s), was 0"));
         assert_eq!(s.report("densepcr", Time::default()).status[0].level, DiagnosticStatus::OK);
-    }
-
-    #[test]
-    fn percentiles_by_nearest_rank() {
-        let v = [5.0, 1.0, 3.0, 2.0, 4.0];
-        assert_eq!(percentile(&v, 50.0), Some(3.0));
-        assert_eq!(percentile(&v, 100.0), Some(5.0));
-        assert_eq!(percentile(&v, 0.0), Some(1.0));
-        assert_eq!(percentile(&[], 50.0), None);
     }
 
     #[test]

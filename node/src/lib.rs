@@ -1,25 +1,21 @@
-//! The densepcr application: the reconstruction pipeline and its sources and sinks.
-//! The `densepcr` binary (`src/main.rs`) is a thin command-line layer over this.
+//! The densepcr runtime: the reconstruction pipeline, its one input path, the node's parameters
+//! and launch arguments, and the sinks (DDS, iceoryx2, MCAP, Rerun) with the node's diagnostics.
+//! The `densepcr` binary's subcommands (`src/cmd/`, and the ML tools of `densepcr-ml`) sit on it.
 #![forbid(unsafe_code)]
 
-pub mod bag_cmd;
-pub mod curves;
 pub mod dds;
-pub mod iox2;
-pub mod mailbox;
-pub mod mcap_sink;
-pub mod pipeline;
-pub mod pointfile;
-pub mod reexec;
-pub mod replay_cmd;
-/// `--ros-args` with rcl's rules: its own crate (`node/ros-args`), which `fuzz` shares.
-pub use densepcr_ros_args as ros_args;
 pub mod diagnostics;
 pub mod input;
+pub mod iox2;
 pub mod launch;
+pub mod mailbox;
+pub mod mcap_sink;
 pub mod params;
+pub mod pipeline;
+pub mod pointfile;
 #[cfg(feature = "rerun")]
 pub mod rerun_sink;
 pub mod ros_node;
 pub mod rosout_log;
-pub mod shm_echo;
+/// `--ros-args` with rcl's rules: its own crate (`node/ros-args`), which `fuzz` shares.
+pub use densepcr_ros_args as ros_args;

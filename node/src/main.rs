@@ -3,18 +3,11 @@
 
 use std::process::ExitCode;
 
-use clap::{Args, Parser, Subcommand, parser::ValueSource};
+use clap::{Parser, Subcommand, parser::ValueSource};
 
-mod average_cmd;
-mod data_cmd;
-mod demo_cmd;
-mod eval_cmd;
-mod infer_cmd;
-mod info;
-mod node_cmd;
-mod progress;
-mod sample_cmd;
-mod train_cmd;
+mod cmd;
+
+use densepcr_ml::{average, curves, data, eval, info, sample_bag, train};
 
 /// Dense 3D point clouds from one camera image (DensePCR), as a ROS 2 node.
 ///
@@ -30,81 +23,40 @@ struct Cli {
 #[derive(Debug, Subcommand)]
 enum Command {
     /// Run the whole product once on the shipped model and sample bag (loopback only).
-    Demo(demo_cmd::DemoArgs),
+    Demo(cmd::demo::DemoArgs),
     /// Run the ROS 2 node: `densepcr node --ros-args -r image:=/camera/image_raw -p ...`.
-    Node(NodeArgs),
+    Node(cmd::node::NodeArgs),
     /// Reconstruct clouds from image files.
-    Infer(infer_cmd::InferArgs),
+    Infer(cmd::infer::InferArgs),
     /// Replay the images of an MCAP bag through the pipeline into a new bag (no DDS).
-    Replay(densepcr_node::replay_cmd::ReplayArgs),
+    Replay(cmd::replay::ReplayArgs),
     /// rosbag2-compatible MCAP tools.
     #[command(subcommand)]
-    Bag(densepcr_node::bag_cmd::BagCommand),
+    Bag(cmd::bag::BagCommand),
     /// Build training data from meshes.
     #[command(subcommand)]
     Data(DataCommand),
     /// Train DensePCR or the PSGN-FC baseline (one stage of the paper's schedule, resumable).
-    Train(train_cmd::TrainArgs),
+    Train(train::TrainArgs),
     /// Average the weights of a run's snapshots (training states or checkpoints) into one
     /// checkpoint: `densepcr average snapshots/*.safetensors -o averaged.safetensors`.
-    Average(average_cmd::AverageArgs),
+    Average(average::AverageArgs),
     /// Plot the loss curves of `train --log` CSV files as one PNG (a panel per stage).
-    Curves(CurvesArgs),
+    Curves(curves::CurvesArgs),
     /// Evaluate a checkpoint (CD×100, EMD×100 per level and category).
-    Eval(eval_cmd::EvalArgs),
+    Eval(eval::EvalArgs),
     /// Print a model configuration's parameter counts, or a checkpoint's provenance.
     Info(info::InfoArgs),
     /// Print rate, latency and point counts of the node's iceoryx2 clouds.
-    ShmEcho(densepcr_node::shm_echo::ShmEchoArgs),
-}
-
-#[derive(Debug, Args)]
-struct NodeArgs {
-    /// ROS arguments as rcl parses them: `--ros-args -r from:=to -p name:=value --params-file F`.
-    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
-    ros_args: Vec<String>,
-}
-
-#[derive(Debug, Args)]
-struct CurvesArgs {
-    /// CSV logs written by `densepcr train --log`.
-    #[arg(required = true)]
-    logs: Vec<std::path::PathBuf>,
-    /// The PNG to write.
-    #[arg(short, long, default_value = "curves.png")]
-    out: std::path::PathBuf,
+    ShmEcho(cmd::shm_echo::ShmEchoArgs),
 }
 
 #[derive(Debug, Subcommand)]
 enum DataCommand {
     /// Build the point and image cache from meshes (Sweet Home 3D, a mesh folder, procedural).
-    Build(data_cmd::DataBuildArgs),
+    Build(data::DataBuildArgs),
     /// Write a small camera bag of rendered test-split objects (raw, JPEG, camera_info).
-    SampleBag(sample_cmd::SampleBagArgs),
-}
-
-fn curves(args: &CurvesArgs) -> anyhow::Result<()> {
-    let curves = densepcr_node::curves::read_logs(&args.logs)?;
-    densepcr_node::curves::plot(&curves, &args.out)?;
-    for c in &curves {
-        let last = c.rows.last();
-        println!(
-            "{} {}: {} steps, {:.2} h, last loss {:.5}{}",
-            c.label,
-            c.stage,
-            c.rows.len(),
-            c.hours(),
-            last.map_or(f64::NAN, |r| r.loss),
-            c.rows
-                .iter()
-                .rev()
-                .find_map(|r| r.val_loss)
-                .map(|v| format!(", last validation loss {v:.5}"))
-                .unwrap_or_default()
-        );
-    }
-    println!("wrote {}", args.out.display());
-    Ok(())
+    SampleBag(sample_bag::SampleBagArgs),
 }
 
 fn main() -> ExitCode {
@@ -121,18 +73,21 @@ fn main() -> ExitCode {
                 .is_some_and(|s| s == ValueSource::CommandLine);
             report(info::run(&args, given))
         }
-        Command::Demo(args) => report_code(demo_cmd::run(&args)),
-        Command::Node(args) => report(node_cmd::run(&args.ros_args)),
-        Command::Infer(args) => report(infer_cmd::run(&args)),
-        Command::Replay(args) => report_code(densepcr_node::replay_cmd::run(args)),
-        Command::Bag(b) => report_code(densepcr_node::bag_cmd::run(b)),
-        Command::Data(DataCommand::Build(args)) => report(data_cmd::run(&args)),
-        Command::Data(DataCommand::SampleBag(args)) => report(sample_cmd::run(&args)),
-        Command::Train(args) => report(train_cmd::run(&args)),
-        Command::Eval(args) => report(eval_cmd::run(&args)),
-        Command::Curves(args) => report(curves(&args)),
-        Command::Average(args) => report(average_cmd::run(&args)),
-        Command::ShmEcho(args) => report_code(densepcr_node::shm_echo::run(args)),
+        Command::Demo(args) => report_code(cmd::demo::run(&args)),
+        Command::Node(args) => report(cmd::node::run(&args.ros_args)),
+        Command::Infer(args) => report(cmd::infer::run(&args)),
+        Command::Replay(args) => report_code(cmd::replay::run(args)),
+        Command::Bag(b) => report_code(cmd::bag::run(b)),
+        Command::Data(DataCommand::Build(args)) => report(data::run(&args)),
+        Command::Data(DataCommand::SampleBag(args)) => report(sample_bag::run(&args)),
+        Command::Train(args) => {
+            cmd::reexec::with_env(train::MALLOC_ENV[0].0, &train::MALLOC_ENV);
+            report(train::run(&args))
+        }
+        Command::Eval(args) => report(eval::run(&args)),
+        Command::Curves(args) => report(curves::run(&args)),
+        Command::Average(args) => report(average::run(&args)),
+        Command::ShmEcho(args) => report_code(cmd::shm_echo::run(args)),
     }
 }
 
@@ -157,17 +112,26 @@ fn report(result: anyhow::Result<()>) -> ExitCode {
 
 #[cfg(test)]
 mod readme_commands {
-    //! Every `densepcr …` command line in the README's shell blocks is a valid command line:
+    //! Every `densepcr …` command line in the shell blocks of the README and the reference docs
+    //! (`docs/*.md`) is a valid command line:
     //! clap accepts its subcommand and flags, and a node line's `--ros-args` parse (remaps,
     //! parameters, params file) into valid node parameters. Running each for real needs hours
     //! (training) or peers (a camera); those runs are covered by the integration tests.
     #![allow(clippy::expect_used, clippy::unwrap_used)] // test code: a panic is a failed test
     use super::*;
 
-    /// The command lines of the README's `sh` blocks that run `densepcr`, with continuation
+    /// The documents whose `sh` blocks are checked, by name.
+    const DOCS: [(&str, &str); 5] = [
+        ("README.md", include_str!("../../README.md")),
+        ("docs/node.md", include_str!("../../docs/node.md")),
+        ("docs/bags.md", include_str!("../../docs/bags.md")),
+        ("docs/training.md", include_str!("../../docs/training.md")),
+        ("docs/wire.md", include_str!("../../docs/wire.md")),
+    ];
+
+    /// The command lines of a document's `sh` blocks that run `densepcr`, with continuation
     /// lines joined, comments dropped, and `cargo run … --` replaced by the binary's name.
-    fn readme_lines() -> Vec<String> {
-        let readme = include_str!("../../README.md");
+    fn readme_lines(readme: &str) -> Vec<String> {
         let mut out = Vec::new();
         let mut in_sh = false;
         let mut pending = String::new();
@@ -254,9 +218,13 @@ mod readme_commands {
 
     #[test]
     fn every_readme_command_line_parses() {
-        let lines = readme_lines();
+        let lines = readme_lines(DOCS[0].1);
         // The README's blocks: the first lines, sample bag, node, shm-echo, bags, training.
         assert!(lines.len() >= 20, "found only {} densepcr lines: {lines:#?}", lines.len());
+        let docs: Vec<String> = DOCS[1..].iter().flat_map(|(_, text)| readme_lines(text)).collect();
+        assert!(docs.len() >= 10, "found only {} densepcr lines in docs/: {docs:#?}", docs.len());
+        let readme_lines = lines.len();
+        let lines: Vec<String> = lines.into_iter().chain(docs).collect();
         let dir = std::env::temp_dir().join(format!("densepcr-readme-{}", std::process::id()));
         std::fs::create_dir_all(&dir).expect("tmp");
         let params = dir.join("densepcr.yaml");
@@ -295,12 +263,18 @@ mod readme_commands {
                     .unwrap_or_else(|e| panic!("{line}: parameters of {fqn}: {e}"));
             }
         }
+        let readme_seen: std::collections::BTreeSet<String> =
+            lines[..readme_lines].iter().filter_map(|l| words(l).get(1).cloned()).collect();
         for cmd in [
             "demo", "node", "bag", "replay", "data", "train", "curves", "eval", "infer", "info",
             "shm-echo",
         ] {
-            assert!(seen.contains(cmd), "the README shows no `densepcr {cmd}` command: {seen:?}");
+            assert!(
+                readme_seen.contains(cmd),
+                "the README shows no `densepcr {cmd}` command: {readme_seen:?}"
+            );
         }
+        assert!(seen.contains("average"), "no doc shows `densepcr average`: {seen:?}");
         std::fs::remove_dir_all(&dir).ok();
     }
 }

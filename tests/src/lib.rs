@@ -18,10 +18,20 @@ use densepcr_model::net::{Config, DensePcr};
 /// that picked domains from their pid shared one now and then, and a node of one test then
 /// answered another test's listener.
 pub fn dds_domain() -> u16 {
+    dds_domain_in(100..200)
+}
+
+/// [`dds_domain`] from `range`. The tests with Cyclone DDS or Fast DDS peers take theirs from
+/// 2..100: those stacks give up when a port of their domain is taken, and above domain 101 a
+/// domain's ports (7400 + 250 × domain and up) fall into Linux's ephemeral range (32768–60999),
+/// where any outgoing socket may hold one.
+pub fn dds_domain_in(range: std::ops::Range<u16>) -> u16 {
     use std::io::Write as _;
     let pid = std::process::id();
-    for i in 0..200u32 {
-        let d = 100 + ((pid + i) % 100) as u16;
+    let span = u32::from(range.end - range.start).max(1);
+    let pick = |i: u32| range.start + ((pid + i) % span) as u16;
+    for i in 0..2 * span {
+        let d = pick(i);
         let path = std::env::temp_dir().join(format!("densepcr-dds-domain-{d}.lock"));
         if let Ok(mut f) = std::fs::OpenOptions::new().write(true).create_new(true).open(&path) {
             let _ = write!(f, "{pid}");
@@ -29,11 +39,11 @@ pub fn dds_domain() -> u16 {
         }
         let holder = std::fs::read_to_string(&path).ok().and_then(|t| t.trim().parse::<u32>().ok());
         let dead = holder.is_none_or(|h| h != pid && !Path::new(&format!("/proc/{h}")).exists());
-        if dead && i < 100 {
+        if dead && i < span {
             let _ = std::fs::remove_file(&path);
         }
     }
-    100 + (pid % 100) as u16
+    pick(0)
 }
 
 /// The repository's root.

@@ -24,7 +24,8 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
         .args(["demo", "--out"])
         .arg(&out)
         .current_dir(repo())
-        .env_remove("ROS_DOMAIN_ID")
+        // A domain no other test holds (the demo's default derives one from its pid).
+        .env("ROS_DOMAIN_ID", densepcr_tests::dds_domain().to_string())
         .output()
         .expect("run densepcr demo");
     let stdout = String::from_utf8_lossy(&run.stdout);

@@ -40,11 +40,10 @@ const LEVELS: [usize; 3] = [1024, 4096, 16384];
 const PEER_TIMEOUT: Duration = Duration::from_secs(90);
 const GRACE: Duration = Duration::from_secs(30);
 
-/// 2..=100 (clear of Linux's ephemeral ports and of the 100..=219 the other DDS tests and the
-/// demo draw from, but for 100), by process id; `offset` 0, 1 or 2 keeps the three tests of
-/// this file apart even when nextest runs them at once in neighbouring processes.
-fn domain(offset: u16) -> u16 {
-    2 + ((std::process::id() / 3) % 33) as u16 * 3 + offset % 3
+/// A domain of its own per test (lock files shared with every DDS test), below the ephemeral
+/// port range the Python peers' stacks cannot share.
+fn domain() -> u16 {
+    common::dds_domain_in(2..100)
 }
 
 fn py_dir() -> PathBuf {
@@ -204,7 +203,7 @@ fn level<'a>(clouds: &[&'a Value], n: usize, stamp: [u64; 2], frame_id: &str) ->
 #[test]
 fn cyclone_dds_sends_images_and_receives_every_level_with_ros_type_names() {
     let Some(python) = common::venv_python("interop") else { return };
-    let d = domain(0);
+    let d = domain();
     let dir = scratch("cyclone");
     let node = start_node(d, &common::random_checkpoint(&dir.join("model.safetensors")));
 
@@ -263,7 +262,7 @@ fn cyclone_dds_sends_images_and_receives_every_level_with_ros_type_names() {
 #[test]
 fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
     let Some(python) = common::venv_python("interop") else { return };
-    let d = domain(1);
+    let d = domain();
     let dir = scratch("rclpy");
     let ck = common::random_checkpoint(&dir.join("model.safetensors"));
     let node = start_node(d, &ck);
@@ -406,7 +405,7 @@ fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
 #[test]
 fn the_readme_rclpy_example_works_as_written() {
     let Some(python) = common::venv_python("interop") else { return };
-    let d = domain(2);
+    let d = domain();
     let dir = scratch("readme");
     let ck = common::random_checkpoint(&dir.join("model.safetensors"));
     let params = NodeParams {

@@ -15,10 +15,10 @@ use std::time::{Duration, Instant};
 use anyhow::{Context as _, Result, bail};
 use clap::Args;
 use densepcr_bags::{Bag, Payload};
+use densepcr_model::metrics::percentile;
 use densepcr_msgs::cloud::points_from_point_cloud2;
 use densepcr_msgs::sensor_msgs::{CompressedImage, Image, PointCloud2};
 use densepcr_node::dds::{DdsContext, DdsOptions, cloud_qos};
-use densepcr_node::diagnostics::percentile;
 use densepcr_node::input::{InputImage, InputSettings, prepare};
 use densepcr_node::params::{ImageReliability, NodeParams, Transport};
 use densepcr_node::ros_node::{NodeConfig, RunningNode, resolve_checkpoint};
@@ -451,7 +451,7 @@ fn write_preview(
     if levels.len() != sizes.len() {
         return Ok(false);
     }
-    crate::infer_cmd::preview(&prepared.crop, &levels)
+    super::infer::preview(&prepared.crop, &levels)
         .save(png)
         .with_context(|| format!("writing {}", png.display()))?;
     Ok(true)

@@ -9,9 +9,10 @@ use std::path::{Path, PathBuf};
 use std::sync::OnceLock;
 
 use anyhow::{Context, Result, anyhow, bail};
+use clap::Args;
 use plotters::prelude::*;
 
-use crate::diagnostics::percentile;
+use densepcr_model::metrics::percentile;
 
 /// One logged step.
 #[derive(Debug, Clone, PartialEq)]
@@ -106,6 +107,42 @@ const FONT_PATHS: &[&str] = &[
     "/usr/share/fonts/truetype/noto/NotoSans-Regular.ttf",
     "/Library/Fonts/Arial.ttf",
 ];
+
+/// `densepcr curves`: the options.
+#[derive(Debug, Args)]
+pub struct CurvesArgs {
+    /// CSV logs written by `densepcr train --log`.
+    #[arg(required = true)]
+    pub logs: Vec<PathBuf>,
+    /// The PNG to write.
+    #[arg(short, long, default_value = "curves.png")]
+    pub out: PathBuf,
+}
+
+/// `densepcr curves`: plots the logs and prints one summary line per (log, stage).
+pub fn run(args: &CurvesArgs) -> Result<()> {
+    let curves = read_logs(&args.logs)?;
+    plot(&curves, &args.out)?;
+    for c in &curves {
+        let last = c.rows.last();
+        println!(
+            "{} {}: {} steps, {:.2} h, last loss {:.5}{}",
+            c.label,
+            c.stage,
+            c.rows.len(),
+            c.hours(),
+            last.map_or(f64::NAN, |r| r.loss),
+            c.rows
+                .iter()
+                .rev()
+                .find_map(|r| r.val_loss)
+                .map(|v| format!(", last validation loss {v:.5}"))
+                .unwrap_or_default()
+        );
+    }
+    println!("wrote {}", args.out.display());
+    Ok(())
+}
 
 /// plotters' text needs a font; the first usable one is registered once per process.
 fn ensure_font() -> Result<()> {

@@ -4,10 +4,18 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 
 use anyhow::{Context, Result, bail};
+use clap::Args;
 use densepcr_node::dds::DdsOptions;
 use densepcr_node::launch::Launch;
 use densepcr_node::ros_args::{self, RosArgs, Severity};
 use densepcr_node::ros_node::{NodeConfig, run_until};
+
+#[derive(Debug, Args)]
+pub struct NodeArgs {
+    /// ROS arguments as rcl parses them: `--ros-args -r from:=to -p name:=value --params-file F`.
+    #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
+    pub ros_args: Vec<String>,
+}
 
 /// The console filter: `RUST_LOG` wins, else `--log-level`, else info; the DDS stack's own
 /// chatter is kept at warn.
@@ -76,7 +84,7 @@ pub fn config(args: &[String]) -> Result<NodeConfig> {
 /// (BENCHMARKS.md). glibc reads `MALLOC_ARENA_MAX` only when a process starts, so the node
 /// re-executes itself once with it set, unless the user set it (then it is left alone).
 fn exec_with_two_malloc_arenas() {
-    densepcr_node::reexec::with_env("MALLOC_ARENA_MAX", &[("MALLOC_ARENA_MAX", "2")]);
+    super::reexec::with_env("MALLOC_ARENA_MAX", &[("MALLOC_ARENA_MAX", "2")]);
 }
 
 pub fn run(args: &[String]) -> Result<()> {

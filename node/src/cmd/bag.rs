@@ -21,7 +21,7 @@ use densepcr_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2
 use ros2_client::qos::{Durability, History, Liveliness, Reliability, WhenFull};
 use ros2_client::{Publisher, QosProfile, Subscription};
 
-use crate::dds::DdsContext;
+use densepcr_node::dds::DdsContext;
 
 /// How much one bag record may make the reader hold: a bag is input, and a damaged or hostile
 /// one must not be able to claim gigabytes.

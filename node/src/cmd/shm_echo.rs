@@ -15,7 +15,7 @@ use iceoryx2::prelude::*;
 use iceoryx2::service::builder::publish_subscribe::PublishSubscribeOpenError;
 use iceoryx2::service::static_config::messaging_pattern::MessagingPattern as StaticPattern;
 
-use crate::iox2::{DEFAULT_PREFIX, Iox2Service, create_node, service_name};
+use densepcr_node::iox2::{DEFAULT_PREFIX, Iox2Service, create_node, service_name};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct ShmEchoArgs {

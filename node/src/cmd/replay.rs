@@ -19,10 +19,10 @@ use densepcr_bags::write::Compression;
 use densepcr_bags::{Payload, WriterOptions};
 use densepcr_model::net::checkpoint::Checkpoint;
 
-use crate::input::{InputImage, InputSettings, prepare};
-use crate::launch::Launch;
-use crate::mcap_sink::McapRecorder;
-use crate::pipeline::Pipeline;
+use densepcr_node::input::{InputImage, InputSettings, prepare};
+use densepcr_node::launch::Launch;
+use densepcr_node::mcap_sink::McapRecorder;
+use densepcr_node::pipeline::Pipeline;
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
@@ -41,7 +41,7 @@ pub struct ReplayArgs {
     #[arg(long, default_value = "zstd")]
     pub compression: Compression,
     #[command(flatten)]
-    pub limits: crate::bag_cmd::ReadLimits,
+    pub limits: super::bag::ReadLimits,
     /// The node's ROS arguments, last on the line as rcl takes them: `--ros-args -p roi:=[…]
     /// -p levels:=[1024] -p transform:=[…] -p frame_id:=… --params-file F -r __ns:=/robot`.
     /// The frames are processed as `densepcr node` with these arguments would process them.
@@ -74,7 +74,7 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<ExitCode> {
 
 pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     let start = Instant::now();
-    let bag = crate::bag_cmd::open_bag(&args.input, args.limits)?;
+    let bag = super::bag::open_bag(&args.input, args.limits)?;
     for f in &bag.files {
         if let Some(stop) = &f.stop {
             tracing::warn!(
@@ -117,7 +117,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     };
     let topic_name = bag.topics[topic].name.clone();
     let input_qos = bag.topics[topic].qos.clone().unwrap_or_default();
-    let path = crate::ros_node::resolve_checkpoint(
+    let path = densepcr_node::ros_node::resolve_checkpoint(
         args.checkpoint.clone().or_else(|| launch.params.checkpoint_path()),
     )?;
     let ck =

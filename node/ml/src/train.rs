@@ -225,7 +225,6 @@ pub const MALLOC_ENV: [(&str, &str); 3] = [
 ];
 
 pub fn run(args: &TrainArgs) -> Result<()> {
-    densepcr_node::reexec::with_env(MALLOC_ENV[0].0, &MALLOC_ENV);
     let cfg = Config::preset(&args.config).with_context(|| {
         format!("unknown config {:?}; presets: {}", args.config, Config::PRESETS.join(", "))
     })?;
@@ -339,8 +338,8 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         args.plot.clone().or_else(|| args.log.as_ref().map(|l| l.with_extension("png")));
     let redraw = || -> Result<()> {
         let (Some(log), Some(png)) = (&args.log, &plot_path) else { return Ok(()) };
-        let curves = densepcr_node::curves::read_logs(std::slice::from_ref(log))?;
-        densepcr_node::curves::plot(&curves, png)
+        let curves = crate::curves::read_logs(std::slice::from_ref(log))?;
+        crate::curves::plot(&curves, png)
     };
     let val_source = validation.as_mut().map(|v| v as &mut dyn BatchSource);
     let meta = train_with_validation(&model, &varmap, &mut source, val_source, &opts, |r| {
