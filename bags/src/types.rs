@@ -7,6 +7,7 @@ use densepcr_msgs::diagnostic_msgs::DiagnosticArray;
 use densepcr_msgs::rosgraph_msgs::Clock;
 use densepcr_msgs::schema::schema_text;
 use densepcr_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2};
+use densepcr_msgs::vision_msgs::{Detection2DArray, Detection3DArray};
 
 /// A top-level type that can be a topic in our bags.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -17,16 +18,20 @@ pub enum Kind {
     CameraInfo,
     DiagnosticArray,
     Clock,
+    Detection2DArray,
+    Detection3DArray,
 }
 
 impl Kind {
-    pub const ALL: [Kind; 6] = [
+    pub const ALL: [Kind; 8] = [
         Kind::Image,
         Kind::CompressedImage,
         Kind::PointCloud2,
         Kind::CameraInfo,
         Kind::DiagnosticArray,
         Kind::Clock,
+        Kind::Detection2DArray,
+        Kind::Detection3DArray,
     ];
 
     pub fn type_name(self) -> String {
@@ -37,6 +42,8 @@ impl Kind {
             Kind::CameraInfo => CameraInfo::type_name(),
             Kind::DiagnosticArray => DiagnosticArray::type_name(),
             Kind::Clock => Clock::type_name(),
+            Kind::Detection2DArray => Detection2DArray::type_name(),
+            Kind::Detection3DArray => Detection3DArray::type_name(),
         }
     }
 
@@ -48,11 +55,14 @@ impl Kind {
             Kind::CameraInfo => schema_text::<CameraInfo>(),
             Kind::DiagnosticArray => schema_text::<DiagnosticArray>(),
             Kind::Clock => schema_text::<Clock>(),
+            Kind::Detection2DArray => schema_text::<Detection2DArray>(),
+            Kind::Detection3DArray => schema_text::<Detection3DArray>(),
         }
     }
 
     /// The RIHS01 type description hash rosbag2 stores as `topic_type_hash` (Jazzy's
-    /// `share/<pkg>/msg/<Type>.json`; a test checks them against the msgs fixtures).
+    /// `share/<pkg>/msg/<Type>.json`; for vision_msgs, which ships no such file on PyPI,
+    /// rosbags' `hash_rihs01`; a test checks them all against the msgs fixtures).
     pub fn type_hash(self) -> &'static str {
         match self {
             Kind::Image => {
@@ -72,6 +82,12 @@ impl Kind {
             }
             Kind::Clock => {
                 "RIHS01_692f7a66e93a3c83e71765d033b60349ba68023a8c689a79e48078bcb5c58564"
+            }
+            Kind::Detection2DArray => {
+                "RIHS01_214274120007f4a683866481336b70310268cfa107aebe9d594a6acf75bda968"
+            }
+            Kind::Detection3DArray => {
+                "RIHS01_793f5eab9595ac1c0da07873cc859db42eae51f0ee76056db8562515d830e018"
             }
         }
     }
@@ -99,6 +115,8 @@ pub enum Payload {
     CameraInfo(CameraInfo),
     DiagnosticArray(DiagnosticArray),
     Clock(Clock),
+    Detection2DArray(Detection2DArray),
+    Detection3DArray(Detection3DArray),
 }
 
 impl Payload {
@@ -115,6 +133,12 @@ impl Payload {
                 Payload::DiagnosticArray(cdr::decode_limited(bytes, max_bytes)?)
             }
             Kind::Clock => Payload::Clock(cdr::decode_limited(bytes, max_bytes)?),
+            Kind::Detection2DArray => {
+                Payload::Detection2DArray(cdr::decode_limited(bytes, max_bytes)?)
+            }
+            Kind::Detection3DArray => {
+                Payload::Detection3DArray(cdr::decode_limited(bytes, max_bytes)?)
+            }
         })
     }
 
@@ -126,6 +150,8 @@ impl Payload {
             Payload::CameraInfo(_) => Kind::CameraInfo,
             Payload::DiagnosticArray(_) => Kind::DiagnosticArray,
             Payload::Clock(_) => Kind::Clock,
+            Payload::Detection2DArray(_) => Kind::Detection2DArray,
+            Payload::Detection3DArray(_) => Kind::Detection3DArray,
         }
     }
 
@@ -137,6 +163,8 @@ impl Payload {
             Payload::CameraInfo(m) => cdr::encode(m),
             Payload::DiagnosticArray(m) => cdr::encode(m),
             Payload::Clock(m) => cdr::encode(m),
+            Payload::Detection2DArray(m) => cdr::encode(m),
+            Payload::Detection3DArray(m) => cdr::encode(m),
         }
     }
 }
@@ -169,6 +197,8 @@ bag_message!(PointCloud2, |m| m.header.stamp);
 bag_message!(CameraInfo, |m| m.header.stamp);
 bag_message!(DiagnosticArray, |m| m.header.stamp);
 bag_message!(Clock, |m| m.clock);
+bag_message!(Detection2DArray, |m| m.header.stamp);
+bag_message!(Detection3DArray, |m| m.header.stamp);
 
 /// Nanoseconds of a stamp as an MCAP timestamp (stamps before the epoch clamp to 0).
 pub fn stamp_nanos(t: Time) -> u64 {

@@ -48,6 +48,18 @@ fn expected(frames: u64, points: usize) -> Vec<(String, u64, u64, String)> {
             stamp,
             sha256(&cdr::encode(&clock).expect("cdr")),
         ));
+        v.push((
+            "/detections".into(),
+            log_time(i) + 5,
+            stamp,
+            sha256(&cdr::encode(&detections(i)).expect("cdr")),
+        ));
+        v.push((
+            "/densepcr/detections_3d".into(),
+            log_time(i) + 6,
+            stamp,
+            sha256(&cdr::encode(&detections_3d(i)).expect("cdr")),
+        ));
     }
     v
 }
@@ -142,6 +154,6 @@ fn bag_directory_with_metadata_yaml_opens_in_rosbags() {
     let summary = w.finish().expect("finish");
     assert!(dir.join("metadata.yaml").exists());
     assert!(dir.join("recording_0.mcap").exists());
-    assert_eq!(summary.messages, 20);
+    assert_eq!(summary.messages, 28);
     check(&read_with_python(&py, &dir), 4, 100, "zstd");
 }

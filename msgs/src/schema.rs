@@ -12,11 +12,16 @@ use std::collections::{BTreeSet, HashSet};
 use crate::RosMessage;
 use crate::builtin_interfaces::Time;
 use crate::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
+use crate::geometry_msgs::{Point, Pose, PoseWithCovariance, Quaternion, Vector3};
 use crate::rosgraph_msgs::Clock;
 use crate::sensor_msgs::{
     CameraInfo, CompressedImage, Image, PointCloud2, PointField, RegionOfInterest,
 };
 use crate::std_msgs::Header;
+use crate::vision_msgs::{
+    BoundingBox2D, BoundingBox3D, Detection2D, Detection2DArray, Detection3D, Detection3DArray,
+    ObjectHypothesis, ObjectHypothesisWithPose, Point2D, Pose2D,
+};
 
 /// The delimiter line rosbag2 writes before each dependency.
 pub const DELIMITER: &str =
@@ -37,7 +42,7 @@ pub enum SchemaError {
 }
 
 /// Every type this crate embeds: (`pkg/Type`, verbatim `.msg` text).
-pub fn embedded() -> [(String, &'static str); 12] {
+pub fn embedded() -> [(String, &'static str); 27] {
     fn entry<M: RosMessage>() -> (String, &'static str) {
         (format!("{}/{}", M::PACKAGE, M::NAME), M::MSG_TEXT)
     }
@@ -54,6 +59,21 @@ pub fn embedded() -> [(String, &'static str); 12] {
         entry::<DiagnosticStatus>(),
         entry::<KeyValue>(),
         entry::<Clock>(),
+        entry::<Point>(),
+        entry::<Quaternion>(),
+        entry::<Pose>(),
+        entry::<PoseWithCovariance>(),
+        entry::<Vector3>(),
+        entry::<Point2D>(),
+        entry::<Pose2D>(),
+        entry::<BoundingBox2D>(),
+        entry::<ObjectHypothesis>(),
+        entry::<ObjectHypothesisWithPose>(),
+        entry::<Detection2D>(),
+        entry::<Detection2DArray>(),
+        entry::<BoundingBox3D>(),
+        entry::<Detection3D>(),
+        entry::<Detection3DArray>(),
     ]
 }
 

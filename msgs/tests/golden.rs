@@ -95,6 +95,51 @@ fn golden_clock() {
 }
 
 #[test]
+fn golden_geometry() {
+    check("point", point());
+    check("quaternion", quaternion());
+    check("vector3", vector3());
+    check("pose", pose());
+    check("pose_with_covariance", pose_cov(0.5));
+}
+
+#[test]
+fn golden_vision_2d() {
+    use densepcr_msgs::vision_msgs::{Detection2DArray, ObjectHypothesis, Point2D, Pose2D};
+    check("point2d", Point2D { x: 160.5, y: 120.25 });
+    check("pose2d", Pose2D { position: Point2D { x: 1.0, y: 2.0 }, theta: -0.75 });
+    check("bounding_box2d", bbox2d(160.5, 120.25, 64.0, 48.5));
+    check("object_hypothesis", ObjectHypothesis { class_id: "chair".into(), score: 0.875 });
+    check("object_hypothesis_with_pose", hypothesis("56", 0.875, 0.25));
+    check(
+        "detection2d",
+        detection2d(
+            "camera_optical_frame",
+            vec![hypothesis("56", 0.875, 0.0)],
+            bbox2d(10.0, 20.0, 30.0, 40.0),
+            "a",
+        ),
+    );
+    check("detection2d_array", detection2d_array());
+    check(
+        "detection2d_array_empty",
+        Detection2DArray { header: header(5, 6, "camera_optical_frame"), detections: vec![] },
+    );
+}
+
+#[test]
+fn golden_vision_3d() {
+    use densepcr_msgs::vision_msgs::Detection3DArray;
+    check("bounding_box3d", bbox3d());
+    check("detection3d", detection3d(vec![hypothesis("56", 0.875, 0.0)], "a"));
+    check("detection3d_array", detection3d_array());
+    check(
+        "detection3d_array_empty",
+        Detection3DArray { header: header(5, 6, "camera_optical_frame"), detections: vec![] },
+    );
+}
+
+#[test]
 fn decode_accepts_big_endian_encapsulation() {
     // The same Time in CDR_BE, written by hand from the XCDR1 rules.
     let mut be = cdr::HEADER_BE.to_vec();

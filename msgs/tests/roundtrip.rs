@@ -9,6 +9,10 @@ use densepcr_msgs::sensor_msgs::{
     CameraInfo, CompressedImage, Image, PointCloud2, PointField, RegionOfInterest,
 };
 use densepcr_msgs::std_msgs::Header;
+use densepcr_msgs::vision_msgs::{
+    BoundingBox2D, BoundingBox3D, Detection2D, Detection2DArray, Detection3D, Detection3DArray,
+    ObjectHypothesis, ObjectHypothesisWithPose, Point2D, Pose2D,
+};
 use densepcr_msgs::{RosMessage, cdr, cloud, pixels};
 use proptest::prelude::*;
 
@@ -63,6 +67,48 @@ fn f64s() -> impl Strategy<Value = f64> {
     -1e9f64..1e9
 }
 
+fn hypothesis() -> impl Strategy<Value = ObjectHypothesisWithPose> {
+    (text(), f64s(), prop::collection::vec(f64s(), 36), prop::array::uniform7(f64s())).prop_map(
+        |(class_id, score, cov, p)| {
+            let mut h = ObjectHypothesisWithPose {
+                hypothesis: ObjectHypothesis { class_id, score },
+                ..Default::default()
+            };
+            h.pose.covariance.0.copy_from_slice(&cov);
+            let o = &mut h.pose.pose;
+            (o.position.x, o.position.y, o.position.z) = (p[0], p[1], p[2]);
+            (o.orientation.x, o.orientation.y, o.orientation.z, o.orientation.w) =
+                (p[3], p[4], p[5], p[6]);
+            h
+        },
+    )
+}
+
+fn detection2d() -> impl Strategy<Value = Detection2D> {
+    (header(), prop::collection::vec(hypothesis(), 0..3), prop::array::uniform5(f64s()), text())
+        .prop_map(|(header, results, b, id)| Detection2D {
+            header,
+            results,
+            bbox: BoundingBox2D {
+                center: Pose2D { position: Point2D { x: b[0], y: b[1] }, theta: b[2] },
+                size_x: b[3],
+                size_y: b[4],
+            },
+            id,
+        })
+}
+
+fn detection3d() -> impl Strategy<Value = Detection3D> {
+    (header(), prop::collection::vec(hypothesis(), 0..3), prop::array::uniform6(f64s()), text())
+        .prop_map(|(header, results, b, id)| {
+            let mut bbox = BoundingBox3D::default();
+            (bbox.center.position.x, bbox.center.position.y, bbox.center.position.z) =
+                (b[0], b[1], b[2]);
+            (bbox.size.x, bbox.size.y, bbox.size.z) = (b[3], b[4], b[5]);
+            Detection3D { header, results, bbox, id }
+        })
+}
+
 fn round_trip<M: RosMessage>(msg: &M) -> Result<(), TestCaseError> {
     let bytes = cdr::encode(msg).map_err(|e| TestCaseError::fail(e.to_string()))?;
     let back: M = cdr::decode(&bytes).map_err(|e| TestCaseError::fail(e.to_string()))?;
@@ -112,6 +158,14 @@ proptest! {
             for kv in &s.values { round_trip(kv)?; }
         }
         round_trip(&DiagnosticArray { header: h, status })?;
+    }
+
+    #[test]
+    fn roundtrip_detections(h in header(), d2 in prop::collection::vec(detection2d(), 0..4), d3 in prop::collection::vec(detection3d(), 0..4)) {
+        for d in &d2 { round_trip(d)?; }
+        for d in &d3 { round_trip(d)?; }
+        round_trip(&Detection2DArray { header: h.clone(), detections: d2 })?;
+        round_trip(&Detection3DArray { header: h, detections: d3 })?;
     }
 
     #[test]

@@ -12,8 +12,8 @@ use densepcr_msgs::RosMessage;
 use densepcr_msgs::schema::{self, DELIMITER, SchemaError};
 use densepcr_msgs::sensor_msgs::PointCloud2;
 
-/// Splits a schema text into `type → normalised definition lines` (comments, blank lines and
-/// the spacing around `=` removed), the root stored under `root`.
+/// Splits a schema text into `type → normalised definition lines` (comments, blank lines, field
+/// defaults and the spacing around `=` removed), the root stored under `root`.
 fn definitions(text: &str, root: &str) -> BTreeMap<String, Vec<String>> {
     let mut out = BTreeMap::new();
     let mut name = root.to_owned();
@@ -34,7 +34,8 @@ fn definitions(text: &str, root: &str) -> BTreeMap<String, Vec<String>> {
             Some((lhs, rhs)) => {
                 format!("{}={}", lhs.split_whitespace().collect::<Vec<_>>().join(" "), rhs.trim())
             }
-            None => code.split_whitespace().collect::<Vec<_>>().join(" "),
+            // A field's default value (`float64 w 1` in Quaternion) is not in rosbags' text.
+            None => code.split_whitespace().take(2).collect::<Vec<_>>().join(" "),
         };
         lines.push(qualify(&code, name.split('/').next().unwrap_or_default()));
     }

@@ -13,6 +13,10 @@ use densepcr_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue
 use densepcr_msgs::rosgraph_msgs::Clock;
 use densepcr_msgs::sensor_msgs::{CompressedImage, Image, PointCloud2};
 use densepcr_msgs::std_msgs::Header;
+use densepcr_msgs::vision_msgs::{
+    BoundingBox2D, Detection2D, Detection2DArray, Detection3D, Detection3DArray, ObjectHypothesis,
+    ObjectHypothesisWithPose, Point2D, Pose2D,
+};
 
 pub fn header(i: u64, frame: &str) -> Header {
     Header {
@@ -61,6 +65,36 @@ pub fn diagnostics(i: u64) -> DiagnosticArray {
     }
 }
 
+/// Two detections of frame `i`, one with a class hypothesis.
+pub fn detections(i: u64) -> Detection2DArray {
+    let det = |n: u64, results: Vec<ObjectHypothesisWithPose>| Detection2D {
+        header: header(i, "camera"),
+        results,
+        bbox: BoundingBox2D {
+            center: Pose2D { position: Point2D { x: 40.0 + n as f64, y: 30.5 }, theta: 0.0 },
+            size_x: 20.0 + i as f64,
+            size_y: 24.0,
+        },
+        id: format!("{n}"),
+    };
+    let hyp = ObjectHypothesisWithPose {
+        hypothesis: ObjectHypothesis { class_id: "chair".into(), score: 0.5 },
+        ..Default::default()
+    };
+    Detection2DArray {
+        header: header(i, "camera"),
+        detections: vec![det(0, vec![hyp]), det(1, vec![])],
+    }
+}
+
+/// The 3-D answer to [`detections`]`(i)`: one box.
+pub fn detections_3d(i: u64) -> Detection3DArray {
+    let mut d = Detection3D { header: header(i, "camera"), id: "0".into(), ..Default::default() };
+    d.bbox.size.x = 0.5 + i as f64;
+    d.bbox.center.position.z = 2.0;
+    Detection3DArray { header: header(i, "camera"), detections: vec![d] }
+}
+
 /// Receive time of message `i`: a little after its stamp.
 pub fn log_time(i: u64) -> u64 {
     1_700_000_000_000_000_000 + i * 33_000_000 + 1_500_000
@@ -78,12 +112,19 @@ pub fn write_sample(w: &mut BagWriter, frames: u64, points: usize) {
     let td =
         w.add_topic("/diagnostics", Kind::DiagnosticArray, &[Qos::reliable(10)]).expect("topic");
     let tk = w.add_topic("/clock", Kind::Clock, &[]).expect("topic");
+    let t2 =
+        w.add_topic("/detections", Kind::Detection2DArray, &[Qos::reliable(10)]).expect("topic");
+    let t3 = w
+        .add_topic("/densepcr/detections_3d", Kind::Detection3DArray, &[Qos::reliable(2)])
+        .expect("topic");
     for i in 0..frames {
         w.write(ti, &image(i), log_time(i)).expect("write");
         w.write(tc, &compressed(i), log_time(i) + 1).expect("write");
         w.write(tp, &cloud(i, points), log_time(i) + 2).expect("write");
         w.write(td, &diagnostics(i), log_time(i) + 3).expect("write");
         w.write(tk, &Clock { clock: header(i, "").stamp }, log_time(i) + 4).expect("write");
+        w.write(t2, &detections(i), log_time(i) + 5).expect("write");
+        w.write(t3, &detections_3d(i), log_time(i) + 6).expect("write");
     }
 }
 

@@ -6,11 +6,18 @@ use std::path::PathBuf;
 
 use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::diagnostic_msgs::{DiagnosticArray, DiagnosticStatus, KeyValue};
+use densepcr_msgs::geometry_msgs::{
+    Covariance, Point, Pose, PoseWithCovariance, Quaternion, Vector3,
+};
 use densepcr_msgs::rosgraph_msgs::Clock;
 use densepcr_msgs::sensor_msgs::{
     CameraInfo, CompressedImage, Image, PointCloud2, PointField, RegionOfInterest,
 };
 use densepcr_msgs::std_msgs::Header;
+use densepcr_msgs::vision_msgs::{
+    BoundingBox2D, BoundingBox3D, Detection2D, Detection2DArray, Detection3D, Detection3DArray,
+    ObjectHypothesis, ObjectHypothesisWithPose, Point2D, Pose2D,
+};
 
 pub fn fixtures() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures")
@@ -199,4 +206,82 @@ pub fn diagnostic_array_empty() -> DiagnosticArray {
 }
 pub fn clock() -> Clock {
     Clock { clock: Time { sec: 42, nanosec: 7 } }
+}
+
+// geometry_msgs and vision_msgs: `pose()`, `pose_cov(k)`, … as in make_fixtures.py.
+pub fn point() -> Point {
+    Point { x: 1.5, y: -2.25, z: 1e-300 }
+}
+pub fn quaternion() -> Quaternion {
+    Quaternion::default()
+}
+pub fn vector3() -> Vector3 {
+    Vector3 { x: -0.0, y: 3.0, z: 0.1 }
+}
+pub fn pose() -> Pose {
+    Pose {
+        position: Point { x: 0.125, y: -0.5, z: 1.75 },
+        orientation: Quaternion { x: 0.0, y: 0.0, z: 0.25, w: 0.9682458365518543 },
+    }
+}
+pub fn pose_cov(k: f64) -> PoseWithCovariance {
+    PoseWithCovariance {
+        pose: pose(),
+        covariance: Covariance(std::array::from_fn(|i| k * i as f64)),
+    }
+}
+pub fn hypothesis(class_id: &str, score: f64, k: f64) -> ObjectHypothesisWithPose {
+    ObjectHypothesisWithPose {
+        hypothesis: ObjectHypothesis { class_id: class_id.into(), score },
+        pose: pose_cov(k),
+    }
+}
+pub fn bbox2d(cx: f64, cy: f64, w: f64, h: f64) -> BoundingBox2D {
+    BoundingBox2D {
+        center: Pose2D { position: Point2D { x: cx, y: cy }, theta: 0.0 },
+        size_x: w,
+        size_y: h,
+    }
+}
+pub fn detection2d(
+    frame_id: &str,
+    results: Vec<ObjectHypothesisWithPose>,
+    bbox: BoundingBox2D,
+    id: &str,
+) -> Detection2D {
+    Detection2D { header: header(1700000000, 500000000, frame_id), results, bbox, id: id.into() }
+}
+pub fn bbox3d() -> BoundingBox3D {
+    BoundingBox3D { center: pose(), size: Vector3 { x: 0.5, y: 0.8, z: 0.45 } }
+}
+pub fn detection3d(results: Vec<ObjectHypothesisWithPose>, id: &str) -> Detection3D {
+    Detection3D {
+        header: header(1700000000, 500000000, "cam"),
+        results,
+        bbox: bbox3d(),
+        id: id.into(),
+    }
+}
+pub fn detection2d_array() -> Detection2DArray {
+    Detection2DArray {
+        header: header(1700000000, 500000000, "camera_optical_frame"),
+        detections: vec![
+            detection2d(
+                "c",
+                vec![hypothesis("56", 0.875, 0.0), hypothesis("chair", 0.0625, 1.0)],
+                bbox2d(80.0, 60.0, 64.0, 96.0),
+                "track-7",
+            ),
+            detection2d("", vec![], bbox2d(240.5, 130.0, 33.0, 20.0), ""),
+        ],
+    }
+}
+pub fn detection3d_array() -> Detection3DArray {
+    Detection3DArray {
+        header: header(1700000000, 500000000, "camera_optical_frame"),
+        detections: vec![
+            detection3d(vec![hypothesis("56", 0.875, 0.0)], "0"),
+            detection3d(vec![], "1"),
+        ],
+    }
 }

@@ -18,6 +18,7 @@ use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::diagnostic_msgs::DiagnosticArray;
 use densepcr_msgs::rosgraph_msgs::Clock;
 use densepcr_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image, PointCloud2};
+use densepcr_msgs::vision_msgs::{Detection2DArray, Detection3DArray};
 use ros2_client::qos::{Durability, History, Liveliness, Reliability, WhenFull};
 use ros2_client::{Publisher, QosProfile, Subscription};
 
@@ -245,6 +246,8 @@ enum AnyPublisher {
     CameraInfo(Publisher<CameraInfo>),
     DiagnosticArray(Publisher<DiagnosticArray>),
     Clock(Publisher<Clock>),
+    Detection2DArray(Publisher<Detection2DArray>),
+    Detection3DArray(Publisher<Detection3DArray>),
 }
 
 fn publisher<M: RosMessage + 'static>(
@@ -267,6 +270,8 @@ impl AnyPublisher {
             Kind::CameraInfo => Self::CameraInfo(publisher(ctx, topic, qos)?),
             Kind::DiagnosticArray => Self::DiagnosticArray(publisher(ctx, topic, qos)?),
             Kind::Clock => Self::Clock(publisher(ctx, topic, qos)?),
+            Kind::Detection2DArray => Self::Detection2DArray(publisher(ctx, topic, qos)?),
+            Kind::Detection3DArray => Self::Detection3DArray(publisher(ctx, topic, qos)?),
         })
     }
 
@@ -287,6 +292,12 @@ impl AnyPublisher {
                 x.publish(m).map_err(|e| e.to_string())
             }
             (Self::Clock(x), Payload::Clock(m)) => x.publish(m).map_err(|e| e.to_string()),
+            (Self::Detection2DArray(x), Payload::Detection2DArray(m)) => {
+                x.publish(m).map_err(|e| e.to_string())
+            }
+            (Self::Detection3DArray(x), Payload::Detection3DArray(m)) => {
+                x.publish(m).map_err(|e| e.to_string())
+            }
             (_, p) => Err(format!("{:?} payload on a publisher of another type", p.kind())),
         };
         r.map_err(|e| anyhow!(e))
@@ -440,6 +451,8 @@ enum AnySubscription {
     CameraInfo(Subscription<CameraInfo>),
     DiagnosticArray(Subscription<DiagnosticArray>),
     Clock(Subscription<Clock>),
+    Detection2DArray(Subscription<Detection2DArray>),
+    Detection3DArray(Subscription<Detection3DArray>),
 }
 
 fn subscription<M: RosMessage + 'static>(
@@ -505,6 +518,12 @@ fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
                 AnySubscription::DiagnosticArray(subscription(&ctx, name, &qos)?)
             }
             Kind::Clock => AnySubscription::Clock(subscription(&ctx, name, &qos)?),
+            Kind::Detection2DArray => {
+                AnySubscription::Detection2DArray(subscription(&ctx, name, &qos)?)
+            }
+            Kind::Detection3DArray => {
+                AnySubscription::Detection3DArray(subscription(&ctx, name, &qos)?)
+            }
         };
         eprintln!("densepcr bag record: {resolved} ({})", kind.type_name());
         subs.push((s, id));
@@ -522,6 +541,8 @@ fn record(args: &RecordArgs) -> anyhow::Result<ExitCode> {
                 AnySubscription::CameraInfo(s) => take_into(s, &mut w, *id)?,
                 AnySubscription::DiagnosticArray(s) => take_into(s, &mut w, *id)?,
                 AnySubscription::Clock(s) => take_into(s, &mut w, *id)?,
+                AnySubscription::Detection2DArray(s) => take_into(s, &mut w, *id)?,
+                AnySubscription::Detection3DArray(s) => take_into(s, &mut w, *id)?,
             };
         }
         // A slow topic must not sit in memory: at most a second of it is lost on a crash.
