@@ -21,6 +21,9 @@ pub enum Crop {
     /// The square of side max(w, h) centred on this region; parts outside the image are white.
     /// An all-zero region means the whole image, as in `sensor_msgs/CameraInfo`.
     Roi(RegionOfInterest),
+    /// A square given in image pixels, top-left corner (x0, y0) and side, which may reach past
+    /// any edge (a detection's box with its margin); parts outside the image are white.
+    Square { x0: i64, y0: i64, side: u32 },
 }
 
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
@@ -29,6 +32,8 @@ pub enum PreprocessError {
     ZeroSize(u32, u32),
     #[error("region of interest {roi:?} lies outside the {width}×{height} image")]
     RoiOutside { roi: RegionOfInterest, width: u32, height: u32 },
+    #[error("square at ({x0}, {y0}) of side {side} lies outside the {width}×{height} image")]
+    SquareOutside { x0: i64, y0: i64, side: u32, width: u32, height: u32 },
 }
 
 /// The square region (x0, y0, side) that `crop` selects, in image pixels; may reach outside.
@@ -41,6 +46,14 @@ pub fn square_region(
         return Err(PreprocessError::ZeroSize(width, height));
     }
     let (w, h) = (i64::from(width), i64::from(height));
+    if let Crop::Square { x0, y0, side } = crop {
+        let s = i64::from(side);
+        if side == 0 || x0 >= w || y0 >= h || x0.saturating_add(s) <= 0 || y0.saturating_add(s) <= 0
+        {
+            return Err(PreprocessError::SquareOutside { x0, y0, side, width, height });
+        }
+        return Ok((x0, y0, side));
+    }
     let roi = match crop {
         Crop::Roi(r) if r.width != 0 || r.height != 0 || r.x_offset != 0 || r.y_offset != 0 => r,
         _ => {

@@ -5,7 +5,10 @@
 mod common;
 
 use common::*;
-use densepcr_msgs::cloud::{CloudError, points_from_point_cloud2, to_point_cloud2};
+use densepcr_msgs::cloud::{
+    CloudError, ids_from_point_cloud2, points_from_point_cloud2, to_point_cloud2,
+    to_point_cloud2_with_ids,
+};
 use densepcr_msgs::sensor_msgs::{PointCloud2, PointField};
 
 #[test]
@@ -78,7 +81,7 @@ fn wrong_datatype() {
     cloud.fields[2].datatype = PointField::FLOAT64;
     assert_eq!(
         points_from_point_cloud2(&cloud),
-        Err(CloudError::WrongDatatype { field: "z", datatype: 8 })
+        Err(CloudError::WrongDatatype { field: "z", datatype: 8, expected: "FLOAT32 (7)" })
     );
 }
 
@@ -121,4 +124,27 @@ fn size_overflow() {
     cloud.point_step = u32::MAX;
     cloud.fields = vec![field("x", 0), field("y", 4), field("z", 8)];
     assert!(matches!(points_from_point_cloud2(&cloud), Err(CloudError::Overflow { .. })));
+}
+
+#[test]
+fn ids_go_in_the_padding_and_read_back() {
+    let pts = small_points();
+    let cloud =
+        to_point_cloud2_with_ids(&pts, &[0, 7, u32::MAX], header(1, 2, "cam")).expect("fits");
+    let id = PointField { name: "id".into(), offset: 12, datatype: PointField::UINT32, count: 1 };
+    assert_eq!(cloud.fields, vec![field("x", 0), field("y", 4), field("z", 8), id]);
+    assert_eq!((cloud.point_step, cloud.row_step, cloud.data.len()), (16, 48, 48));
+    assert_eq!(&cloud.data[16 + 12..32], &7u32.to_le_bytes());
+    assert_eq!(points_from_point_cloud2(&cloud).expect("xyz"), pts);
+    assert_eq!(ids_from_point_cloud2(&cloud).expect("ids"), [0, 7, u32::MAX]);
+    // The plain cloud is byte for byte the same but for the id bytes and the field list.
+    let plain = to_point_cloud2(&pts, header(1, 2, "cam")).expect("fits");
+    assert_eq!(ids_from_point_cloud2(&plain), Err(CloudError::MissingField("id")));
+    assert_eq!(
+        to_point_cloud2_with_ids(&pts, &[1], header(0, 0, "")),
+        Err(CloudError::IdCount { points: 3, ids: 1 })
+    );
+    let empty = to_point_cloud2_with_ids(&[], &[], header(0, 0, "")).expect("fits");
+    assert_eq!((empty.width, empty.fields.len()), (0, 4));
+    assert!(ids_from_point_cloud2(&empty).expect("empty").is_empty());
 }

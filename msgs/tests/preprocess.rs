@@ -142,3 +142,33 @@ fn a_region_reaching_outside_keeps_the_image_at_the_square_scale() {
     assert_eq!(*out.get_pixel(63, 10), Rgb([0, 0, 0]));
     assert_eq!(*out.get_pixel(65, 10), Rgb([255, 255, 255]));
 }
+
+#[test]
+fn a_square_is_taken_as_given_and_may_reach_past_the_edges() {
+    assert_eq!(
+        square_region(640, 480, Crop::Square { x0: -30, y0: 400, side: 100 }),
+        Ok((-30, 400, 100))
+    );
+    for (x0, y0, side) in [(640, 0, 10), (0, 480, 10), (-10, 0, 10), (0, -10, 10), (5, 5, 0)] {
+        assert!(
+            matches!(
+                square_region(640, 480, Crop::Square { x0, y0, side }),
+                Err(PreprocessError::SquareOutside { .. })
+            ),
+            "({x0}, {y0}, {side})"
+        );
+    }
+    // Where a region of interest gives the same square, both crop the same pixels.
+    let img = RgbImage::from_fn(200, 100, |x, y| Rgb([x as u8, y as u8, (x ^ y) as u8]));
+    let roi =
+        RegionOfInterest { x_offset: 150, y_offset: 20, width: 80, height: 40, do_rectify: false };
+    let (x0, y0, side) = square_region(200, 100, Crop::Roi(roi)).expect("roi");
+    assert_eq!(
+        crop_and_resize(&img, Crop::Roi(roi)).expect("roi crop"),
+        crop_and_resize(&img, Crop::Square { x0, y0, side }).expect("square crop")
+    );
+    // Past the left edge, which no region of interest can say: the outside part is white.
+    let out = crop_and_resize(&img, Crop::Square { x0: -64, y0: 0, side: 128 }).expect("crop");
+    assert!((0..60).all(|x| *out.get_pixel(x, 64) == Rgb([255, 255, 255])));
+    assert_eq!(*out.get_pixel(70, 10), *img.get_pixel(6, 10));
+}

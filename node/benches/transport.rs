@@ -330,8 +330,7 @@ fn measure(
     let mut case = Case { transport, points: n, ..Case::default() };
     for i in 0..o.warmup + o.samples {
         let h = header(*seq);
-        let level =
-            Level { index, points: &points, header: &h, sequence: *seq, elapsed: Duration::ZERO };
+        let level = Level::single(index, &points, &h, *seq);
         let t0 = Instant::now();
         sink.level(&level)?;
         let call = t0.elapsed();

@@ -16,9 +16,10 @@ use std::task::{Poll, Wake, Waker};
 use std::thread::{self, JoinHandle};
 
 use anyhow::{Context as _, anyhow, bail};
-use densepcr_msgs::cloud::to_point_cloud2;
+use densepcr_msgs::cloud::{to_point_cloud2, to_point_cloud2_with_ids};
 use densepcr_msgs::message::RosMessage;
 use densepcr_msgs::sensor_msgs::{Image, PointCloud2};
+use densepcr_msgs::vision_msgs::Detection3DArray;
 use ros2_client::dds::rustdds::{DomainParticipantBuilder, Topic, TopicDescription};
 use ros2_client::qos::{Durability, History, Reliability, WhenFull};
 use ros2_client::{
@@ -300,11 +301,13 @@ pub fn sensor_data_qos() -> QosProfile {
         .history(History::KeepLast { depth: 5 })
 }
 
-/// One `PointCloud2` publisher per pyramid level: `~/points_<count>`.
+/// One `PointCloud2` publisher per pyramid level: `~/points_<count>`, and in the detections
+/// mode the `Detection3DArray` publisher (`~/detections_3d`).
 pub struct CloudPublishers {
     node: Arc<Mutex<Node>>,
     /// (point count, topic name, publisher), coarse to fine.
     levels: Vec<(usize, String, Publisher<PointCloud2>)>,
+    boxes: Option<(String, Publisher<Detection3DArray>)>,
 }
 
 impl CloudPublishers {
@@ -334,7 +337,30 @@ impl CloudPublishers {
                 .map_err(|e| anyhow!("publisher {name}: {e}"))?;
             levels.push((*n, name.clone(), publisher));
         }
-        Ok(Self { node: ctx.node.clone(), levels })
+        Ok(Self { node: ctx.node.clone(), levels, boxes: None })
+    }
+
+    /// Also publishes each detections frame's 3-D boxes on `name` (`~/detections_3d`), after
+    /// its last level.
+    pub fn with_boxes(
+        mut self,
+        ctx: &DdsContext,
+        name: &str,
+        depth: usize,
+    ) -> anyhow::Result<Self> {
+        let qos = cloud_qos(depth);
+        let topic = ctx.topic::<Detection3DArray>(name, &qos)?;
+        let publisher = ctx
+            .node()
+            .create_publisher::<Detection3DArray>(&topic, Some(qos))
+            .map_err(|e| anyhow!("publisher {name}: {e}"))?;
+        self.boxes = Some((name.to_owned(), publisher));
+        Ok(self)
+    }
+
+    /// The boxes' topic, when there is one.
+    pub fn boxes_topic(&self) -> Option<&str> {
+        self.boxes.as_ref().map(|b| b.0.as_str())
     }
 
     /// Fully qualified topic names, coarse to fine.
@@ -360,14 +386,23 @@ impl Sink for CloudPublishers {
 
     fn level(&mut self, level: &Level<'_>) -> anyhow::Result<()> {
         // Matched by point count: the node may publish only some of the model's levels.
-        let Some((_, topic, publisher)) = self.levels.iter().find(|l| l.0 == level.points.len())
-        else {
-            return Ok(());
-        };
-        let cloud = to_point_cloud2(level.points, level.header.clone())
+        if let Some((_, topic, publisher)) = self.levels.iter().find(|l| l.0 == level.size) {
+            let cloud = match level.point_ids() {
+                Some(ids) => to_point_cloud2_with_ids(level.points, &ids, level.header.clone()),
+                None => to_point_cloud2(level.points, level.header.clone()),
+            }
             .map_err(|e| anyhow!("{topic}: {e}"))?;
-        // The error carries the whole message back; print only its description.
-        publisher.publish(cloud).map_err(|e| anyhow!("{topic}: {e}"))
+            // The error carries the whole message back; print only its description.
+            publisher.publish(cloud).map_err(|e| anyhow!("{topic}: {e}"))?;
+        }
+        if let (true, Some(objects), Some((topic, publisher))) =
+            (level.last, level.objects, &self.boxes)
+        {
+            let boxes =
+                crate::detections::detections_3d(level.header, &objects.detections, level.points);
+            publisher.publish(boxes).map_err(|e| anyhow!("{topic}: {e}"))?;
+        }
+        Ok(())
     }
 }
 

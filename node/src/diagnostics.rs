@@ -25,6 +25,19 @@ pub struct LevelStats {
     pub subscribers: Option<usize>,
 }
 
+/// The detections mode's numbers, in total.
+#[derive(Debug, Clone, Default)]
+pub struct DetectionStats {
+    /// Images paired with their detections (frames made).
+    pub frames: u64,
+    /// Objects reconstructed.
+    pub objects: u64,
+    /// Detections not reconstructed, by reason (`Skip::label`).
+    pub skipped: BTreeMap<&'static str, u64>,
+    /// The pairing's counts: paired, unpaired, late, dropped per input.
+    pub sync: crate::sync::SyncCounts,
+}
+
 #[derive(Debug, Clone)]
 pub struct Stats {
     pub model: String,
@@ -47,6 +60,8 @@ pub struct Stats {
     pub publisher_losses: u64,
     /// `Some(status)` when recording: `recording to PATH` or why it stopped.
     pub recording: Option<Result<String, String>>,
+    /// `Some` in the detections mode.
+    pub detections: Option<DetectionStats>,
     window_start: Instant,
     window_frames_in: u64,
     window_rejected: u64,
@@ -82,6 +97,7 @@ impl Stats {
             image_publishers: None,
             publisher_losses: 0,
             recording: None,
+            detections: None,
             window_start: Instant::now(),
             window_frames_in: 0,
             window_rejected: 0,
@@ -194,6 +210,20 @@ impl Stats {
             ));
             l.stamp_delay_ms.clear();
             l.compute_ms.clear();
+        }
+        if let Some(d) = &self.detections {
+            let (sy, [img, det]) = (&d.sync, ["image", "detections"]);
+            values.push(KeyValue::new("detection frames", d.frames));
+            values.push(KeyValue::new("objects reconstructed", d.objects));
+            values.push(KeyValue::new("pairs", sy.paired));
+            for (k, input) in [img, det].into_iter().enumerate() {
+                values.push(KeyValue::new(format!("{input} unpaired"), sy.unpaired[k]));
+                values.push(KeyValue::new(format!("{input} late"), sy.late[k]));
+                values.push(KeyValue::new(format!("{input} dropped (sync queue)"), sy.dropped[k]));
+            }
+            for (reason, n) in &d.skipped {
+                values.push(KeyValue::new(format!("detections skipped: {reason}"), n));
+            }
         }
         for (sink, n) in &self.sink_errors {
             values.push(KeyValue::new(format!("{sink} errors"), n));

@@ -12,8 +12,11 @@ use densepcr_msgs::sensor_msgs::{CompressedImage, Image};
 use densepcr_msgs::std_msgs::Header;
 use image::RgbImage;
 
+use densepcr_msgs::vision_msgs::Detection2DArray;
+
+use crate::detections::{DetectionSettings, Skip, plan};
 use crate::params::NodeParams;
-use crate::pipeline::Frame;
+use crate::pipeline::{Frame, Objects};
 
 /// The node's parameters that decide how an input becomes a frame.
 #[derive(Debug, Clone, PartialEq)]
@@ -106,6 +109,7 @@ impl Reject {
             Self::Pixels(e) => e.reason(),
             Self::Crop(PreprocessError::ZeroSize(..)) => "zero_size",
             Self::Crop(PreprocessError::RoiOutside { .. }) => "roi_outside_image",
+            Self::Crop(PreprocessError::SquareOutside { .. }) => "box_outside_image",
             Self::Malformed { .. } => "malformed_message",
             Self::TooLarge { .. } => "message_too_large",
         }
@@ -153,8 +157,10 @@ impl InputImage {
 #[derive(Debug, Clone)]
 pub struct Prepared {
     pub frame: Frame,
-    /// The crop the network sees, 128×128 RGB.
+    /// The crop the network sees, 128×128 RGB; in the detections mode, the whole image.
     pub crop: RgbImage,
+    /// Detections mode: the detections that were not reconstructed, and why.
+    pub skipped: Vec<(u32, Skip)>,
 }
 
 /// Checks, decodes and preprocesses one image as `settings` say.
@@ -171,7 +177,44 @@ pub fn prepare(
     if !settings.frame_id.is_empty() {
         settings.frame_id.clone_into(&mut header.frame_id);
     }
-    Ok(Prepared { frame: Frame { header, sequence, input }, crop: small })
+    Ok(Prepared {
+        frame: Frame { header, sequence, input, objects: None },
+        crop: small,
+        skipped: Vec::new(),
+    })
+}
+
+/// Checks and decodes one image and crops each chosen detection of the array paired with it
+/// (`input:=detections`): one network input per object, in array order. The frame has the
+/// image's header; an array without usable detections gives a frame without objects.
+pub fn prepare_detections(
+    msg: &InputImage,
+    detections: &Detection2DArray,
+    sequence: u64,
+    settings: &InputSettings,
+    choose: &DetectionSettings,
+) -> Result<Prepared, Reject> {
+    settings.check_size(msg)?;
+    let rgb = msg.decode(settings.max_pixels)?;
+    let p = plan(&detections.detections, rgb.width(), rgb.height(), choose);
+    let mut input = Vec::with_capacity(p.selected.len() * (settings.side as usize).pow(2) * 3);
+    let mut objects = Objects::default();
+    for sel in &p.selected {
+        let Some(d) = detections.detections.get(sel.index as usize) else { continue };
+        let small = crop_and_resize(&rgb, sel.crop, settings.side)?;
+        input.extend(small.pixels().flat_map(|px| px.0).map(f32::from));
+        objects.ids.push(sel.index);
+        objects.detections.push(d.clone());
+    }
+    let mut header = msg.header().clone();
+    if !settings.frame_id.is_empty() {
+        settings.frame_id.clone_into(&mut header.frame_id);
+    }
+    Ok(Prepared {
+        frame: Frame { header, sequence, input, objects: Some(objects) },
+        crop: rgb,
+        skipped: p.skipped,
+    })
 }
 
 #[cfg(test)]
@@ -257,6 +300,47 @@ mod tests {
         )
         .expect_err("too large");
         assert_eq!(e.reason(), "message_too_large", "{e}");
+    }
+
+    #[test]
+    fn each_chosen_detection_becomes_one_input_in_array_order() {
+        use densepcr_msgs::vision_msgs::{BoundingBox2D, Detection2D, Point2D, Pose2D};
+        let msg = image(120, 80);
+        let rgb = image_to_rgb(&msg, 1 << 20).expect("decodes");
+        let det = |cx: f64, cy: f64, w: f64| Detection2D {
+            bbox: BoundingBox2D {
+                center: Pose2D { position: Point2D { x: cx, y: cy }, theta: 0.0 },
+                size_x: w,
+                size_y: w / 2.0,
+            },
+            ..Detection2D::default()
+        };
+        let dets = Detection2DArray {
+            header: Header::default(),
+            detections: vec![det(30.0, 40.0, 40.0), det(10.0, 10.0, 2.0), det(100.0, 60.0, 50.0)],
+        };
+        let choose = DetectionSettings { margin: 0.0, ..DetectionSettings::default() };
+        let settings = InputSettings { frame_id: "cam".into(), ..InputSettings::default() };
+        let p =
+            prepare_detections(&InputImage::Raw(msg), &dets, 3, &settings, &choose).expect("valid");
+        let objects = p.frame.objects.clone().expect("objects");
+        assert_eq!(objects.ids, [0, 2]);
+        assert_eq!(objects.detections, [dets.detections[0].clone(), dets.detections[2].clone()]);
+        assert_eq!(p.skipped, [(1, Skip::Small)]);
+        assert_eq!((p.frame.sequence, p.frame.header.frame_id.as_str()), (3, "cam"));
+        let want = [
+            to_network_input(&rgb, Crop::Square { x0: 10, y0: 20, side: 40 }, SIDE).expect("a"),
+            to_network_input(&rgb, Crop::Square { x0: 75, y0: 35, side: 50 }, SIDE).expect("c"),
+        ]
+        .concat();
+        assert_eq!(p.frame.input, want);
+        assert_eq!(p.crop.dimensions(), (120, 80));
+        // Nothing usable: a frame without objects, still with the image's header.
+        let none = Detection2DArray { header: Header::default(), detections: vec![] };
+        let msg = InputImage::Raw(image(120, 80));
+        let p = prepare_detections(&msg, &none, 4, &settings, &choose).expect("valid");
+        assert_eq!(p.frame.objects, Some(Objects::default()));
+        assert!(p.frame.input.is_empty());
     }
 
     #[test]

@@ -392,13 +392,7 @@ mod tests {
             (0..16).map(|i| [i as f32, -(i as f32), 0.5 + i as f32]).collect();
         let long_id = "é".repeat(100); // 200 bytes; 128 is not a char boundary
         let header = Header { stamp: Time { sec: 12, nanosec: 34 }, frame_id: long_id };
-        let level = Level {
-            index: 1,
-            points: &points,
-            header: &header,
-            sequence: 9,
-            elapsed: Duration::ZERO,
-        };
+        let level = Level::single(1, &points, &header, 9);
         clouds.level(&level).expect("publish");
 
         let sample = subscriber.receive().expect("receive").expect("a sample");
@@ -416,24 +410,12 @@ mod tests {
         let clouds = Iox2Clouds::new(&unique_prefix("bad"), &[4]).expect("clouds");
         let header = Header::default();
         let five = [[0.0f32; 3]; 5];
-        let l = Level {
-            index: 0,
-            points: &five,
-            header: &header,
-            sequence: 0,
-            elapsed: Duration::ZERO,
-        };
+        let l = Level::single(0, &five, &header, 0);
         assert!(matches!(
             clouds.publish(&l),
             Err(Iox2Error::TooManyPoints { points: 5, capacity: 4, .. })
         ));
-        let l = Level {
-            index: 3,
-            points: &five[..1],
-            header: &header,
-            sequence: 0,
-            elapsed: Duration::ZERO,
-        };
+        let l = Level::single(3, &five[..1], &header, 0);
         assert!(matches!(clouds.publish(&l), Err(Iox2Error::UnknownLevel { index: 3, levels: 1 })));
     }
 

@@ -4,6 +4,7 @@
 #![forbid(unsafe_code)]
 
 pub mod dds;
+pub mod detections;
 pub mod diagnostics;
 pub mod input;
 pub mod iox2;
@@ -17,5 +18,6 @@ pub mod pointfile;
 pub mod rerun_sink;
 pub mod ros_node;
 pub mod rosout_log;
+pub mod sync;
 /// `--ros-args` with rcl's rules: its own crate (`node/ros-args`), which `fuzz` shares.
 pub use densepcr_ros_args as ros_args;

@@ -14,7 +14,7 @@ use anyhow::{Context as _, anyhow, bail};
 use densepcr_bags::qos::Qos;
 use densepcr_bags::write::{TopicId, WriteSummary};
 use densepcr_bags::{BagMessage, BagWriter, Kind, WriterOptions};
-use densepcr_msgs::cloud::to_point_cloud2;
+use densepcr_msgs::cloud::{to_point_cloud2, to_point_cloud2_with_ids};
 
 use crate::pipeline::{Level, Sink};
 
@@ -23,6 +23,10 @@ struct Inner {
     /// Topic of each level, coarse to fine.
     levels: Vec<TopicId>,
     inputs: BTreeMap<String, TopicId>,
+    /// The detections mode's `Detection3DArray` topic (name, then id once written).
+    boxes: Option<(String, Option<TopicId>)>,
+    /// QoS the outputs are offered with.
+    cloud_qos: Qos,
     log_time: Option<u64>,
     /// Why recording stopped (a failed write: disk full, I/O error); then every write is a no-op.
     stopped: Option<String>,
@@ -98,6 +102,8 @@ impl McapRecorder {
                 writer: Some(writer),
                 levels,
                 inputs: BTreeMap::new(),
+                boxes: None,
+                cloud_qos,
                 log_time: None,
                 stopped: None,
             })),
@@ -106,6 +112,11 @@ impl McapRecorder {
 
     fn lock(&self) -> MutexGuard<'_, Inner> {
         self.inner.lock().unwrap_or_else(std::sync::PoisonError::into_inner)
+    }
+
+    /// Also records each detections frame's `Detection3DArray` on `topic`, after its last level.
+    pub fn set_boxes_topic(&self, topic: &str) {
+        self.lock().boxes = Some((topic.to_owned(), None));
     }
 
     /// Log time of what is written next: `Some` fixes it (replay), `None` is the wall clock.
@@ -190,7 +201,30 @@ impl Sink for McapSink {
             return Ok(());
         }
         let t = inner.log_time.unwrap_or_else(wall_clock_ns);
-        let cloud = to_point_cloud2(level.points, level.header.clone())?;
-        inner.write(topic, &cloud, t)
+        let cloud = match level.point_ids() {
+            Some(ids) => to_point_cloud2_with_ids(level.points, &ids, level.header.clone())?,
+            None => to_point_cloud2(level.points, level.header.clone())?,
+        };
+        inner.write(topic, &cloud, t)?;
+        if let (true, Some(objects), Some((name, id))) =
+            (level.last, level.objects, inner.boxes.clone())
+        {
+            let id = match id {
+                Some(id) => id,
+                None => {
+                    let w = inner
+                        .writer
+                        .as_mut()
+                        .ok_or_else(|| anyhow!("recorder already finished"))?;
+                    let id = w.add_topic(&name, Kind::Detection3DArray, &[inner.cloud_qos])?;
+                    inner.boxes = Some((name, Some(id)));
+                    id
+                }
+            };
+            let boxes =
+                crate::detections::detections_3d(level.header, &objects.detections, level.points);
+            inner.write(id, &boxes, t)?;
+        }
+        Ok(())
     }
 }

@@ -23,6 +23,28 @@ pub enum Transport {
     Compressed,
 }
 
+/// `input`: what in each image becomes an object.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum InputMode {
+    /// The centred square (or `roi` when it is set, as before this parameter existed).
+    #[default]
+    Centre,
+    /// The `roi` parameter's region (required).
+    Roi,
+    /// Every chosen box of the `detections` topic's `Detection2DArray` paired with the image.
+    Detections,
+}
+
+impl InputMode {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            InputMode::Centre => "centre",
+            InputMode::Roi => "roi",
+            InputMode::Detections => "detections",
+        }
+    }
+}
+
 /// `image_reliability`: QoS reliability of the image subscription.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum ImageReliability {
@@ -62,6 +84,14 @@ pub struct NodeParams {
     pub max_message_bytes: u64,
     /// Uncompressed size at which the recorder closes a chunk (what a crash can lose), bytes.
     pub record_chunk_bytes: u64,
+    pub input: InputMode,
+    /// How detections are chosen and cropped (`detection_margin`, `max_detections`,
+    /// `min_detection_size`, `detection_classes`).
+    pub detections: crate::detections::DetectionSettings,
+    /// `sync_slop`: largest stamp difference of an image and its detections, seconds (0: equal).
+    pub sync_slop_secs: f64,
+    /// `sync_queue`: messages per input kept waiting for their partner.
+    pub sync_queue: usize,
 }
 
 impl Default for NodeParams {
@@ -83,6 +113,10 @@ impl Default for NodeParams {
             max_pixels: densepcr_msgs::pixels::DEFAULT_MAX_PIXELS,
             max_message_bytes: densepcr_msgs::cdr::DEFAULT_MAX_MESSAGE_BYTES as u64,
             record_chunk_bytes: densepcr_bags::WriterOptions::default().chunk_size,
+            input: InputMode::Centre,
+            detections: crate::detections::DetectionSettings::default(),
+            sync_slop_secs: 0.0,
+            sync_queue: 10,
         }
     }
 }
@@ -100,7 +134,7 @@ pub enum ParamError {
 }
 
 /// Every parameter the node declares (besides `use_sim_time`, which ros2-client owns).
-pub const NAMES: [&str; 16] = [
+pub const NAMES: [&str; 23] = [
     "checkpoint",
     "image_transport",
     "image_reliability",
@@ -117,10 +151,27 @@ pub const NAMES: [&str; 16] = [
     "max_pixels",
     "max_message_bytes",
     "record_chunk_bytes",
+    "input",
+    "detection_margin",
+    "max_detections",
+    "min_detection_size",
+    "detection_classes",
+    "sync_slop",
+    "sync_queue",
 ];
 
 /// Those `ros2 param set` may change while the node runs.
-pub const DYNAMIC: [&str; 5] = ["frame_id", "levels", "roi", "transform", "lazy"];
+pub const DYNAMIC: [&str; 9] = [
+    "frame_id",
+    "levels",
+    "roi",
+    "transform",
+    "lazy",
+    "detection_margin",
+    "max_detections",
+    "min_detection_size",
+    "detection_classes",
+];
 
 fn describe(v: &ParameterValue) -> String {
     match v {
@@ -171,6 +222,25 @@ fn integers(name: &str, v: &ParameterValue) -> Result<Vec<i64>, ParamError> {
     }
 }
 
+fn double(name: &str, v: &ParameterValue, unit: &'static str) -> Result<f64, ParamError> {
+    match v {
+        ParameterValue::Double(d) => Ok(*d),
+        ParameterValue::Integer(i) => Ok(*i as f64),
+        other => Err(type_err(name, unit, other)),
+    }
+}
+
+fn strings(name: &str, v: &ParameterValue) -> Result<Vec<String>, ParamError> {
+    match v {
+        ParameterValue::StringArray(a) => Ok(a.clone()),
+        ParameterValue::String(s) => Ok(vec![s.clone()]),
+        ParameterValue::IntegerArray(a) if a.is_empty() => Ok(Vec::new()),
+        ParameterValue::DoubleArray(a) if a.is_empty() => Ok(Vec::new()),
+        ParameterValue::BooleanArray(a) if a.is_empty() => Ok(Vec::new()),
+        other => Err(type_err(name, "a string array", other)),
+    }
+}
+
 fn doubles(name: &str, v: &ParameterValue) -> Result<Vec<f64>, ParamError> {
     match v {
         ParameterValue::DoubleArray(a) => Ok(a.clone()),
@@ -195,7 +265,16 @@ impl NodeParams {
             }
             p.apply(name, value)?;
         }
+        p.check()?;
         Ok(p)
+    }
+
+    /// What no single value can show: combinations.
+    fn check(&self) -> Result<(), ParamError> {
+        if self.input == InputMode::Roi && self.roi.is_none() {
+            return Err(invalid("input", "input:=roi needs the roi parameter ([x, y, w, h])"));
+        }
+        Ok(())
     }
 
     /// Sets one parameter, validating it.
@@ -340,6 +419,61 @@ impl NodeParams {
                     self.record_chunk_bytes = n;
                 }
             }
+            "input" => {
+                self.input = match string(name, v)?.as_str() {
+                    "centre" | "center" => InputMode::Centre,
+                    "roi" => InputMode::Roi,
+                    "detections" => InputMode::Detections,
+                    s => {
+                        return Err(invalid(
+                            name,
+                            format!("{s:?} is not centre, roi or detections"),
+                        ));
+                    }
+                }
+            }
+            "detection_margin" => {
+                let m = double(name, v, "a double (fraction of the box side)")?;
+                if !(m.is_finite() && (0.0..=2.0).contains(&m)) {
+                    return Err(invalid(name, format!("{m} is outside 0..2")));
+                }
+                self.detections.margin = m;
+            }
+            "max_detections" => {
+                let n = match v {
+                    ParameterValue::Integer(i) => *i,
+                    other => return Err(type_err(name, "an integer", other)),
+                };
+                self.detections.max_detections = usize::try_from(n)
+                    .ok()
+                    .filter(|n| (1..=64).contains(n))
+                    .ok_or_else(|| invalid(name, format!("{n} is outside 1..64")))?;
+            }
+            "min_detection_size" => {
+                let m = double(name, v, "a double (pixels)")?;
+                if !(m.is_finite() && m >= 0.0) {
+                    return Err(invalid(name, format!("{m} must be ≥ 0 pixels")));
+                }
+                self.detections.min_size = m;
+            }
+            "detection_classes" => self.detections.classes = strings(name, v)?,
+            "sync_slop" => {
+                let d = double(name, v, "a double (seconds)")?;
+                if !(d.is_finite() && (0.0..=10.0).contains(&d)) {
+                    return Err(invalid(name, format!("{d} s is outside 0..10")));
+                }
+                self.sync_slop_secs = d;
+            }
+            "sync_queue" => {
+                let n = match v {
+                    ParameterValue::Integer(i) => *i,
+                    other => return Err(type_err(name, "an integer", other)),
+                };
+                self.sync_queue = usize::try_from(n)
+                    .ok()
+                    .filter(|n| (1..=1000).contains(n))
+                    .ok_or_else(|| invalid(name, format!("{n} is outside 1..1000")))?;
+            }
             other => return Err(ParamError::Unknown(other.into())),
         }
         Ok(())
@@ -355,10 +489,14 @@ impl NodeParams {
             }
             return Err(ParamError::ReadOnly(name.into()));
         }
-        self.apply(name, v)
+        let mut next = self.clone();
+        next.apply(name, v)?;
+        next.check()?;
+        *self = next;
+        Ok(())
     }
 
-    /// The crop the preprocessing uses.
+    /// The crop of the single-object modes (`centre`, `roi`).
     pub fn crop(&self) -> Crop {
         self.roi.map_or(Crop::CentreSquare, Crop::Roi)
     }
@@ -447,6 +585,13 @@ impl NodeParams {
                 "record_chunk_bytes",
                 V::Integer(i64::try_from(self.record_chunk_bytes).unwrap_or(i64::MAX)),
             ),
+            ("input", V::String(self.input.as_str().into())),
+            ("detection_margin", V::Double(self.detections.margin)),
+            ("max_detections", V::Integer(self.detections.max_detections as i64)),
+            ("min_detection_size", V::Double(self.detections.min_size)),
+            ("detection_classes", V::StringArray(self.detections.classes.clone())),
+            ("sync_slop", V::Double(self.sync_slop_secs)),
+            ("sync_queue", V::Integer(self.sync_queue as i64)),
         ]
     }
 }
@@ -535,5 +680,58 @@ mod tests {
         let e = p.apply_runtime("checkpoint", &V::String("x".into())).expect_err("read-only");
         assert!(matches!(e, ParamError::ReadOnly(_)), "{e}");
         assert!(matches!(p.apply_runtime("nope", &V::Boolean(true)), Err(ParamError::Unknown(_))));
+    }
+
+    #[test]
+    fn input_modes_and_detection_parameters() {
+        let p = set(&[
+            ("input", V::String("detections".into())),
+            ("detection_margin", V::Double(0.25)),
+            ("max_detections", V::Integer(3)),
+            ("min_detection_size", V::Integer(12)),
+            ("detection_classes", V::StringArray(vec!["chair".into(), "56".into()])),
+            ("sync_slop", V::Double(0.02)),
+            ("sync_queue", V::Integer(30)),
+        ])
+        .expect("valid");
+        assert_eq!(p.input, InputMode::Detections);
+        assert_eq!(p.detections.margin, 0.25);
+        assert_eq!(p.detections.max_detections, 3);
+        assert_eq!(p.detections.min_size, 12.0);
+        assert_eq!(p.detections.classes, ["chair", "56"]);
+        assert_eq!((p.sync_slop_secs, p.sync_queue), (0.02, 30));
+        // The declarations give the same parameters back.
+        let back: Vec<(String, V)> =
+            p.declarations().into_iter().map(|(k, v)| (k.to_owned(), v)).collect();
+        assert_eq!(NodeParams::from_values(&back).expect("round trip"), p);
+
+        let e = set(&[("input", V::String("roi".into()))]).expect_err("roi needed").to_string();
+        assert!(e.contains("needs the roi parameter"), "{e}");
+        let roi = V::IntegerArray(vec![1, 2, 30, 40]);
+        let mut r = set(&[("input", V::String("roi".into())), ("roi", roi)]).expect("valid");
+        assert_eq!(r.input, InputMode::Roi);
+        // Clearing the roi at runtime would leave input:=roi without one: refused, unchanged.
+        assert!(r.apply_runtime("roi", &V::IntegerArray(vec![])).is_err());
+        assert!(r.roi.is_some());
+        for (name, value, want) in [
+            ("input", V::String("boxes".into()), "not centre, roi or detections"),
+            ("detection_margin", V::Double(-0.1), "outside 0..2"),
+            ("max_detections", V::Integer(0), "outside 1..64"),
+            ("min_detection_size", V::Double(f64::NAN), "≥ 0"),
+            ("detection_classes", V::Integer(3), "a string array"),
+            ("sync_slop", V::Double(11.0), "outside 0..10"),
+            ("sync_queue", V::Integer(0), "outside 1..1000"),
+        ] {
+            let err = set(&[(name, value.clone())]).expect_err(name).to_string();
+            assert!(err.contains(want), "{name} = {value:?}: {err:?} lacks {want:?}");
+        }
+        // The choice of detections changes at runtime; the mode and the pairing do not.
+        let mut d = NodeParams::default();
+        d.apply_runtime("max_detections", &V::Integer(2)).expect("dynamic");
+        assert_eq!(d.detections.max_detections, 2);
+        for name in ["input", "sync_slop", "sync_queue"] {
+            let v = if name == "input" { V::String("detections".into()) } else { V::Integer(5) };
+            assert!(matches!(d.apply_runtime(name, &v), Err(ParamError::ReadOnly(_))), "{name}");
+        }
     }
 }

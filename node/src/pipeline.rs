@@ -6,16 +6,30 @@ use std::time::{Duration, Instant};
 use candle_core::{Device, Tensor};
 use densepcr_model::net::DensePcr;
 use densepcr_msgs::std_msgs::Header;
+use densepcr_msgs::vision_msgs::Detection2D;
 
-/// A preprocessed frame: the network input of one image and where it came from.
+/// A preprocessed frame: the network inputs of one image and where they came from.
 #[derive(Debug, Clone)]
 pub struct Frame {
     /// Header of the input image (stamp and frame id go onto every level).
     pub header: Header,
     /// Counts frames through this pipeline.
     pub sequence: u64,
-    /// 128×128×3 HWC, raw 0..255.
+    /// One 128×128×3 HWC input (raw 0..255) per object, concatenated: one in the centre and
+    /// roi modes, one per chosen detection (maybe none) in the detections mode.
     pub input: Vec<f32>,
+    /// The detections mode's objects, in the order of the inputs; `None` in the single-object
+    /// modes.
+    pub objects: Option<Objects>,
+}
+
+/// The detections a frame's inputs were cropped from.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Objects {
+    /// Each object's index in the input `Detection2DArray` (the clouds' `id` field).
+    pub ids: Vec<u32>,
+    /// The detections themselves (their `results` and `id` go into the `Detection3DArray`).
+    pub detections: Vec<Detection2D>,
 }
 
 /// One level of one frame, as handed to the sinks.
@@ -23,11 +37,40 @@ pub struct Frame {
 pub struct Level<'a> {
     /// 0 for the coarsest (1024 points).
     pub index: usize,
+    /// Points per object at this level (1024, 4096, 16384 for the paper's model).
+    pub size: usize,
+    /// Every object's points, object after object (`size` each).
     pub points: &'a [[f32; 3]],
     pub header: &'a Header,
     pub sequence: u64,
     /// Time from the start of this frame's inference to this level.
     pub elapsed: Duration,
+    /// The detections mode's objects, in the order of their points.
+    pub objects: Option<&'a Objects>,
+    /// The last level published for this frame (the `Detection3DArray` goes out with it).
+    pub last: bool,
+}
+
+impl<'a> Level<'a> {
+    /// A level of a single-object frame, as the centre and roi modes make them.
+    pub fn single(index: usize, points: &'a [[f32; 3]], header: &'a Header, sequence: u64) -> Self {
+        Self {
+            index,
+            size: points.len(),
+            points,
+            header,
+            sequence,
+            elapsed: Duration::ZERO,
+            objects: None,
+            last: false,
+        }
+    }
+
+    /// Each object's id, point by point (detections mode), for the clouds' `id` field.
+    pub fn point_ids(&self) -> Option<Vec<u32>> {
+        let o = self.objects?;
+        Some(o.ids.iter().flat_map(|&id| std::iter::repeat_n(id, self.size)).collect())
+    }
 }
 
 /// Where levels go: DDS, iceoryx2, MCAP, Rerun, a test recorder.
@@ -42,8 +85,8 @@ pub trait Sink: Send {
 
 #[derive(Debug, thiserror::Error)]
 pub enum PipelineError {
-    #[error("frame input has {got} values, the network takes {want} ({side}×{side}×3)")]
-    BadInput { got: usize, want: usize, side: usize },
+    #[error("frame input has {got} values, the network takes {want} ({objects} × {side}×{side}×3)")]
+    BadInput { got: usize, want: usize, side: usize, objects: usize },
     #[error("inference failed: {0}")]
     Model(#[from] candle_core::Error),
 }
@@ -107,14 +150,18 @@ impl Pipeline {
     fn emit(
         &mut self,
         index: usize,
-        pts: &Tensor,
+        pts: Option<&Tensor>,
         frame: &Frame,
         start: Instant,
+        last: usize,
     ) -> Result<(), PipelineError> {
         if !self.publish.get(index).copied().unwrap_or(false) {
             return Ok(());
         }
-        let flat: Vec<f32> = pts.flatten_all()?.to_vec1()?;
+        let flat: Vec<f32> = match pts {
+            Some(pts) => pts.flatten_all()?.to_vec1()?,
+            None => Vec::new(),
+        };
         let mut points: Vec<[f32; 3]> = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
         if let Some(t) = &self.transform {
             for p in &mut points {
@@ -122,12 +169,16 @@ impl Pipeline {
                 *p = [0, 1, 2].map(|r| t[r][0] * x + t[r][1] * y + t[r][2] * z + t[r][3]);
             }
         }
+        let size = self.model.config().levels().get(index).copied().unwrap_or(points.len());
         let level = Level {
             index,
+            size,
             points: &points,
             header: &frame.header,
             sequence: frame.sequence,
             elapsed: start.elapsed(),
+            objects: frame.objects.as_ref(),
+            last: index == last,
         };
         for (sink, errors) in self.sinks.iter_mut().zip(self.sink_errors.iter_mut()) {
             if let Err(e) = sink.level(&level) {
@@ -138,24 +189,30 @@ impl Pipeline {
         Ok(())
     }
 
-    /// Runs the pyramid on one frame, handing each level to the sinks before computing the next.
+    /// Runs the pyramid on one frame, all its objects in one batch, handing each level to the
+    /// sinks before computing the next. A detections frame without objects gives empty levels
+    /// (so consumers can tell "nothing seen" from "nothing sent") without running the network.
     pub fn process(&mut self, frame: &Frame) -> Result<(), PipelineError> {
         let side = self.model.config().image_side;
-        if frame.input.len() != self.model.config().input_len() {
-            return Err(PipelineError::BadInput {
-                got: frame.input.len(),
-                want: self.model.config().input_len(),
-                side,
-            });
+        let objects = frame.objects.as_ref().map_or(1, |o| o.ids.len());
+        let want = objects * self.model.config().input_len();
+        if frame.input.len() != want {
+            return Err(PipelineError::BadInput { got: frame.input.len(), want, side, objects });
         }
         let start = Instant::now();
-        let img = Tensor::from_slice(&frame.input, (1, side, side, 3), &Device::Cpu)?;
         let last = self.publish.iter().rposition(|&p| p).unwrap_or(0);
+        if objects == 0 {
+            for index in 0..=last {
+                self.emit(index, None, frame, start, last)?;
+            }
+            return Ok(());
+        }
+        let img = Tensor::from_slice(&frame.input, (objects, side, side, 3), &Device::Cpu)?;
         let mut pts = self.model.coarse(&self.model.encode(&img)?)?;
-        self.emit(0, &pts, frame, start)?;
+        self.emit(0, Some(&pts), frame, start, last)?;
         for stage in 0..last {
             pts = self.model.densify(stage, &pts)?;
-            self.emit(stage + 1, &pts, frame, start)?;
+            self.emit(stage + 1, Some(&pts), frame, start, last)?;
         }
         Ok(())
     }
@@ -217,6 +274,7 @@ mod tests {
             header: Header { frame_id: "camera".into(), ..Header::default() },
             sequence: seq,
             input: (0..Config::paper_div(8).input_len()).map(|i| (i % 251) as f32).collect(),
+            objects: None,
         }
     }
 
@@ -285,6 +343,74 @@ mod tests {
         p.process(&frame(0)).expect("moved");
         let v = seen.lock().expect("lock").clone();
         assert_eq!(v[1], [v[0][1], v[0][0], v[0][2] + 10.0]);
+    }
+
+    /// (index, size, points, ids, last) of a level.
+    type SeenLevel = (usize, usize, Vec<[f32; 3]>, Option<Vec<u32>>, bool);
+
+    /// Every level that reached it, in order.
+    struct Levels(Arc<Mutex<Vec<SeenLevel>>>);
+    impl Sink for Levels {
+        fn name(&self) -> &str {
+            "levels"
+        }
+        fn level(&mut self, l: &Level<'_>) -> anyhow::Result<()> {
+            if let Ok(mut v) = self.0.lock() {
+                v.push((l.index, l.size, l.points.to_vec(), l.point_ids(), l.last));
+            }
+            Ok(())
+        }
+    }
+
+    #[test]
+    fn objects_of_a_frame_go_through_in_one_batch_and_match_single_runs() {
+        let mut p = pipeline();
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        p.add_sink(Box::new(Levels(seen.clone())));
+        p.set_levels(&[0, 1]);
+        let (a, b) = (frame(1), {
+            let mut f = frame(2);
+            f.input.iter_mut().for_each(|v| *v = 255.0 - *v);
+            f
+        });
+        p.process(&a).expect("a");
+        p.process(&b).expect("b");
+        let batch = Frame {
+            input: [a.input.clone(), b.input.clone()].concat(),
+            objects: Some(Objects { ids: vec![4, 9], detections: vec![Default::default(); 2] }),
+            ..frame(3)
+        };
+        p.process(&batch).expect("batch");
+        let got = seen.lock().expect("lock").clone();
+        assert_eq!(got.len(), 6);
+        for level in 0..2 {
+            let (single_a, single_b, both) = (&got[level], &got[2 + level], &got[4 + level]);
+            let n = single_a.1;
+            assert_eq!((both.0, both.1, both.2.len()), (level, n, 2 * n));
+            // Batched and single inference agree to rounding (the same kernels, other blocking).
+            for (x, y) in both.2.iter().zip(single_a.2.iter().chain(&single_b.2)) {
+                for k in 0..3 {
+                    assert!((x[k] - y[k]).abs() < 1e-4, "level {level}: {x:?} vs {y:?}");
+                }
+            }
+            let ids = both.3.clone().expect("ids");
+            assert_eq!((ids[0], ids[n - 1], ids[n], ids[2 * n - 1]), (4, 4, 9, 9));
+            assert_eq!(single_a.3, None);
+            assert_eq!(both.4, level == 1);
+        }
+    }
+
+    #[test]
+    fn a_detections_frame_without_objects_gives_empty_levels() {
+        let mut p = pipeline();
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        p.add_sink(Box::new(Levels(seen.clone())));
+        let empty = Frame { input: vec![], objects: Some(Objects::default()), ..frame(5) };
+        p.process(&empty).expect("empty");
+        let got = seen.lock().expect("lock").clone();
+        let shape: Vec<(usize, usize, usize, bool)> =
+            got.iter().map(|l| (l.0, l.1, l.2.len(), l.4)).collect();
+        assert_eq!(shape, [(0, 1024, 0, false), (1, 4096, 0, false), (2, 16384, 0, true)]);
     }
 
     #[test]

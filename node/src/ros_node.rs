@@ -17,20 +17,27 @@ use densepcr_model::net::checkpoint::Checkpoint;
 use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::diagnostic_msgs::DiagnosticArray;
 use densepcr_msgs::sensor_msgs::{CompressedImage, Image};
+use densepcr_msgs::vision_msgs::Detection2DArray;
 use ros2_client::{ParameterValue, Publisher};
 
 use crate::dds::{CloudPublishers, DdsContext, DdsOptions, InputSubscription};
 use crate::diagnostics::Stats;
-use crate::input::{ImagePayload, InputImage, InputSettings, Prepared, Reject, prepare};
+use crate::input::{
+    ImagePayload, InputImage, InputSettings, Prepared, Reject, prepare, prepare_detections,
+};
 use crate::mailbox::{Mailbox, Taken};
 use crate::mcap_sink::McapRecorder;
-use crate::params::{NodeParams, Transport};
+use crate::params::{InputMode, NodeParams, Transport};
 use crate::pipeline::{Level, Pipeline, Sink};
+use crate::sync::{SyncOptions, Synchronizer};
 use densepcr_bags::WriterOptions;
 use densepcr_bags::qos::Qos;
 
 /// How often blocked loops look at the stop flag.
 const TICK: Duration = Duration::from_millis(100);
+
+/// Images waiting for their detections and detections waiting for their image.
+type Pairing = Arc<Mutex<Synchronizer<InputImage, Detection2DArray>>>;
 
 /// Maps a fully qualified topic name to the one to use (`--ros-args -r from:=to`).
 pub type Remap = Arc<dyn Fn(&str) -> String + Send + Sync>;
@@ -190,7 +197,12 @@ impl RunningNode {
             published.iter().map(|n| (*n, remap(&format!("{private}/points_{n}")))).collect();
         let diagnostics_topic = remap("/diagnostics");
 
-        let clouds = CloudPublishers::with_names(&ctx, &cloud_names, 2)?;
+        let detections_mode = params.input == InputMode::Detections;
+        let boxes_topic = remap(&format!("{private}/detections_3d"));
+        let mut clouds = CloudPublishers::with_names(&ctx, &cloud_names, 2)?;
+        if detections_mode {
+            clouds = clouds.with_boxes(&ctx, &boxes_topic, 2)?;
+        }
         pipeline.add_sink(Box::new(clouds));
         if params.iceoryx2 {
             let shm = crate::iox2::Iox2Clouds::new(&params.iceoryx2_prefix, &published)
@@ -204,6 +216,9 @@ impl RunningNode {
             sizes.iter().map(|n| remap(&format!("{private}/points_{n}"))).collect();
         let recorder = open_recorder(&params, &topics)?;
         if let Some(r) = &recorder {
+            if detections_mode {
+                r.set_boxes_topic(&boxes_topic);
+            }
             pipeline.add_sink(r.sink());
         }
         #[cfg(feature = "rerun")]
@@ -219,7 +234,11 @@ impl RunningNode {
         for s in extra_sinks {
             pipeline.add_sink(s);
         }
-        let stats = Arc::new(Mutex::new(Stats::new(&model_name, &input_topic, &sizes)));
+        let mut stats = Stats::new(&model_name, &input_topic, &sizes);
+        if detections_mode {
+            stats.detections = Some(Default::default());
+        }
+        let stats = Arc::new(Mutex::new(stats));
         pipeline.add_sink(Box::new(StatsSink(stats.clone())));
 
         let diagnostics: Publisher<DiagnosticArray> =
@@ -231,6 +250,13 @@ impl RunningNode {
 
         let mut threads = Vec::new();
         let input_qos = if reliable { Qos::reliable(5) } else { Qos::sensor_data() };
+        let pairing: Option<Pairing> = detections_mode.then(|| {
+            Arc::new(Mutex::new(Synchronizer::new(SyncOptions {
+                slop_ns: (params.sync_slop_secs * 1e9).round() as u64,
+                queue: params.sync_queue,
+            })))
+        });
+        let pair_sequence = Arc::new(std::sync::atomic::AtomicU64::new(0));
         let receiver_env = || ReceiverEnv {
             stop: stop.clone(),
             mailbox: mailbox.clone(),
@@ -239,6 +265,8 @@ impl RunningNode {
             wanted: wanted.clone(),
             side: u32::try_from(ck.config.image_side).unwrap_or(u32::MAX),
             record: recorder.clone().map(|r| (r, input_topic.clone(), input_qos)),
+            pairing: pairing.clone(),
+            pair_sequence: pair_sequence.clone(),
         };
         let receiver: Box<dyn FnOnce() + Send> = match params.image_transport {
             Transport::Raw => {
@@ -260,6 +288,21 @@ impl RunningNode {
                 .spawn(receiver)
                 .context("spawning the receiver")?,
         );
+        let detections_topic = fq("detections");
+        if detections_mode {
+            let sub =
+                InputSubscription::<Detection2DArray>::new(&ctx, &detections_topic, reliable)?;
+            let env = ReceiverEnv {
+                record: recorder.clone().map(|r| (r, detections_topic.clone(), input_qos)),
+                ..receiver_env()
+            };
+            threads.push(
+                thread::Builder::new()
+                    .name("detections".into())
+                    .spawn(move || env.run_detections(&sub))
+                    .context("spawning the detections receiver")?,
+            );
+        }
 
         {
             let (stop, mailbox, stats, shared, wanted) =
@@ -295,11 +338,19 @@ impl RunningNode {
                 .spawn(move || reporter.run())
                 .context("spawning the diagnostics thread")?,
         );
+        let inputs = if detections_mode {
+            format!("{input_topic} + {detections_topic}")
+        } else {
+            input_topic.clone()
+        };
+        let mut outputs: Vec<&str> = cloud_names.iter().map(|c| c.1.as_str()).collect();
+        if detections_mode {
+            outputs.push(&boxes_topic);
+        }
         tracing::info!(
-            "densepcr node {} up: {} → {} (model {model_name})",
+            "densepcr node {} up: {inputs} → {} (model {model_name})",
             ctx.private_namespace(),
-            input_topic,
-            cloud_names.iter().map(|c| c.1.as_str()).collect::<Vec<_>>().join(", ")
+            outputs.join(", ")
         );
         Ok(Self {
             stop,
@@ -480,6 +531,10 @@ struct ReceiverEnv {
     side: u32,
     /// Recorder, the input topic and the QoS the input is subscribed with.
     record: Option<(McapRecorder, String, Qos)>,
+    /// The detections mode's pairing of images with their detections.
+    pairing: Option<Pairing>,
+    /// Sequence numbers of paired frames, shared by the image and detections receivers.
+    pair_sequence: Arc<std::sync::atomic::AtomicU64>,
 }
 
 impl ReceiverEnv {
@@ -536,6 +591,12 @@ impl ReceiverEnv {
                 s.skipped_lazy += 1;
                 continue;
             }
+            if let Some(pairing) = &self.pairing {
+                let stamp = msg.header().stamp.as_nanos();
+                let pairs = lock(pairing).push_a(stamp, msg);
+                self.prepare_pairs(pairs, &mut warn);
+                continue;
+            }
             match prepare(&msg, sequence, &settings) {
                 Ok(p) => {
                     sequence += 1;
@@ -546,6 +607,80 @@ impl ReceiverEnv {
                     lock(&self.stats).reject(r.reason(), &r.to_string());
                     warn.warn(r.reason(), &r.to_string());
                 }
+            }
+        }
+    }
+
+    /// The `detections` input: each array goes to the pairing, and every image it completes
+    /// is cropped per detection into the mailbox.
+    fn run_detections(&self, sub: &InputSubscription<Detection2DArray>) {
+        let mut warn = RateLimited::new(Duration::from_secs(5));
+        let Some(pairing) = &self.pairing else { return };
+        while let Some(next) = sub.next(&self.stop, TICK) {
+            let msg = match next {
+                Ok((m, _info)) => m,
+                Err(e) => {
+                    let r = Reject::Malformed {
+                        type_name: "vision_msgs/msg/Detection2DArray",
+                        reason: e.to_string(),
+                    };
+                    lock(&self.stats).reject(r.reason(), &r.to_string());
+                    warn.warn(r.reason(), &r.to_string());
+                    continue;
+                }
+            };
+            if let Some((rec, topic, qos)) = &self.record
+                && let Err(e) = rec.record_input(topic, &msg, &[*qos])
+            {
+                *lock(&self.stats).sink_errors.entry("mcap_input".to_owned()).or_default() += 1;
+                warn.warn("record_failed", &format!("{e:#}"));
+            }
+            if lock(&self.params).lazy && !self.wanted.load(Ordering::Relaxed) {
+                continue;
+            }
+            let stamp = msg.header.stamp.as_nanos();
+            let pairs = lock(pairing).push_b(stamp, msg);
+            self.prepare_pairs(pairs, &mut warn);
+        }
+    }
+
+    /// Crops the detections of each completed pair into a frame for the mailbox, and brings
+    /// the pairing's counts into the diagnostics.
+    fn prepare_pairs(&self, pairs: Vec<(InputImage, Detection2DArray)>, warn: &mut RateLimited) {
+        let (settings, choose) = {
+            let p = lock(&self.params);
+            (
+                InputSettings { side: self.side, ..InputSettings::from_params(&p) },
+                p.detections.clone(),
+            )
+        };
+        for (image, detections) in pairs {
+            // Taken before preparing: the two receivers never give two frames one number.
+            let sequence = self.pair_sequence.fetch_add(1, Ordering::Relaxed);
+            match prepare_detections(&image, &detections, sequence, &settings, &choose) {
+                Ok(p) => {
+                    let mut s = lock(&self.stats);
+                    s.frame_in();
+                    if let Some(d) = &mut s.detections {
+                        d.frames += 1;
+                        d.objects += p.frame.objects.as_ref().map_or(0, |o| o.ids.len() as u64);
+                        for (_, skip) in &p.skipped {
+                            *d.skipped.entry(skip.label()).or_default() += 1;
+                        }
+                    }
+                    drop(s);
+                    self.mailbox.put(p);
+                }
+                Err(r) => {
+                    lock(&self.stats).reject(r.reason(), &r.to_string());
+                    warn.warn(r.reason(), &r.to_string());
+                }
+            }
+        }
+        if let Some(pairing) = &self.pairing {
+            let counts = lock(pairing).counts();
+            if let Some(d) = &mut lock(&self.stats).detections {
+                d.sync = counts;
             }
         }
     }

@@ -75,8 +75,7 @@ fn cloud_levels_arrive_over_loopback() {
     };
     for (index, &n) in CloudPublishers::LEVELS.iter().enumerate() {
         let pts = points(n);
-        let level =
-            Level { index, points: &pts, header: &header, sequence: 3, elapsed: Duration::ZERO };
+        let level = Level::single(index, &pts, &header, 3);
         sink.level(&level).expect("publish");
     }
 
@@ -101,16 +100,7 @@ fn cloud_levels_arrive_over_loopback() {
     // nothing goes out on the other topics.
     let pts = points(10);
     for index in [0, 7] {
-        assert!(
-            sink.level(&Level {
-                index,
-                points: &pts,
-                header: &header,
-                sequence: 4,
-                elapsed: Duration::ZERO
-            })
-            .is_ok()
-        );
+        assert!(sink.level(&Level::single(index, &pts, &header, 4)).is_ok());
     }
     std::thread::sleep(Duration::from_millis(300));
     for sub in &subs {
@@ -202,6 +192,7 @@ fn pipeline_publishes_every_level_coarse_to_fine() {
         header: header.clone(),
         sequence: 1,
         input: (0..INPUT_LEN).map(|i| (i % 251) as f32).collect(),
+        objects: None,
     };
     pipeline.process(&frame).expect("process");
     assert_eq!(pipeline.sink_errors, [("dds".to_owned(), 0)]);

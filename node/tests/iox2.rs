@@ -85,13 +85,7 @@ fn publish_frame(clouds: &mut Iox2Clouds, sizes: &[usize], seq: u64, frame_id: &
     let header = Header { stamp: stamp(seq), frame_id: frame_id.to_owned() };
     for (index, &n) in sizes.iter().enumerate() {
         let points = cloud(index, seq, n);
-        let level = Level {
-            index,
-            points: &points,
-            header: &header,
-            sequence: seq,
-            elapsed: Duration::ZERO,
-        };
+        let level = Level::single(index, &points, &header, seq);
         clouds
             .level(&level)
             .unwrap_or_else(|e| panic!("publishing level {index} of frame {seq}: {e:#}"));

@@ -136,11 +136,8 @@ fn write_rrd(path: &Path, coloring: Coloring) {
         for (index, n) in LEVELS.into_iter().enumerate() {
             let points = cloud(n, frame);
             sink.level(&Level {
-                index,
-                points: &points,
-                header: &h,
-                sequence: frame,
                 elapsed: elapsed(index),
+                ..Level::single(index, &points, &h, frame)
             })
             .expect("level");
         }
@@ -421,11 +418,8 @@ fn cost_per_frame() {
         for (index, points) in clouds.iter().enumerate() {
             let t = Instant::now();
             sink.level(&Level {
-                index,
-                points,
-                header: &h,
-                sequence: frame,
                 elapsed: elapsed(index),
+                ..Level::single(index, points, &h, frame)
             })
             .expect("level");
             t_levels += t.elapsed();

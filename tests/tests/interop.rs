@@ -259,6 +259,91 @@ fn cyclone_dds_sends_images_and_receives_every_level_with_ros_type_names() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
+/// `input:=detections` against a camera and a detector on Cyclone DDS: every frame's objects
+/// come back as one cloud per level with an `id` field, and as a `Detection3DArray` with the
+/// detector's results and ids; a frame without detections gives an empty cloud and array.
+#[test]
+fn cyclone_dds_detections_give_one_cloud_per_frame_with_ids_and_3d_boxes() {
+    let Some(python) = common::venv_python("interop") else { return };
+    let d = domain();
+    let dir = scratch("detections");
+    let params = NodeParams {
+        checkpoint: common::random_checkpoint(&dir.join("model.safetensors")).display().to_string(),
+        iceoryx2: false,
+        input: densepcr_node::params::InputMode::Detections,
+        ..NodeParams::default()
+    };
+    let dds = DdsOptions::default().domain_id(d).localhost_only(true);
+    let node = RunningNode::start(NodeConfig::new(dds, params)).expect("node starts");
+    let config = py_dir().join("cyclonedds-lo.xml");
+    let frames = 6u64;
+    let args = ["--frames".to_owned(), frames.to_string(), "--timeout".into(), "60".into()];
+    let env = [
+        ("CYCLONEDDS_URI", format!("file://{}", config.display())),
+        ("ROS_DOMAIN_ID", d.to_string()),
+    ];
+    let ev = run_peer(&python, "detections_cyclone.py", &args, &env, PEER_TIMEOUT + GRACE);
+    let stats = node.shutdown();
+
+    let type_of = |kind: &str, topic: &str| -> Vec<Value> {
+        events(&ev, kind)
+            .iter()
+            .filter(|e| e["topic"] == topic)
+            .map(|e| e["type_name"].clone())
+            .collect()
+    };
+    assert_eq!(
+        type_of("subscription", "rt/detections"),
+        [json!("vision_msgs::msg::dds_::Detection2DArray_")]
+    );
+    assert_eq!(
+        type_of("publication", "rt/densepcr/detections_3d"),
+        [json!("vision_msgs::msg::dds_::Detection3DArray_")]
+    );
+    let by_stamp = |kind: &str| -> std::collections::BTreeMap<u64, Value> {
+        events(&ev, kind)
+            .into_iter()
+            .map(|e| (e["stamp"].as_u64().expect("stamp"), e.clone()))
+            .collect()
+    };
+    let (clouds, boxes) = (by_stamp("cloud"), by_stamp("boxes"));
+    assert_eq!(clouds.len() as u64, frames, "{clouds:#?}");
+    for k in 0..frames {
+        let (c, b) = (&clouds[&(2000 + k)], &boxes[&(2000 + k)]);
+        assert_eq!(c["frame_id"], "camera_optical_frame");
+        assert_eq!(b["frame_id"], "camera_optical_frame");
+        let fields = json!([["x", 0, 7, 1], ["y", 4, 7, 1], ["z", 8, 7, 1], ["id", 12, 6, 1]]);
+        assert_eq!(c["fields"], fields, "{c}");
+        if k % 3 == 2 {
+            // "Nothing seen": an empty cloud and an empty array, with the image's header.
+            assert_eq!((&c["width"], &c["data_len"]), (&json!(0), &json!(0)), "{c}");
+            assert_eq!(b["ids"], json!([]), "{b}");
+        } else {
+            // Detections 0 and 1 reconstructed, 1024 points each; the 2-pixel box skipped.
+            assert_eq!(
+                (&c["width"], &c["height"], &c["point_step"]),
+                (&json!(2048), &json!(1), &json!(16))
+            );
+            assert_eq!(c["ids"], json!({"0": 1024, "1": 1024}), "{c}");
+            assert_eq!(c["finite"], true);
+            assert_eq!(b["ids"], json!(["a", "b"]), "{b}");
+            assert_eq!(b["classes"], json!([["chair"], ["table"]]), "{b}");
+            assert_eq!(b["headers"], json!([2000 + k, 2000 + k]));
+            for size in b["sizes"].as_array().expect("sizes") {
+                let s: Vec<f64> =
+                    size.as_array().expect("xyz").iter().filter_map(Value::as_f64).collect();
+                assert!(s.len() == 3 && s.iter().all(|v| v.is_finite() && *v > 0.0), "{b}");
+            }
+        }
+    }
+    let det = stats.detections.expect("detection stats");
+    assert_eq!((det.frames, det.objects, det.sync.paired), (frames, 8, frames), "{det:?}");
+    assert_eq!(det.skipped.get("small_box"), Some(&4), "{det:?}");
+    assert_eq!((det.sync.unpaired, det.sync.late, det.sync.dropped), ([0, 0], [0, 0], [0, 0]));
+    assert_eq!(stats.inference_errors, 0);
+    let _ = std::fs::remove_dir_all(&dir);
+}
+
 #[test]
 fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
     let Some(python) = common::venv_python("interop") else { return };
