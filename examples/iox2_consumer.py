@@ -35,6 +35,10 @@ class CloudHeader(ctypes.Structure):
         ("point_count", ctypes.c_uint32),
         ("frame_id_len", ctypes.c_uint32),
         ("frame_id", ctypes.c_uint8 * FRAME_ID_CAPACITY),
+        # input:=detections: one sample per object, its index in the Detection2DArray and the
+        # frame's object count (0 and 0 in the centre and roi modes).
+        ("object_index", ctypes.c_uint16),
+        ("object_count", ctypes.c_uint16),
     ]
 
     @staticmethod

@@ -5,8 +5,8 @@
 //! height 1, little-endian. Reading takes any layout with FLOAT32 x/y/z fields.
 //!
 //! Clouds of several objects ([`to_point_cloud2_with_ids`]) put a UINT32 `id` field in those
-//! padding bytes (offset 12): the same 16-byte step, one more named field, which RViz, PCL
-//! (`pcl::PointXYZL`-like readers) and `point_cloud2.read_points` all take.
+//! padding bytes (offset 12): the same 16-byte step, one more named field, which RViz (colour
+//! by channel), PCL's `fromROSMsg` and `point_cloud2.read_points` read by name.
 
 use crate::sensor_msgs::{PointCloud2, PointField};
 use crate::std_msgs::Header;

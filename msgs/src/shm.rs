@@ -34,6 +34,13 @@ pub struct CloudHeader {
     pub frame_id_len: u32,
     /// UTF-8, not NUL-terminated.
     pub frame_id: [u8; FRAME_ID_CAPACITY],
+    /// Detections mode (one sample per object): the object's index in the input
+    /// `Detection2DArray` (the `id` field of its DDS points). 0 otherwise.
+    pub object_index: u16,
+    /// Detections mode: objects of this frame (samples with this `sequence`); a frame without
+    /// objects sends one sample of 0 points with 0 here. 0 in the centre and roi modes. These
+    /// two fields sit in what was the struct's tail padding, so the size stays 160.
+    pub object_count: u16,
 }
 
 impl Default for CloudHeader {
@@ -46,6 +53,8 @@ impl Default for CloudHeader {
             point_count: 0,
             frame_id_len: 0,
             frame_id: [0; FRAME_ID_CAPACITY],
+            object_index: 0,
+            object_count: 0,
         }
     }
 }

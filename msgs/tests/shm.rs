@@ -18,6 +18,8 @@ fn layout_is_pinned() {
     assert_eq!(offset_of!(CloudHeader, point_count), 20);
     assert_eq!(offset_of!(CloudHeader, frame_id_len), 24);
     assert_eq!(offset_of!(CloudHeader, frame_id), 28);
+    assert_eq!(offset_of!(CloudHeader, object_index), 156);
+    assert_eq!(offset_of!(CloudHeader, object_count), 158);
 }
 
 #[test]

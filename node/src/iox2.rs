@@ -146,6 +146,7 @@ pub type CloudServiceFactory = PubSubFactory<Iox2Service, [f32], CloudHeader>;
 pub fn open_cloud_service(
     node: &Node<Iox2Service>,
     name: &str,
+    buffer: usize,
 ) -> Result<(CloudServiceFactory, Opened), Iox2Error> {
     let service_name = ServiceName::new(name)
         .map_err(|e| Iox2Error::ServiceName { name: name.to_owned(), reason: format!("{e:?}") })?;
@@ -154,7 +155,7 @@ pub fn open_cloud_service(
         .publish_subscribe::<[f32]>()
         .user_header::<CloudHeader>()
         .enable_safe_overflow(true)
-        .subscriber_max_buffer_size(qos::SUBSCRIBER_MAX_BUFFER_SIZE)
+        .subscriber_max_buffer_size(buffer)
         .subscriber_max_borrowed_samples(qos::SUBSCRIBER_MAX_BORROWED_SAMPLES)
         .max_subscribers(qos::MAX_SUBSCRIBERS)
         .max_publishers(qos::MAX_PUBLISHERS)
@@ -224,6 +225,17 @@ impl Iox2Clouds {
     /// One service per level, `<prefix>/points_<count>` for each count of `level_sizes` (coarse
     /// to fine), after removing what dead nodes left behind.
     pub fn new(prefix: &str, level_sizes: &[usize]) -> Result<Self, Iox2Error> {
+        Self::with_objects(prefix, level_sizes, 1)
+    }
+
+    /// As [`Iox2Clouds::new`], for frames of up to `objects` samples each (the detections
+    /// mode): each subscriber's queue holds two such frames.
+    pub fn with_objects(
+        prefix: &str,
+        level_sizes: &[usize],
+        objects: usize,
+    ) -> Result<Self, Iox2Error> {
+        let buffer = qos::SUBSCRIBER_MAX_BUFFER_SIZE.max(2 * objects);
         let stale_removed = remove_stale_nodes()?;
         if stale_removed > 0 {
             tracing::info!("removed the iceoryx2 resources of {stale_removed} dead node(s)");
@@ -233,7 +245,7 @@ impl Iox2Clouds {
         let mut opened = Vec::with_capacity(level_sizes.len());
         for &count in level_sizes {
             let name = service_name(prefix, count);
-            let (service, how) = open_cloud_service(&node, &name)?;
+            let (service, how) = open_cloud_service(&node, &name, buffer)?;
             let capacity = 3 * count;
             let publisher = service
                 .publisher_builder()
@@ -294,36 +306,63 @@ impl Iox2Clouds {
         Ok(counts)
     }
 
-    /// Loans a sample for `level`, writes header and points into shared memory and sends it.
-    /// Returns the number of subscribers it reached.
+    /// Loans a sample for `level`, writes header and points into shared memory and sends it;
+    /// in the detections mode one sample per object (an empty frame sends one of 0 points).
+    /// Returns the number of subscribers the last sample reached.
     pub fn publish(&self, level: &Level<'_>) -> Result<usize, Iox2Error> {
         let port = self
             .ports
             .get(level.index)
             .ok_or(Iox2Error::UnknownLevel { index: level.index, levels: self.ports.len() })?;
-        let points = level.points.len();
-        if points > port.capacity {
+        let Some(objects) = level.objects else {
+            return self.send(port, level, level.points, 0, 0);
+        };
+        if objects.ids.is_empty() {
+            return self.send(port, level, &[], 0, 0);
+        }
+        // At most 64 objects (`max_detections`), and an index is the detection's in its array.
+        let count = u16::try_from(objects.ids.len()).unwrap_or(u16::MAX);
+        let mut reached = 0;
+        for (id, points) in objects.ids.iter().zip(level.points.chunks(level.size.max(1))) {
+            let index = u16::try_from(*id).unwrap_or(u16::MAX);
+            reached = self.send(port, level, points, index, count)?;
+        }
+        Ok(reached)
+    }
+
+    fn send(
+        &self,
+        port: &LevelPort,
+        level: &Level<'_>,
+        points: &[[f32; 3]],
+        object_index: u16,
+        object_count: u16,
+    ) -> Result<usize, Iox2Error> {
+        let n = points.len();
+        if n > port.capacity {
             return Err(Iox2Error::TooManyPoints {
                 service: port.service_name.clone(),
                 index: level.index,
-                points,
+                points: n,
                 capacity: port.capacity,
             });
         }
         let mut sample = port
             .publisher
-            .loan_slice_uninit(3 * points)
+            .loan_slice_uninit(3 * n)
             .map_err(|source| Iox2Error::Loan { service: port.service_name.clone(), source })?;
         // Bounded by the capacity check above (a level holds at most 16384 points).
-        let point_count = u32::try_from(points).unwrap_or(u32::MAX);
-        *sample.user_header_mut() = CloudHeader::new(
+        let point_count = u32::try_from(n).unwrap_or(u32::MAX);
+        let mut header = CloudHeader::new(
             level.header.stamp,
             level.sequence,
             level.index as u32,
             point_count,
             &level.header.frame_id,
         );
-        let sample = sample.write_from_slice(level.points.as_flattened());
+        (header.object_index, header.object_count) = (object_index, object_count);
+        *sample.user_header_mut() = header;
+        let sample = sample.write_from_slice(points.as_flattened());
         sample
             .send()
             .map_err(|source| Iox2Error::Send { service: port.service_name.clone(), source })
@@ -403,6 +442,43 @@ mod tests {
         );
         assert_eq!(h.frame_id(), Some("é".repeat(64).as_str()));
         assert_eq!(sample.payload(), points.as_flattened());
+    }
+
+    #[test]
+    fn a_detections_frame_sends_one_sample_per_object() {
+        let prefix = unique_prefix("objects");
+        let mut clouds = Iox2Clouds::with_objects(&prefix, &[4], 3).expect("clouds");
+        let node = NodeBuilder::new().create::<ipc::Service>().expect("node");
+        let service = node
+            .service_builder(&ServiceName::new(&service_name(&prefix, 4)).expect("name"))
+            .publish_subscribe::<[f32]>()
+            .user_header::<CloudHeader>()
+            .open()
+            .expect("open");
+        // Two frames of three objects fit every subscriber's queue.
+        assert_eq!(service.static_config().subscriber_max_buffer_size(), 6);
+        let subscriber = service.subscriber_builder().create().expect("subscriber");
+        let points: Vec<[f32; 3]> = (0..8).map(|i| [i as f32, 0.0, 1.0]).collect();
+        let header = Header { frame_id: "cam".into(), ..Header::default() };
+        let objects = crate::pipeline::Objects { ids: vec![2, 5], detections: vec![] };
+        let level =
+            Level { size: 4, objects: Some(&objects), ..Level::single(0, &points, &header, 3) };
+        clouds.level(&level).expect("publish");
+        for (k, id) in [2u16, 5].into_iter().enumerate() {
+            let sample = subscriber.receive().expect("receive").expect("a sample per object");
+            let h = sample.user_header();
+            assert_eq!((h.sequence, h.point_count, h.object_index, h.object_count), (3, 4, id, 2));
+            assert_eq!(sample.payload(), points[4 * k..4 * k + 4].as_flattened());
+        }
+        // No objects: one empty sample, so a consumer sees that the frame was processed.
+        let none = crate::pipeline::Objects::default();
+        clouds
+            .level(&Level { size: 4, objects: Some(&none), ..Level::single(0, &[], &header, 4) })
+            .expect("publish");
+        let sample = subscriber.receive().expect("receive").expect("an empty sample");
+        let h = sample.user_header();
+        assert_eq!((h.sequence, h.point_count, h.object_count), (4, 0, 0));
+        assert!(subscriber.receive().expect("receive").is_none());
     }
 
     #[test]

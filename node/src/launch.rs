@@ -71,7 +71,12 @@ impl Launch {
 
     /// The topic of level `points` (`~/points_<n>`), resolved and remapped.
     pub fn cloud_topic(&self, points: usize) -> String {
-        (self.remap())(&format!("{}/points_{points}", self.fqn()))
+        self.private_topic(&format!("points_{points}"))
+    }
+
+    /// A topic in the node's private namespace (`~/detections_3d`), resolved and remapped.
+    pub fn private_topic(&self, relative: &str) -> String {
+        (self.remap())(&format!("{}/{relative}", self.fqn()))
     }
 }
 

@@ -397,21 +397,63 @@ impl RerunSink {
         Ok(())
     }
 
+    /// Logs the detections mode's 2-D boxes on the input image, labelled with the detector's
+    /// id (or the box's index) and best class.
+    pub fn detections(
+        &mut self,
+        objects: &crate::pipeline::Objects,
+        header: &Header,
+        sequence: u64,
+    ) -> Result<(), RerunError> {
+        self.set_time(sequence, header);
+        let (mut centers, mut sizes, mut labels) = (Vec::new(), Vec::new(), Vec::new());
+        for (id, d) in objects.ids.iter().zip(&objects.detections) {
+            let b = &d.bbox;
+            centers.push([b.center.position.x as f32, b.center.position.y as f32]);
+            sizes.push([b.size_x as f32, b.size_y as f32]);
+            let class = d.results.first().map(|r| r.hypothesis.class_id.as_str()).unwrap_or("");
+            let name = if d.id.is_empty() { id.to_string() } else { d.id.clone() };
+            labels.push(if class.is_empty() { name } else { format!("{name} {class}") });
+        }
+        let boxes = rerun::Boxes2D::from_centers_and_sizes(centers, sizes)
+            .with_labels(labels)
+            .with_class_ids(objects.ids.iter().map(|&i| i as u16));
+        self.rec.log(format!("{IMAGE_PATH}/detections"), &boxes)?;
+        Ok(())
+    }
+
     fn log_level(&mut self, level: &Level<'_>) -> Result<(), RerunError> {
-        let n = level.points.len();
+        // By the level's size per object: a detections frame holds several objects.
+        let n = level.size;
         self.style_series(n)?;
         self.set_time(level.sequence, level.header);
-        let colors: Vec<rerun::Color> = match self.options.coloring {
-            Coloring::ByLevel => {
-                let [r, g, b] = LEVEL_COLORS[level.index % LEVEL_COLORS.len()];
-                vec![rerun::Color::from_rgb(r, g, b)]
+        let colors = |points: &[[f32; 3]], index: usize| -> Vec<rerun::Color> {
+            match self.options.coloring {
+                Coloring::ByLevel => {
+                    let [r, g, b] = LEVEL_COLORS[index % LEVEL_COLORS.len()];
+                    vec![rerun::Color::from_rgb(r, g, b)]
+                }
+                Coloring::ByHeight => height_colors(points, self.options.up.index()),
             }
-            Coloring::ByHeight => height_colors(level.points, self.options.up.index()),
         };
-        let points = rerun::Points3D::new(level.points.iter().copied())
-            .with_radii([point_radius(level.points)])
-            .with_colors(colors);
-        self.rec.log(cloud_path(n), &points)?;
+        match level.objects {
+            None => {
+                let points = rerun::Points3D::new(level.points.iter().copied())
+                    .with_radii([point_radius(level.points)])
+                    .with_colors(colors(level.points, level.index));
+                self.rec.log(cloud_path(n), &points)?;
+            }
+            Some(objects) => {
+                // The objects of the frame before must not linger beside this frame's.
+                self.rec.log(cloud_path(n), &rerun::Clear::recursive())?;
+                for (id, pts) in objects.ids.iter().zip(level.points.chunks(n.max(1))) {
+                    let points = rerun::Points3D::new(pts.iter().copied())
+                        .with_radii([point_radius(pts)])
+                        .with_colors(colors(pts, *id as usize));
+                    self.rec.log(format!("{}/object_{id}", cloud_path(n)), &points)?;
+                }
+            }
+        }
 
         self.rec.log(inference_latency_path(n), &rerun::Scalars::single(millis(level.elapsed)))?;
         let stamp = level.header.stamp.as_nanos();

@@ -205,10 +205,14 @@ impl RunningNode {
         }
         pipeline.add_sink(Box::new(clouds));
         if params.iceoryx2 {
-            let shm = crate::iox2::Iox2Clouds::new(&params.iceoryx2_prefix, &published)
-                .with_context(|| {
-                    format!("opening the iceoryx2 services under {:?}", params.iceoryx2_prefix)
-                })?;
+            // The queue is sized for `max_detections` at start; more objects later may overflow
+            // a slow consumer's queue (the oldest go first).
+            let objects = if detections_mode { params.detections.max_detections } else { 1 };
+            let shm =
+                crate::iox2::Iox2Clouds::with_objects(&params.iceoryx2_prefix, &published, objects)
+                    .with_context(|| {
+                        format!("opening the iceoryx2 services under {:?}", params.iceoryx2_prefix)
+                    })?;
             tracing::info!("iceoryx2: publishing {}", shm.service_names().join(", "));
             pipeline.add_sink(Box::new(shm));
         }
@@ -737,10 +741,16 @@ impl Inference {
                     #[cfg(feature = "rerun")]
                     if let Some(r) = rerun {
                         let (w, h) = p.crop.dimensions();
+                        let mut r = lock(r);
                         if let Err(e) =
-                            lock(r).image(p.crop.as_raw(), w, h, &p.frame.header, p.frame.sequence)
+                            r.image(p.crop.as_raw(), w, h, &p.frame.header, p.frame.sequence)
                         {
                             tracing::debug!("rerun image: {e}");
+                        }
+                        if let Some(o) = &p.frame.objects
+                            && let Err(e) = r.detections(o, &p.frame.header, p.frame.sequence)
+                        {
+                            tracing::debug!("rerun boxes: {e}");
                         }
                     }
                     #[cfg(not(feature = "rerun"))]

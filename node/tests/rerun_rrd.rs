@@ -305,6 +305,57 @@ fn pypi_reader_sees_entities_counts_points_and_timelines() {
     }
 }
 
+/// The detections mode: the boxes on the image, each object's cloud under its level, and the
+/// objects of an earlier frame cleared when the next frame has others.
+#[test]
+fn detections_log_boxes_on_the_image_and_a_cloud_per_object() {
+    use densepcr_msgs::vision_msgs::{BoundingBox2D, Detection2D, Point2D, Pose2D};
+    use densepcr_node::pipeline::Objects;
+    let Some(python) = common::venv_python("rerun") else { return };
+    let rrd = out_dir("detections").join("objects.rrd");
+    let options = RerunOptions { levels: vec![1024], ..RerunOptions::default() };
+    let mut sink = RerunSink::new(&RerunTarget::Save(rrd.clone()), options).expect("open .rrd");
+    let det = |cx: f64, id: &str| Detection2D {
+        bbox: BoundingBox2D {
+            center: Pose2D { position: Point2D { x: cx, y: 10.0 }, theta: 0.0 },
+            size_x: 8.0,
+            size_y: 6.0,
+        },
+        id: id.into(),
+        ..Detection2D::default()
+    };
+    for (frame, ids) in [(0u64, vec![0u32, 2]), (1, vec![1])] {
+        let h = header(frame);
+        sink.image(&image(frame), IMAGE_W, IMAGE_H, &h, frame).expect("image");
+        let objects = Objects {
+            ids: ids.clone(),
+            detections: ids.iter().map(|&i| det(5.0 + 10.0 * i as f64, &format!("t{i}"))).collect(),
+        };
+        sink.detections(&objects, &h, frame).expect("boxes");
+        let points: Vec<[f32; 3]> = (0..ids.len() * 1024).map(|i| [i as f32, 0.0, 1.0]).collect();
+        let level =
+            Level { size: 1024, objects: Some(&objects), ..Level::single(0, &points, &h, frame) };
+        sink.level(&level).expect("level");
+    }
+    sink.flush(Duration::from_secs(10)).expect("flush");
+    let d = dump(&python, &rrd);
+    let boxes = timed(&d, &format!("{IMAGE_PATH}/detections"), "Boxes2D:half_sizes");
+    assert_eq!(boxes.keys().copied().collect::<Vec<_>>(), [0, 1]);
+    assert_eq!(boxes[&0]["data"]["Boxes2D:half_sizes"]["len"], 2);
+    let labels = &timed(&d, &format!("{IMAGE_PATH}/detections"), "Boxes2D:labels")[&1];
+    assert_eq!(labels["data"]["Boxes2D:labels"]["values"], serde_json::json!(["t1"]));
+    for (entity, frames) in [("object_0", vec![0]), ("object_2", vec![0]), ("object_1", vec![1])] {
+        let rows = timed(&d, &format!("{}/{entity}", cloud_path(1024)), "Points3D:positions");
+        assert_eq!(rows.keys().copied().collect::<Vec<_>>(), frames, "{entity}");
+        for row in rows.values() {
+            assert_eq!(row["data"]["Points3D:positions"]["len"], 1024, "{entity}");
+        }
+    }
+    // Each frame clears the level's subtree before logging its objects.
+    let clears = timed(&d, &cloud_path(1024), "Clear:is_recursive");
+    assert_eq!(clears.keys().copied().collect::<Vec<_>>(), [0, 1]);
+}
+
 #[test]
 fn height_colouring_gives_every_point_a_colour() {
     let Some(python) = common::venv_python("rerun") else { return };

@@ -140,3 +140,80 @@ fn shipped_model_on_the_sample_bag_gives_the_golden_clouds() {
     );
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// `input:=detections` offline: the sample detections bag (`densepcr data sample-bag --objects 3
+/// --frames 6 --width 480 --height 200`), each image paired with its `Detection2DArray`, gives
+/// per level one cloud per frame holding every chosen object with its `id`, and the boxes.
+#[test]
+fn replay_of_a_detections_bag_gives_every_object_with_its_id_and_box() {
+    use densepcr_msgs::cloud::ids_from_point_cloud2;
+    let dir = scratch("detections");
+    let out = dir.join("out.mcap");
+    let o = Command::new(densepcr_tests::densepcr_bin())
+        .arg("replay")
+        .arg(repo().join("bags/samples/sample-detections.mcap"))
+        .arg("--out")
+        .arg(&out)
+        .args(["--ros-args", "-p", "input:=detections"])
+        .output()
+        .expect("run replay");
+    assert!(o.status.success(), "replay failed: {}", String::from_utf8_lossy(&o.stderr));
+    let input = Bag::open(&repo().join("bags/samples/sample-detections.mcap")).expect("input");
+    let mut arrays = BTreeMap::new();
+    for m in input.payloads(None) {
+        if let (_, Payload::Detection2DArray(d)) = m.expect("message") {
+            arrays.insert((d.header.stamp.sec, d.header.stamp.nanosec), d);
+        }
+    }
+    assert_eq!(arrays.len(), 6);
+    let bag = Bag::open(&out).expect("output");
+    let (mut clouds, mut boxes) = (0, 0);
+    for m in bag.payloads(None) {
+        let (raw, p) = m.expect("message");
+        let topic = bag.topics[raw.topic].name.clone();
+        match p {
+            Payload::PointCloud2(c) => {
+                let d = &arrays[&(c.header.stamp.sec, c.header.stamp.nanosec)];
+                let n: usize = topic.rsplit('_').next().and_then(|s| s.parse().ok()).expect("n");
+                // The boxes the node keeps: shorter side ≥ min_detection_size (8 px).
+                let kept: Vec<u32> = (0..d.detections.len() as u32)
+                    .filter(|&i| {
+                        let b = &d.detections[i as usize].bbox;
+                        b.size_x.min(b.size_y) >= 8.0
+                    })
+                    .collect();
+                let ids = ids_from_point_cloud2(&c).expect("id field");
+                assert_eq!(ids.len(), kept.len() * n, "{topic}");
+                for (k, id) in kept.iter().enumerate() {
+                    assert!(ids[k * n..(k + 1) * n].iter().all(|i| i == id), "{topic}");
+                }
+                assert_eq!(c.header.frame_id, "camera_optical_frame");
+                clouds += 1;
+            }
+            Payload::Detection3DArray(a) => {
+                assert_eq!(topic, "/densepcr/detections_3d");
+                let d = &arrays[&(a.header.stamp.sec, a.header.stamp.nanosec)];
+                let kept: Vec<&str> = d
+                    .detections
+                    .iter()
+                    .filter(|x| x.bbox.size_x.min(x.bbox.size_y) >= 8.0)
+                    .map(|x| x.id.as_str())
+                    .collect();
+                let got: Vec<&str> = a.detections.iter().map(|x| x.id.as_str()).collect();
+                assert_eq!(got, kept);
+                for (x, y) in a
+                    .detections
+                    .iter()
+                    .zip(d.detections.iter().filter(|x| x.bbox.size_x.min(x.bbox.size_y) >= 8.0))
+                {
+                    assert_eq!(x.results, y.results);
+                    assert!(x.bbox.size.x > 0.0 && x.bbox.size.y > 0.0 && x.bbox.size.z > 0.0);
+                }
+                boxes += 1;
+            }
+            _ => {}
+        }
+    }
+    assert_eq!((clouds, boxes), (18, 6));
+    let _ = std::fs::remove_dir_all(&dir);
+}

@@ -5,6 +5,11 @@
 //! images and the `PointCloud2` levels on the topics the node would publish
 //! (`/densepcr/points_<n>` by default, stamps from the images).
 //!
+//! With `-p input:=detections` it also reads the bag's `vision_msgs/Detection2DArray` topic
+//! (the node's `detections` topic, else the first of that type), pairs each image with its
+//! detections by stamp as the node does (`sync_slop`, `sync_queue`), and writes the clouds of
+//! every object with their `id` field and the `~/detections_3d` boxes.
+//!
 //! Deterministic: log times come from the input bag, the model runs on the CPU, so the same
 //! input and checkpoint give the same bytes (tested across runs and thread counts).
 
@@ -16,13 +21,16 @@ use anyhow::{Context as _, bail};
 use clap::Args;
 use densepcr_bags::qos::Qos;
 use densepcr_bags::write::Compression;
-use densepcr_bags::{Payload, WriterOptions};
+use densepcr_bags::{Bag, Kind, Payload, WriterOptions};
 use densepcr_model::net::checkpoint::Checkpoint;
+use densepcr_msgs::vision_msgs::Detection2DArray;
 
-use densepcr_node::input::{InputImage, InputSettings, prepare};
+use densepcr_node::input::{InputImage, InputSettings, prepare, prepare_detections};
 use densepcr_node::launch::Launch;
 use densepcr_node::mcap_sink::McapRecorder;
-use densepcr_node::pipeline::Pipeline;
+use densepcr_node::params::InputMode;
+use densepcr_node::pipeline::{Frame, Pipeline};
+use densepcr_node::sync::{SyncOptions, Synchronizer};
 
 #[derive(Debug, Args)]
 pub struct ReplayArgs {
@@ -34,6 +42,10 @@ pub struct ReplayArgs {
     /// Image topic (default: the first Image/CompressedImage topic in the bag).
     #[arg(long)]
     pub topic: Option<String>,
+    /// With `-p input:=detections`: the Detection2DArray topic (default: the node's
+    /// `detections` topic if the bag has it, else the bag's first Detection2DArray topic).
+    #[arg(long)]
+    pub detections_topic: Option<String>,
     /// Model checkpoint (default: the shipped model, models/densepcr-sh3d.safetensors).
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
@@ -54,6 +66,9 @@ pub struct ReplayArgs {
 pub struct ReplayReport {
     pub frames: u64,
     pub skipped: u64,
+    /// Detections mode: objects reconstructed, and images or arrays left without a partner.
+    pub objects: u64,
+    pub unpaired: u64,
     pub total: Duration,
     pub model: Duration,
 }
@@ -61,8 +76,10 @@ pub struct ReplayReport {
 pub fn run(args: ReplayArgs) -> anyhow::Result<ExitCode> {
     let report = replay(&args)?;
     let secs = report.total.as_secs_f64();
+    let objects =
+        if report.objects > 0 { format!(", {} objects", report.objects) } else { String::new() };
     println!(
-        "replayed {} frames ({} skipped) into {} in {secs:.2} s: {:.2} frames/s, {:.0}% outside the model",
+        "replayed {} frames{objects} ({} skipped) into {} in {secs:.2} s: {:.2} frames/s, {:.0}% outside the model",
         report.frames,
         report.skipped,
         args.out.display(),
@@ -132,7 +149,19 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     pipeline.add_sink(recorder.sink());
     let settings = InputSettings::from_params(&launch.params).for_model(&ck.config);
     let mut report = ReplayReport::default();
-    for item in bag.payloads(Some(&[topic])) {
+    let detections = match launch.params.input {
+        InputMode::Detections => {
+            recorder.set_boxes_topic(&launch.private_topic("detections_3d"));
+            Some(detections_topic(&bag, args, &launch)?)
+        }
+        InputMode::Centre | InputMode::Roi => None,
+    };
+    let mut pairing = Synchronizer::<InputImage, Detection2DArray>::new(SyncOptions {
+        slop_ns: (launch.params.sync_slop_secs * 1e9).round() as u64,
+        queue: launch.params.sync_queue,
+    });
+    let topics: Vec<usize> = std::iter::once(topic).chain(detections).collect();
+    for item in bag.payloads(Some(&topics)) {
         let (m, payload) = match item {
             Ok(x) => x,
             Err(e) => {
@@ -151,8 +180,20 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
                 recorder.record_input(&topic_name, &img, &input_qos)?;
                 InputImage::Compressed(img)
             }
+            Payload::Detection2DArray(d) => {
+                let t = &bag.topics[m.topic];
+                recorder.record_input(&t.name, &d, &t.qos.clone().unwrap_or_default())?;
+                let pairs = pairing.push_b(d.header.stamp.as_nanos(), d);
+                process_pairs(pairs, &mut pipeline, &settings, &launch, &mut report, m.log_time)?;
+                continue;
+            }
             _ => continue,
         };
+        if detections.is_some() {
+            let pairs = pairing.push_a(msg.header().stamp.as_nanos(), msg);
+            process_pairs(pairs, &mut pipeline, &settings, &launch, &mut report, m.log_time)?;
+            continue;
+        }
         let frame = match prepare(&msg, report.frames, &settings) {
             Ok(p) => p.frame,
             Err(e) => {
@@ -161,10 +202,13 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
                 continue;
             }
         };
-        let t = Instant::now();
-        pipeline.process(&frame)?;
-        report.model += t.elapsed();
-        report.frames += 1;
+        run_frame(&mut pipeline, &frame, &mut report)?;
+    }
+    if detections.is_some() {
+        let c = pairing.counts();
+        let (a, b) = pairing.pending();
+        report.unpaired =
+            c.unpaired.iter().chain(&c.late).chain(&c.dropped).sum::<u64>() + (a + b) as u64;
     }
     if let Some((name, n)) = pipeline.sink_errors.iter().find(|(_, n)| *n > 0) {
         bail!("{n} levels could not be written to the {name} sink");
@@ -174,5 +218,69 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     if report.skipped > 0 {
         eprintln!("densepcr replay: {} bad frames skipped (see warnings)", report.skipped);
     }
+    if report.unpaired > 0 {
+        eprintln!(
+            "densepcr replay: {} images or detection arrays without a partner of the same stamp (sync_slop {} s)",
+            report.unpaired, launch.params.sync_slop_secs
+        );
+    }
     Ok(report)
+}
+
+fn run_frame(
+    pipeline: &mut Pipeline,
+    frame: &Frame,
+    report: &mut ReplayReport,
+) -> anyhow::Result<()> {
+    let t = Instant::now();
+    pipeline.process(frame)?;
+    report.model += t.elapsed();
+    report.frames += 1;
+    report.objects += frame.objects.as_ref().map_or(0, |o| o.ids.len() as u64);
+    Ok(())
+}
+
+/// Crops and reconstructs each image the pairing completed with its detections.
+fn process_pairs(
+    pairs: Vec<(InputImage, Detection2DArray)>,
+    pipeline: &mut Pipeline,
+    settings: &InputSettings,
+    launch: &Launch,
+    report: &mut ReplayReport,
+    log_time: u64,
+) -> anyhow::Result<()> {
+    for (image, dets) in pairs {
+        match prepare_detections(&image, &dets, report.frames, settings, &launch.params.detections)
+        {
+            Ok(p) => run_frame(pipeline, &p.frame, report)?,
+            Err(e) => {
+                tracing::warn!("skipping frame at log time {log_time} ({}): {e}", e.reason());
+                report.skipped += 1;
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The bag topic of the detections: `--detections-topic`, else the node's `detections` topic,
+/// else the bag's first `Detection2DArray` topic.
+fn detections_topic(bag: &Bag, args: &ReplayArgs, launch: &Launch) -> anyhow::Result<usize> {
+    let is_detections = |i: usize| bag.topics[i].kind == Some(Kind::Detection2DArray);
+    if let Some(t) = &args.detections_topic {
+        let i =
+            bag.topic(t).with_context(|| format!("no topic {t} in {}", args.input.display()))?;
+        if !is_detections(i) {
+            bail!("topic {t} is {}, not vision_msgs/msg/Detection2DArray", bag.topics[i].type_name);
+        }
+        return Ok(i);
+    }
+    if let Some(i) = bag.topic(&launch.topic("detections")).filter(|&i| is_detections(i)) {
+        return Ok(i);
+    }
+    (0..bag.topics.len()).find(|&i| is_detections(i)).with_context(|| {
+        format!(
+            "input:=detections, but {} has no vision_msgs/msg/Detection2DArray topic",
+            args.input.display()
+        )
+    })
 }
