@@ -124,3 +124,57 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
     assert!(out.join("preview.png").exists(), "no preview.png");
     let _ = std::fs::remove_dir_all(&out);
 }
+
+/// `densepcr demo --detections`: the shipped detections bag (three objects per frame) through
+/// the node in `input:=detections` over DDS; the recording holds, per frame, every level with
+/// the objects' ids and the Detection3DArray, on the stamps the player gave.
+#[test]
+fn demo_with_detections_reconstructs_every_object_of_every_frame() {
+    use densepcr_msgs::cloud::ids_from_point_cloud2;
+    let out = std::env::temp_dir().join(format!("densepcr-demo-det-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&out);
+    let run = Command::new(densepcr_tests::densepcr_bin())
+        .args(["demo", "--detections", "--out"])
+        .arg(&out)
+        .current_dir(repo())
+        .env("ROS_DOMAIN_ID", densepcr_tests::dds_domain().to_string())
+        .output()
+        .expect("run densepcr demo --detections");
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "demo failed\n{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    assert!(stdout.contains("every level arrived for every frame"), "{stdout}");
+    assert!(stdout.contains("objects      17 reconstructed in 6 frames"), "{stdout}");
+    let bag = Bag::open(&out.join("demo-out.mcap")).expect("demo-out.mcap");
+    let (mut clouds, mut boxes, mut images) = (BTreeMap::new(), BTreeMap::new(), 0);
+    for m in bag.payloads(None) {
+        let (raw, p) = m.expect("message");
+        match p {
+            Payload::Image(_) => images += 1,
+            Payload::PointCloud2(c) => {
+                let ids = ids_from_point_cloud2(&c).expect("id field");
+                clouds
+                    .entry(bag.topics[raw.topic].name.clone())
+                    .or_insert_with(Vec::new)
+                    .push((c.header.stamp, ids.len()));
+            }
+            Payload::Detection3DArray(a) => {
+                boxes.insert(a.header.stamp, a.detections.len());
+            }
+            _ => {}
+        }
+    }
+    assert_eq!(images, 6);
+    assert_eq!(boxes.values().sum::<usize>(), 17, "{boxes:?}");
+    for level in [1024usize, 4096, 16384] {
+        let got = &clouds[&format!("/densepcr/points_{level}")];
+        assert_eq!(got.len(), 6);
+        for (stamp, points) in got {
+            assert_eq!(*points, level * boxes[stamp], "level {level}");
+        }
+    }
+    let _ = std::fs::remove_dir_all(&out);
+}

@@ -4,6 +4,10 @@
 //! publishing the bag's camera topic, the node (the same [`RunningNode`] as `densepcr node`,
 //! recording into `demo-out.mcap` and logging to Rerun), and a listener subscribing every level
 //! as an ordinary ROS consumer does. Latency is arrival at the listener − publish by the player.
+//!
+//! `--detections` plays a bag with a `vision_msgs/Detection2DArray` topic beside the camera
+//! (by default the shipped `bags/samples/sample-detections.mcap`: three objects per frame),
+//! and runs the node with `input:=detections`: every object of a frame in one batch.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -18,17 +22,18 @@ use densepcr_bags::{Bag, Payload};
 use densepcr_model::metrics::percentile;
 use densepcr_msgs::cloud::points_from_point_cloud2;
 use densepcr_msgs::sensor_msgs::{CompressedImage, Image, PointCloud2};
+use densepcr_msgs::vision_msgs::Detection2DArray;
 use densepcr_node::dds::{DdsContext, DdsOptions, cloud_qos};
-use densepcr_node::input::{InputImage, InputSettings, prepare};
-use densepcr_node::params::{ImageReliability, NodeParams, Transport};
+use densepcr_node::input::{InputImage, InputSettings, prepare, prepare_detections};
+use densepcr_node::params::{ImageReliability, InputMode, NodeParams, Transport};
 use densepcr_node::ros_node::{NodeConfig, RunningNode, resolve_checkpoint};
 use ros2_client::{Publisher, Subscription};
 
-/// The shipped sample bag (in the working directory's checkout, or this build's).
-pub fn shipped_bag() -> Option<PathBuf> {
-    let rel = Path::new("bags/samples/sample.mcap");
-    let here = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(rel);
-    [rel.to_path_buf(), here].into_iter().find(|p| p.exists())
+/// A shipped sample bag (in the working directory's checkout, or this build's).
+fn shipped(name: &str) -> Option<PathBuf> {
+    let rel = Path::new("bags/samples").join(name);
+    let here = Path::new(env!("CARGO_MANIFEST_DIR")).join("..").join(&rel);
+    [rel, here].into_iter().find(|p| p.exists())
 }
 
 #[derive(Debug, Args)]
@@ -36,9 +41,14 @@ pub struct DemoArgs {
     /// Output directory (demo-out.mcap, demo.rrd, preview.png).
     #[arg(long, default_value = "densepcr-demo")]
     pub out: PathBuf,
-    /// Input bag (default: the shipped sample bag, bags/samples/sample.mcap).
+    /// Input bag (default: the shipped sample bag, bags/samples/sample.mcap; with
+    /// --detections, bags/samples/sample-detections.mcap).
     #[arg(long)]
     pub bag: Option<PathBuf>,
+    /// Detections mode: also play the bag's vision_msgs/Detection2DArray topic and run the node
+    /// with `-p input:=detections` (every detected object reconstructed, one batch per frame).
+    #[arg(long)]
+    pub detections: bool,
     /// Image topic of the bag (default: /camera/image_raw if present, else the first image topic).
     #[arg(long)]
     pub topic: Option<String>,
@@ -86,6 +96,7 @@ enum AnyImagePublisher {
 struct Arrival {
     /// Wall time of arrival at the listener, and the cloud.
     at: Instant,
+    /// Points per object: the level.
     points: usize,
     stamp_ns: i64,
 }
@@ -94,23 +105,29 @@ fn stamp_ns(t: &densepcr_msgs::builtin_interfaces::Time) -> i64 {
     i64::from(t.sec) * 1_000_000_000 + i64::from(t.nanosec)
 }
 
-/// The frames to play: one image topic of the input bag.
+/// The frames to play: one image topic of the input bag, and with `--detections` its
+/// Detection2DArray topic.
 struct Input {
     bag_path: PathBuf,
     topic_name: String,
-    /// (log time, message) in bag order.
+    /// (log time, message) in bag order, images and detections interleaved.
     frames: Vec<(u64, Payload)>,
     compressed: bool,
+    detections_topic: Option<String>,
 }
 
 impl Input {
+    /// Camera frames (the detections are not counted).
+    fn images(&self) -> usize {
+        self.frames.iter().filter(|f| !matches!(f.1, Payload::Detection2DArray(_))).count()
+    }
+
     fn load(args: &DemoArgs) -> Result<Self> {
-        let bag_path = match (&args.bag, shipped_bag()) {
+        let name = if args.detections { "sample-detections.mcap" } else { "sample.mcap" };
+        let bag_path = match (&args.bag, shipped(name)) {
             (Some(p), _) => p.clone(),
             (None, Some(p)) => p,
-            (None, None) => {
-                bail!("no shipped sample bag (bags/samples/sample.mcap); pass --bag FILE")
-            }
+            (None, None) => bail!("no shipped sample bag (bags/samples/{name}); pass --bag FILE"),
         };
         let bag =
             Bag::open(&bag_path).with_context(|| format!("opening {}", bag_path.display()))?;
@@ -127,16 +144,31 @@ impl Input {
                 })?,
         };
         let topic_name = bag.topics[topic].name.clone();
+        let detections = match args.detections {
+            false => None,
+            true => Some(
+                (0..bag.topics.len())
+                    .find(|&i| bag.topics[i].kind == Some(densepcr_bags::Kind::Detection2DArray))
+                    .with_context(|| {
+                        format!("--detections: no Detection2DArray topic in {}", bag_path.display())
+                    })?,
+            ),
+        };
+        let topics: Vec<usize> = std::iter::once(topic).chain(detections).collect();
         let mut frames: Vec<(u64, Payload)> = Vec::new();
-        for item in bag.payloads(Some(&[topic])) {
+        for item in bag.payloads(Some(&topics)) {
             let (m, p) = item.with_context(|| format!("reading {}", bag_path.display()))?;
             frames.push((m.log_time, p));
         }
-        if frames.is_empty() {
+        let Some(compressed) = frames.iter().find_map(|f| match f.1 {
+            Payload::Image(_) => Some(false),
+            Payload::CompressedImage(_) => Some(true),
+            _ => None,
+        }) else {
             bail!("{topic_name} in {} has no messages", bag_path.display());
-        }
-        let compressed = matches!(frames[0].1, Payload::CompressedImage(_));
-        Ok(Self { bag_path, topic_name, frames, compressed })
+        };
+        let detections_topic = detections.map(|i| bag.topics[i].name.clone());
+        Ok(Self { bag_path, topic_name, frames, compressed, detections_topic })
     }
 }
 
@@ -168,14 +200,23 @@ fn start_node(
         },
         iceoryx2_prefix: format!("densepcr_demo_{}", std::process::id()),
         lazy: false,
+        input: if input.detections_topic.is_some() {
+            InputMode::Detections
+        } else {
+            InputMode::Centre
+        },
         ..NodeParams::default()
     };
     let remap_from = if input.compressed { "/image/compressed" } else { "/image" }.to_owned();
     let remap_to = input.topic_name.clone();
+    let detections_to = input.detections_topic.clone().unwrap_or_else(|| "/detections".into());
     let settings = InputSettings::from_params(&params);
     let mut cfg = NodeConfig::new(dds, params);
-    cfg.remap =
-        Arc::new(move |n: &str| if n == remap_from { remap_to.clone() } else { n.to_owned() });
+    cfg.remap = Arc::new(move |n: &str| match n {
+        _ if n == remap_from => remap_to.clone(),
+        "/detections" => detections_to.clone(),
+        _ => n.to_owned(),
+    });
     #[cfg(feature = "rerun")]
     if args.spawn {
         match densepcr_node::rerun_sink::RerunSink::new(
@@ -197,8 +238,9 @@ fn start_node(
 /// its own thread.
 struct Listener {
     ctx: DdsContext,
-    /// The subscriptions until [`Listener::collect`] hands them to the thread.
-    subs: Vec<Subscription<PointCloud2>>,
+    /// The subscriptions, with each one's level size, until [`Listener::collect`] hands them
+    /// to the thread.
+    subs: Vec<(Subscription<PointCloud2>, usize)>,
     arrivals: Arc<Mutex<Vec<Arrival>>>,
     /// The newest cloud of each point count.
     last_clouds: Arc<Mutex<BTreeMap<usize, PointCloud2>>>,
@@ -207,13 +249,16 @@ struct Listener {
 }
 
 impl Listener {
-    fn new(dds: DdsOptions, topics: &[String]) -> Result<Self> {
+    fn new(dds: DdsOptions, topics: &[String], sizes: &[usize]) -> Result<Self> {
         let ctx = DdsContext::new(dds)?;
-        let subs: Vec<Subscription<PointCloud2>> = topics
+        let subs = topics
             .iter()
-            .map(|t| {
+            .zip(sizes)
+            .map(|(t, &n)| {
                 let topic = ctx.topic::<PointCloud2>(t, &cloud_qos(5))?;
-                Ok(ctx.node().create_subscription::<PointCloud2>(&topic, Some(cloud_qos(5)))?)
+                let sub =
+                    ctx.node().create_subscription::<PointCloud2>(&topic, Some(cloud_qos(5)))?;
+                Ok((sub, n))
             })
             .collect::<Result<_>>()?;
         Ok(Self {
@@ -228,7 +273,7 @@ impl Listener {
 
     fn all_matched(&self) -> bool {
         let node = self.ctx.node();
-        self.subs.iter().all(|s| s.get_publisher_count(&node) > 0)
+        self.subs.iter().all(|s| s.0.get_publisher_count(&node) > 0)
     }
 
     /// Starts the thread that takes every cloud as it arrives.
@@ -240,11 +285,11 @@ impl Listener {
             Some(std::thread::Builder::new().name("listener".into()).spawn(move || {
                 while !stop.load(std::sync::atomic::Ordering::Relaxed) {
                     let mut any = false;
-                    for sub in &subs {
+                    for (sub, points) in &subs {
+                        let points = *points;
                         while let Ok(Some((c, _))) = sub.take() {
                             let at = Instant::now();
                             any = true;
-                            let points = (c.width as usize) * (c.height as usize);
                             lock(&arrivals).push(Arrival {
                                 at,
                                 points,
@@ -288,6 +333,13 @@ impl Listener {
 struct Player {
     ctx: DdsContext,
     publisher: AnyImagePublisher,
+    detections: Option<Publisher<Detection2DArray>>,
+    /// The stamp each bag stamp was given when sent, so an image and its detections, which
+    /// share a stamp in the bag, share the new one too.
+    restamped: Mutex<BTreeMap<i64, densepcr_msgs::builtin_interfaces::Time>>,
+    /// Bag stamps whose detections went out already (each is sent once: a second array of one
+    /// stamp would be late for the node's pairing).
+    sent_detections: Mutex<std::collections::BTreeSet<i64>>,
 }
 
 impl Player {
@@ -301,7 +353,17 @@ impl Player {
         } else {
             AnyImagePublisher::Raw(ctx.publisher::<Image>(&input.topic_name, &qos)?)
         };
-        Ok(Self { ctx, publisher })
+        let detections = match &input.detections_topic {
+            Some(t) => Some(ctx.publisher::<Detection2DArray>(t, &qos)?),
+            None => None,
+        };
+        Ok(Self {
+            ctx,
+            publisher,
+            detections,
+            restamped: Mutex::default(),
+            sent_detections: Mutex::default(),
+        })
     }
 
     fn matched(&self) -> bool {
@@ -310,21 +372,48 @@ impl Player {
             AnyImagePublisher::Raw(p) => p.get_subscription_count(&node),
             AnyImagePublisher::Compressed(p) => p.get_subscription_count(&node),
         };
-        subscribers > 0
+        let detections =
+            self.detections.as_ref().is_none_or(|p| p.get_subscription_count(&node) > 0);
+        subscribers > 0 && detections
     }
 
-    /// Publishes one frame, stamped now unless `keep_stamp`; returns its stamp.
+    /// Publishes one frame, stamped now unless `keep_stamp`; returns its stamp (`None` for the
+    /// detections, which go out with their image's new stamp).
     fn publish(&self, payload: &Payload, keep_stamp: bool) -> Result<Option<i64>> {
         let mut payload = payload.clone();
         let header = match &mut payload {
             Payload::Image(m) => &mut m.header,
             Payload::CompressedImage(m) => &mut m.header,
+            Payload::Detection2DArray(m) => &mut m.header,
+            _ => return Ok(None),
+        };
+        let original = stamp_ns(&header.stamp);
+        if matches!(payload, Payload::Detection2DArray(_))
+            && !lock(&self.sent_detections).insert(original)
+        {
+            return Ok(None);
+        }
+        let header = match &mut payload {
+            Payload::Image(m) => &mut m.header,
+            Payload::CompressedImage(m) => &mut m.header,
+            Payload::Detection2DArray(m) => &mut m.header,
             _ => return Ok(None),
         };
         if !keep_stamp {
-            header.stamp = densepcr_msgs::builtin_interfaces::Time::now();
+            let now = *lock(&self.restamped)
+                .entry(stamp_ns(&header.stamp))
+                .or_insert_with(densepcr_msgs::builtin_interfaces::Time::now);
+            header.stamp = now;
         }
         let stamp = stamp_ns(&header.stamp);
+        if let Payload::Detection2DArray(mut m) = payload {
+            let p = self.detections.as_ref().context("detections without a publisher")?;
+            for d in &mut m.detections {
+                d.header.stamp = m.header.stamp;
+            }
+            p.publish(m).map_err(|e| anyhow::anyhow!("publishing detections: {e}"))?;
+            return Ok(None);
+        }
         let r = match (&self.publisher, payload) {
             (AnyImagePublisher::Raw(p), Payload::Image(m)) => {
                 p.publish(m).map_err(|e| e.to_string())
@@ -375,6 +464,8 @@ fn play(
             .progress_chars("=> "),
     );
     bar.set_prefix("densepcr demo");
+    let images = input.frames.iter().filter(|f| !matches!(f.1, Payload::Detection2DArray(_)));
+    bar.set_length(images.count() as u64);
     for (log_time, payload) in &input.frames {
         let due =
             t0 + Duration::from_secs_f64(log_time.saturating_sub(t0_log) as f64 / 1e9 / args.rate);
@@ -383,6 +474,13 @@ fn play(
         }
         let at = Instant::now();
         let Some(stamp) = player.publish(payload, args.keep_stamps)? else { continue };
+        // The detections of this image may come after it in the bag: send them before waiting.
+        if input.detections_topic.is_some() {
+            let next = input.frames.iter().skip_while(|f| !std::ptr::eq(&f.1, payload)).nth(1);
+            if let Some((_, d @ Payload::Detection2DArray(_))) = next {
+                player.publish(d, args.keep_stamps)?;
+            }
+        }
         sent.push((stamp, at));
         if !args.no_wait {
             let give_up = Instant::now() + Duration::from_secs_f64(args.frame_timeout);
@@ -429,7 +527,8 @@ fn latencies(
     (rows, missing)
 }
 
-/// The last frame's crop (through the node's own input path) beside every level it got.
+/// The last frame's crop (through the node's own input path) beside every level it got; in
+/// the detections mode, its first object's.
 fn write_preview(
     input: &Input,
     settings: &InputSettings,
@@ -439,19 +538,49 @@ fn write_preview(
 ) -> Result<bool> {
     let levels: Vec<Vec<[f32; 3]>> = sizes
         .iter()
-        .filter_map(|n| last.get(n))
-        .filter_map(|c| points_from_point_cloud2(c).ok())
+        .filter_map(|n| Some((*n, last.get(n)?)))
+        .filter_map(|(n, c)| {
+            let mut p = points_from_point_cloud2(c).ok()?;
+            p.truncate(n);
+            (p.len() == n).then_some(p)
+        })
         .collect();
-    let msg = match &input.frames[input.frames.len() - 1].1 {
+    let Some((_, image)) =
+        input.frames.iter().rev().find(|f| !matches!(f.1, Payload::Detection2DArray(_)))
+    else {
+        return Ok(false);
+    };
+    let msg = match image {
         Payload::Image(m) => InputImage::Raw(m.clone()),
         Payload::CompressedImage(m) => InputImage::Compressed(m.clone()),
         _ => return Ok(false),
     };
-    let Ok(prepared) = prepare(&msg, 0, settings) else { return Ok(false) };
+    let stamp = msg.header().stamp;
+    let detections = input.frames.iter().find_map(|f| match &f.1 {
+        Payload::Detection2DArray(d) if d.header.stamp == stamp => Some(d),
+        _ => None,
+    });
+    let crop = match detections {
+        None => match prepare(&msg, 0, settings) {
+            Ok(p) => p.crop,
+            Err(_) => return Ok(false),
+        },
+        Some(d) => {
+            let choose = NodeParams::default().detections;
+            let Ok(p) = prepare_detections(&msg, d, 0, settings, &choose) else { return Ok(false) };
+            let side = settings.side;
+            let first: Vec<u8> =
+                p.frame.input.iter().take((side * side * 3) as usize).map(|&v| v as u8).collect();
+            match image::RgbImage::from_raw(side, side, first) {
+                Some(img) => img,
+                None => return Ok(false),
+            }
+        }
+    };
     if levels.len() != sizes.len() {
         return Ok(false);
     }
-    super::infer::preview(&prepared.crop, &levels)
+    super::infer::preview(&crop, &levels)
         .save(png)
         .with_context(|| format!("writing {}", png.display()))?;
     Ok(true)
@@ -478,12 +607,16 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
     };
     eprintln!(
         "densepcr demo: {} frames of {} from {}, DDS domain {domain} on loopback only",
-        input.frames.len(),
+        input.images(),
         input.topic_name,
         input.bag_path.display()
     );
     let (node, settings) = start_node(args, &input, &checkpoint, &out, dds("densepcr"))?;
-    let mut listener = Listener::new(dds("densepcr_demo_listener"), &node.cloud_topics)?;
+    // The published levels, by their topics' `points_<n>`.
+    let published: Vec<usize> =
+        node.cloud_topics.iter().filter_map(|t| t.rsplit("points_").next()?.parse().ok()).collect();
+    let mut listener =
+        Listener::new(dds("densepcr_demo_listener"), &node.cloud_topics, &published)?;
     let player = Player::new(dds("densepcr_demo_player"), &input)?;
     discover(&player, &listener)?;
     listener.collect()?;
@@ -505,12 +638,22 @@ pub fn run(args: &DemoArgs) -> Result<ExitCode> {
         checkpoint.canonicalize().unwrap_or_else(|_| checkpoint.clone()).display()
     );
     println!(
-        "  input        {} ({}, {} frames, rate ×{})",
+        "  input        {} ({}{}, {} frames, rate ×{})",
         input.bag_path.display(),
         input.topic_name,
-        input.frames.len(),
+        input.detections_topic.as_ref().map_or_else(String::new, |t| format!(" + {t}")),
+        input.images(),
         args.rate
     );
+    if let Some(d) = &stats.detections {
+        let skipped: u64 = d.skipped.values().sum();
+        println!(
+            "  objects      {} reconstructed in {} frames (one batch each), {skipped} detections skipped, {} images unpaired",
+            d.objects,
+            d.frames,
+            d.sync.unpaired[0] + d.sync.late[0] + d.sync.dropped[0]
+        );
+    }
     println!(
         "  frames in    {} published, {} received by the node, {} dropped (newest-frame policy), {} rejected",
         sent.len(),
