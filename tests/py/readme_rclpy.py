@@ -1,7 +1,7 @@
-"""Runs the rclpy example of README.md ("Driving the node from rclpy or Cyclone DDS") as it is
+"""Runs the rclpy example of docs/node.md ("Driving the node from rclpy or Cyclone DDS") as it is
 written there, against a running densepcr node, and reports what it printed as JSON lines.
 
-    python tests/py/readme_rclpy.py README.md [--timeout S]
+    python tests/py/readme_rclpy.py docs/node.md [--timeout S]
 
 The example loops until rclpy shuts down; this runner watches what it prints and shuts rclpy
 down after the first 16384-point cloud (so the example ends by itself), or fails at the

@@ -484,11 +484,11 @@ fn rclpy_sees_the_node_its_parameters_clouds_and_diagnostics() {
     let _ = std::fs::remove_dir_all(&dir);
 }
 
-/// The rclpy example in README.md, run as written (tests/py/readme_rclpy.py extracts it) against
+/// The rclpy example in docs/node.md, run as written (tests/py/readme_rclpy.py extracts it) against
 /// a node started as the README says (`-r image:=/camera/image_raw`): it prints the stamp and
 /// size of the 16384-point clouds it receives.
 #[test]
-fn the_readme_rclpy_example_works_as_written() {
+fn the_documented_rclpy_example_works_as_written() {
     let Some(python) = common::venv_python("interop") else { return };
     let d = domain();
     let dir = scratch("readme");
@@ -507,7 +507,7 @@ fn the_readme_rclpy_example_works_as_written() {
     assert_eq!(node.input_topic, "/camera/image_raw");
     let ros_home = dir.join("ros_home");
     std::fs::create_dir_all(&ros_home).expect("ROS_HOME");
-    let readme = Path::new(env!("CARGO_MANIFEST_DIR")).join("../README.md");
+    let readme = Path::new(env!("CARGO_MANIFEST_DIR")).join("../docs/node.md");
     let args =
         [readme.display().to_string(), "--timeout".into(), PEER_TIMEOUT.as_secs().to_string()];
     let env = [
