@@ -322,6 +322,31 @@ mod tests {
     }
 
     #[test]
+    fn detections_mode_reports_pairing_and_skips() {
+        let mut s = Stats::new("paper (test)", "/image", &[1024]);
+        assert_eq!(value(&s.report("densepcr", Time::default()), "pairs"), "<missing>");
+        let mut d = DetectionStats { frames: 3, objects: 5, ..DetectionStats::default() };
+        d.skipped.insert("small_box", 2);
+        d.sync.paired = 3;
+        d.sync.unpaired = [1, 0];
+        d.sync.late = [0, 4];
+        d.sync.dropped = [0, 2];
+        s.detections = Some(d);
+        let r = s.report("densepcr", Time::default());
+        for (key, want) in [
+            ("detection frames", "3"),
+            ("objects reconstructed", "5"),
+            ("pairs", "3"),
+            ("image unpaired", "1"),
+            ("detections late", "4"),
+            ("detections dropped (sync queue)", "2"),
+            ("detections skipped: small_box", "2"),
+        ] {
+            assert_eq!(value(&r, key), want, "{key}");
+        }
+    }
+
+    #[test]
     fn report_counts_and_resets_the_window() {
         let mut s = Stats::new("paper (test)", "/image", &[1024, 4096]);
         let stamp = Time { sec: 100, nanosec: 0 };

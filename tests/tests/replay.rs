@@ -217,3 +217,26 @@ fn replay_of_a_detections_bag_gives_every_object_with_its_id_and_box() {
     assert_eq!((clouds, boxes), (18, 6));
     let _ = std::fs::remove_dir_all(&dir);
 }
+
+/// The compressed topic of the same bag through the same path: the same objects and boxes.
+#[test]
+fn replay_of_compressed_images_with_detections() {
+    let dir = scratch("detections-jpeg");
+    let out = dir.join("out.mcap");
+    let o = Command::new(densepcr_tests::densepcr_bin())
+        .arg("replay")
+        .arg(repo().join("bags/samples/sample-detections.mcap"))
+        .args(["--topic", "/camera/image_raw/compressed", "--out"])
+        .arg(&out)
+        .args(["--ros-args", "-p", "input:=detections", "-p", "levels:=[1024]"])
+        .output()
+        .expect("run replay");
+    assert!(o.status.success(), "replay failed: {}", String::from_utf8_lossy(&o.stderr));
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(stdout.contains("replayed 6 frames, 17 objects (0 skipped)"), "{stdout}");
+    let bag = Bag::open(&out).expect("output");
+    let boxes =
+        bag.payloads(None).filter(|m| matches!(m, Ok((_, Payload::Detection3DArray(_))))).count();
+    assert_eq!(boxes, 6);
+    let _ = std::fs::remove_dir_all(&dir);
+}
