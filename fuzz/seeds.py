@@ -64,6 +64,10 @@ def main(out: Path) -> None:
             write(out, "cdr_compressed_image", stem, data)
         if stem.startswith("pointcloud2") and len(data) < 4096:
             write(out, "cdr_pointcloud2", stem, data)
+        if stem.startswith("detection2d_array"):
+            write(out, "cdr_detections", stem, b"\x00" + data)
+        if stem.startswith("detection3d_array"):
+            write(out, "cdr_detections", stem, b"\x01" + data)
     # The 16384-point cloud, cut to its first points: a real layout with the fuzzer's sizes.
     big = fixtures["pointcloud2_16384"]
     write(out, "cdr_pointcloud2", "16384-head", big[:2048])

@@ -63,6 +63,31 @@ pub fn cdr_pointcloud2(data: &[u8]) {
     }
 }
 
+/// `vision_msgs` from CDR (the node's `detections` input; first byte even: `Detection2DArray`,
+/// odd: `Detection3DArray`, the rest the message): what decodes re-encodes to bytes that decode
+/// and re-encode to the same bytes. Compared as bytes, since a box may hold NaN (≠ itself).
+pub fn cdr_detections(data: &[u8]) {
+    use densepcr_msgs::vision_msgs::{Detection2DArray, Detection3DArray};
+    let Some((&kind, rest)) = data.split_first() else { return };
+    if kind % 2 == 0 {
+        if let Ok(m) = cdr::decode_limited::<Detection2DArray>(rest, MAX_CDR) {
+            roundtrip_bytes(&m);
+        }
+    } else if let Ok(m) = cdr::decode_limited::<Detection3DArray>(rest, MAX_CDR) {
+        roundtrip_bytes(&m);
+    }
+}
+
+fn roundtrip_bytes<M>(m: &M)
+where
+    M: serde::Serialize + serde::de::DeserializeOwned,
+{
+    let bytes = cdr::encode(m).unwrap_or_else(|e| panic!("re-encoding a decoded message: {e}"));
+    let back: M = cdr::decode(&bytes).unwrap_or_else(|e| panic!("decoding our own encoding: {e}"));
+    let again = cdr::encode(&back).unwrap_or_else(|e| panic!("re-encoding our own decoding: {e}"));
+    assert_eq!(bytes, again, "CDR round trip changed the message");
+}
+
 fn roundtrip<M>(m: &M)
 where
     M: serde::Serialize + serde::de::DeserializeOwned + PartialEq + std::fmt::Debug,

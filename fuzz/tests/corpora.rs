@@ -11,6 +11,7 @@ const TARGETS: &[(&str, Body)] = &[
     ("cdr_image", densepcr_fuzz::cdr_image),
     ("cdr_compressed_image", densepcr_fuzz::cdr_compressed_image),
     ("cdr_pointcloud2", densepcr_fuzz::cdr_pointcloud2),
+    ("cdr_detections", densepcr_fuzz::cdr_detections),
     ("image_raw", densepcr_fuzz::image_raw),
     ("image_compressed", densepcr_fuzz::image_compressed),
     ("ros_args", densepcr_fuzz::ros_args),
