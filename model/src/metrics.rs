@@ -60,10 +60,15 @@ pub fn renormalise_unit_box(pc: &[Point]) -> Result<Vec<Point>, PointError> {
 
 /// Chamfer metric ×100 (non-squared, mean per direction, summed).
 pub fn chamfer_x100(gt: &[Point], pred: &[Point]) -> Result<f64, PointError> {
-    let nn = nn_pairs(gt, pred)?;
-    let f = nn.ab_d2.iter().map(|&d| (d as f64).sqrt()).sum::<f64>() / gt.len() as f64;
-    let b = nn.ba_d2.iter().map(|&d| (d as f64).sqrt()).sum::<f64>() / pred.len() as f64;
-    Ok(100.0 * (f + b))
+    Ok(chamfer_x100_of(&nn_pairs(gt, pred)?))
+}
+
+/// [`chamfer_x100`] from a nearest-neighbour pass already made (both directions non-empty:
+/// `nn_pairs` checks the clouds).
+fn chamfer_x100_of(nn: &crate::loss::chamfer::NnPairs) -> f64 {
+    let mean_dist =
+        |d2: &[f32]| d2.iter().map(|&d| f64::from(d).sqrt()).sum::<f64>() / d2.len() as f64;
+    100.0 * (mean_dist(&nn.ab_d2) + mean_dist(&nn.ba_d2))
 }
 
 /// F-score at threshold `tau` (Tatarchenko et al., "What do single-view 3D reconstruction
@@ -425,9 +430,7 @@ pub fn evaluate(
     };
     // One nearest-neighbour pass serves the Chamfer and both F-scores.
     let nn = nn_pairs(&g, &p)?;
-    let mean_dist =
-        |d2: &[f32]| d2.iter().map(|&d| f64::from(d).sqrt()).sum::<f64>() / d2.len() as f64;
-    let chamfer_x100 = 100.0 * (mean_dist(&nn.ab_d2) + mean_dist(&nn.ba_d2));
+    let chamfer_x100 = chamfer_x100_of(&nn);
     let [f1, f2] = <[f64; 2]>::try_from(fscores(&nn, &FSCORE_TAUS)).unwrap_or([f64::NAN; 2]);
     let emd_x100 = match &opts.emd {
         None => f64::NAN,

@@ -177,9 +177,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         let mut jobs = Vec::new();
         for &(i, v) in chunk {
             let preds: Vec<Tensor> = if chained {
-                let coarse: Vec<f32> =
-                    set.points(i, all_levels[0])?.into_iter().flatten().collect();
-                let mut pts = Tensor::from_vec(coarse, (1, all_levels[0], 3), &Device::Cpu)?;
+                let mut pts = cloud_tensor(set.points(i, all_levels[0])?)?;
                 let mut out = Vec::new();
                 for s in 0..all_levels.len() - 1 {
                     pts = model.densify(s, &pts)?;
@@ -189,24 +187,13 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             } else if gt_input {
                 // Stage s gets the first levels[s] points of the FPS-ordered ground truth.
                 (0..all_levels.len() - 1)
-                    .map(|s| {
-                        let below: Vec<f32> =
-                            set.points(i, all_levels[s])?.into_iter().flatten().collect();
-                        Ok(model.densify(
-                            s,
-                            &Tensor::from_vec(below, (1, all_levels[s], 3), &Device::Cpu)?,
-                        )?)
-                    })
+                    .map(|s| Ok(model.densify(s, &cloud_tensor(set.points(i, all_levels[s])?)?)?))
                     .collect::<Result<_>>()?
             } else if let Some(lookup) = &lookup {
                 let j = lookup.nearest(&set.view(i, v)?);
                 levels
                     .iter()
-                    .map(|&n| {
-                        let pts: Vec<f32> =
-                            lookup.set.points(j, n)?.into_iter().flatten().collect();
-                        Ok(Tensor::from_vec(pts, (1, n, 3), &Device::Cpu)?)
-                    })
+                    .map(|&n| cloud_tensor(lookup.set.points(j, n)?))
                     .collect::<Result<_>>()?
             } else {
                 let input = set.view(i, v)?;
@@ -312,4 +299,11 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             .with_context(|| format!("writing {}", path.display()))?;
     }
     Ok(())
+}
+
+/// A cloud as the `[1, n, 3]` tensor the dense stages take.
+fn cloud_tensor(points: Vec<[f32; 3]>) -> Result<Tensor> {
+    let n = points.len();
+    let flat: Vec<f32> = points.into_iter().flatten().collect();
+    Ok(Tensor::from_vec(flat, (1, n, 3), &Device::Cpu)?)
 }
