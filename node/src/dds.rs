@@ -387,20 +387,16 @@ impl Sink for CloudPublishers {
     fn level(&mut self, level: &Level<'_>) -> anyhow::Result<()> {
         // Matched by point count: the node may publish only some of the model's levels.
         if let Some((_, topic, publisher)) = self.levels.iter().find(|l| l.0 == level.size) {
-            let cloud = match level.point_ids() {
-                Some(ids) => to_point_cloud2_with_ids(level.points, &ids, level.header.clone()),
+            let cloud = match level.ids {
+                Some(ids) => to_point_cloud2_with_ids(level.points, ids, level.header.clone()),
                 None => to_point_cloud2(level.points, level.header.clone()),
             }
             .map_err(|e| anyhow!("{topic}: {e}"))?;
             // The error carries the whole message back; print only its description.
             publisher.publish(cloud).map_err(|e| anyhow!("{topic}: {e}"))?;
         }
-        if let (true, Some(objects), Some((topic, publisher))) =
-            (level.last, level.objects, &self.boxes)
-        {
-            let boxes =
-                crate::detections::detections_3d(level.header, &objects.detections, level.points);
-            publisher.publish(boxes).map_err(|e| anyhow!("{topic}: {e}"))?;
+        if let (Some(boxes), Some((topic, publisher))) = (level.boxes, &self.boxes) {
+            publisher.publish(boxes.clone()).map_err(|e| anyhow!("{topic}: {e}"))?;
         }
         Ok(())
     }

@@ -2,11 +2,15 @@
 //! and its topic remaps. `densepcr node` runs with it; `replay` and `infer` take the same
 //! `--ros-args` so they process frames exactly as the node given those arguments would.
 
+use std::path::PathBuf;
 use std::sync::Arc;
 
 use anyhow::{Context, Result};
+use densepcr_model::net::checkpoint::Checkpoint;
 
+use crate::input::InputSettings;
 use crate::params::NodeParams;
+use crate::pipeline::Pipeline;
 use crate::ros_args::{self, RosArgs};
 use crate::ros_node::Remap;
 
@@ -72,6 +76,20 @@ impl Launch {
     /// The topic of level `points` (`~/points_<n>`), resolved and remapped.
     pub fn cloud_topic(&self, points: usize) -> String {
         self.private_topic(&format!("points_{points}"))
+    }
+
+    /// The node's model as a pipeline (`checkpoint`, else the `checkpoint` parameter, else the
+    /// shipped model) configured by its parameters, with the input settings for that model:
+    /// what `replay` and `infer` run frames through.
+    pub fn pipeline(&self, checkpoint: Option<PathBuf>) -> Result<(Pipeline, InputSettings)> {
+        let path = crate::ros_node::resolve_checkpoint(
+            checkpoint.or_else(|| self.params.checkpoint_path()),
+        )?;
+        let ck =
+            Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
+        let mut pipeline = Pipeline::new(ck.model()?);
+        self.params.configure(&mut pipeline).context("in the node parameters")?;
+        Ok((pipeline, InputSettings::from_params(&self.params).for_model(&ck.config)))
     }
 
     /// A topic in the node's private namespace (`~/detections_3d`), resolved and remapped.

@@ -201,14 +201,12 @@ impl Sink for McapSink {
             return Ok(());
         }
         let t = inner.log_time.unwrap_or_else(wall_clock_ns);
-        let cloud = match level.point_ids() {
-            Some(ids) => to_point_cloud2_with_ids(level.points, &ids, level.header.clone())?,
+        let cloud = match level.ids {
+            Some(ids) => to_point_cloud2_with_ids(level.points, ids, level.header.clone())?,
             None => to_point_cloud2(level.points, level.header.clone())?,
         };
         inner.write(topic, &cloud, t)?;
-        if let (true, Some(objects), Some((name, id))) =
-            (level.last, level.objects, inner.boxes.clone())
-        {
+        if let (Some(boxes), Some((name, id))) = (level.boxes, inner.boxes.clone()) {
             let id = match id {
                 Some(id) => id,
                 None => {
@@ -221,9 +219,7 @@ impl Sink for McapSink {
                     id
                 }
             };
-            let boxes =
-                crate::detections::detections_3d(level.header, &objects.detections, level.points);
-            inner.write(id, &boxes, t)?;
+            inner.write(id, boxes, t)?;
         }
         Ok(())
     }

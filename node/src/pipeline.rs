@@ -6,7 +6,7 @@ use std::time::{Duration, Instant};
 use candle_core::{Device, Tensor};
 use densepcr_model::net::DensePcr;
 use densepcr_msgs::std_msgs::Header;
-use densepcr_msgs::vision_msgs::Detection2D;
+use densepcr_msgs::vision_msgs::{Detection2D, Detection3DArray};
 
 /// A preprocessed frame: the network inputs of one image and where they came from.
 #[derive(Debug, Clone)]
@@ -47,8 +47,10 @@ pub struct Level<'a> {
     pub elapsed: Duration,
     /// The detections mode's objects, in the order of their points.
     pub objects: Option<&'a Objects>,
-    /// The last level published for this frame (the `Detection3DArray` goes out with it).
-    pub last: bool,
+    /// The detections mode: each point's object id (the clouds' `id` field).
+    pub ids: Option<&'a [u32]>,
+    /// The frame's 3-D boxes, on the last level published for a detections frame.
+    pub boxes: Option<&'a Detection3DArray>,
 }
 
 impl<'a> Level<'a> {
@@ -62,14 +64,9 @@ impl<'a> Level<'a> {
             sequence,
             elapsed: Duration::ZERO,
             objects: None,
-            last: false,
+            ids: None,
+            boxes: None,
         }
-    }
-
-    /// Each object's id, point by point (detections mode), for the clouds' `id` field.
-    pub fn point_ids(&self) -> Option<Vec<u32>> {
-        let o = self.objects?;
-        Some(o.ids.iter().flat_map(|&id| std::iter::repeat_n(id, self.size)).collect())
     }
 }
 
@@ -170,6 +167,17 @@ impl Pipeline {
             }
         }
         let size = self.model.config().levels().get(index).copied().unwrap_or(points.len());
+        // Made once here for every sink that writes them.
+        let ids: Option<Vec<u32>> = frame
+            .objects
+            .as_ref()
+            .map(|o| o.ids.iter().flat_map(|&id| std::iter::repeat_n(id, size)).collect());
+        let boxes = match (&frame.objects, index == last) {
+            (Some(o), true) => {
+                Some(crate::detections::detections_3d(&frame.header, &o.detections, &points))
+            }
+            _ => None,
+        };
         let level = Level {
             index,
             size,
@@ -178,7 +186,8 @@ impl Pipeline {
             sequence: frame.sequence,
             elapsed: start.elapsed(),
             objects: frame.objects.as_ref(),
-            last: index == last,
+            ids: ids.as_deref(),
+            boxes: boxes.as_ref(),
         };
         for (sink, errors) in self.sinks.iter_mut().zip(self.sink_errors.iter_mut()) {
             if let Err(e) = sink.level(&level) {
@@ -345,7 +354,7 @@ mod tests {
         assert_eq!(v[1], [v[0][1], v[0][0], v[0][2] + 10.0]);
     }
 
-    /// (index, size, points, ids, last) of a level.
+    /// (index, size, points, ids, whether it carries the boxes) of a level.
     type SeenLevel = (usize, usize, Vec<[f32; 3]>, Option<Vec<u32>>, bool);
 
     /// Every level that reached it, in order.
@@ -356,7 +365,13 @@ mod tests {
         }
         fn level(&mut self, l: &Level<'_>) -> anyhow::Result<()> {
             if let Ok(mut v) = self.0.lock() {
-                v.push((l.index, l.size, l.points.to_vec(), l.point_ids(), l.last));
+                v.push((
+                    l.index,
+                    l.size,
+                    l.points.to_vec(),
+                    l.ids.map(<[u32]>::to_vec),
+                    l.boxes.is_some(),
+                ));
             }
             Ok(())
         }

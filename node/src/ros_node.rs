@@ -651,13 +651,7 @@ impl ReceiverEnv {
     /// Crops the detections of each completed pair into a frame for the mailbox, and brings
     /// the pairing's counts into the diagnostics.
     fn prepare_pairs(&self, pairs: Vec<(InputImage, Detection2DArray)>, warn: &mut RateLimited) {
-        let (settings, choose) = {
-            let p = lock(&self.params);
-            (
-                InputSettings { side: self.side, ..InputSettings::from_params(&p) },
-                p.detections.clone(),
-            )
-        };
+        let (settings, choose) = (self.settings(), lock(&self.params).detections.clone());
         for (image, detections) in pairs {
             // Taken before preparing: the two receivers never give two frames one number.
             let sequence = self.pair_sequence.fetch_add(1, Ordering::Relaxed);

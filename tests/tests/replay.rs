@@ -166,6 +166,9 @@ fn replay_of_a_detections_bag_gives_every_object_with_its_id_and_box() {
         }
     }
     assert_eq!(arrays.len(), 6);
+    // The boxes the node keeps: shorter side ≥ min_detection_size (8 px).
+    let kept =
+        |d: &densepcr_msgs::vision_msgs::Detection2D| d.bbox.size_x.min(d.bbox.size_y) >= 8.0;
     let bag = Bag::open(&out).expect("output");
     let (mut clouds, mut boxes) = (0, 0);
     for m in bag.payloads(None) {
@@ -175,12 +178,8 @@ fn replay_of_a_detections_bag_gives_every_object_with_its_id_and_box() {
             Payload::PointCloud2(c) => {
                 let d = &arrays[&(c.header.stamp.sec, c.header.stamp.nanosec)];
                 let n: usize = topic.rsplit('_').next().and_then(|s| s.parse().ok()).expect("n");
-                // The boxes the node keeps: shorter side ≥ min_detection_size (8 px).
                 let kept: Vec<u32> = (0..d.detections.len() as u32)
-                    .filter(|&i| {
-                        let b = &d.detections[i as usize].bbox;
-                        b.size_x.min(b.size_y) >= 8.0
-                    })
+                    .filter(|&i| kept(&d.detections[i as usize]))
                     .collect();
                 let ids = ids_from_point_cloud2(&c).expect("id field");
                 assert_eq!(ids.len(), kept.len() * n, "{topic}");
@@ -193,19 +192,11 @@ fn replay_of_a_detections_bag_gives_every_object_with_its_id_and_box() {
             Payload::Detection3DArray(a) => {
                 assert_eq!(topic, "/densepcr/detections_3d");
                 let d = &arrays[&(a.header.stamp.sec, a.header.stamp.nanosec)];
-                let kept: Vec<&str> = d
-                    .detections
-                    .iter()
-                    .filter(|x| x.bbox.size_x.min(x.bbox.size_y) >= 8.0)
-                    .map(|x| x.id.as_str())
-                    .collect();
+                let inputs: Vec<_> = d.detections.iter().filter(|x| kept(x)).collect();
                 let got: Vec<&str> = a.detections.iter().map(|x| x.id.as_str()).collect();
-                assert_eq!(got, kept);
-                for (x, y) in a
-                    .detections
-                    .iter()
-                    .zip(d.detections.iter().filter(|x| x.bbox.size_x.min(x.bbox.size_y) >= 8.0))
-                {
+                let want: Vec<&str> = inputs.iter().map(|x| x.id.as_str()).collect();
+                assert_eq!(got, want);
+                for (x, y) in a.detections.iter().zip(&inputs) {
                     assert_eq!(x.results, y.results);
                     assert!(x.bbox.size.x > 0.0 && x.bbox.size.y > 0.0 && x.bbox.size.z > 0.0);
                 }

@@ -381,6 +381,7 @@ impl Player {
     /// detections, which go out with their image's new stamp).
     fn publish(&self, payload: &Payload, keep_stamp: bool) -> Result<Option<i64>> {
         let mut payload = payload.clone();
+        let is_detections = matches!(payload, Payload::Detection2DArray(_));
         let header = match &mut payload {
             Payload::Image(m) => &mut m.header,
             Payload::CompressedImage(m) => &mut m.header,
@@ -388,22 +389,13 @@ impl Player {
             _ => return Ok(None),
         };
         let original = stamp_ns(&header.stamp);
-        if matches!(payload, Payload::Detection2DArray(_))
-            && !lock(&self.sent_detections).insert(original)
-        {
+        if is_detections && !lock(&self.sent_detections).insert(original) {
             return Ok(None);
         }
-        let header = match &mut payload {
-            Payload::Image(m) => &mut m.header,
-            Payload::CompressedImage(m) => &mut m.header,
-            Payload::Detection2DArray(m) => &mut m.header,
-            _ => return Ok(None),
-        };
         if !keep_stamp {
-            let now = *lock(&self.restamped)
-                .entry(stamp_ns(&header.stamp))
+            header.stamp = *lock(&self.restamped)
+                .entry(original)
                 .or_insert_with(densepcr_msgs::builtin_interfaces::Time::now);
-            header.stamp = now;
         }
         let stamp = stamp_ns(&header.stamp);
         if let Payload::Detection2DArray(mut m) = payload {

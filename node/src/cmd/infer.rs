@@ -5,11 +5,10 @@ use std::sync::{Arc, Mutex};
 
 use anyhow::{Context, Result};
 use clap::Args;
-use densepcr_model::net::checkpoint::Checkpoint;
 use densepcr_msgs::std_msgs::Header;
-use densepcr_node::input::{InputImage, InputSettings, prepare};
+use densepcr_node::input::{InputImage, prepare};
 use densepcr_node::launch::Launch;
-use densepcr_node::pipeline::{Level, Pipeline, Sink};
+use densepcr_node::pipeline::{Level, Sink};
 use densepcr_node::pointfile::{self, Format};
 
 #[derive(Debug, Args)]
@@ -111,14 +110,7 @@ pub fn preview(input: &image::RgbImage, levels: &[Vec<[f32; 3]>]) -> image::RgbI
 
 pub fn run(args: &InferArgs) -> Result<()> {
     let launch = Launch::from_ros_args(args.ros_args.as_deref().unwrap_or_default())?;
-    let path = densepcr_node::ros_node::resolve_checkpoint(
-        args.checkpoint.clone().or_else(|| launch.params.checkpoint_path()),
-    )?;
-    let ck =
-        Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
-    let mut pipeline = Pipeline::new(ck.model()?);
-    launch.params.configure(&mut pipeline).context("in the node parameters")?;
-    let settings = InputSettings::from_params(&launch.params).for_model(&ck.config);
+    let (mut pipeline, settings) = launch.pipeline(args.checkpoint.clone())?;
     let levels = Arc::new(Mutex::new(Vec::new()));
     pipeline.add_sink(Box::new(Collect(levels.clone())));
     #[cfg(feature = "rerun")]

@@ -22,7 +22,6 @@ use clap::Args;
 use densepcr_bags::qos::Qos;
 use densepcr_bags::write::Compression;
 use densepcr_bags::{Bag, Kind, Payload, WriterOptions};
-use densepcr_model::net::checkpoint::Checkpoint;
 use densepcr_msgs::vision_msgs::Detection2DArray;
 
 use densepcr_node::input::{InputImage, InputSettings, prepare, prepare_detections};
@@ -134,20 +133,13 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     };
     let topic_name = bag.topics[topic].name.clone();
     let input_qos = bag.topics[topic].qos.clone().unwrap_or_default();
-    let path = densepcr_node::ros_node::resolve_checkpoint(
-        args.checkpoint.clone().or_else(|| launch.params.checkpoint_path()),
-    )?;
-    let ck =
-        Checkpoint::load(&path, None).with_context(|| format!("loading {}", path.display()))?;
-    let mut pipeline = Pipeline::new(ck.model()?);
-    launch.params.configure(&mut pipeline).context("in the node parameters")?;
+    let (mut pipeline, settings) = launch.pipeline(args.checkpoint.clone())?;
     // Every level gets a topic, as the node's recorder gives it; only `levels` get clouds.
     let level_topics: Vec<String> =
         pipeline.level_sizes().iter().map(|&n| launch.cloud_topic(n)).collect();
     let options = WriterOptions { compression: args.compression, ..WriterOptions::default() };
     let recorder = McapRecorder::create(&args.out, options, &level_topics, Qos::reliable(5))?;
     pipeline.add_sink(recorder.sink());
-    let settings = InputSettings::from_params(&launch.params).for_model(&ck.config);
     let mut report = ReplayReport::default();
     let detections = match launch.params.input {
         InputMode::Detections => {
