@@ -5,10 +5,12 @@
 //! - [`write`]: [`write::BagWriter`], crash-safe chunked writing, `metadata.yaml`.
 //! - [`read`]: [`read::Bag`], tolerant scanning, messages in log-time order, [`read::read_all`].
 //! - [`repair`]: [`repair::recover`] (the `ros2 bag reindex` role) and [`repair::check`].
+//! - [`distro`]: [`distro::check`], what Humble's or Jazzy's rosbag2 requires of a bag.
 //! - [`info`]: the `ros2 bag info` summary.
 //! - [`qos`], [`metadata`], [`types`]: the rosbag2 conventions they share.
 #![forbid(unsafe_code)]
 
+pub mod distro;
 pub mod info;
 pub mod layout;
 pub mod metadata;

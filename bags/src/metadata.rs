@@ -1,15 +1,26 @@
-//! rosbag2's `metadata.yaml` (bag version 9), written beside our MCAP files and stored in the
-//! `rosbag2` metadata record; read to find the files of a bag directory and their QoS.
+//! rosbag2's `metadata.yaml`, written beside our MCAP files and stored in the `rosbag2` metadata
+//! record; read to find the files of a bag directory and their QoS.
 //!
 //! Field order and nesting are `convert<BagMetadata>::encode` of
-//! `rosbag2_storage/include/rosbag2_storage/yaml.hpp`.
+//! `rosbag2_storage/include/rosbag2_storage/yaml.hpp`. We write version 8, the newest that
+//! Humble and Jazzy both read:
+//! - Humble (ros2/rosbag2 branch `humble`, `rosbag2_storage/src/rosbag2_storage/metadata_io.cpp`,
+//!   `convert<TopicMetadata>::decode`, line 71) reads `offered_qos_profiles` with
+//!   `.as<std::string>()` for every version from 4 up, so version 9's sequence fails there; it
+//!   reads no field newer than version 5 (`files`, line 225) and ignores the rest.
+//! - Jazzy (branch `jazzy`, `rosbag2_storage/include/rosbag2_storage/yaml.hpp`) reads the
+//!   string for versions 4-8 (`convert<TopicMetadata>::decode`, lines 133-135), and needs
+//!   `type_description_hash` from 7, `custom_data` from 6 and `ros_distro` from 8
+//!   (`convert<BagMetadata>::decode`, lines 300-305).
+//!
+//! The string holds the integer-enum QoS of [`crate::qos::to_yaml`].
 
 use saphyr::{LoadableYamlNode, Yaml};
 
 use crate::qos::{self, Qos};
 
-/// The bag format version we write (Jazzy).
-pub const VERSION: i64 = 9;
+/// The bag format version we write: 8, read by Humble and Jazzy alike (module docs).
+pub const VERSION: i64 = 8;
 
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct TopicMetadata {
@@ -109,12 +120,13 @@ impl BagMetadata {
                 o += &format!("{ti}name: {}\n", scalar(&t.name));
                 o += &format!("{ti}type: {}\n", scalar(&t.type_name));
                 o += &format!("{ti}serialization_format: {}\n", scalar(&t.serialization_format));
-                if t.offered_qos_profiles.is_empty() {
-                    o += &format!("{ti}offered_qos_profiles: []\n");
+                // One string before version 9; "" for no profiles, as rosbag2 writes it.
+                let profiles = if t.offered_qos_profiles.is_empty() {
+                    String::new()
                 } else {
-                    o += &format!("{ti}offered_qos_profiles:\n");
-                    o += &qos::to_yaml_nested(&t.offered_qos_profiles, &format!("{ti}  "));
-                }
+                    qos::to_yaml(&t.offered_qos_profiles)
+                };
+                o += &format!("{ti}offered_qos_profiles: {}\n", scalar(&profiles));
                 o += &format!("{ti}type_description_hash: {}\n", scalar(&t.type_description_hash));
                 o += &format!("{i}    message_count: {}\n", t.message_count);
             }

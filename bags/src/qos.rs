@@ -1,10 +1,18 @@
 //! QoS profiles as rosbag2 stores them: the `offered_qos_profiles` YAML of MCAP channel metadata
 //! and of `metadata.yaml`.
 //!
-//! Writing follows bag version 9 (Jazzy): `rosbag2_storage/src/rosbag2_storage/qos.cpp` encodes
-//! each profile as a map with the policy names from `rmw/src/qos_string_conversions.c`, and
-//! `serialize_rclcpp_qos_vector` is `YAML::Dump` of the sequence (block style, two-space
-//! indent, no trailing newline). Reading also takes the integer enums of bags before version 9.
+//! Writing uses the integer enums of bag versions up to 8, the one form every distro plays:
+//! - Humble's player decodes each policy with `.as<int>()` outside any try block
+//!   (ros2/rosbag2 branch `humble`, `rosbag2_transport/src/rosbag2_transport/qos.cpp`,
+//!   `convert<Rosbag2QoS>::decode`, lines 85-88), so the policy names that Jazzy's recorder
+//!   writes abort `ros2 bag play` there.
+//! - Jazzy reads both: `convert<rclcpp::QoS>::decode` (branch `jazzy`,
+//!   `rosbag2_storage/src/rosbag2_storage/qos.cpp`, lines 174-195) takes the integer form when
+//!   `history` is an integer in `0..=3`, and the names otherwise.
+//!
+//! The text is `YAML::Dump` of the sequence as `serialize_rclcpp_qos_vector` gives it (block
+//! style, two-space indent, no trailing newline). Reading takes both forms, with the names from
+//! `rmw/src/qos_string_conversions.c`.
 
 use saphyr::{LoadableYamlNode, Yaml};
 
@@ -148,13 +156,13 @@ fn dump_duration(out: &mut String, indent: &str, key: &str, d: Duration) {
 }
 
 fn dump_profile(out: &mut String, q: &Qos, first: &str, indent: &str) {
-    out.push_str(&format!("{first}history: {}\n", q.history.as_str()));
+    out.push_str(&format!("{first}history: {}\n", q.history.as_int()));
     out.push_str(&format!("{indent}depth: {}\n", q.depth));
-    out.push_str(&format!("{indent}reliability: {}\n", q.reliability.as_str()));
-    out.push_str(&format!("{indent}durability: {}\n", q.durability.as_str()));
+    out.push_str(&format!("{indent}reliability: {}\n", q.reliability.as_int()));
+    out.push_str(&format!("{indent}durability: {}\n", q.durability.as_int()));
     dump_duration(out, indent, "deadline", q.deadline);
     dump_duration(out, indent, "lifespan", q.lifespan);
-    out.push_str(&format!("{indent}liveliness: {}\n", q.liveliness.as_str()));
+    out.push_str(&format!("{indent}liveliness: {}\n", q.liveliness.as_int()));
     dump_duration(out, indent, "liveliness_lease_duration", q.liveliness_lease_duration);
     out.push_str(&format!(
         "{indent}avoid_ros_namespace_conventions: {}\n",
@@ -162,7 +170,8 @@ fn dump_profile(out: &mut String, q: &Qos, first: &str, indent: &str) {
     ));
 }
 
-/// The channel metadata string: `YAML::Dump` of the profile sequence (`[]` when empty).
+/// The `offered_qos_profiles` string of channel metadata and of `metadata.yaml`: `YAML::Dump`
+/// of the profile sequence in the integer form (`[]` when empty).
 pub fn to_yaml(profiles: &[Qos]) -> String {
     if profiles.is_empty() {
         return "[]".to_owned();
@@ -172,15 +181,6 @@ pub fn to_yaml(profiles: &[Qos]) -> String {
         dump_profile(&mut out, q, "- ", "  ");
     }
     out.truncate(out.trim_end().len());
-    out
-}
-
-/// The same sequence nested in `metadata.yaml` at `indent` (the key's column + 2).
-pub(crate) fn to_yaml_nested(profiles: &[Qos], indent: &str) -> String {
-    let mut out = String::new();
-    for q in profiles {
-        dump_profile(&mut out, q, &format!("{indent}- "), &format!("{indent}  "));
-    }
     out
 }
 
@@ -284,7 +284,7 @@ mod tests {
 
     #[test]
     fn dump_matches_yaml_cpp_block_style() {
-        let want = "- history: keep_last\n  depth: 5\n  reliability: best_effort\n  durability: volatile\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: automatic\n  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false";
+        let want = "- history: 1\n  depth: 5\n  reliability: 2\n  durability: 2\n  deadline:\n    sec: 9223372036\n    nsec: 854775807\n  lifespan:\n    sec: 9223372036\n    nsec: 854775807\n  liveliness: 1\n  liveliness_lease_duration:\n    sec: 9223372036\n    nsec: 854775807\n  avoid_ros_namespace_conventions: false";
         assert_eq!(to_yaml(&[Qos::sensor_data()]), want);
     }
 

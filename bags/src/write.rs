@@ -236,8 +236,15 @@ impl BagWriter {
                 id
             }
         };
+        // A copied topic's profiles are rewritten in the form every distro plays (`qos`
+        // module docs); text we cannot parse is kept as given, and `bag check` reports it.
+        let parsed = qos::parse(qos_yaml);
+        let qos_text = match &parsed {
+            Ok(p) if !qos_yaml.trim().is_empty() => qos::to_yaml(p),
+            _ => qos_yaml.to_owned(),
+        };
         let mut metadata = BTreeMap::new();
-        metadata.insert("offered_qos_profiles".to_owned(), qos_yaml.to_owned());
+        metadata.insert("offered_qos_profiles".to_owned(), qos_text);
         metadata.insert("topic_type_hash".to_owned(), type_hash.to_owned());
         let channel = self.mcap.add_channel(schema_id, name, "cdr", &metadata)?;
         self.topics.push(Topic {
@@ -246,7 +253,7 @@ impl BagWriter {
                 name: name.to_owned(),
                 type_name: type_name.to_owned(),
                 serialization_format: "cdr".into(),
-                offered_qos_profiles: qos::parse(qos_yaml).unwrap_or_default(),
+                offered_qos_profiles: parsed.unwrap_or_default(),
                 type_description_hash: type_hash.to_owned(),
                 message_count: 0,
             },

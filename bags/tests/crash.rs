@@ -79,6 +79,8 @@ fn sigkilled_recorder_is_recovered() {
     let errors: Vec<_> =
         check(&bag).into_iter().filter(|f| f.severity == Severity::Error).collect();
     assert!(errors.is_empty(), "{errors:#?}");
+    let distro_errors = densepcr_bags::distro::errors(&bag);
+    assert!(distro_errors.is_empty(), "{distro_errors:#?}");
     // Exactly the first `saved` images, in order, intact.
     let mut n = 0;
     for p in bag.payloads(None) {

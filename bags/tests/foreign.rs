@@ -7,6 +7,7 @@ mod common;
 use std::path::Path;
 
 use common::sha256;
+use densepcr_bags::distro::{self, Distro};
 use densepcr_bags::qos::{INFINITE, Reliability};
 use densepcr_bags::repair::{Severity, check};
 use densepcr_bags::{Bag, Kind, Payload};
@@ -99,4 +100,54 @@ fn check_finds_no_errors_in_the_rosbags_bag() {
     let errors: Vec<_> =
         check(&bag).into_iter().filter(|f| f.severity == Severity::Error).collect();
     assert!(errors.is_empty(), "{errors:#?}");
+}
+
+fn distro_errors(bag: &Bag, d: Distro) -> Vec<String> {
+    distro::check(bag, d)
+        .into_iter()
+        .filter(|f| f.severity == Severity::Error)
+        .map(|f| f.what)
+        .collect()
+}
+
+fn rosbag2_fixture(name: &str) -> std::path::PathBuf {
+    std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/fixtures/rosbag2").join(name)
+}
+
+/// rosbag2's own test bags (versions 4 and 5, integer QoS) are what both distros read: the
+/// ported rules find nothing in them, as a directory or as the MCAP file alone.
+#[test]
+fn rosbag2_test_bags_pass_the_humble_and_jazzy_rules() {
+    for (dir, file) in [("talker", "talker.mcap"), ("convert_a", "rewriter_a_0.mcap")] {
+        for path in [rosbag2_fixture(dir), rosbag2_fixture(dir).join(file)] {
+            let bag = Bag::open(&path).expect("open");
+            for d in Distro::ALL {
+                let e = distro_errors(&bag, d);
+                assert!(e.is_empty(), "{} on {d}: {e:#?}", path.display());
+            }
+        }
+    }
+}
+
+/// A bag that rosbags 0.11 writes (version 9: the QoS as a YAML list of policy names) opens on
+/// Jazzy and fails on Humble in both places the issue names: the list in `metadata.yaml`, and
+/// the names in the channel metadata.
+#[test]
+fn a_version_9_bag_fails_the_humble_rules_and_passes_jazzy() {
+    let bag = Bag::open(&fixture()).expect("open");
+    assert_eq!(distro_errors(&bag, Distro::Jazzy), Vec::<String>::new());
+    let e = distro_errors(&bag, Distro::Humble);
+    assert!(
+        e.iter().any(|w| w.contains("metadata.yaml")
+            && w.contains("offered_qos_profiles is a sequence, not a string")),
+        "{e:#?}"
+    );
+    assert!(
+        e.iter().any(
+            |w| w.contains("channel") && w.contains("history is \"keep_last\", not an integer")
+        ),
+        "{e:#?}"
+    );
+    let alone = Bag::open(&fixture().join("rosbags_bag.mcap")).expect("open");
+    assert!(!distro_errors(&alone, Distro::Humble).is_empty());
 }

@@ -88,7 +88,7 @@ fn check(json: &Value, frames: u64, points: usize, compression: &str) {
         assert!(ch["metadata"]["topic_type_hash"].as_str().expect("hash").starts_with("RIHS01_"));
     }
     let meta = &file["metadata"]["rosbag2"]["serialized_metadata"];
-    assert!(meta.as_str().expect("rosbag2 metadata").contains("version: 9"));
+    assert!(meta.as_str().expect("rosbag2 metadata").contains("version: 8"));
     // Messages: both readers, in log-time order, with our times and bytes.
     for reader in ["mcap", "rosbags"] {
         let msgs = json[reader]["messages"].as_array().expect("messages");

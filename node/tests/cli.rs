@@ -758,6 +758,12 @@ fn readme_bag_commands_work_on_the_sample_bag() {
     let o = densepcr(&["bag", "check", s, "--warnings"]);
     assert!(o.status.success(), "{:?}", text(&o));
     assert!(text(&o).0.contains("0 errors, 0 warnings, 24 messages"), "{:?}", text(&o));
+    // Both sample bags play on Humble and on Jazzy (`bag check --distro`, rosbag2's rules).
+    for bag in [s, repo().join("bags/samples/sample-detections.mcap").to_str().expect("utf8")] {
+        let o = densepcr(&["bag", "check", bag, "--distro", "humble,jazzy"]);
+        assert!(o.status.success(), "{bag}: {:?}", text(&o));
+        assert!(text(&o).0.contains(" 0 errors"), "{:?}", text(&o));
+    }
 
     let dir = std::env::temp_dir().join(format!("densepcr-cli-bag-{}", std::process::id()));
     std::fs::remove_dir_all(&dir).ok();
@@ -807,6 +813,9 @@ fn readme_bag_commands_work_on_the_sample_bag() {
         "{:?}",
         text(&o)
     );
+    // What `bag record` writes plays on both distros.
+    let o = densepcr(&["bag", "check", rec.to_str().expect("utf8"), "--distro", "humble,jazzy"]);
+    assert!(o.status.success(), "{:?}", text(&o));
     std::fs::remove_dir_all(&dir).ok();
 }
 

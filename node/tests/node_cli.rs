@@ -325,7 +325,10 @@ fn a_node_killed_while_recording_leaves_a_recoverable_bag() {
         back.messages
     );
     assert!(text.contains(&format!("saved {}", back.messages)), "{text}");
-    let check = bin().args(["bag", "check", fixed.to_str().unwrap()]).output().expect("check");
+    let check = bin()
+        .args(["bag", "check", fixed.to_str().unwrap(), "--distro", "humble,jazzy"])
+        .output()
+        .expect("check");
     assert!(check.status.success(), "{}", String::from_utf8_lossy(&check.stdout));
     // The node records every image it receives and three levels per frame it processed (each
     // finest cloud that came back is one); loopback loses none of either here.
@@ -439,6 +442,11 @@ fn the_readme_jpeg_line_and_bag_play_clock_work_as_written() {
     let clock = densepcr_bags::read::Bag::open(&clk).expect("the /clock bag");
     assert_eq!(clock.topics.first().map(|t| t.type_name.as_str()), Some("rosgraph_msgs/msg/Clock"));
     assert_eq!(clock.message_count(), 20);
+    // The node's recording and `bag record`'s play on Humble and on Jazzy.
+    for b in [&bag, &clock] {
+        let e = densepcr_bags::distro::errors(b);
+        assert!(e.is_empty(), "{}: {e:#?}", b.path.display());
+    }
     std::fs::remove_dir_all(&dir).ok();
 }
 

@@ -62,10 +62,13 @@ fn check_detections(path: &Path, frames: usize, objects: usize) {
     assert_eq!(images.len(), frames);
     assert_eq!(dets.len(), frames);
     let qos = &bag.topics.iter().find(|t| t.name == "/detections").expect("topic").qos_yaml;
-    assert!(
-        qos.contains("reliability: reliable") && qos.contains("depth: 10"),
+    assert_eq!(
+        densepcr_bags::qos::parse(qos).expect("qos"),
+        vec![densepcr_bags::qos::Qos::reliable(10)],
         "/detections is not reliable, keep-last 10: {qos}"
     );
+    let e = densepcr_bags::distro::errors(&bag);
+    assert!(e.is_empty(), "sample-bag output on Humble or Jazzy: {e:#?}");
     for ((t_img, img), (t_det, arr)) in images.iter().zip(&dets) {
         assert_eq!(t_img, t_det, "log times differ");
         assert_eq!(img.header, arr.header, "stamps differ");

@@ -48,6 +48,8 @@ fn demo_reconstructs_every_frame_and_writes_readable_files() {
     // Our reader: the recorded inputs and every level of every frame, stamps copied.
     let bag = Bag::open(&out.join("demo-out.mcap")).expect("demo-out.mcap");
     assert!(bag.complete(), "demo-out.mcap has no complete summary");
+    let e = densepcr_bags::distro::errors(&bag);
+    assert!(e.is_empty(), "demo-out.mcap on Humble or Jazzy: {e:#?}");
     let mut by_topic: BTreeMap<String, Vec<(i32, u32, usize)>> = BTreeMap::new();
     for m in bag.payloads(None) {
         let (raw, p) = m.expect("message");

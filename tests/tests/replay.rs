@@ -73,6 +73,11 @@ fn shipped_model_on_the_sample_bag_gives_the_golden_clouds() {
     let dir = scratch("golden");
     let out = dir.join("out.mcap");
     replay(&out, None, "2");
+    // The golden and what replay writes play on Humble and on Jazzy.
+    for b in [&golden, &out] {
+        let e = densepcr_bags::distro::errors(&Bag::open(b).expect("open"));
+        assert!(e.is_empty(), "{}: {e:#?}", b.display());
+    }
     let (want, got) = (clouds(&golden), clouds(&out));
     assert_eq!(
         want.keys().collect::<Vec<_>>(),

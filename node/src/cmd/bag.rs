@@ -9,6 +9,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, anyhow, bail};
 use clap::{Args, Subcommand};
+use densepcr_bags::distro::Distro;
 use densepcr_bags::qos::{self as bag_qos, Qos};
 use densepcr_bags::repair::{Severity, check, recover_bag};
 use densepcr_bags::write::Compression;
@@ -57,9 +58,14 @@ pub enum BagCommand {
         #[command(flatten)]
         limits: ReadLimits,
     },
-    /// Validate a bag against the rosbag2 MCAP profile; exit status 1 if it has errors.
+    /// Validate a bag against the rosbag2 MCAP profile and, with --distro, against what that
+    /// distro's `ros2 bag info` and `ros2 bag play` require; exit status 1 if it has errors.
     Check {
         bag: PathBuf,
+        /// Also check the rules of these distros' rosbag2 (humble, jazzy; repeat or separate
+        /// with commas).
+        #[arg(long, value_delimiter = ',')]
+        distro: Vec<Distro>,
         /// Also print warnings (departures from what rosbag2 itself writes).
         #[arg(long)]
         warnings: bool,
@@ -145,9 +151,12 @@ pub fn run(cmd: BagCommand) -> anyhow::Result<ExitCode> {
             print!("{}", densepcr_bags::info::render(&b));
             Ok(ExitCode::SUCCESS)
         }
-        BagCommand::Check { bag, warnings, limits } => {
+        BagCommand::Check { bag, distro, warnings, limits } => {
             let b = open_bag(&bag, limits)?;
-            let findings = check(&b);
+            let mut findings = check(&b);
+            for d in distro {
+                findings.extend(densepcr_bags::distro::check(&b, d));
+            }
             let errors = findings.iter().filter(|f| f.severity == Severity::Error).count();
             for f in &findings {
                 match f.severity {
