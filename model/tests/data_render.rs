@@ -210,3 +210,44 @@ fn point_preview_draws_points() {
     let n = img.pixels().filter(|p| p.0 != WHITE).count();
     assert!(n > 200, "{n} points drawn");
 }
+
+/// The viewer-centred target (`Camera::rotate_to_camera`, what `residual-viewer` trains on) is
+/// the object as the render shows it: moved by the camera's translation and projected with its
+/// intrinsics, the rotated surface points cover the rendered object's pixels (IoU of the boxes
+/// ≥ 0.9), and the rotation keeps every distance.
+#[test]
+fn viewer_centred_targets_project_onto_the_render() {
+    let mesh = box_mesh([0.0; 3], [0.3, 1.0, 0.6], [0.2, 0.5, 0.7]);
+    let params =
+        BuildParams { views: 6, points: 2048, surface_samples: 4000, ..BuildParams::default() };
+    let out = process_mesh("box-viewer", mesh, &params).unwrap();
+    for (img, rec) in out.views.iter().zip(&out.records) {
+        let cam = rec.camera.as_ref().unwrap();
+        let mut pts = out.points.clone();
+        cam.rotate_to_camera(&mut pts);
+        for (a, b) in [(0, 1), (5, 900), (17, 2047)] {
+            let d = |p: &[[f32; 3]]| {
+                ((p[a][0] - p[b][0]).powi(2)
+                    + (p[a][1] - p[b][1]).powi(2)
+                    + (p[a][2] - p[b][2]).powi(2))
+                .sqrt()
+            };
+            assert!((d(&pts) - d(&out.points)).abs() < 1e-5);
+        }
+        let t = [cam.world_to_camera[0][3], cam.world_to_camera[1][3], cam.world_to_camera[2][3]];
+        let k = cam.intrinsics;
+        let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+        for p in &pts {
+            let x = [f64::from(p[0]) + t[0], f64::from(p[1]) + t[1], f64::from(p[2]) + t[2]];
+            let (u, v) = (k[0][0] * x[0] / x[2] + k[0][2], k[1][1] * x[1] / x[2] + k[1][2]);
+            b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
+        }
+        let r = non_white_bbox(img).expect("visible");
+        let r = [f64::from(r[0]), f64::from(r[1]), f64::from(r[2] + 1), f64::from(r[3] + 1)];
+        let inter =
+            (b[2].min(r[2]) - b[0].max(r[0])).max(0.0) * (b[3].min(r[3]) - b[1].max(r[1])).max(0.0);
+        let area = |q: [f64; 4]| (q[2] - q[0]) * (q[3] - q[1]);
+        let iou = inter / (area(b) + area(r) - inter);
+        assert!(iou >= 0.9, "view {}: IoU {iou:.3} (projected {b:?}, rendered {r:?})", rec.index);
+    }
+}

@@ -110,6 +110,19 @@ impl Camera {
         x
     }
 
+    /// Points in the camera's axes about the world origin (`X_cam = R X`, no translation): the
+    /// viewer-centred frame of [`crate::net::CloudFrame::Viewer`]. A rotation keeps distances,
+    /// so nested FPS prefixes stay FPS prefixes.
+    pub fn rotate_to_camera(&self, pts: &mut [Point]) {
+        let m = &self.world_to_camera;
+        for p in pts {
+            let q = [f64::from(p[0]), f64::from(p[1]), f64::from(p[2])];
+            for (i, pi) in p.iter_mut().enumerate() {
+                *pi = (m[i][0] * q[0] + m[i][1] * q[1] + m[i][2] * q[2]) as f32;
+            }
+        }
+    }
+
     /// `(u, v, Z)`: pixel coordinates and depth; `None` behind or on the camera plane.
     pub fn project(&self, p: [f64; 3]) -> Option<[f64; 3]> {
         let x = self.to_camera(p);

@@ -163,6 +163,44 @@ pub fn render_mesh(
     opts: &RenderOptions,
 ) -> RgbImage {
     let s = opts.supersample.max(1) as usize;
+    rasterise(mesh, camera, light, background, s).downsample(s)
+}
+
+/// [`render_mesh`] and the aligned depth image: per pixel the camera-frame `Z` (metres, as a
+/// depth camera measures it) of the nearest surface among the pixel's subsamples, 0 where
+/// nothing was drawn; row-major, `camera.width × camera.height`.
+pub fn render_mesh_with_depth(
+    mesh: &TriMesh,
+    camera: &Camera,
+    light: &Light,
+    background: &Background,
+    opts: &RenderOptions,
+) -> (RgbImage, Vec<f32>) {
+    let s = opts.supersample.max(1) as usize;
+    let t = rasterise(mesh, camera, light, background, s);
+    let (ow, oh) = (t.w / s, t.h / s);
+    let mut depth = vec![0.0f32; ow * oh];
+    for (i, d) in depth.iter_mut().enumerate() {
+        let (x, y) = (i % ow, i / ow);
+        let mut iz = 0.0f32;
+        for dy in 0..s {
+            let row = (y * s + dy) * t.w + x * s;
+            iz = t.depth[row..row + s].iter().fold(iz, |a, &b| a.max(b));
+        }
+        if iz > 0.0 {
+            *d = 1.0 / iz;
+        }
+    }
+    (t.downsample(s), depth)
+}
+
+fn rasterise(
+    mesh: &TriMesh,
+    camera: &Camera,
+    light: &Light,
+    background: &Background,
+    s: usize,
+) -> Target {
     let (w, h) = (camera.width as usize * s, camera.height as usize * s);
     let mut t = Target::new(w, h, background);
     let k = &camera.intrinsics;
@@ -269,7 +307,7 @@ pub fn render_mesh(
             }
         }
     }
-    t.downsample(s)
+    t
 }
 
 /// A preview of a point cloud from a camera: each point a disc of `radius_px` output pixels,

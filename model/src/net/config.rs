@@ -69,6 +69,33 @@ pub struct Config {
     /// preset. Absent from older checkpoints' JSON, which read as `false`.
     #[serde(default)]
     pub residual: bool,
+    /// The frame the network predicts in and its training targets are in. Absent from older
+    /// checkpoints' JSON, which read as `object`.
+    #[serde(default)]
+    pub frame: CloudFrame,
+}
+
+/// The frame of a network's clouds.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CloudFrame {
+    /// The object's canonical frame: y up, front +z, bounding box centred at the origin, longest
+    /// side 1 (the paper's targets).
+    #[default]
+    Object,
+    /// Viewer-centred: the canonical cloud rotated into the view's camera frame (OpenCV optical
+    /// axes: x right, y down, z forward), still centred at the origin and of the same scale, so
+    /// the network predicts the object as the camera sees it. Not in the paper.
+    Viewer,
+}
+
+impl CloudFrame {
+    pub fn as_str(self) -> &'static str {
+        match self {
+            CloudFrame::Object => "object",
+            CloudFrame::Viewer => "viewer",
+        }
+    }
 }
 
 /// Side of the paper network's square input image (`Config::image_side` of every preset).
@@ -126,6 +153,7 @@ impl Config {
             grid_half_side: 0.1,
             centre_order: CentreOrder::Aligned,
             residual: false,
+            frame: CloudFrame::Object,
         }
     }
 
@@ -133,6 +161,11 @@ impl Config {
     /// so a stage starts near the surface it is given instead of learning xyz through its MLP.
     pub fn residual() -> Self {
         Self { name: "residual".into(), residual: true, ..Self::paper() }
+    }
+
+    /// `residual` trained on viewer-centred targets ([`CloudFrame::Viewer`]).
+    pub fn residual_viewer() -> Self {
+        Self { name: "residual-viewer".into(), frame: CloudFrame::Viewer, ..Self::residual() }
     }
 
     /// PSGN-FC as DensePCR compares against it: the same encoder, FC [256, 256, 16384·3].
@@ -155,12 +188,14 @@ impl Config {
         }
     }
 
-    /// A preset by name: `paper`, `paper-literal`, `residual`, `psgn-fc`, `paper-divN`, `psgn-fc-divN`.
+    /// A preset by name: `paper`, `paper-literal`, `residual`, `residual-viewer`, `psgn-fc`,
+    /// `paper-divN`, `psgn-fc-divN`.
     pub fn preset(name: &str) -> Option<Self> {
         match name {
             "paper" => Some(Self::paper()),
             "paper-literal" => Some(Self::paper_literal()),
             "residual" => Some(Self::residual()),
+            "residual-viewer" => Some(Self::residual_viewer()),
             "psgn-fc" => Some(Self::psgn_fc()),
             _ => {
                 if let Some(d) = name.strip_prefix("paper-div") {
@@ -175,10 +210,11 @@ impl Config {
     }
 
     /// The preset names `preset` knows (with example divisors).
-    pub const PRESETS: [&'static str; 7] = [
+    pub const PRESETS: [&'static str; 8] = [
         "paper",
         "paper-literal",
         "residual",
+        "residual-viewer",
         "psgn-fc",
         "paper-div4",
         "paper-div8",

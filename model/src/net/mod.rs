@@ -15,6 +15,6 @@ pub mod pyramid;
 pub mod sgemm;
 pub mod winograd;
 
-pub use config::{Arch, CentreOrder, Config, ConvSpec, DenseSpec, INPUT_SIDE};
+pub use config::{Arch, CentreOrder, CloudFrame, Config, ConvSpec, DenseSpec, INPUT_SIDE};
 pub use params::ParamCounts;
 pub use pyramid::DensePcr;

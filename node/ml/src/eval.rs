@@ -9,6 +9,7 @@ use candle_core::{Device, Tensor};
 use clap::Args;
 use densepcr_model::data::Dataset;
 use densepcr_model::metrics::{self, CloudMetrics, EvalOptions, IcpMode, IcpOptions, MeanMetrics};
+use densepcr_model::net::CloudFrame;
 use densepcr_model::net::checkpoint::Checkpoint;
 use rayon::prelude::*;
 
@@ -166,6 +167,23 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     } else {
         None
     };
+    // A viewer-centred model is scored in each view's camera axes: its targets rotated as in
+    // training (`CloudFrame::Viewer`).
+    let viewer = ck.config.frame == CloudFrame::Viewer;
+    if viewer && lookup.is_some() {
+        bail!(
+            "--retrieval answers in the object frame; score it with an object-frame checkpoint \
+             ({} is viewer-centred)",
+            ck.config.name
+        );
+    }
+    let truth = |i: usize, v: usize, n: usize| -> Result<Vec<[f32; 3]>> {
+        let mut pts = set.points(i, n)?;
+        if viewer {
+            set.camera(i, v)?.rotate_to_camera(&mut pts);
+        }
+        Ok(pts)
+    };
     let views: Vec<(usize, usize)> = (0..count)
         .flat_map(|i| (0..per_model.min(set.items()[i].views())).map(move |v| (i, v)))
         .collect();
@@ -177,7 +195,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         let mut jobs = Vec::new();
         for &(i, v) in chunk {
             let preds: Vec<Tensor> = if chained {
-                let mut pts = cloud_tensor(set.points(i, all_levels[0])?)?;
+                let mut pts = cloud_tensor(truth(i, v, all_levels[0])?)?;
                 let mut out = Vec::new();
                 for s in 0..all_levels.len() - 1 {
                     pts = model.densify(s, &pts)?;
@@ -187,7 +205,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
             } else if gt_input {
                 // Stage s gets the first levels[s] points of the FPS-ordered ground truth.
                 (0..all_levels.len() - 1)
-                    .map(|s| Ok(model.densify(s, &cloud_tensor(set.points(i, all_levels[s])?)?)?))
+                    .map(|s| Ok(model.densify(s, &cloud_tensor(truth(i, v, all_levels[s])?)?)?))
                     .collect::<Result<_>>()?
             } else if let Some(lookup) = &lookup {
                 let j = lookup.nearest(&set.view(i, v)?);
@@ -204,7 +222,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
                 let flat: Vec<f32> = pred.flatten_all()?.to_vec1()?;
                 let pred: Vec<[f32; 3]> =
                     flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
-                jobs.push((i, v, l, set.points(i, levels[l])?, pred));
+                jobs.push((i, v, l, truth(i, v, levels[l])?, pred));
             }
         }
         let mut order: Vec<usize> = (0..jobs.len()).collect();
@@ -245,10 +263,11 @@ pub fn run(args: &EvalArgs) -> Result<()> {
         None => ck.config.name.clone(),
     };
     println!(
-        "{what} on {} {} models{input}{}",
+        "{what} on {} {} models{input}{}{}",
         count,
         args.split,
-        if args.icp { ", ICP" } else { "" }
+        if args.icp { ", ICP" } else { "" },
+        if viewer { ", in each view's camera frame" } else { "" }
     );
     // With --no-emd the table has no EMD columns rather than a column of NaN (the JSON has null).
     let with_emd = !args.no_emd;
@@ -287,7 +306,7 @@ pub fn run(args: &EvalArgs) -> Result<()> {
     println!("{row}");
     if let Some(path) = &args.json {
         let v = serde_json::json!({
-            "config": ck.config.name, "method": if args.retrieval { "retrieval" } else { "network" }, "split": args.split, "models": count, "views": per_model, "icp": args.icp,
+            "config": ck.config.name, "frame": ck.config.frame.as_str(), "method": if args.retrieval { "retrieval" } else { "network" }, "split": args.split, "models": count, "views": per_model, "icp": args.icp,
             "dense_input": match args.dense_input {
                 DenseInput::Image => "image",
                 DenseInput::GroundTruth => "ground-truth",

@@ -11,9 +11,10 @@ use anyhow::{Context, Result, bail};
 use candle_core::{DType, Device, Tensor};
 use candle_nn::{VarBuilder, VarMap};
 use clap::Args;
+use densepcr_model::data::camera::Camera;
 use densepcr_model::data::{DataError, Dataset, EvalSet, TrainSet, augment};
 use densepcr_model::net::checkpoint::{self, StoredDtype};
-use densepcr_model::net::{Config, DensePcr};
+use densepcr_model::net::{CloudFrame, Config, DensePcr};
 use densepcr_model::train::{
     AdamConfig, Batch, BatchSource, Stage, TrainOptions, state, train_with_validation,
 };
@@ -116,6 +117,12 @@ impl Set {
             Self::Validation(s) => s.points(i, n),
         }
     }
+    fn camera(&self, i: usize, v: usize) -> Result<Camera, DataError> {
+        match self {
+            Self::Train(s) => s.camera(i, v),
+            Self::Validation(s) => s.camera(i, v),
+        }
+    }
 }
 
 /// Batches of (model, view) pairs from a set, in a seeded order per epoch.
@@ -128,6 +135,8 @@ struct CacheBatches {
     order: Vec<(usize, usize)>,
     order_epoch: u64,
     mirror: bool,
+    /// Targets in the view's camera axes (`CloudFrame::Viewer`).
+    viewer: bool,
 }
 
 fn splitmix(mut x: u64) -> u64 {
@@ -179,6 +188,10 @@ impl BatchSource for CacheBatches {
             let (i, v) = self.pair(self.pos + k);
             let mut image = self.set.view(i, v).map_err(err)?;
             let mut cloud = self.set.points(i, finest).map_err(err)?;
+            if self.viewer {
+                self.set.camera(i, v).map_err(err)?.rotate_to_camera(&mut cloud);
+            }
+            // Mirroring after the rotation negates the camera's x: the flipped image's view.
             if self.mirrored(self.pos + k) {
                 augment::mirror_image(&mut image, 128, 3);
                 augment::mirror_points(&mut cloud);
@@ -287,6 +300,7 @@ pub fn run(args: &TrainArgs) -> Result<()> {
         order: Vec::new(),
         order_epoch: 0,
         mirror,
+        viewer: cfg.frame == CloudFrame::Viewer,
     };
     let mut source = batches(Set::Train(set), args.seed, args.mirror);
     let mut validation = (!val_set.is_empty() && args.validate_every > 0)
