@@ -25,6 +25,18 @@ pub struct LevelStats {
     pub subscribers: Option<usize>,
 }
 
+/// `cloud_frame:=camera`'s numbers, in total: objects placed by distance source, and frames
+/// left in the object frame by reason.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct PlacementStats {
+    /// `depth` or `size_prior` → objects.
+    pub placed: BTreeMap<&'static str, u64>,
+    /// `no_camera_info`, `camera_info_size_mismatch`, … → frames.
+    pub not_placed: BTreeMap<&'static str, u64>,
+    /// The source of the last placed object.
+    pub last_source: Option<&'static str>,
+}
+
 /// The detections mode's numbers, in total.
 #[derive(Debug, Clone, Default)]
 pub struct DetectionStats {
@@ -62,6 +74,8 @@ pub struct Stats {
     pub recording: Option<Result<String, String>>,
     /// `Some` in the detections mode.
     pub detections: Option<DetectionStats>,
+    /// `Some` with `cloud_frame:=camera`.
+    pub placement: Option<PlacementStats>,
     window_start: Instant,
     window_frames_in: u64,
     window_rejected: u64,
@@ -98,6 +112,7 @@ impl Stats {
             publisher_losses: 0,
             recording: None,
             detections: None,
+            placement: None,
             window_start: Instant::now(),
             window_frames_in: 0,
             window_rejected: 0,
@@ -225,6 +240,16 @@ impl Stats {
                 values.push(KeyValue::new(format!("detections skipped: {reason}"), n));
             }
         }
+        if let Some(p) = &self.placement {
+            values.push(KeyValue::new("cloud frame", "camera"));
+            values.push(KeyValue::new("distance source", p.last_source.unwrap_or("none yet")));
+            for (source, n) in &p.placed {
+                values.push(KeyValue::new(format!("objects placed by {source}"), n));
+            }
+            for (reason, n) in &p.not_placed {
+                values.push(KeyValue::new(format!("frames not placed: {reason}"), n));
+            }
+        }
         for (sink, n) in &self.sink_errors {
             values.push(KeyValue::new(format!("{sink} errors"), n));
         }
@@ -341,6 +366,28 @@ mod tests {
             ("detections late", "4"),
             ("detections dropped (sync queue)", "2"),
             ("detections skipped: small_box", "2"),
+        ] {
+            assert_eq!(value(&r, key), want, "{key}");
+        }
+    }
+
+    #[test]
+    fn camera_frame_reports_distance_sources() {
+        let mut s = Stats::new("paper (test)", "/image", &[1024]);
+        assert_eq!(value(&s.report("densepcr", Time::default()), "cloud frame"), "<missing>");
+        let mut p = PlacementStats::default();
+        p.placed.insert("depth", 4);
+        p.placed.insert("size_prior", 1);
+        p.not_placed.insert("no_camera_info", 2);
+        p.last_source = Some("depth");
+        s.placement = Some(p);
+        let r = s.report("densepcr", Time::default());
+        for (key, want) in [
+            ("cloud frame", "camera"),
+            ("distance source", "depth"),
+            ("objects placed by depth", "4"),
+            ("objects placed by size_prior", "1"),
+            ("frames not placed: no_camera_info", "2"),
         ] {
             assert_eq!(value(&r, key), want, "{key}");
         }

@@ -14,6 +14,7 @@ use image::RgbImage;
 
 use densepcr_msgs::vision_msgs::Detection2DArray;
 
+use crate::camera::Box2;
 use crate::detections::{DetectionSettings, Skip, plan};
 use crate::params::NodeParams;
 use crate::pipeline::{Frame, Objects};
@@ -163,6 +164,24 @@ pub struct Prepared {
     pub skipped: Vec<(u32, Skip)>,
 }
 
+/// The single-object modes' object box: the ROI itself (the whole image for an all-zero one),
+/// or the centre square.
+fn object_region(rgb: &RgbImage, crop: Crop) -> Box2 {
+    let (w, h) = (f64::from(rgb.width()), f64::from(rgb.height()));
+    match crop {
+        Crop::Roi(r) if r.width > 0 && r.height > 0 => {
+            let (x, y) = (f64::from(r.x_offset), f64::from(r.y_offset));
+            [x, y, x + f64::from(r.width), y + f64::from(r.height)]
+        }
+        Crop::Roi(_) => [0.0, 0.0, w, h],
+        _ => {
+            let side = w.min(h);
+            let (x0, y0) = (((w - side) / 2.0).floor(), ((h - side) / 2.0).floor());
+            [x0, y0, x0 + side, y0 + side]
+        }
+    }
+}
+
 /// Checks, decodes and preprocesses one image as `settings` say.
 pub fn prepare(
     msg: &InputImage,
@@ -174,11 +193,21 @@ pub fn prepare(
     let small = crop_and_resize(&rgb, settings.crop, settings.side)?;
     let input = small.pixels().flat_map(|p| p.0).map(f32::from).collect();
     let mut header = msg.header().clone();
+    let image_frame_id = header.frame_id.clone();
     if !settings.frame_id.is_empty() {
         settings.frame_id.clone_into(&mut header.frame_id);
     }
     Ok(Prepared {
-        frame: Frame { header, sequence, input, objects: None },
+        frame: Frame {
+            header,
+            sequence,
+            input,
+            objects: None,
+            regions: vec![(object_region(&rgb, settings.crop), None)],
+            image_size: rgb.dimensions(),
+            image_frame_id,
+            placement: None,
+        },
         crop: small,
         skipped: Vec::new(),
     })
@@ -199,19 +228,37 @@ pub fn prepare_detections(
     let p = plan(&detections.detections, rgb.width(), rgb.height(), choose);
     let mut input = Vec::with_capacity(p.selected.len() * (settings.side as usize).pow(2) * 3);
     let mut objects = Objects::default();
+    let mut regions = Vec::with_capacity(p.selected.len());
     for sel in &p.selected {
         let Some(d) = detections.detections.get(sel.index as usize) else { continue };
         let small = crop_and_resize(&rgb, sel.crop, settings.side)?;
         input.extend(small.pixels().flat_map(|px| px.0).map(f32::from));
         objects.ids.push(sel.index);
         objects.detections.push(d.clone());
+        let (c, (w, h)) = (&d.bbox.center.position, (d.bbox.size_x, d.bbox.size_y));
+        let class = d
+            .results
+            .iter()
+            .max_by(|a, b| a.hypothesis.score.total_cmp(&b.hypothesis.score))
+            .map(|r| r.hypothesis.class_id.clone());
+        regions.push(([c.x - w / 2.0, c.y - h / 2.0, c.x + w / 2.0, c.y + h / 2.0], class));
     }
     let mut header = msg.header().clone();
+    let image_frame_id = header.frame_id.clone();
     if !settings.frame_id.is_empty() {
         settings.frame_id.clone_into(&mut header.frame_id);
     }
     Ok(Prepared {
-        frame: Frame { header, sequence, input, objects: Some(objects) },
+        frame: Frame {
+            header,
+            sequence,
+            input,
+            objects: Some(objects),
+            regions,
+            image_size: rgb.dimensions(),
+            image_frame_id,
+            placement: None,
+        },
         crop: rgb,
         skipped: p.skipped,
     })

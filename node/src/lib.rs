@@ -3,6 +3,7 @@
 //! The `densepcr` binary's subcommands (`src/cmd/`, and the ML tools of `densepcr-ml`) sit on it.
 #![forbid(unsafe_code)]
 
+pub mod camera;
 pub mod dds;
 pub mod detections;
 pub mod diagnostics;
@@ -13,6 +14,7 @@ pub mod mailbox;
 pub mod mcap_sink;
 pub mod params;
 pub mod pipeline;
+pub mod placement;
 pub mod pointfile;
 #[cfg(feature = "rerun")]
 pub mod rerun_sink;

@@ -7,7 +7,7 @@ use clap::{Parser, Subcommand, parser::ValueSource};
 
 mod cmd;
 
-use densepcr_ml::{average, curves, data, eval, info, sample_bag, train};
+use densepcr_ml::{average, curves, data, eval, info, sample_bag, scene_bag, train};
 
 /// Dense 3D point clouds from one camera image (DensePCR), as a ROS 2 node.
 ///
@@ -57,6 +57,9 @@ enum DataCommand {
     Build(data::DataBuildArgs),
     /// Write a small camera bag of rendered test-split objects (raw, JPEG, camera_info).
     SampleBag(sample_bag::SampleBagArgs),
+    /// Write a bag of rendered scenes for `cloud_frame:=camera`: several objects on a floor,
+    /// true camera_info, aligned depth, detections and ground-truth clouds in the camera frame.
+    SceneBag(scene_bag::SceneBagArgs),
 }
 
 fn main() -> ExitCode {
@@ -80,6 +83,7 @@ fn main() -> ExitCode {
         Command::Bag(b) => report_code(cmd::bag::run(b)),
         Command::Data(DataCommand::Build(args)) => report(data::run(&args)),
         Command::Data(DataCommand::SampleBag(args)) => report(sample_bag::run(&args)),
+        Command::Data(DataCommand::SceneBag(args)) => report(scene_bag::run(&args)),
         Command::Train(args) => {
             cmd::reexec::with_env(train::MALLOC_ENV[0].0, &train::MALLOC_ENV);
             report(train::run(&args))

@@ -11,6 +11,7 @@ use densepcr_msgs::preprocess::Crop;
 use densepcr_msgs::sensor_msgs::RegionOfInterest;
 use ros2_client::ParameterValue;
 
+use crate::camera::{CloudFrameMode, SizePrior};
 use crate::pipeline::Transform;
 
 /// `image_transport`: which input topic the node subscribes.
@@ -92,6 +93,10 @@ pub struct NodeParams {
     pub sync_slop_secs: f64,
     /// `sync_queue`: messages per input kept waiting for their partner.
     pub sync_queue: usize,
+    /// `cloud_frame`: the clouds in the network's object frame, or placed in the camera's.
+    pub cloud_frame: CloudFrameMode,
+    /// `object_size` and `object_sizes`: the size prior of `cloud_frame:=camera` without depth.
+    pub sizes: SizePrior,
 }
 
 impl Default for NodeParams {
@@ -117,6 +122,8 @@ impl Default for NodeParams {
             detections: crate::detections::DetectionSettings::default(),
             sync_slop_secs: 0.0,
             sync_queue: 10,
+            cloud_frame: CloudFrameMode::Object,
+            sizes: SizePrior::default(),
         }
     }
 }
@@ -134,7 +141,7 @@ pub enum ParamError {
 }
 
 /// Every parameter the node declares (besides `use_sim_time`, which ros2-client owns).
-pub const NAMES: [&str; 23] = [
+pub const NAMES: [&str; 26] = [
     "checkpoint",
     "image_transport",
     "image_reliability",
@@ -158,10 +165,13 @@ pub const NAMES: [&str; 23] = [
     "detection_classes",
     "sync_slop",
     "sync_queue",
+    "cloud_frame",
+    "object_size",
+    "object_sizes",
 ];
 
 /// Those `ros2 param set` may change while the node runs.
-pub const DYNAMIC: [&str; 9] = [
+pub const DYNAMIC: [&str; 11] = [
     "frame_id",
     "levels",
     "roi",
@@ -171,6 +181,8 @@ pub const DYNAMIC: [&str; 9] = [
     "max_detections",
     "min_detection_size",
     "detection_classes",
+    "object_size",
+    "object_sizes",
 ];
 
 fn describe(v: &ParameterValue) -> String {
@@ -474,6 +486,22 @@ impl NodeParams {
                     .filter(|n| (1..=1000).contains(n))
                     .ok_or_else(|| invalid(name, format!("{n} is outside 1..1000")))?;
             }
+            "cloud_frame" => {
+                let v = string(name, v)?;
+                self.cloud_frame = CloudFrameMode::parse(&v)
+                    .ok_or_else(|| invalid(name, format!("{v:?} is not object or camera")))?;
+            }
+            "object_size" => {
+                let m = double(name, v, "a double (metres)")?;
+                if !(m.is_finite() && (0.0..=100.0).contains(&m)) {
+                    return Err(invalid(name, format!("{m} m is outside 0..100 (0: no prior)")));
+                }
+                self.sizes.default = m;
+            }
+            "object_sizes" => {
+                self.sizes.by_class =
+                    SizePrior::parse_classes(&strings(name, v)?).map_err(|e| invalid(name, e))?;
+            }
             other => return Err(ParamError::Unknown(other.into())),
         }
         Ok(())
@@ -592,6 +620,14 @@ impl NodeParams {
             ("detection_classes", V::StringArray(self.detections.classes.clone())),
             ("sync_slop", V::Double(self.sync_slop_secs)),
             ("sync_queue", V::Integer(self.sync_queue as i64)),
+            ("cloud_frame", V::String(self.cloud_frame.as_str().into())),
+            ("object_size", V::Double(self.sizes.default)),
+            (
+                "object_sizes",
+                V::StringArray(
+                    self.sizes.by_class.iter().map(|(c, m)| format!("{c}={m}")).collect(),
+                ),
+            ),
         ]
     }
 }

@@ -4,12 +4,15 @@
 use std::time::{Duration, Instant};
 
 use candle_core::{Device, Tensor};
-use densepcr_model::net::DensePcr;
+use densepcr_model::net::{CloudFrame, DensePcr};
 use densepcr_msgs::std_msgs::Header;
 use densepcr_msgs::vision_msgs::{Detection2D, Detection3DArray};
 
+use crate::camera::{Box2, FramePlacement};
+use crate::placement::{self, Distance, Placement};
+
 /// A preprocessed frame: the network inputs of one image and where they came from.
-#[derive(Debug, Clone)]
+#[derive(Debug, Clone, Default)]
 pub struct Frame {
     /// Header of the input image (stamp and frame id go onto every level).
     pub header: Header,
@@ -21,6 +24,16 @@ pub struct Frame {
     /// The detections mode's objects, in the order of the inputs; `None` in the single-object
     /// modes.
     pub objects: Option<Objects>,
+    /// Each object's box in the image (`[u0, v0, u1, v1]` pixels: the crop's square in the
+    /// centre mode, the region in the roi mode, the detection's box) and a detection's best
+    /// class id, in the order of the inputs: what `cloud_frame:=camera` fits the clouds to.
+    pub regions: Vec<(Box2, Option<String>)>,
+    /// The decoded image's width and height.
+    pub image_size: (u32, u32),
+    /// The image's own `frame_id` (before the `frame_id` parameter replaced it).
+    pub image_frame_id: String,
+    /// `cloud_frame:=camera`: the camera and each object's distance; `None`: the object frame.
+    pub placement: Option<FramePlacement>,
 }
 
 /// The detections a frame's inputs were cropped from.
@@ -98,6 +111,13 @@ pub struct Pipeline {
     /// Which levels go to the sinks; levels below the finest requested are always computed.
     publish: Vec<bool>,
     transform: Option<Transform>,
+    /// From the model's frame to the camera's axes, for placing: none for a viewer-centred
+    /// model, the assumed upright front view for an object-centred one.
+    rotation: [[f64; 3]; 3],
+    /// The frame being processed: each object's placement, found on its coarse cloud and
+    /// applied at every level, and the header its placed levels carry.
+    placed: Vec<Placement>,
+    placed_header: Option<Header>,
     /// Sink failures by sink name (the sink is kept: a full disk must not stop DDS).
     pub sink_errors: Vec<(String, u64)>,
 }
@@ -105,11 +125,18 @@ pub struct Pipeline {
 impl Pipeline {
     pub fn new(model: DensePcr) -> Self {
         let n = model.config().levels().len();
+        let rotation = match model.config().frame {
+            CloudFrame::Viewer => placement::IDENTITY,
+            CloudFrame::Object => placement::FACING_CAMERA,
+        };
         Self {
             model,
             sinks: Vec::new(),
             publish: vec![true; n],
             transform: None,
+            rotation,
+            placed: Vec::new(),
+            placed_header: None,
             sink_errors: Vec::new(),
         }
     }
@@ -160,13 +187,21 @@ impl Pipeline {
             None => Vec::new(),
         };
         let mut points: Vec<[f32; 3]> = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+        let size = self.model.config().levels().get(index).copied().unwrap_or(points.len());
+        if !self.placed.is_empty() && size > 0 {
+            for (object, pl) in points.chunks_mut(size).zip(&self.placed) {
+                for p in object {
+                    *p = pl.apply(*p);
+                }
+            }
+        }
         if let Some(t) = &self.transform {
             for p in &mut points {
                 let [x, y, z] = *p;
                 *p = [0, 1, 2].map(|r| t[r][0] * x + t[r][1] * y + t[r][2] * z + t[r][3]);
             }
         }
-        let size = self.model.config().levels().get(index).copied().unwrap_or(points.len());
+        let header = self.placed_header.as_ref().unwrap_or(&frame.header);
         // Made once here for every sink that writes them.
         let ids: Option<Vec<u32>> = frame
             .objects
@@ -174,7 +209,7 @@ impl Pipeline {
             .map(|o| o.ids.iter().flat_map(|&id| std::iter::repeat_n(id, size)).collect());
         let boxes = match (&frame.objects, index == last) {
             (Some(o), true) => {
-                Some(crate::detections::detections_3d(&frame.header, &o.detections, &points))
+                Some(crate::detections::detections_3d(header, &o.detections, &points))
             }
             _ => None,
         };
@@ -182,7 +217,7 @@ impl Pipeline {
             index,
             size,
             points: &points,
-            header: &frame.header,
+            header,
             sequence: frame.sequence,
             elapsed: start.elapsed(),
             objects: frame.objects.as_ref(),
@@ -195,6 +230,38 @@ impl Pipeline {
                 tracing::warn!(sink = sink.name(), "level {index} not delivered: {e:#}");
             }
         }
+        Ok(())
+    }
+
+    /// Finds each object's placement in the camera frame from its coarse cloud (`frame.placement`
+    /// set), or clears the last frame's.
+    fn place(&mut self, frame: &Frame, coarse: &Tensor) -> Result<(), PipelineError> {
+        self.placed.clear();
+        self.placed_header = None;
+        let Some(fp) = &frame.placement else { return Ok(()) };
+        let flat: Vec<f32> = coarse.flatten_all()?.to_vec1()?;
+        let points: Vec<[f32; 3]> = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+        let n = self.model.config().coarse_points;
+        for (k, (b, distance)) in fp.objects.iter().enumerate() {
+            let cloud = points.get(k * n..(k + 1) * n).unwrap_or_default();
+            let pose_known = self.model.config().frame == CloudFrame::Viewer;
+            let pl = placement::place(cloud, &self.rotation, pose_known, *b, &fp.camera, *distance)
+                .unwrap_or_else(|| {
+                    // A degenerate cloud or box: at the box's centre, the prior's distance.
+                    let (uc, vc) = ((b[0] + b[2]) / 2.0, (b[1] + b[3]) / 2.0);
+                    let z = match *distance {
+                        Distance::Depth(d) => d,
+                        Distance::Size(m) => fp.camera.fx * m / (b[2] - b[0]).max(1.0),
+                    };
+                    Placement {
+                        scale: 0.0,
+                        rotation: self.rotation,
+                        translation: fp.camera.unproject(uc, vc, z),
+                    }
+                });
+            self.placed.push(pl);
+        }
+        self.placed_header = Some(Header { frame_id: fp.frame_id.clone(), ..frame.header.clone() });
         Ok(())
     }
 
@@ -211,6 +278,11 @@ impl Pipeline {
         let start = Instant::now();
         let last = self.publish.iter().rposition(|&p| p).unwrap_or(0);
         if objects == 0 {
+            self.placed.clear();
+            self.placed_header = frame
+                .placement
+                .as_ref()
+                .map(|fp| Header { frame_id: fp.frame_id.clone(), ..frame.header.clone() });
             for index in 0..=last {
                 self.emit(index, None, frame, start, last)?;
             }
@@ -218,6 +290,7 @@ impl Pipeline {
         }
         let img = Tensor::from_slice(&frame.input, (objects, side, side, 3), &Device::Cpu)?;
         let mut pts = self.model.coarse(&self.model.encode(&img)?)?;
+        self.place(frame, &pts)?;
         self.emit(0, Some(&pts), frame, start, last)?;
         for stage in 0..last {
             pts = self.model.densify(stage, &pts)?;
@@ -283,7 +356,7 @@ mod tests {
             header: Header { frame_id: "camera".into(), ..Header::default() },
             sequence: seq,
             input: (0..Config::paper_div(8).input_len()).map(|i| (i % 251) as f32).collect(),
-            objects: None,
+            ..Frame::default()
         }
     }
 

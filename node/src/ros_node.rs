@@ -16,10 +16,11 @@ use anyhow::{Context as _, Result, bail};
 use densepcr_model::net::checkpoint::Checkpoint;
 use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::diagnostic_msgs::DiagnosticArray;
-use densepcr_msgs::sensor_msgs::{CompressedImage, Image};
+use densepcr_msgs::sensor_msgs::{CameraInfo, CompressedImage, Image};
 use densepcr_msgs::vision_msgs::Detection2DArray;
 use ros2_client::{ParameterValue, Publisher};
 
+use crate::camera::{CameraInputs, CloudFrameMode, Depth, place_frame};
 use crate::dds::{CloudPublishers, DdsContext, DdsOptions, InputSubscription};
 use crate::diagnostics::Stats;
 use crate::input::{
@@ -130,19 +131,20 @@ impl RateLimited {
     }
 
     fn warn(&mut self, reason: &'static str, msg: &str) {
+        self.say("rejected input", reason, msg);
+    }
+
+    fn say(&mut self, what: &str, reason: &'static str, msg: &str) {
         let now = Instant::now();
         match self.last.get_mut(reason) {
             Some((t, suppressed)) if now.duration_since(*t) < self.every => *suppressed += 1,
             Some((t, suppressed)) => {
-                tracing::warn!(
-                    "rejected input ({reason}): {msg} [{} more like it not shown]",
-                    *suppressed
-                );
+                tracing::warn!("{what} ({reason}): {msg} [{} more like it not shown]", *suppressed);
                 *t = now;
                 *suppressed = 0;
             }
             None => {
-                tracing::warn!("rejected input ({reason}): {msg}");
+                tracing::warn!("{what} ({reason}): {msg}");
                 self.last.insert(reason, (now, 0));
             }
         }
@@ -308,6 +310,38 @@ impl RunningNode {
             );
         }
 
+        // `cloud_frame:=camera`: the camera's calibration and, when published, aligned depth.
+        let (info_topic, depth_topic) = (fq("camera_info"), fq("depth"));
+        let camera = (params.cloud_frame == CloudFrameMode::Camera)
+            .then(|| Arc::new(Mutex::new(CameraInputs::default())));
+        if let Some(cam) = &camera {
+            lock(&stats).placement = Some(Default::default());
+            let sub = InputSubscription::<CameraInfo>::new(&ctx, &info_topic, reliable)?;
+            let env = ReceiverEnv {
+                record: recorder.clone().map(|r| (r, info_topic.clone(), input_qos)),
+                ..receiver_env()
+            };
+            let c = cam.clone();
+            threads.push(
+                thread::Builder::new()
+                    .name("camera_info".into())
+                    .spawn(move || env.run_camera_info(&sub, &c))
+                    .context("spawning the camera_info receiver")?,
+            );
+            let sub = InputSubscription::<Image>::new(&ctx, &depth_topic, reliable)?;
+            let env = ReceiverEnv {
+                record: recorder.clone().map(|r| (r, depth_topic.clone(), input_qos)),
+                ..receiver_env()
+            };
+            let c = cam.clone();
+            threads.push(
+                thread::Builder::new()
+                    .name("depth".into())
+                    .spawn(move || env.run_depth(&sub, &c))
+                    .context("spawning the depth receiver")?,
+            );
+        }
+
         {
             let (stop, mailbox, stats, shared, wanted) =
                 (stop.clone(), mailbox.clone(), stats.clone(), shared.clone(), wanted.clone());
@@ -316,8 +350,17 @@ impl RunningNode {
             let rerun = rerun.clone();
             #[cfg(not(feature = "rerun"))]
             let rerun = None;
-            let inference =
-                Inference { pipeline, sizes, stop, mailbox, stats, params: shared, wanted, rerun };
+            let inference = Inference {
+                pipeline,
+                sizes,
+                stop,
+                mailbox,
+                stats,
+                params: shared,
+                wanted,
+                rerun,
+                camera: camera.clone(),
+            };
             threads.push(
                 thread::Builder::new()
                     .name("inference".into())
@@ -342,11 +385,14 @@ impl RunningNode {
                 .spawn(move || reporter.run())
                 .context("spawning the diagnostics thread")?,
         );
-        let inputs = if detections_mode {
+        let mut inputs = if detections_mode {
             format!("{input_topic} + {detections_topic}")
         } else {
             input_topic.clone()
         };
+        if camera.is_some() {
+            inputs += &format!(" + {info_topic} (+ {depth_topic}), clouds in the camera frame");
+        }
         let mut outputs: Vec<&str> = cloud_names.iter().map(|c| c.1.as_str()).collect();
         if detections_mode {
             outputs.push(&boxes_topic);
@@ -648,6 +694,53 @@ impl ReceiverEnv {
         }
     }
 
+    /// `camera_info`: the newest calibration replaces the last.
+    fn run_camera_info(&self, sub: &InputSubscription<CameraInfo>, camera: &Mutex<CameraInputs>) {
+        let mut warn = RateLimited::new(Duration::from_secs(5));
+        while let Some(next) = sub.next(&self.stop, TICK) {
+            match next {
+                Ok((m, _info)) => {
+                    self.record(&m, &mut warn);
+                    lock(camera).set_info(m);
+                }
+                Err(e) => {
+                    let r = Reject::Malformed {
+                        type_name: "sensor_msgs/msg/CameraInfo",
+                        reason: e.to_string(),
+                    };
+                    lock(&self.stats).reject(r.reason(), &r.to_string());
+                    warn.warn(r.reason(), &r.to_string());
+                }
+            }
+        }
+    }
+
+    /// `depth`: aligned depth images (16UC1 mm, 32FC1 m), kept for pairing by stamp.
+    fn run_depth(&self, sub: &InputSubscription<Image>, camera: &Mutex<CameraInputs>) {
+        let mut warn = RateLimited::new(Duration::from_secs(5));
+        while let Some(next) = sub.next(&self.stop, TICK) {
+            match next.map_err(|e| e.to_string()).and_then(|(m, _)| {
+                self.record(&m, &mut warn);
+                Depth::from_image(&m).map_err(|e| e.to_string())
+            }) {
+                Ok(d) => lock(camera).push_depth(d),
+                Err(e) => {
+                    lock(&self.stats).reject("bad_depth", &e);
+                    warn.warn("bad_depth", &e);
+                }
+            }
+        }
+    }
+
+    fn record<M: densepcr_bags::BagMessage>(&self, m: &M, warn: &mut RateLimited) {
+        if let Some((rec, topic, qos)) = &self.record
+            && let Err(e) = rec.record_input(topic, m, &[*qos])
+        {
+            *lock(&self.stats).sink_errors.entry("mcap_input".to_owned()).or_default() += 1;
+            warn.warn("record_failed", &format!("{e:#}"));
+        }
+    }
+
     /// Crops the detections of each completed pair into a frame for the mailbox, and brings
     /// the pairing's counts into the diagnostics.
     fn prepare_pairs(&self, pairs: Vec<(InputImage, Detection2DArray)>, warn: &mut RateLimited) {
@@ -696,15 +789,19 @@ struct Inference {
     /// Whether anything consumes the output now (read by the receiver for `lazy`).
     wanted: Arc<AtomicBool>,
     rerun: Option<SharedRerunSink>,
+    /// `cloud_frame:=camera`: the camera inputs each frame is placed with.
+    camera: Option<Arc<Mutex<CameraInputs>>>,
 }
 
 impl Inference {
     /// Takes frames from the mailbox until it closes or `stop` is set, applying runtime
     /// parameter changes (`levels`, `transform`, `lazy`) between frames.
     fn run(self) {
-        let Self { mut pipeline, sizes, stop, mailbox, stats, params, wanted, rerun } = self;
+        let Self { mut pipeline, sizes, stop, mailbox, stats, params, wanted, rerun, camera } =
+            self;
         let (sizes, stop, mailbox, stats, params, wanted, rerun) =
             (&sizes, &*stop, &*mailbox, &*stats, &*params, &*wanted, rerun.as_ref());
+        let mut warn = RateLimited::new(Duration::from_secs(5));
         let mut last_levels = Vec::new();
         let mut last_transform = None;
         loop {
@@ -727,7 +824,7 @@ impl Inference {
             match mailbox.take(TICK) {
                 Taken::Closed => break,
                 Taken::Timeout => {}
-                Taken::Item(p) => {
+                Taken::Item(mut p) => {
                     if !want {
                         lock(stats).skipped_lazy += 1;
                         continue;
@@ -749,6 +846,21 @@ impl Inference {
                     }
                     #[cfg(not(feature = "rerun"))]
                     let _ = rerun;
+                    if let Some(cam) = &camera {
+                        // Placed here, just before inference, so that a depth image arriving
+                        // after its colour image is still found.
+                        let (sizes, slop) = {
+                            let q = lock(params);
+                            (q.sizes.clone(), (q.sync_slop_secs * 1e9).round() as u64)
+                        };
+                        let mut s = lock(stats);
+                        let counts = s.placement.get_or_insert_with(Default::default);
+                        if let Err(e) = place_frame(&mut p.frame, &lock(cam), &sizes, slop, counts)
+                        {
+                            drop(s);
+                            warn.say("clouds stay in the object frame", e.reason(), &e.to_string());
+                        }
+                    }
                     let result = pipeline.process(&p.frame);
                     let mut s = lock(stats);
                     match result {

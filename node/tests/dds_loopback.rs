@@ -192,7 +192,7 @@ fn pipeline_publishes_every_level_coarse_to_fine() {
         header: header.clone(),
         sequence: 1,
         input: (0..INPUT_LEN).map(|i| (i % 251) as f32).collect(),
-        objects: None,
+        ..Frame::default()
     };
     pipeline.process(&frame).expect("process");
     assert_eq!(pipeline.sink_errors, [("dds".to_owned(), 0)]);

@@ -12,4 +12,5 @@ pub mod eval;
 pub mod info;
 pub mod progress;
 pub mod sample_bag;
+pub mod scene_bag;
 pub mod train;

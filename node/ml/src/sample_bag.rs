@@ -67,7 +67,7 @@ pub struct SampleBagArgs {
 const START_NS: i64 = 1_765_000_000_000_000_000;
 
 /// `n` test-split models, one per category round-robin, in a fixed order.
-fn pick(source: &dyn MeshSource, n: usize) -> Vec<usize> {
+pub(crate) fn pick(source: &dyn MeshSource, n: usize) -> Vec<usize> {
     let mut by_cat: std::collections::BTreeMap<&str, Vec<usize>> = Default::default();
     for (i, m) in source.models().iter().enumerate() {
         if m.split() == Split::Test {

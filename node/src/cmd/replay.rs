@@ -24,6 +24,8 @@ use densepcr_bags::write::Compression;
 use densepcr_bags::{Bag, Kind, Payload, WriterOptions};
 use densepcr_msgs::vision_msgs::Detection2DArray;
 
+use densepcr_node::camera::{CameraInputs, CloudFrameMode, Depth, place_frame};
+use densepcr_node::diagnostics::PlacementStats;
 use densepcr_node::input::{InputImage, InputSettings, prepare, prepare_detections};
 use densepcr_node::launch::Launch;
 use densepcr_node::mcap_sink::McapRecorder;
@@ -70,6 +72,62 @@ pub struct ReplayReport {
     pub unpaired: u64,
     pub total: Duration,
     pub model: Duration,
+    /// `cloud_frame:=camera`: objects placed by distance source, frames not placed.
+    pub placement: Option<PlacementStats>,
+}
+
+/// `cloud_frame:=camera` in a replay: the bag's `CameraInfo` (the node's `camera_info` topic,
+/// else the bag's first) and depth (the node's `depth` topic after remaps) topics, fed in log
+/// order, and the counts.
+struct ReplayCamera {
+    info: Option<usize>,
+    depth: Option<usize>,
+    inputs: CameraInputs,
+    counts: PlacementStats,
+    warned: bool,
+}
+
+impl ReplayCamera {
+    fn find(bag: &Bag, launch: &Launch, image_topic: usize) -> Self {
+        let named = |t: &str, k: Kind| bag.topic(t).filter(|&i| bag.topics[i].kind == Some(k));
+        let info = named(&launch.topic("camera_info"), Kind::CameraInfo)
+            .or_else(|| bag.topics.iter().position(|t| t.kind == Some(Kind::CameraInfo)));
+        let depth = named(&launch.topic("depth"), Kind::Image).filter(|&i| i != image_topic);
+        match info {
+            Some(i) => {
+                tracing::info!("cloud_frame:=camera: calibration from {}", bag.topics[i].name)
+            }
+            None => tracing::warn!(
+                "cloud_frame:=camera: the bag has no CameraInfo topic; clouds stay in the object frame"
+            ),
+        }
+        match depth {
+            Some(i) => tracing::info!("cloud_frame:=camera: depth from {}", bag.topics[i].name),
+            None => tracing::info!(
+                "cloud_frame:=camera: no depth topic {} in the bag (remap `depth` to use one); \
+                 distances from object_size",
+                launch.topic("depth")
+            ),
+        }
+        Self {
+            info,
+            depth,
+            inputs: CameraInputs::default(),
+            counts: PlacementStats::default(),
+            warned: false,
+        }
+    }
+
+    fn place(&mut self, frame: &mut Frame, launch: &Launch) {
+        let p = &launch.params;
+        let slop = (p.sync_slop_secs * 1e9).round() as u64;
+        if let Err(e) = place_frame(frame, &self.inputs, &p.sizes, slop, &mut self.counts)
+            && !self.warned
+        {
+            tracing::warn!("frame {}: clouds stay in the object frame: {e}", frame.sequence);
+            self.warned = true;
+        }
+    }
 }
 
 pub fn run(args: ReplayArgs) -> anyhow::Result<ExitCode> {
@@ -85,6 +143,16 @@ pub fn run(args: ReplayArgs) -> anyhow::Result<ExitCode> {
         report.frames as f64 / secs.max(1e-9),
         100.0 * (1.0 - report.model.as_secs_f64() / secs.max(1e-9))
     );
+    if let Some(p) = &report.placement {
+        let by = |m: &std::collections::BTreeMap<&str, u64>| {
+            m.iter().map(|(k, n)| format!("{n} {k}")).collect::<Vec<_>>().join(", ")
+        };
+        println!(
+            "camera frame: objects placed by {}; frames left in the object frame: {}",
+            if p.placed.is_empty() { "nothing".into() } else { by(&p.placed) },
+            if p.not_placed.is_empty() { "none".into() } else { by(&p.not_placed) }
+        );
+    }
     Ok(ExitCode::SUCCESS)
 }
 
@@ -127,9 +195,13 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
             }
             i
         }
-        None => bag.topics.iter().position(|t| t.kind.is_some_and(|k| k.is_image())).with_context(
-            || format!("no Image or CompressedImage topic in {}", args.input.display()),
-        )?,
+        None => bag
+            .topics
+            .iter()
+            .position(|t| t.kind.is_some_and(|k| k.is_image()) && t.name != launch.topic("depth"))
+            .with_context(|| {
+                format!("no Image or CompressedImage topic in {}", args.input.display())
+            })?,
     };
     let topic_name = bag.topics[topic].name.clone();
     let input_qos = bag.topics[topic].qos.clone().unwrap_or_default();
@@ -152,7 +224,11 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
         slop_ns: (launch.params.sync_slop_secs * 1e9).round() as u64,
         queue: launch.params.sync_queue,
     });
-    let topics: Vec<usize> = std::iter::once(topic).chain(detections).collect();
+    let mut camera = (launch.params.cloud_frame == CloudFrameMode::Camera)
+        .then(|| ReplayCamera::find(&bag, &launch, topic));
+    let camera_topics = camera.iter().flat_map(|c| c.info.into_iter().chain(c.depth));
+    let topics: Vec<usize> =
+        std::iter::once(topic).chain(detections).chain(camera_topics).collect();
     for item in bag.payloads(Some(&topics)) {
         let (m, payload) = match item {
             Ok(x) => x,
@@ -163,6 +239,27 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
             }
         };
         recorder.set_log_time(Some(m.log_time));
+        if let Some(c) = &mut camera
+            && (Some(m.topic) == c.info || Some(m.topic) == c.depth)
+        {
+            let t = &bag.topics[m.topic];
+            let qos = t.qos.clone().unwrap_or_default();
+            match payload {
+                Payload::CameraInfo(info) => {
+                    recorder.record_input(&t.name, &info, &qos)?;
+                    c.inputs.set_info(info);
+                }
+                Payload::Image(img) => {
+                    recorder.record_input(&t.name, &img, &qos)?;
+                    match Depth::from_image(&img) {
+                        Ok(d) => c.inputs.push_depth(d),
+                        Err(e) => tracing::warn!("depth at log time {}: {e}", m.log_time),
+                    }
+                }
+                _ => {}
+            }
+            continue;
+        }
         let msg = match payload {
             Payload::Image(img) => {
                 recorder.record_input(&topic_name, &img, &input_qos)?;
@@ -176,17 +273,33 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
                 let t = &bag.topics[m.topic];
                 recorder.record_input(&t.name, &d, &t.qos.clone().unwrap_or_default())?;
                 let pairs = pairing.push_b(d.header.stamp.as_nanos(), d);
-                process_pairs(pairs, &mut pipeline, &settings, &launch, &mut report, m.log_time)?;
+                process_pairs(
+                    pairs,
+                    &mut pipeline,
+                    &settings,
+                    &launch,
+                    &mut report,
+                    m.log_time,
+                    &mut camera,
+                )?;
                 continue;
             }
             _ => continue,
         };
         if detections.is_some() {
             let pairs = pairing.push_a(msg.header().stamp.as_nanos(), msg);
-            process_pairs(pairs, &mut pipeline, &settings, &launch, &mut report, m.log_time)?;
+            process_pairs(
+                pairs,
+                &mut pipeline,
+                &settings,
+                &launch,
+                &mut report,
+                m.log_time,
+                &mut camera,
+            )?;
             continue;
         }
-        let frame = match prepare(&msg, report.frames, &settings) {
+        let mut frame = match prepare(&msg, report.frames, &settings) {
             Ok(p) => p.frame,
             Err(e) => {
                 tracing::warn!("skipping frame at log time {} ({}): {e}", m.log_time, e.reason());
@@ -194,7 +307,13 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
                 continue;
             }
         };
+        if let Some(c) = &mut camera {
+            c.place(&mut frame, &launch);
+        }
         run_frame(&mut pipeline, &frame, &mut report)?;
+    }
+    if let Some(c) = &camera {
+        report.placement = Some(c.counts.clone());
     }
     if detections.is_some() {
         let c = pairing.counts();
@@ -240,11 +359,17 @@ fn process_pairs(
     launch: &Launch,
     report: &mut ReplayReport,
     log_time: u64,
+    camera: &mut Option<ReplayCamera>,
 ) -> anyhow::Result<()> {
     for (image, dets) in pairs {
         match prepare_detections(&image, &dets, report.frames, settings, &launch.params.detections)
         {
-            Ok(p) => run_frame(pipeline, &p.frame, report)?,
+            Ok(mut p) => {
+                if let Some(c) = camera {
+                    c.place(&mut p.frame, launch);
+                }
+                run_frame(pipeline, &p.frame, report)?;
+            }
             Err(e) => {
                 tracing::warn!("skipping frame at log time {log_time} ({}): {e}", e.reason());
                 report.skipped += 1;
