@@ -12,6 +12,7 @@ pub mod iox2;
 pub mod launch;
 pub mod mailbox;
 pub mod mcap_sink;
+pub mod overlay;
 pub mod params;
 pub mod pipeline;
 pub mod placement;

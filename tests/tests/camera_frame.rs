@@ -122,8 +122,12 @@ fn placed_clouds_fit_their_boxes_and_depth_puts_them_where_the_objects_are() {
     let dir = scratch("e2e");
     let scene = dir.join("scene.mcap");
     densepcr(&["data", "scene-bag", "-o", scene.to_str().unwrap()]);
+    let overlay = dir.join("overlay");
     let replay = |out: &Path, extra: &[&str]| {
         let mut args = vec!["replay", scene.to_str().unwrap(), "--out", out.to_str().unwrap()];
+        if extra.first() == Some(&"-r") {
+            args.extend(["--overlay", overlay.to_str().unwrap()]);
+        }
         args.extend(["--ros-args", "-p", "input:=detections", "-p", "cloud_frame:=camera"]);
         args.extend(extra);
         densepcr(&args)
@@ -147,6 +151,17 @@ fn placed_clouds_fit_their_boxes_and_depth_puts_them_where_the_objects_are() {
     }
     assert!((errors[5] + errors[6]) / 2.0 <= 0.05, "median centroid error: {pct:?} %");
     assert!(errors[11] <= 0.20, "largest centroid error: {pct:?} %");
+    // The overlay pictures: one per frame, the input image with the points and boxes drawn on.
+    let bag = Bag::open(&scene).expect("scene");
+    let raw = bag.topic("/camera/image_raw").expect("image topic");
+    for (f, m) in bag.payloads(Some(&[raw])).enumerate() {
+        let Payload::Image(input) = m.expect("image").1 else { panic!("not an image") };
+        let img = image::open(overlay.join(format!("frame_{f:06}.png"))).expect("png").to_rgb8();
+        assert_eq!(img.dimensions(), (input.width, input.height));
+        let drawn =
+            img.as_raw().chunks(3).zip(input.data.chunks(3)).filter(|(a, b)| a != b).count();
+        assert!(drawn > 1000, "frame {f}: {drawn} pixels drawn on");
+    }
     // Without depth: the size prior (one size for every class, the default 0.5 m) still fits
     // the boxes; the distances follow the prior, not the truth.
     let prior = dir.join("prior.mcap");

@@ -15,6 +15,7 @@
 
 use std::path::PathBuf;
 use std::process::ExitCode;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context as _, bail};
@@ -30,7 +31,7 @@ use densepcr_node::input::{InputImage, InputSettings, prepare, prepare_detection
 use densepcr_node::launch::Launch;
 use densepcr_node::mcap_sink::McapRecorder;
 use densepcr_node::params::InputMode;
-use densepcr_node::pipeline::{Frame, Pipeline};
+use densepcr_node::pipeline::{Frame, Level, Pipeline, Sink};
 use densepcr_node::sync::{SyncOptions, Synchronizer};
 
 #[derive(Debug, Args)]
@@ -50,6 +51,11 @@ pub struct ReplayArgs {
     /// Model checkpoint (default: the shipped model, models/densepcr-sh3d.safetensors).
     #[arg(long)]
     pub checkpoint: Option<PathBuf>,
+    /// Also write, per frame, the image with every placed cloud's finest published level
+    /// projected onto it and the boxes they were fitted to (`frame_NNNNNN.png`), with
+    /// `-p cloud_frame:=camera`.
+    #[arg(long, value_name = "DIR")]
+    pub overlay: Option<PathBuf>,
     /// Chunk compression of the output: zstd, lz4 or none.
     #[arg(long, default_value = "zstd")]
     pub compression: Compression,
@@ -74,6 +80,34 @@ pub struct ReplayReport {
     pub model: Duration,
     /// `cloud_frame:=camera`: objects placed by distance source, frames not placed.
     pub placement: Option<PlacementStats>,
+}
+
+/// `--overlay`: the folder, and the finest published level of the frame being processed
+/// (points and ids), as [`Capture`] took it from the pipeline.
+struct Overlay {
+    dir: PathBuf,
+    points: Captured,
+}
+
+type Captured = Arc<Mutex<(Vec<[f32; 3]>, Option<Vec<u32>>)>>;
+
+/// A sink that keeps one level's points for the overlay.
+struct Capture {
+    level: usize,
+    points: Captured,
+}
+
+impl Sink for Capture {
+    fn name(&self) -> &str {
+        "overlay"
+    }
+    fn level(&mut self, level: &Level<'_>) -> anyhow::Result<()> {
+        if level.size == self.level {
+            *self.points.lock().unwrap_or_else(|e| e.into_inner()) =
+                (level.points.to_vec(), level.ids.map(<[u32]>::to_vec));
+        }
+        Ok(())
+    }
 }
 
 /// `cloud_frame:=camera` in a replay: the bag's `CameraInfo` (the node's `camera_info` topic,
@@ -212,6 +246,20 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     let options = WriterOptions { compression: args.compression, ..WriterOptions::default() };
     let recorder = McapRecorder::create(&args.out, options, &level_topics, Qos::reliable(5))?;
     pipeline.add_sink(recorder.sink());
+    let overlay = match &args.overlay {
+        Some(dir) => {
+            if launch.params.cloud_frame != CloudFrameMode::Camera {
+                bail!("--overlay draws placed clouds: it needs --ros-args -p cloud_frame:=camera");
+            }
+            std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+            let last = launch.params.levels.iter().max().copied().unwrap_or(0);
+            let o = Overlay { dir: dir.clone(), points: Default::default() };
+            pipeline.add_sink(Box::new(Capture { level: last, points: o.points.clone() }));
+            Some(o)
+        }
+        None => None,
+    };
+    let max_pixels = launch.params.max_pixels;
     let mut report = ReplayReport::default();
     let detections = match launch.params.input {
         InputMode::Detections => {
@@ -281,6 +329,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
                     &mut report,
                     m.log_time,
                     &mut camera,
+                    overlay.as_ref(),
                 )?;
                 continue;
             }
@@ -296,6 +345,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
                 &mut report,
                 m.log_time,
                 &mut camera,
+                overlay.as_ref(),
             )?;
             continue;
         }
@@ -310,7 +360,12 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
         if let Some(c) = &mut camera {
             c.place(&mut frame, &launch);
         }
-        run_frame(&mut pipeline, &frame, &mut report)?;
+        run_frame(
+            &mut pipeline,
+            &frame,
+            &mut report,
+            overlay.as_ref().map(|o| (o, &msg, max_pixels)),
+        )?;
     }
     if let Some(c) = &camera {
         report.placement = Some(c.counts.clone());
@@ -342,10 +397,20 @@ fn run_frame(
     pipeline: &mut Pipeline,
     frame: &Frame,
     report: &mut ReplayReport,
+    overlay: Option<(&Overlay, &InputImage, u64)>,
 ) -> anyhow::Result<()> {
     let t = Instant::now();
     pipeline.process(frame)?;
     report.model += t.elapsed();
+    if let (Some((o, image, max_pixels)), Some(fp)) = (overlay, &frame.placement) {
+        let mut rgb = image.decode(max_pixels)?;
+        let (points, ids) =
+            std::mem::take(&mut *o.points.lock().unwrap_or_else(|e| e.into_inner()));
+        let boxes: Vec<_> = frame.regions.iter().map(|r| r.0).collect();
+        densepcr_node::overlay::draw(&mut rgb, &fp.camera, &points, ids.as_deref(), &boxes);
+        let path = o.dir.join(format!("frame_{:06}.png", frame.sequence));
+        rgb.save(&path).with_context(|| format!("writing {}", path.display()))?;
+    }
     report.frames += 1;
     report.objects += frame.objects.as_ref().map_or(0, |o| o.ids.len() as u64);
     Ok(())
@@ -360,6 +425,7 @@ fn process_pairs(
     report: &mut ReplayReport,
     log_time: u64,
     camera: &mut Option<ReplayCamera>,
+    overlay: Option<&Overlay>,
 ) -> anyhow::Result<()> {
     for (image, dets) in pairs {
         match prepare_detections(&image, &dets, report.frames, settings, &launch.params.detections)
@@ -368,7 +434,12 @@ fn process_pairs(
                 if let Some(c) = camera {
                     c.place(&mut p.frame, launch);
                 }
-                run_frame(pipeline, &p.frame, report)?;
+                run_frame(
+                    pipeline,
+                    &p.frame,
+                    report,
+                    overlay.map(|o| (o, &image, launch.params.max_pixels)),
+                )?;
             }
             Err(e) => {
                 tracing::warn!("skipping frame at log time {log_time} ({}): {e}", e.reason());
