@@ -20,7 +20,7 @@ use densepcr_msgs::preprocess::{Crop, to_network_input};
 use densepcr_msgs::sensor_msgs::{CompressedImage, Image, PointCloud2, RegionOfInterest};
 
 /// node's `--ros-args` / params-file parser, its own crate so the fuzzer need not build
-/// densepcr-node (candle, iceoryx2 and the whole pipeline) for code this target never reaches.
+/// the node crate `densepcr` (candle, iceoryx2 and the whole pipeline) for code this target never reaches.
 pub use densepcr_ros_args as ros_args;
 
 /// The side the node crops to (the paper network's, `densepcr_model::net::INPUT_SIDE`: the fuzzer

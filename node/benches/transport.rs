@@ -1,6 +1,6 @@
 //! Delivery latency of one cloud through the node's two transports, in this process.
 //!
-//! `cargo bench -p densepcr-node --bench transport -- [dds|iox2] [--samples N] [--warmup N]
+//! `cargo bench -p densepcr --bench transport -- [dds|iox2] [--samples N] [--warmup N]
 //! [--gap-ms MS] [--domain D]`
 //!
 //! - **DDS** (ros2-client 0.12 over RustDDS, loopback only): the node's own

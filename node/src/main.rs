@@ -77,6 +77,7 @@ fn main() -> ExitCode {
             report(info::run(&args, given))
         }
         Command::Demo(args) => report_code(cmd::demo::run(&args)),
+        Command::Node(args) if args.check => report(cmd::node::check(&args.ros_args)),
         Command::Node(args) => report(cmd::node::run(&args.ros_args)),
         Command::Infer(args) => report(cmd::infer::run(&args)),
         Command::Replay(args) => report_code(cmd::replay::run(args)),
@@ -156,7 +157,7 @@ mod readme_commands {
             let full = format!("{pending}{code}");
             pending.clear();
             let full = full.trim();
-            let full = match full.split_once("cargo run --release -p densepcr-node -- ") {
+            let full = match full.split_once("cargo run --release -p densepcr -- ") {
                 Some((_, rest)) => format!("densepcr {rest}"),
                 None => full.to_owned(),
             };
@@ -238,10 +239,19 @@ mod readme_commands {
         )
         .expect("yaml");
         let mut seen = std::collections::BTreeSet::new();
+        // Files of the repository the docs name (`node/config/densepcr.yaml`) are read as
+        // they are, from the repository root the docs' commands run in.
+        let repo = std::path::Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
         for line in &lines {
             let argv: Vec<String> = words(line)
                 .into_iter()
-                .map(|w| if w == "densepcr.yaml" { params.display().to_string() } else { w })
+                .map(|w| match w.as_str() {
+                    "densepcr.yaml" => params.display().to_string(),
+                    _ if w.ends_with(".yaml") && repo.join(&w).is_file() => {
+                        repo.join(&w).display().to_string()
+                    }
+                    _ => w,
+                })
                 .collect();
             let cli = Cli::try_parse_from(&argv)
                 .unwrap_or_else(|e| panic!("README line does not parse: {line}\n{e}"));

@@ -11,8 +11,8 @@ const PALETTE: [[u8; 3]; 6] =
     [[230, 25, 75], [60, 180, 75], [0, 130, 200], [245, 130, 48], [145, 30, 180], [70, 240, 240]];
 
 fn blend(px: &mut Rgb<u8>, c: [u8; 3], a: f32) {
-    for k in 0..3 {
-        px.0[k] = (f32::from(px.0[k]) * (1.0 - a) + f32::from(c[k]) * a).round() as u8;
+    for (p, c) in px.0.iter_mut().zip(c) {
+        *p = (f32::from(*p) * (1.0 - a) + f32::from(c) * a).round() as u8;
     }
 }
 

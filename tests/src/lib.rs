@@ -63,7 +63,7 @@ pub fn densepcr_bin() -> PathBuf {
     let bin = profile_dir.join(format!("densepcr{}", std::env::consts::EXE_SUFFIX));
     assert!(
         bin.exists(),
-        "no {} (build it first: cargo build -p densepcr-node, or set DENSEPCR_BIN)",
+        "no {} (build it first: cargo build -p densepcr, or set DENSEPCR_BIN)",
         bin.display()
     );
     bin

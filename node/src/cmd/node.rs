@@ -12,6 +12,11 @@ use densepcr_node::ros_node::{NodeConfig, run_until};
 
 #[derive(Debug, Args)]
 pub struct NodeArgs {
+    /// Parse the ROS arguments and parameters (params files included), print the node's name
+    /// and every parameter it would start with, and exit without starting it: a check of a
+    /// launch line or params file.
+    #[arg(long)]
+    pub check: bool,
     /// ROS arguments as rcl parses them: `--ros-args -r from:=to -p name:=value --params-file F`.
     #[arg(trailing_var_arg = true, allow_hyphen_values = true)]
     pub ros_args: Vec<String>,
@@ -85,6 +90,39 @@ pub fn config(args: &[String]) -> Result<NodeConfig> {
 /// re-executes itself once with it set, unless the user set it (then it is left alone).
 fn exec_with_two_malloc_arenas() {
     super::reexec::with_env("MALLOC_ARENA_MAX", &[("MALLOC_ARENA_MAX", "2")]);
+}
+
+/// `densepcr node --check …`: what the node would start with.
+pub fn check(args: &[String]) -> Result<()> {
+    let argv = std::iter::once("densepcr".to_owned()).chain(args.iter().cloned());
+    let (rest, ros) = ros_args::split(argv).context("in the ROS arguments")?;
+    if let Some(extra) = rest.get(1) {
+        bail!("unexpected argument {extra:?}: node options go after --ros-args");
+    }
+    let launch = Launch::new(ros)?;
+    use ros2_client::ParameterValue as V;
+    let show = |v: &V| match v {
+        V::String(s) => format!("{s:?}"),
+        V::Boolean(b) => b.to_string(),
+        V::Integer(i) => i.to_string(),
+        V::Double(d) => format!("{d:?}"),
+        V::IntegerArray(a) => format!("{a:?}"),
+        V::DoubleArray(a) => format!("{a:?}"),
+        V::StringArray(a) => format!("{a:?}"),
+        other => format!("{other:?}"),
+    };
+    let mut out = format!(
+        "node {}/{}\nimage topic {}\nparameters:\n",
+        launch.namespace.trim_end_matches('/'),
+        launch.name,
+        launch.topic("image")
+    );
+    for (name, value) in launch.params.declarations() {
+        out += &format!("  {name}: {}\n", show(&value));
+    }
+    // A closed pipe (`| head`) is not an error worth a panic.
+    let _ = std::io::Write::write_all(&mut std::io::stdout().lock(), out.as_bytes());
+    Ok(())
 }
 
 pub fn run(args: &[String]) -> Result<()> {

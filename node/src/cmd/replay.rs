@@ -119,6 +119,8 @@ struct ReplayCamera {
     inputs: CameraInputs,
     counts: PlacementStats,
     warned: bool,
+    /// `--overlay`.
+    overlay: Option<Overlay>,
 }
 
 impl ReplayCamera {
@@ -149,6 +151,7 @@ impl ReplayCamera {
             inputs: CameraInputs::default(),
             counts: PlacementStats::default(),
             warned: false,
+            overlay: None,
         }
     }
 
@@ -274,6 +277,9 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     });
     let mut camera = (launch.params.cloud_frame == CloudFrameMode::Camera)
         .then(|| ReplayCamera::find(&bag, &launch, topic));
+    if let Some(c) = &mut camera {
+        c.overlay = overlay;
+    }
     let camera_topics = camera.iter().flat_map(|c| c.info.into_iter().chain(c.depth));
     let topics: Vec<usize> =
         std::iter::once(topic).chain(detections).chain(camera_topics).collect();
@@ -329,7 +335,6 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
                     &mut report,
                     m.log_time,
                     &mut camera,
-                    overlay.as_ref(),
                 )?;
                 continue;
             }
@@ -345,7 +350,6 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
                 &mut report,
                 m.log_time,
                 &mut camera,
-                overlay.as_ref(),
             )?;
             continue;
         }
@@ -364,7 +368,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
             &mut pipeline,
             &frame,
             &mut report,
-            overlay.as_ref().map(|o| (o, &msg, max_pixels)),
+            camera.as_ref().and_then(|c| c.overlay.as_ref()).map(|o| (o, &msg, max_pixels)),
         )?;
     }
     if let Some(c) = &camera {
@@ -425,7 +429,6 @@ fn process_pairs(
     report: &mut ReplayReport,
     log_time: u64,
     camera: &mut Option<ReplayCamera>,
-    overlay: Option<&Overlay>,
 ) -> anyhow::Result<()> {
     for (image, dets) in pairs {
         match prepare_detections(&image, &dets, report.frames, settings, &launch.params.detections)
@@ -438,7 +441,10 @@ fn process_pairs(
                     pipeline,
                     &p.frame,
                     report,
-                    overlay.map(|o| (o, &image, launch.params.max_pixels)),
+                    camera
+                        .as_ref()
+                        .and_then(|c| c.overlay.as_ref())
+                        .map(|o| (o, &image, launch.params.max_pixels)),
                 )?;
             }
             Err(e) => {
