@@ -160,6 +160,9 @@ pub struct Prepared {
     pub frame: Frame,
     /// The crop the network sees, 128×128 RGB; in the detections mode, the whole image.
     pub crop: RgbImage,
+    /// The whole decoded image where `crop` is not it (the centre and roi modes), for viewers
+    /// that show placed clouds on the image.
+    pub image: Option<RgbImage>,
     /// Detections mode: the detections that were not reconstructed, and why.
     pub skipped: Vec<(u32, Skip)>,
 }
@@ -209,6 +212,7 @@ pub fn prepare(
             placement: None,
         },
         crop: small,
+        image: Some(rgb),
         skipped: Vec::new(),
     })
 }
@@ -260,6 +264,7 @@ pub fn prepare_detections(
             placement: None,
         },
         crop: rgb,
+        image: None,
         skipped: p.skipped,
     })
 }

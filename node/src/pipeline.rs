@@ -64,6 +64,8 @@ pub struct Level<'a> {
     pub ids: Option<&'a [u32]>,
     /// The frame's 3-D boxes, on the last level published for a detections frame.
     pub boxes: Option<&'a Detection3DArray>,
+    /// Placed in the camera's optical frame (`cloud_frame:=camera`), in metres.
+    pub placed: bool,
 }
 
 impl<'a> Level<'a> {
@@ -79,6 +81,7 @@ impl<'a> Level<'a> {
             objects: None,
             ids: None,
             boxes: None,
+            placed: false,
         }
     }
 }
@@ -223,6 +226,7 @@ impl Pipeline {
             objects: frame.objects.as_ref(),
             ids: ids.as_deref(),
             boxes: boxes.as_ref(),
+            placed: self.placed_header.is_some(),
         };
         for (sink, errors) in self.sinks.iter_mut().zip(self.sink_errors.iter_mut()) {
             if let Err(e) = sink.level(&level) {

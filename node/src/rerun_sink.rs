@@ -8,6 +8,8 @@
 //! | `/camera/image` | `Pinhole` + `Image` (RGB8) |
 //! | `/world` | `ViewCoordinates` (static: which way is up) |
 //! | `/world/cloud_1024`, `/world/cloud_4096`, `/world/cloud_16384` | `Points3D` |
+//! | `/camera` | `ViewCoordinates` RDF (static), with `cloud_frame:=camera` |
+//! | `/camera/cloud_<n>` (`/object_<id>` per detection) | `Points3D` placed in the camera frame, metres |
 //! | `/latency/inference_ms/points_N` | `Scalars`: frame start to level N (`Level::elapsed`) |
 //! | `/latency/since_stamp_ms/points_N` | `Scalars`: wall clock now − header stamp |
 //! | `/drops` | `Scalars`: frames dropped so far |
@@ -52,6 +54,15 @@ pub const DROPS_PATH: &str = "/drops";
 /// Entity of a level's cloud, named by point count like the ROS topics.
 pub fn cloud_path(points: usize) -> String {
     format!("/world/cloud_{points}")
+}
+
+/// The camera's 3-D space (optical axes: x right, y down, z forward), parent of the image's
+/// `Pinhole`: placed clouds logged here project onto the image in the 2-D view.
+pub const CAMERA_PATH: &str = "/camera";
+
+/// Entity of a level's cloud placed in the camera frame.
+pub fn camera_cloud_path(points: usize) -> String {
+    format!("{CAMERA_PATH}/cloud_{points}")
 }
 
 /// Entity of a level's inference latency series (frame start to this level).
@@ -206,6 +217,9 @@ pub struct RerunOptions {
     pub viewer_port: Option<u16>,
     /// Point counts of the levels, one 3-D view each; empty: the paper's 1024, 4096, 16384.
     pub levels: Vec<usize>,
+    /// `cloud_frame:=camera`: placed clouds go under the camera (`/camera/cloud_<n>`, optical
+    /// axes) beside its `Pinhole`, and the 3-D views look out of the camera.
+    pub camera_frame: bool,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -265,8 +279,10 @@ const RAMP: [[u8; 3]; 5] =
 pub struct RerunSink {
     rec: RecordingStream,
     options: RerunOptions,
-    /// Size of the last image whose pinhole was logged (re-logged only when it changes).
-    pinhole_for: Option<(u32, u32)>,
+    /// Size and camera of the last pinhole logged (re-logged only when they change).
+    pinhole_for: Option<(u32, u32, Intrinsics)>,
+    /// The calibration `set_camera` gave, with the image size it is for.
+    camera: Option<(Intrinsics, u32, u32)>,
     /// Time of the newest frame seen, for data that arrives without one (drops).
     last_time: Option<(u64, i64)>,
     /// Level sizes whose series styles are logged.
@@ -311,7 +327,7 @@ impl RerunSink {
     /// A sink over a stream the caller made (e.g. `RecordingStreamBuilder::memory` in tests);
     /// the blueprint is sent here too.
     pub fn from_stream(rec: RecordingStream, options: RerunOptions) -> Result<Self, RerunError> {
-        send_layout(&rec, blueprint(&options.levels), options.up)?;
+        send_layout(&rec, blueprint(&options.levels, options.camera_frame), eye(&options))?;
         Self::init(rec, options)
     }
 
@@ -321,8 +337,18 @@ impl RerunSink {
             UpAxis::Z => rerun::ViewCoordinates::RIGHT_HAND_Z_UP(),
         };
         rec.log_static("/world", &up)?;
+        if options.camera_frame {
+            rec.log_static(CAMERA_PATH, &rerun::ViewCoordinates::RDF())?;
+        }
         rec.log_static(DROPS_PATH, &rerun::SeriesLines::new().with_names(["frames dropped"]))?;
-        Ok(Self { rec, options, pinhole_for: None, last_time: None, styled: Vec::new() })
+        Ok(Self {
+            rec,
+            options,
+            pinhole_for: None,
+            camera: None,
+            last_time: None,
+            styled: Vec::new(),
+        })
     }
 
     /// The underlying stream (to log more, or to flush).
@@ -356,17 +382,27 @@ impl RerunSink {
             return Err(RerunError::BadImage { width, height, got: rgb.len() });
         }
         self.set_time(sequence, header);
-        if self.pinhole_for != Some((width, height)) {
-            let k = self.options.intrinsics.unwrap_or_else(|| Intrinsics::nominal(width, height));
+        // The calibration given for images of this size, else the options', else nominal.
+        let k = match self.camera {
+            Some((k, w, h)) if (w, h) == (width, height) => k,
+            _ => self.options.intrinsics.unwrap_or_else(|| Intrinsics::nominal(width, height)),
+        };
+        if self.pinhole_for != Some((width, height, k)) {
             // Column-major: the third column holds the principal point.
             let pinhole =
                 rerun::Pinhole::new([[k.fx, 0.0, 0.0], [0.0, k.fy, 0.0], [k.cx, k.cy, 1.0]])
                     .with_resolution([width as f32, height as f32]);
             self.rec.log(IMAGE_PATH, &pinhole)?;
-            self.pinhole_for = Some((width, height));
+            self.pinhole_for = Some((width, height, k));
         }
         self.rec.log(IMAGE_PATH, &rerun::Image::from_rgb24(rgb.to_vec(), [width, height]))?;
         Ok(())
+    }
+
+    /// The camera of the next images of `width × height` (from `CameraInfo`), for the `Pinhole`
+    /// that placed clouds project through.
+    pub fn set_camera(&mut self, k: Intrinsics, width: u32, height: u32) {
+        self.camera = Some((k, width, height));
     }
 
     /// Logs the total number of frames dropped so far, at the newest frame's time.
@@ -436,21 +472,22 @@ impl RerunSink {
                 Coloring::ByHeight => height_colors(points, self.options.up.index()),
             }
         };
+        let path = if level.placed { camera_cloud_path(n) } else { cloud_path(n) };
         match level.objects {
             None => {
                 let points = rerun::Points3D::new(level.points.iter().copied())
                     .with_radii([point_radius(level.points)])
                     .with_colors(colors(level.points, level.index));
-                self.rec.log(cloud_path(n), &points)?;
+                self.rec.log(path, &points)?;
             }
             Some(objects) => {
                 // The objects of the frame before must not linger beside this frame's.
-                self.rec.log(cloud_path(n), &rerun::Clear::recursive())?;
+                self.rec.log(path.clone(), &rerun::Clear::recursive())?;
                 for (id, pts) in objects.ids.iter().zip(level.points.chunks(n.max(1))) {
                     let points = rerun::Points3D::new(pts.iter().copied())
                         .with_radii([point_radius(pts)])
                         .with_colors(colors(pts, *id as usize));
-                    self.rec.log(format!("{}/object_{id}", cloud_path(n)), &points)?;
+                    self.rec.log(format!("{path}/object_{id}"), &points)?;
                 }
             }
         }
@@ -534,17 +571,24 @@ fn ramp(t: f32) -> [u8; 3] {
 /// Camera image and one 3-D view per level side by side on top (each level alone, so none hides
 /// another and each view frames its own cloud), the latency plots and the drop counter below. No
 /// views of its own beyond these: what else is logged stays out until the user adds it.
-pub fn blueprint(levels: &[usize]) -> Layout {
+pub fn blueprint(levels: &[usize], camera_frame: bool) -> Layout {
     const PAPER: [usize; 3] = [1024, 4096, 16384];
     let levels = if levels.is_empty() { &PAPER[..] } else { levels };
     let camera = Spatial2DView::new("camera").with_origin(IMAGE_PATH);
     let mut top: Vec<rerun::blueprint::ContainerLike> = vec![camera.into()];
     let mut views_3d = Vec::new();
     for &n in levels {
-        let view: rerun::blueprint::ContainerLike = Spatial3DView::new(format!("{n} points"))
-            .with_origin("/world")
-            .with_contents([cloud_path(n)])
-            .into();
+        // Placed clouds: out of the camera, with its frustum and image; else the object's frame.
+        let view = if camera_frame {
+            Spatial3DView::new(format!("{n} points, camera frame"))
+                .with_origin(CAMERA_PATH)
+                .with_contents([format!("{}/**", camera_cloud_path(n)), IMAGE_PATH.to_owned()])
+        } else {
+            Spatial3DView::new(format!("{n} points"))
+                .with_origin("/world")
+                .with_contents([cloud_path(n)])
+        };
+        let view: rerun::blueprint::ContainerLike = view.into();
         if let rerun::blueprint::ContainerLike::View(v) = &view {
             views_3d.push(v.blueprint_path().to_string());
         }
@@ -580,14 +624,18 @@ pub struct Layout {
 
 /// The eye each 3-D view opens with: in front, to the right and above, looking at the object's
 /// centre from about three of its (unit) sizes away.
-fn eye(up: UpAxis) -> rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D {
-    let (position, eye_up) = match up {
-        UpAxis::Y => ([1.2, 0.9, 1.6], [0.0, 1.0, 0.0]),
-        UpAxis::Z => ([1.6, -1.2, 0.9], [0.0, 0.0, 1.0]),
+/// In the camera frame: just behind and above the camera, looking out along its axis.
+fn eye(
+    options: &RerunOptions,
+) -> rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D {
+    let (position, target, eye_up) = match (options.camera_frame, options.up) {
+        (true, _) => ([0.0, -0.5, -1.5], [0.0, 0.0, 3.0], [0.0, -1.0, 0.0]),
+        (false, UpAxis::Y) => ([1.2, 0.9, 1.6], [0.0, 0.0, 0.0], [0.0, 1.0, 0.0]),
+        (false, UpAxis::Z) => ([1.6, -1.2, 0.9], [0.0, 0.0, 0.0], [0.0, 0.0, 1.0]),
     };
     rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D::new()
         .with_position(position)
-        .with_look_target([0.0, 0.0, 0.0])
+        .with_look_target(target)
         .with_eye_up(eye_up)
 }
 
@@ -596,7 +644,11 @@ fn eye(up: UpAxis) -> rerun::external::re_sdk_types::blueprint::archetypes::EyeC
 /// `Spatial3DView` (the Python SDK's `eye_controls=`): so the blueprint is caught in a memory
 /// stream, the eyes are logged where the Python SDK puts them (`view/<id>/EyeControls3D`) into
 /// the same blueprint store, and all of it goes to the recording with the activation last.
-fn send_layout(rec: &RecordingStream, layout: Layout, up: UpAxis) -> Result<(), RerunError> {
+fn send_layout(
+    rec: &RecordingStream,
+    layout: Layout,
+    eye: rerun::external::re_sdk_types::blueprint::archetypes::EyeControls3D,
+) -> Result<(), RerunError> {
     use rerun::blueprint::BlueprintActivation;
     use rerun::log::LogMsg;
     let activation = BlueprintActivation { make_active: true, make_default: true };
@@ -617,7 +669,7 @@ fn send_layout(rec: &RecordingStream, layout: Layout, up: UpAxis) -> Result<(), 
     let (eyes, logged) = RecordingStreamBuilder::new(APPLICATION_ID).blueprint().memory()?;
     eyes.set_time_sequence("blueprint", 0);
     for id in &layout.views_3d {
-        eyes.log(format!("{id}/EyeControls3D"), &eye(up))?;
+        eyes.log(format!("{id}/EyeControls3D"), &eye)?;
     }
     eyes.flush_blocking()?;
     for mut m in logged.take() {
@@ -684,10 +736,15 @@ mod tests {
 
     #[test]
     fn every_3d_view_gets_an_eye() {
-        let layout = blueprint(&[]);
-        assert_eq!(layout.views_3d.len(), 3);
-        let paths = &layout.views_3d;
-        assert!(paths.iter().all(|p| p.trim_start_matches('/').starts_with("view/")), "{paths:?}");
+        for camera_frame in [false, true] {
+            let layout = blueprint(&[], camera_frame);
+            assert_eq!(layout.views_3d.len(), 3);
+            let paths = &layout.views_3d;
+            assert!(
+                paths.iter().all(|p| p.trim_start_matches('/').starts_with("view/")),
+                "{paths:?}"
+            );
+        }
     }
 
     #[test]

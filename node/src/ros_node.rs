@@ -507,6 +507,7 @@ fn open_rerun(
     let options = crate::rerun_sink::RerunOptions {
         recording_name: Some(format!("densepcr {private}")),
         levels: levels.to_vec(),
+        camera_frame: params.cloud_frame == CloudFrameMode::Camera,
         ..Default::default()
     };
     let sink = crate::rerun_sink::RerunSink::new(&target, options).context("rerun")?;
@@ -829,23 +830,6 @@ impl Inference {
                         lock(stats).skipped_lazy += 1;
                         continue;
                     }
-                    #[cfg(feature = "rerun")]
-                    if let Some(r) = rerun {
-                        let (w, h) = p.crop.dimensions();
-                        let mut r = lock(r);
-                        if let Err(e) =
-                            r.image(p.crop.as_raw(), w, h, &p.frame.header, p.frame.sequence)
-                        {
-                            tracing::debug!("rerun image: {e}");
-                        }
-                        if let Some(o) = &p.frame.objects
-                            && let Err(e) = r.detections(o, &p.frame.header, p.frame.sequence)
-                        {
-                            tracing::debug!("rerun boxes: {e}");
-                        }
-                    }
-                    #[cfg(not(feature = "rerun"))]
-                    let _ = rerun;
                     if let Some(cam) = &camera {
                         // Placed here, just before inference, so that a depth image arriving
                         // after its colour image is still found.
@@ -861,6 +845,39 @@ impl Inference {
                             warn.say("clouds stay in the object frame", e.reason(), &e.to_string());
                         }
                     }
+                    #[cfg(feature = "rerun")]
+                    if let Some(r) = rerun {
+                        let mut r = lock(r);
+                        // A placed frame shows the whole image under its real camera, so the
+                        // clouds in the camera's space project onto it; else what the network saw.
+                        let image = match (&p.frame.placement, &p.image) {
+                            (Some(fp), full) => {
+                                let c = &fp.camera;
+                                let k = crate::rerun_sink::Intrinsics {
+                                    fx: c.fx as f32,
+                                    fy: c.fy as f32,
+                                    cx: c.cx as f32,
+                                    cy: c.cy as f32,
+                                };
+                                r.set_camera(k, c.width, c.height);
+                                full.as_ref().unwrap_or(&p.crop)
+                            }
+                            (None, _) => &p.crop,
+                        };
+                        let (w, h) = image.dimensions();
+                        if let Err(e) =
+                            r.image(image.as_raw(), w, h, &p.frame.header, p.frame.sequence)
+                        {
+                            tracing::debug!("rerun image: {e}");
+                        }
+                        if let Some(o) = &p.frame.objects
+                            && let Err(e) = r.detections(o, &p.frame.header, p.frame.sequence)
+                        {
+                            tracing::debug!("rerun boxes: {e}");
+                        }
+                    }
+                    #[cfg(not(feature = "rerun"))]
+                    let _ = rerun;
                     let result = pipeline.process(&p.frame);
                     let mut s = lock(stats);
                     match result {

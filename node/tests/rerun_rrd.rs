@@ -17,8 +17,8 @@ use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::std_msgs::Header;
 use densepcr_node::pipeline::{Level, Sink};
 use densepcr_node::rerun_sink::{
-    Coloring, FRAME, IMAGE_PATH, Intrinsics, RerunError, RerunOptions, RerunSink, RerunTarget,
-    SENSOR_TIME, cloud_path, inference_latency_path,
+    CAMERA_PATH, Coloring, FRAME, IMAGE_PATH, Intrinsics, RerunError, RerunOptions, RerunSink,
+    RerunTarget, SENSOR_TIME, camera_cloud_path, cloud_path, inference_latency_path,
 };
 use serde_json::Value;
 
@@ -354,6 +354,58 @@ fn detections_log_boxes_on_the_image_and_a_cloud_per_object() {
     // Each frame clears the level's subtree before logging its objects.
     let clears = timed(&d, &cloud_path(1024), "Clear:is_recursive");
     assert_eq!(clears.keys().copied().collect::<Vec<_>>(), [0, 1]);
+}
+
+/// `cloud_frame:=camera`: placed clouds go under `/camera` (optical axes, RDF) beside the
+/// image's `Pinhole`, which carries the camera the frame was placed with (not the nominal one),
+/// and the 3-D views look at `/camera`.
+#[test]
+fn placed_clouds_sit_in_the_camera_space_under_the_real_pinhole() {
+    let Some(python) = common::venv_python("rerun") else { return };
+    let rrd = out_dir("camera-frame").join("placed.rrd");
+    let options =
+        RerunOptions { levels: vec![1024], camera_frame: true, ..RerunOptions::default() };
+    let mut sink = RerunSink::new(&RerunTarget::Save(rrd.clone()), options).expect("open .rrd");
+    let h = header(0);
+    sink.set_camera(K, IMAGE_W, IMAGE_H);
+    sink.image(&image(0), IMAGE_W, IMAGE_H, &h, 0).expect("image");
+    let points: Vec<[f32; 3]> = (0..1024).map(|i| [0.001 * i as f32, -0.2, 2.5]).collect();
+    let level = Level { placed: true, ..Level::single(0, &points, &h, 0) };
+    sink.level(&level).expect("level");
+    sink.flush(Duration::from_secs(10)).expect("flush");
+    let d = dump(&python, &rrd);
+    let rows = timed(&d, &camera_cloud_path(1024), "Points3D:positions");
+    assert_eq!(rows.len(), 1, "one placed cloud under /camera");
+    assert_eq!(rows[&0]["data"]["Points3D:positions"]["len"], 1024);
+    assert_eq!(point(&rows[&0]["data"]["Points3D:positions"]["first"]), [0.0, -0.2, 2.5]);
+    assert!(timed(&d, &cloud_path(1024), "Points3D:positions").is_empty(), "nothing in /world");
+    let recording = d["recording"].as_array().expect("rows");
+    let coords = recording
+        .iter()
+        .find(|r| r["entity"] == CAMERA_PATH && r["data"].get("ViewCoordinates:xyz").is_some())
+        .expect("/camera view coordinates");
+    assert_eq!(coords["static"], true);
+    let pinhole = recording
+        .iter()
+        .find(|r| r["entity"] == IMAGE_PATH && r["data"].get("Pinhole:image_from_camera").is_some())
+        .expect("pinhole");
+    // Column-major 3×3: fx, 0, 0, 0, fy, 0, cx, cy, 1.
+    assert_eq!(
+        pinhole["data"]["Pinhole:image_from_camera"]["first"],
+        serde_json::json!([K.fx, 0.0, 0.0, 0.0, K.fy, 0.0, K.cx, K.cy, 1.0])
+    );
+    let views: BTreeSet<String> = d["blueprint"]
+        .as_array()
+        .expect("blueprint")
+        .iter()
+        .filter_map(|r| {
+            let class = r["data"].get("ViewBlueprint:class_identifier")?["values"][0].as_str()?;
+            let origin = r["data"]["ViewBlueprint:space_origin"]["values"][0].as_str()?;
+            Some(format!("{class} {origin}"))
+        })
+        .collect();
+    assert!(views.contains("3D /camera"), "a 3-D view out of the camera: {views:?}");
+    assert!(views.contains("2D /camera/image"), "{views:?}");
 }
 
 #[test]
