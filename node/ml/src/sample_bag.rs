@@ -122,6 +122,73 @@ fn tight_box(view: &image::RgbImage) -> Option<(u32, u32, u32, u32)> {
     b
 }
 
+/// The mesh source of `--source` (`sh3d`, with `--sh3d-dir`, or `procedural`).
+pub(crate) fn open_source(
+    name: &str,
+    sh3d_dir: Option<&std::path::Path>,
+) -> Result<Box<dyn MeshSource>> {
+    Ok(match name {
+        "sh3d" => Box::new(Sh3dSource::open(sh3d_dir).context("opening the Sweet Home 3D libraries (apt-get install sweethome3d-furniture, or --source procedural)")?),
+        "procedural" => Box::new(ProceduralSource::new(0, 40)),
+        other => bail!("unknown --source {other:?} (sh3d, procedural)"),
+    })
+}
+
+/// A distortion-free pinhole `CameraInfo` (plumb_bob, zero D, identity R, P = [K | 0]).
+pub(crate) fn pinhole_info(
+    header: &Header,
+    width: u32,
+    height: u32,
+    [fx, fy, cx, cy]: [f64; 4],
+) -> CameraInfo {
+    CameraInfo {
+        header: header.clone(),
+        height,
+        width,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        ..CameraInfo::default()
+    }
+}
+
+/// An `rgb8` `Image` of `img`.
+pub(crate) fn rgb8(header: &Header, img: &image::RgbImage) -> Image {
+    Image {
+        header: header.clone(),
+        height: img.height(),
+        width: img.width(),
+        encoding: "rgb8".into(),
+        is_bigendian: 0,
+        step: img.width() * 3,
+        data: img.as_raw().clone(),
+    }
+}
+
+/// A detection of `class` (score 1) with the box of top-left `(x0, y0)` and size `w × h`.
+pub(crate) fn detection(
+    header: &Header,
+    id: String,
+    class: &str,
+    [x0, y0, w, h]: [f64; 4],
+) -> Detection2D {
+    Detection2D {
+        header: header.clone(),
+        results: vec![ObjectHypothesisWithPose {
+            hypothesis: ObjectHypothesis { class_id: class.to_owned(), score: 1.0 },
+            ..ObjectHypothesisWithPose::default()
+        }],
+        bbox: BoundingBox2D {
+            center: Pose2D { position: Point2D { x: x0 + w / 2.0, y: y0 + h / 2.0 }, theta: 0.0 },
+            size_x: w,
+            size_y: h,
+        },
+        id,
+    }
+}
+
 pub fn run(args: &SampleBagArgs) -> Result<()> {
     if args.frames == 0 || !(args.rate > 0.0 && args.rate.is_finite()) {
         bail!("--frames must be positive and --rate a positive number");
@@ -139,11 +206,7 @@ pub fn run(args: &SampleBagArgs) -> Result<()> {
         bail!("images must be at least 32 pixels on each side (each object's square too)");
     }
     let with_detections = n > 1 || args.detections;
-    let source: Box<dyn MeshSource> = match args.source.as_str() {
-        "sh3d" => Box::new(Sh3dSource::open(args.sh3d_dir.as_deref()).context("opening the Sweet Home 3D libraries (apt-get install sweethome3d-furniture, or --source procedural)")?),
-        "procedural" => Box::new(ProceduralSource::new(0, 40)),
-        other => bail!("unknown --source {other:?} (sh3d, procedural)"),
-    };
+    let source = open_source(&args.source, args.sh3d_dir.as_deref())?;
     let models = pick(source.as_ref(), args.frames.saturating_mul(args.objects));
     if models.is_empty() {
         bail!("the source has no test-split models");
@@ -209,25 +272,12 @@ pub fn run(args: &SampleBagArgs) -> Result<()> {
             if let Some((bx0, by0, bx1, by1)) = bbox {
                 // Pixel (x, y) covers [x, x + 1) × [y, y + 1).
                 let (bw, bh) = (f64::from(bx1 - bx0 + 1), f64::from(by1 - by0 + 1));
-                detections.push(Detection2D {
-                    header: header.clone(),
-                    results: vec![ObjectHypothesisWithPose {
-                        hypothesis: ObjectHypothesis { class_id: m.category.clone(), score: 1.0 },
-                        ..ObjectHypothesisWithPose::default()
-                    }],
-                    bbox: BoundingBox2D {
-                        center: Pose2D {
-                            position: Point2D {
-                                x: f64::from(bx0) + bw / 2.0,
-                                y: f64::from(by0) + bh / 2.0,
-                            },
-                            theta: 0.0,
-                        },
-                        size_x: bw,
-                        size_y: bh,
-                    },
-                    id: k.to_string(),
-                });
+                detections.push(detection(
+                    &header,
+                    k.to_string(),
+                    &m.category,
+                    [f64::from(bx0), f64::from(by0), bw, bh],
+                ));
             }
             placed.push((m, bbox));
         }
@@ -241,26 +291,8 @@ pub fn run(args: &SampleBagArgs) -> Result<()> {
         } else {
             (f64::from(args.width) / 2.0, f64::from(args.height) / 2.0)
         };
-        let cam_info = CameraInfo {
-            header: header.clone(),
-            height: args.height,
-            width: args.width,
-            distortion_model: "plumb_bob".into(),
-            d: vec![0.0; 5],
-            k: [fx, 0.0, cx, 0.0, fy, cy, 0.0, 0.0, 1.0],
-            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            p: [fx, 0.0, cx, 0.0, 0.0, fy, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-            ..CameraInfo::default()
-        };
-        let image_msg = Image {
-            header: header.clone(),
-            height: args.height,
-            width: args.width,
-            encoding: "rgb8".into(),
-            is_bigendian: 0,
-            step: args.width * 3,
-            data: img.as_raw().clone(),
-        };
+        let cam_info = pinhole_info(&header, args.width, args.height, [fx, fy, cx, cy]);
+        let image_msg = rgb8(&header, &img);
         let mut jpeg_bytes = Vec::new();
         image::codecs::jpeg::JpegEncoder::new_with_quality(&mut jpeg_bytes, args.jpeg_quality)
             .encode_image(&img)

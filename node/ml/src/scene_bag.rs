@@ -14,19 +14,18 @@ use anyhow::{Context, Result, bail};
 use clap::Args;
 use densepcr_bags::qos::Qos;
 use densepcr_bags::{BagWriter, Kind, WriterOptions};
+use densepcr_model::data::TriMesh;
 use densepcr_model::data::cache::{BuildParams, process_mesh};
 use densepcr_model::data::camera::Camera;
 use densepcr_model::data::render::{Background, Light, RenderOptions, render_mesh_with_depth};
 use densepcr_model::data::rng::Rng;
-use densepcr_model::data::{MeshSource, ProceduralSource, Sh3dSource, TriMesh};
 use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::cloud::to_point_cloud2_with_ids;
-use densepcr_msgs::sensor_msgs::{CameraInfo, Image};
+use densepcr_msgs::sensor_msgs::Image;
 use densepcr_msgs::std_msgs::Header;
-use densepcr_msgs::vision_msgs::{
-    BoundingBox2D, Detection2D, Detection2DArray, ObjectHypothesis, ObjectHypothesisWithPose,
-    Point2D, Pose2D,
-};
+use densepcr_msgs::vision_msgs::Detection2DArray;
+
+use crate::sample_bag::{detection, open_source, pinhole_info, rgb8};
 
 #[derive(Debug, Args)]
 pub struct SceneBagArgs {
@@ -87,13 +86,7 @@ pub fn run(args: &SceneBagArgs) -> Result<()> {
     if args.width < 64 || args.height < 64 {
         bail!("images must be at least 64 pixels on each side");
     }
-    let source: Box<dyn MeshSource> = match args.source.as_str() {
-        "sh3d" => Box::new(Sh3dSource::open(args.sh3d_dir.as_deref()).context(
-            "opening the Sweet Home 3D libraries (apt-get install sweethome3d-furniture, or --source procedural)",
-        )?),
-        "procedural" => Box::new(ProceduralSource::new(0, 40)),
-        other => bail!("unknown --source {other:?} (sh3d, procedural)"),
-    };
+    let source = open_source(&args.source, args.sh3d_dir.as_deref())?;
     let models = crate::sample_bag::pick(source.as_ref(), args.frames.saturating_mul(args.objects));
     if models.len() < args.objects {
         bail!(
@@ -197,17 +190,8 @@ pub fn run(args: &SceneBagArgs) -> Result<()> {
             &RenderOptions { supersample: 2 },
         );
         let k = cam.intrinsics;
-        let cam_info = CameraInfo {
-            header: header.clone(),
-            height: args.height,
-            width: args.width,
-            distortion_model: "plumb_bob".into(),
-            d: vec![0.0; 5],
-            k: [k[0][0], 0.0, k[0][2], 0.0, k[1][1], k[1][2], 0.0, 0.0, 1.0],
-            r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-            p: [k[0][0], 0.0, k[0][2], 0.0, 0.0, k[1][1], k[1][2], 0.0, 0.0, 0.0, 1.0, 0.0],
-            ..CameraInfo::default()
-        };
+        let cam_info =
+            pinhole_info(&header, args.width, args.height, [k[0][0], k[1][1], k[0][2], k[1][2]]);
         let mut detections = Vec::with_capacity(placed.len());
         let mut gt_points = Vec::new();
         let mut gt_ids = Vec::new();
@@ -216,22 +200,7 @@ pub fn run(args: &SceneBagArgs) -> Result<()> {
             let b = cam.projected_bbox(&o.mesh.positions).context("an object behind the camera")?;
             let b = [b[0].max(0.0), b[1].max(0.0), b[2].min(wb), b[3].min(hb)];
             let (bw, bh) = (b[2] - b[0], b[3] - b[1]);
-            detections.push(Detection2D {
-                header: header.clone(),
-                results: vec![ObjectHypothesisWithPose {
-                    hypothesis: ObjectHypothesis { class_id: o.category.clone(), score: 1.0 },
-                    ..ObjectHypothesisWithPose::default()
-                }],
-                bbox: BoundingBox2D {
-                    center: Pose2D {
-                        position: Point2D { x: b[0] + bw / 2.0, y: b[1] + bh / 2.0 },
-                        theta: 0.0,
-                    },
-                    size_x: bw,
-                    size_y: bh,
-                },
-                id: id.to_string(),
-            });
+            detections.push(detection(&header, id.to_string(), &o.category, [b[0], b[1], bw, bh]));
             for p in &o.points {
                 let c = cam.to_camera(p.map(f64::from));
                 gt_points.push(c.map(|v| v as f32));
@@ -242,15 +211,7 @@ pub fn run(args: &SceneBagArgs) -> Result<()> {
                 o.name, o.category, sizes[id], b[0], b[2], b[1], b[3]
             );
         }
-        let image_msg = Image {
-            header: header.clone(),
-            height: args.height,
-            width: args.width,
-            encoding: "rgb8".into(),
-            is_bigendian: 0,
-            step: args.width * 3,
-            data: img.as_raw().clone(),
-        };
+        let image_msg = rgb8(&header, &img);
         let depth_msg = Image {
             header: header.clone(),
             height: args.height,
