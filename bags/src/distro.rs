@@ -185,6 +185,15 @@ fn duration(p: &Yaml<'_>, key: &str, at: &str) -> R<()> {
     Ok(())
 }
 
+/// The fields both distros decode alike: the three durations and the namespace flag.
+fn times_and_flag(p: &Yaml<'_>, at: &str) -> R<()> {
+    for key in ["deadline", "lifespan", "liveliness_lease_duration"] {
+        duration(p, key, at)?;
+    }
+    let flag = "avoid_ros_namespace_conventions";
+    cpp_bool(get(p, flag, at)?, &format!("{at}{flag}")).map(|_| ())
+}
+
 /// Humble: `convert<Rosbag2QoS>::decode`, `rosbag2_transport/src/rosbag2_transport/qos.cpp`
 /// (lines 82-101), each policy `.as<int>()`.
 fn humble_profile(p: &Yaml<'_>, at: &str) -> R<()> {
@@ -195,14 +204,7 @@ fn humble_profile(p: &Yaml<'_>, at: &str) -> R<()> {
         })?;
     }
     cpp_int(get(p, "depth", at)?, &format!("{at}depth"))?;
-    for key in ["deadline", "lifespan", "liveliness_lease_duration"] {
-        duration(p, key, at)?;
-    }
-    cpp_bool(
-        get(p, "avoid_ros_namespace_conventions", at)?,
-        &format!("{at}avoid_ros_namespace_conventions"),
-    )?;
-    Ok(())
+    times_and_flag(p, at)
 }
 
 const HISTORY: [&str; 4] = ["system_default", "keep_last", "keep_all", "unknown"];
@@ -247,14 +249,7 @@ fn jazzy_profile(p: &Yaml<'_>, at: &str, names: &mut Vec<String>) -> R<()> {
     if keep_last {
         cpp_int(get(p, "depth", at)?, &format!("{at}depth"))?;
     }
-    for key in ["deadline", "lifespan", "liveliness_lease_duration"] {
-        duration(p, key, at)?;
-    }
-    cpp_bool(
-        get(p, "avoid_ros_namespace_conventions", at)?,
-        &format!("{at}avoid_ros_namespace_conventions"),
-    )?;
-    Ok(())
+    times_and_flag(p, at)
 }
 
 fn profiles(distro: Distro, node: &Yaml<'_>, what: &str, names: &mut Vec<String>) -> R<()> {

@@ -122,6 +122,22 @@ fn tight_box(view: &image::RgbImage) -> Option<(u32, u32, u32, u32)> {
     b
 }
 
+/// `frames × objects` test-split models ([`pick`]), or why there are too few.
+pub(crate) fn pick_for(
+    source: &dyn MeshSource,
+    frames: usize,
+    objects: usize,
+) -> Result<Vec<usize>> {
+    let models = pick(source, frames.saturating_mul(objects));
+    if models.is_empty() {
+        bail!("the source has no test-split models");
+    }
+    if models.len() < objects {
+        bail!("the source has {} test-split models, fewer than --objects {objects}", models.len());
+    }
+    Ok(models)
+}
+
 /// The mesh source of `--source` (`sh3d`, with `--sh3d-dir`, or `procedural`).
 pub(crate) fn open_source(
     name: &str,
@@ -207,17 +223,7 @@ pub fn run(args: &SampleBagArgs) -> Result<()> {
     }
     let with_detections = n > 1 || args.detections;
     let source = open_source(&args.source, args.sh3d_dir.as_deref())?;
-    let models = pick(source.as_ref(), args.frames.saturating_mul(args.objects));
-    if models.is_empty() {
-        bail!("the source has no test-split models");
-    }
-    if models.len() < args.objects {
-        bail!(
-            "the source has {} test-split models, fewer than --objects {}",
-            models.len(),
-            args.objects
-        );
-    }
+    let models = pick_for(source.as_ref(), args.frames, args.objects)?;
     let params = BuildParams {
         views: 1,
         points: 256,

@@ -87,14 +87,7 @@ pub fn run(args: &SceneBagArgs) -> Result<()> {
         bail!("images must be at least 64 pixels on each side");
     }
     let source = open_source(&args.source, args.sh3d_dir.as_deref())?;
-    let models = crate::sample_bag::pick(source.as_ref(), args.frames.saturating_mul(args.objects));
-    if models.len() < args.objects {
-        bail!(
-            "the source has {} test-split models, fewer than --objects {}",
-            models.len(),
-            args.objects
-        );
-    }
+    let models = crate::sample_bag::pick_for(source.as_ref(), args.frames, args.objects)?;
     let params = BuildParams {
         views: 1,
         points: 1024,
