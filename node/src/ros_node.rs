@@ -151,6 +151,14 @@ impl RateLimited {
     }
 }
 
+/// A named input thread.
+fn spawn_receiver(name: &str, f: impl FnOnce() + Send + 'static) -> Result<JoinHandle<()>> {
+    thread::Builder::new()
+        .name(name.into())
+        .spawn(f)
+        .with_context(|| format!("spawning the {name} receiver"))
+}
+
 /// A running node. Dropping it stops it.
 pub struct RunningNode {
     stop: Arc<AtomicBool>,
@@ -302,12 +310,7 @@ impl RunningNode {
                 record: recorder.clone().map(|r| (r, detections_topic.clone(), input_qos)),
                 ..receiver_env()
             };
-            threads.push(
-                thread::Builder::new()
-                    .name("detections".into())
-                    .spawn(move || env.run_detections(&sub))
-                    .context("spawning the detections receiver")?,
-            );
+            threads.push(spawn_receiver("detections", move || env.run_detections(&sub))?);
         }
 
         // `cloud_frame:=camera`: the camera's calibration and, when published, aligned depth.
@@ -322,24 +325,14 @@ impl RunningNode {
                 ..receiver_env()
             };
             let c = cam.clone();
-            threads.push(
-                thread::Builder::new()
-                    .name("camera_info".into())
-                    .spawn(move || env.run_camera_info(&sub, &c))
-                    .context("spawning the camera_info receiver")?,
-            );
+            threads.push(spawn_receiver("camera_info", move || env.run_camera_info(&sub, &c))?);
             let sub = InputSubscription::<Image>::new(&ctx, &depth_topic, reliable)?;
             let env = ReceiverEnv {
                 record: recorder.clone().map(|r| (r, depth_topic.clone(), input_qos)),
                 ..receiver_env()
             };
             let c = cam.clone();
-            threads.push(
-                thread::Builder::new()
-                    .name("depth".into())
-                    .spawn(move || env.run_depth(&sub, &c))
-                    .context("spawning the depth receiver")?,
-            );
+            threads.push(spawn_receiver("depth", move || env.run_depth(&sub, &c))?);
         }
 
         {
@@ -614,15 +607,7 @@ impl ReceiverEnv {
                         warn.warn(r.reason(), &r.to_string());
                         continue;
                     }
-                    if let Some((rec, topic, qos)) = &self.record
-                        && let Err(e) = rec.record_input(topic, &m, &[*qos])
-                    {
-                        *lock(&self.stats)
-                            .sink_errors
-                            .entry("mcap_input".to_owned())
-                            .or_default() += 1;
-                        warn.warn("record_failed", &format!("{e:#}"));
-                    }
+                    self.record(&m, &mut warn);
                     wrap(m)
                 }
                 Err(e) => {
@@ -680,12 +665,7 @@ impl ReceiverEnv {
                     continue;
                 }
             };
-            if let Some((rec, topic, qos)) = &self.record
-                && let Err(e) = rec.record_input(topic, &msg, &[*qos])
-            {
-                *lock(&self.stats).sink_errors.entry("mcap_input".to_owned()).or_default() += 1;
-                warn.warn("record_failed", &format!("{e:#}"));
-            }
+            self.record(&msg, &mut warn);
             if lock(&self.params).lazy && !self.wanted.load(Ordering::Relaxed) {
                 continue;
             }
