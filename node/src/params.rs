@@ -524,6 +524,28 @@ impl NodeParams {
         Ok(())
     }
 
+    /// What the node's start fixed for a runtime change (`self`, validated) from the
+    /// parameters it started with: with iceoryx2 on in `input:=detections`, each subscriber's
+    /// queue holds two frames of the start's `max_detections` objects, so a raise above it is
+    /// refused instead of letting a slow consumer lose samples.
+    pub fn check_against_start(&self, start: &NodeParams) -> Result<(), ParamError> {
+        let cap = start.detections.max_detections;
+        if start.iceoryx2
+            && start.input == InputMode::Detections
+            && self.detections.max_detections > cap
+        {
+            return Err(invalid(
+                "max_detections",
+                format!(
+                    "{} is above {cap}, its value at start: the iceoryx2 queues are sized for \
+                     {cap} objects a frame (restart with the larger value, or lower it)",
+                    self.detections.max_detections
+                ),
+            ));
+        }
+        Ok(())
+    }
+
     /// The crop of the single-object modes (`centre`, `roi`).
     pub fn crop(&self) -> Crop {
         self.roi.map_or(Crop::CentreSquare, Crop::Roi)
@@ -769,5 +791,31 @@ mod tests {
             let v = if name == "input" { V::String("detections".into()) } else { V::Integer(5) };
             assert!(matches!(d.apply_runtime(name, &v), Err(ParamError::ReadOnly(_))), "{name}");
         }
+    }
+
+    #[test]
+    fn max_detections_rises_above_its_start_only_without_iceoryx2_queues() {
+        let start = set(&[
+            ("input", V::String("detections".into())),
+            ("max_detections", V::Integer(4)),
+            ("iceoryx2", V::Boolean(true)),
+        ])
+        .expect("start");
+        let raised = |start: &NodeParams, n: i64| {
+            let mut next = start.clone();
+            next.apply_runtime("max_detections", &V::Integer(n)).expect("valid on its own");
+            next.check_against_start(start)
+        };
+        assert!(raised(&start, 3).is_ok(), "lowering is fine");
+        assert!(raised(&start, 4).is_ok(), "the start value is fine");
+        let err = raised(&start, 5).expect_err("above the queues' size").to_string();
+        assert!(err.contains("above 4, its value at start"), "{err}");
+        // Without iceoryx2, or outside the detections mode, nothing was sized by it.
+        let mut no_shm = start.clone();
+        no_shm.iceoryx2 = false;
+        assert!(raised(&no_shm, 64).is_ok());
+        let mut centre = start.clone();
+        centre.input = InputMode::Centre;
+        assert!(raised(&centre, 64).is_ok());
     }
 }

@@ -215,8 +215,8 @@ impl RunningNode {
         }
         pipeline.add_sink(Box::new(clouds));
         if params.iceoryx2 {
-            // The queue is sized for `max_detections` at start; more objects later may overflow
-            // a slow consumer's queue (the oldest go first).
+            // Queues sized for `max_detections` at start; a raise above it is refused
+            // (`NodeParams::check_against_start`).
             let objects = if detections_mode { params.detections.max_detections } else { 1 };
             let shm =
                 crate::iox2::Iox2Clouds::with_objects(&params.iceoryx2_prefix, &published, objects)
@@ -451,6 +451,7 @@ fn node_context(
 ) -> Result<DdsContext> {
     let (validate, apply) = (shared.clone(), shared.clone());
     let declared = params.declarations();
+    let start = params.clone();
     DdsContext::with_node_options(dds, move |mut o| {
         for (name, value) in declared {
             o = o.declare_parameter(name, value);
@@ -459,7 +460,10 @@ fn node_context(
             if name == "use_sim_time" {
                 return Ok(());
             }
-            lock(&validate).clone().apply_runtime(name, value).map_err(|e| e.to_string())
+            let mut next = lock(&validate).clone();
+            next.apply_runtime(name, value)
+                .and_then(|()| next.check_against_start(&start))
+                .map_err(|e| e.to_string())
         }))
         .parameter_set_action(Box::new(move |name: &str, value: &ParameterValue| {
             if name == "use_sim_time" {

@@ -593,3 +593,138 @@ fn a_full_disk_stops_recording_and_nothing_else() {
     );
     std::fs::remove_file(&out).ok();
 }
+
+fn camera_info(w: u32, h: u32, f: f64) -> densepcr_msgs::sensor_msgs::CameraInfo {
+    let (cx, cy) = (f64::from(w) / 2.0, f64::from(h) / 2.0);
+    densepcr_msgs::sensor_msgs::CameraInfo {
+        header: Header { stamp: Time { sec: 0, nanosec: 0 }, frame_id: "camera_optical".into() },
+        height: h,
+        width: w,
+        distortion_model: "plumb_bob".into(),
+        d: vec![0.0; 5],
+        k: [f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0],
+        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+        p: [f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
+        ..Default::default()
+    }
+}
+
+/// A 32FC1 depth image of `metres` everywhere, stamped like the colour image `sec`.
+fn flat_depth(sec: i32, w: u32, h: u32, metres: f32) -> Image {
+    Image {
+        header: Header { stamp: Time { sec, nanosec: 5 }, frame_id: "camera_optical".into() },
+        height: h,
+        width: w,
+        encoding: "32FC1".into(),
+        is_bigendian: 0,
+        step: w * 4,
+        data: (0..w * h).flat_map(|_| metres.to_le_bytes()).collect(),
+    }
+}
+
+/// IoU of the 2-D box of `points` projected through the pinhole `(f, cx, cy)` with `bbox`.
+fn projected_iou(points: &[[f32; 3]], f: f64, c: (f64, f64), bbox: [f64; 4]) -> f64 {
+    let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+    for p in points {
+        let z = f64::from(p[2]);
+        assert!(z > 0.0, "a placed point behind the camera: {p:?}");
+        let (u, v) = (f * f64::from(p[0]) / z + c.0, f * f64::from(p[1]) / z + c.1);
+        b = [b[0].min(u), b[1].min(v), b[2].max(u), b[3].max(v)];
+    }
+    let iw = (b[2].min(bbox[2]) - b[0].max(bbox[0])).max(0.0);
+    let ih = (b[3].min(bbox[3]) - b[1].max(bbox[1])).max(0.0);
+    let area = |r: [f64; 4]| (r[2] - r[0]) * (r[3] - r[1]);
+    iw * ih / (area(b) + area(bbox) - iw * ih)
+}
+
+/// `cloud_frame:=camera` over DDS: before any `CameraInfo` the clouds stay in the object frame
+/// and `/diagnostics` says why; with `camera_info` and an aligned 32FC1 `depth` they come in the
+/// image's optical frame, project onto the centre crop and sit at the depth; without a depth
+/// image of the stamp, the size prior places them (`object_size`).
+#[test]
+fn camera_info_and_depth_place_the_clouds_in_the_optical_frame() {
+    use densepcr_msgs::sensor_msgs::CameraInfo;
+    use densepcr_node::camera::CloudFrameMode;
+    let d = domain(0);
+    let node = start(d, "camera_frame", |p| {
+        p.cloud_frame = CloudFrameMode::Camera;
+        p.frame_id = "object".into();
+        p.levels = vec![1024];
+    });
+    let listener = Listener::new(d);
+    let cam_ctx = loopback(d, "camera");
+    let (images, infos, depths) = (
+        camera::<Image>(&cam_ctx, "/image"),
+        camera::<CameraInfo>(&cam_ctx, "/camera_info"),
+        camera::<Image>(&cam_ctx, "/depth"),
+    );
+    let (w, h, f) = (96, 64, 80.0);
+    let centre_square = [16.0, 0.0, 80.0, 64.0];
+    let mut got = Vec::new();
+    let mut order = 0;
+    let mut cloud_of = |sec: i32, got: &mut Vec<(usize, i32, u64, PointCloud2)>| {
+        listener.drain(&mut order, got);
+        got.iter().rev().find(|g| g.0 == 1024 && g.1 == sec).map(|g| g.3.clone())
+    };
+
+    // No calibration yet: the object frame, the node's frame_id, and the reason counted.
+    let mut first = None;
+    until(
+        &images,
+        &image(1, w, h),
+        || {
+            first = cloud_of(1, &mut got);
+            first.is_some()
+        },
+        "an unplaced cloud",
+    );
+    assert_eq!(first.expect("cloud").header.frame_id, "object");
+    diagnostics_until(&listener, "frames not placed: no_camera_info", |d| {
+        diag_value(d, "frames not placed: no_camera_info").is_some_and(|v| v != "0")
+    });
+
+    // The calibration (kept: the newest replaces the last), then depth and colour of stamp 2.
+    let info = camera_info(w, h, f);
+    let mut placed = None;
+    let start = Instant::now();
+    while placed.is_none() {
+        assert!(start.elapsed() < WAIT, "timed out: a cloud placed by depth");
+        let _ = infos.publish(info.clone());
+        let _ = depths.publish(flat_depth(2, w, h, 2.0));
+        std::thread::sleep(Duration::from_millis(30));
+        let _ = images.publish(image(2, w, h));
+        std::thread::sleep(Duration::from_millis(100));
+        placed = cloud_of(2, &mut got).filter(|c| c.header.frame_id == "camera_optical");
+    }
+    let pts = densepcr_msgs::cloud::points_from_point_cloud2(&placed.expect("cloud")).expect("xyz");
+    let iou = projected_iou(&pts, f, (48.0, 32.0), centre_square);
+    assert!(iou >= 0.7, "projection IoU with the centre crop {iou:.3}");
+    let zs: Vec<f32> = pts.iter().map(|p| p[2]).collect();
+    let (zmin, zmax) = zs.iter().fold((f32::MAX, f32::MIN), |(a, b), z| (a.min(*z), b.max(*z)));
+    // The visible front at the depth (2 m): the cloud straddles or sits behind it.
+    assert!(zmin < 2.05 && zmax > 1.95 && zmin > 0.5, "z range {zmin:.3}..{zmax:.3} m");
+    diagnostics_until(&listener, "objects placed by depth", |d| {
+        diag_value(d, "objects placed by depth").is_some_and(|v| v != "0")
+    });
+
+    // Stamp 3 has no depth image (sync_slop 0): the size prior, 0.5 m by default.
+    let mut prior = None;
+    until(
+        &images,
+        &image(3, w, h),
+        || {
+            prior = cloud_of(3, &mut got);
+            prior.is_some()
+        },
+        "a cloud placed by the size prior",
+    );
+    let prior = prior.expect("cloud");
+    assert_eq!(prior.header.frame_id, "camera_optical");
+    let pts = densepcr_msgs::cloud::points_from_point_cloud2(&prior).expect("xyz");
+    let iou = projected_iou(&pts, f, (48.0, 32.0), centre_square);
+    assert!(iou >= 0.7, "projection IoU with the centre crop (size prior) {iou:.3}");
+    diagnostics_until(&listener, "objects placed by size_prior", |d| {
+        diag_value(d, "objects placed by size_prior").is_some_and(|v| v != "0")
+    });
+    node.shutdown();
+}
