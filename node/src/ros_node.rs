@@ -151,12 +151,12 @@ impl RateLimited {
     }
 }
 
-/// A named input thread.
+/// A named node thread (an input receiver, inference, diagnostics).
 fn spawn_receiver(name: &str, f: impl FnOnce() + Send + 'static) -> Result<JoinHandle<()>> {
     thread::Builder::new()
         .name(name.into())
         .spawn(f)
-        .with_context(|| format!("spawning the {name} receiver"))
+        .with_context(|| format!("spawning the {name} thread"))
 }
 
 /// A running node. Dropping it stops it.
@@ -173,236 +173,249 @@ pub struct RunningNode {
     recorder: Option<McapRecorder>,
 }
 
+/// The node's fully qualified topic names, remaps applied.
+struct Topics {
+    input: String,
+    /// (points, name) of each published level, coarse to fine.
+    clouds: Vec<(usize, String)>,
+    /// Every level's name (the recorder indexes by pyramid level).
+    all_levels: Vec<String>,
+    diagnostics: String,
+    boxes: String,
+    detections: String,
+    camera_info: String,
+    depth: String,
+}
+
+impl Topics {
+    fn new(ctx: &DdsContext, params: &NodeParams, remap: &Remap, sizes: &[usize]) -> Result<Self> {
+        let private = ctx.private_namespace();
+        let ns = ctx.options().namespace.trim_end_matches('/').to_owned();
+        let fq = |rel: &str| remap(&format!("{ns}/{rel}"));
+        let level = |n: usize| remap(&format!("{private}/points_{n}"));
+        let publish = params.level_indices(sizes)?;
+        Ok(Self {
+            input: match params.image_transport {
+                Transport::Raw => fq("image"),
+                Transport::Compressed => fq("image/compressed"),
+            },
+            clouds: publish.iter().map(|&i| (sizes[i], level(sizes[i]))).collect(),
+            all_levels: sizes.iter().map(|&n| level(n)).collect(),
+            diagnostics: remap("/diagnostics"),
+            boxes: remap(&format!("{private}/detections_3d")),
+            detections: fq("detections"),
+            camera_info: fq("camera_info"),
+            depth: fq("depth"),
+        })
+    }
+}
+
+/// The node's model: the pipeline (levels and transform set from `params`), the name the
+/// diagnostics show, and the side of its input image.
+fn load_pipeline(params: &NodeParams) -> Result<(Pipeline, String, u32)> {
+    let ck_path = resolve_checkpoint(params.checkpoint_path())?;
+    let ck = Checkpoint::load(&ck_path, None)
+        .with_context(|| format!("loading the model {}", ck_path.display()))?;
+    let model = ck.model().context("building the model")?;
+    let name = format!(
+        "{} ({})",
+        ck.config.name,
+        ck_path.file_name().map_or_else(String::new, |f| f.to_string_lossy().into_owned())
+    );
+    let mut pipeline = Pipeline::new(model);
+    params.configure(&mut pipeline)?;
+    Ok((pipeline, name, u32::try_from(ck.config.image_side).unwrap_or(u32::MAX)))
+}
+
+/// The sinks other than the DDS clouds that hold state the node keeps: the bag and Rerun.
+struct Recording {
+    recorder: Option<McapRecorder>,
+    rerun: Option<SharedRerunSink>,
+}
+
+/// Adds the output sinks to `pipeline` in their order (DDS clouds and boxes, iceoryx2, the bag,
+/// Rerun, then `extra`).
+fn add_sinks(
+    pipeline: &mut Pipeline,
+    ctx: &DdsContext,
+    params: &NodeParams,
+    topics: &Topics,
+    extra: Vec<Box<dyn Sink>>,
+) -> Result<Recording> {
+    let detections_mode = params.input == InputMode::Detections;
+    let mut clouds = CloudPublishers::with_names(ctx, &topics.clouds, 2)?;
+    if detections_mode {
+        clouds = clouds.with_boxes(ctx, &topics.boxes, 2)?;
+    }
+    pipeline.add_sink(Box::new(clouds));
+    if params.iceoryx2 {
+        // Queues sized for `max_detections` at start; a raise above it is refused
+        // (`NodeParams::check_against_start`).
+        let objects = if detections_mode { params.detections.max_detections } else { 1 };
+        let published: Vec<usize> = topics.clouds.iter().map(|c| c.0).collect();
+        let shm =
+            crate::iox2::Iox2Clouds::with_objects(&params.iceoryx2_prefix, &published, objects)
+                .with_context(|| {
+                    format!("opening the iceoryx2 services under {:?}", params.iceoryx2_prefix)
+                })?;
+        tracing::info!("iceoryx2: publishing {}", shm.service_names().join(", "));
+        pipeline.add_sink(Box::new(shm));
+    }
+    let recorder = open_recorder(params, &topics.all_levels)?;
+    if let Some(r) = &recorder {
+        if detections_mode {
+            r.set_boxes_topic(&topics.boxes);
+        }
+        pipeline.add_sink(r.sink());
+    }
+    #[cfg(feature = "rerun")]
+    let rerun = open_rerun(params, &ctx.private_namespace(), &pipeline.level_sizes())?;
+    #[cfg(feature = "rerun")]
+    if let Some(r) = &rerun {
+        pipeline.add_sink(Box::new(SharedRerun(r.clone())));
+    }
+    #[cfg(not(feature = "rerun"))]
+    let rerun = None;
+    #[cfg(not(feature = "rerun"))]
+    if !params.rerun.is_empty() {
+        bail!("rerun: this densepcr was built without the `rerun` feature");
+    }
+    for s in extra {
+        pipeline.add_sink(s);
+    }
+    Ok(Recording { recorder, rerun })
+}
+
+/// Subscribes the inputs and starts a receiver thread for each: the image (raw or compressed),
+/// the detections with `input:=detections`, and with `cloud_frame:=camera` the calibration and
+/// the depth images, kept in `camera`.
+fn spawn_inputs(
+    ctx: &DdsContext,
+    params: &NodeParams,
+    topics: &Topics,
+    env: &ReceiverEnv,
+    camera: Option<&Arc<Mutex<CameraInputs>>>,
+) -> Result<Vec<JoinHandle<()>>> {
+    let reliable = params.image_reliability == crate::params::ImageReliability::Reliable;
+    let on = |topic: &str| ReceiverEnv {
+        record: env.record.as_ref().map(|(r, _, qos)| (r.clone(), topic.to_owned(), *qos)),
+        ..env.clone()
+    };
+    let mut threads = Vec::new();
+    let receiver: Box<dyn FnOnce() + Send> = match params.image_transport {
+        Transport::Raw => {
+            let sub = InputSubscription::<Image>::new(ctx, &topics.input, reliable)?;
+            let env = on(&topics.input);
+            Box::new(move || env.run(&sub, InputImage::Raw, "sensor_msgs/msg/Image"))
+        }
+        Transport::Compressed => {
+            let sub = InputSubscription::<CompressedImage>::new(ctx, &topics.input, reliable)?;
+            let env = on(&topics.input);
+            Box::new(move || {
+                env.run(&sub, InputImage::Compressed, "sensor_msgs/msg/CompressedImage")
+            })
+        }
+    };
+    threads.push(spawn_receiver("receiver", receiver)?);
+    if params.input == InputMode::Detections {
+        let sub = InputSubscription::<Detection2DArray>::new(ctx, &topics.detections, reliable)?;
+        let env = on(&topics.detections);
+        threads.push(spawn_receiver("detections", move || env.run_detections(&sub))?);
+    }
+    if let Some(cam) = camera {
+        let sub = InputSubscription::<CameraInfo>::new(ctx, &topics.camera_info, reliable)?;
+        let (env, c) = (on(&topics.camera_info), cam.clone());
+        threads.push(spawn_receiver("camera_info", move || env.run_camera_info(&sub, &c))?);
+        let sub = InputSubscription::<Image>::new(ctx, &topics.depth, reliable)?;
+        let (env, c) = (on(&topics.depth), cam.clone());
+        threads.push(spawn_receiver("depth", move || env.run_depth(&sub, &c))?);
+    }
+    Ok(threads)
+}
+
 impl RunningNode {
     /// Loads the model, joins DDS, starts the threads; returns once the node is up.
     pub fn start(cfg: NodeConfig) -> Result<Self> {
         let NodeConfig { dds, params, remap, extra_sinks } = cfg;
-        let ck_path = resolve_checkpoint(params.checkpoint_path())?;
-        let ck = Checkpoint::load(&ck_path, None)
-            .with_context(|| format!("loading the model {}", ck_path.display()))?;
-        let model = ck.model().context("building the model")?;
-        let model_name = format!(
-            "{} ({})",
-            ck.config.name,
-            ck_path.file_name().map_or_else(String::new, |f| f.to_string_lossy().into_owned())
-        );
-        let mut pipeline = Pipeline::new(model);
+        let (mut pipeline, model_name, side) = load_pipeline(&params)?;
         let sizes = pipeline.level_sizes();
-        params.configure(&mut pipeline)?;
-        let publish = params.level_indices(&sizes)?;
-
         let shared = Arc::new(Mutex::new(params.clone()));
         let ctx = Arc::new(node_context(dds, &params, &shared)?);
         crate::rosout_log::install(ctx.logging_handle());
-
-        let private = ctx.private_namespace();
-        let ns = ctx.options().namespace.trim_end_matches('/').to_owned();
-        let fq = |rel: &str| remap(&format!("{ns}/{rel}"));
-        let input_topic = match params.image_transport {
-            Transport::Raw => fq("image"),
-            Transport::Compressed => fq("image/compressed"),
-        };
-        let published: Vec<usize> = publish.iter().map(|&i| sizes[i]).collect();
-        let cloud_names: Vec<(usize, String)> =
-            published.iter().map(|n| (*n, remap(&format!("{private}/points_{n}")))).collect();
-        let diagnostics_topic = remap("/diagnostics");
+        let topics = Topics::new(&ctx, &params, &remap, &sizes)?;
+        let Recording { recorder, rerun } =
+            add_sinks(&mut pipeline, &ctx, &params, &topics, extra_sinks)?;
 
         let detections_mode = params.input == InputMode::Detections;
-        let boxes_topic = remap(&format!("{private}/detections_3d"));
-        let mut clouds = CloudPublishers::with_names(&ctx, &cloud_names, 2)?;
-        if detections_mode {
-            clouds = clouds.with_boxes(&ctx, &boxes_topic, 2)?;
-        }
-        pipeline.add_sink(Box::new(clouds));
-        if params.iceoryx2 {
-            // Queues sized for `max_detections` at start; a raise above it is refused
-            // (`NodeParams::check_against_start`).
-            let objects = if detections_mode { params.detections.max_detections } else { 1 };
-            let shm =
-                crate::iox2::Iox2Clouds::with_objects(&params.iceoryx2_prefix, &published, objects)
-                    .with_context(|| {
-                        format!("opening the iceoryx2 services under {:?}", params.iceoryx2_prefix)
-                    })?;
-            tracing::info!("iceoryx2: publishing {}", shm.service_names().join(", "));
-            pipeline.add_sink(Box::new(shm));
-        }
-        let topics: Vec<String> =
-            sizes.iter().map(|n| remap(&format!("{private}/points_{n}"))).collect();
-        let recorder = open_recorder(&params, &topics)?;
-        if let Some(r) = &recorder {
-            if detections_mode {
-                r.set_boxes_topic(&boxes_topic);
-            }
-            pipeline.add_sink(r.sink());
-        }
-        #[cfg(feature = "rerun")]
-        let rerun = open_rerun(&params, &private, &sizes)?;
-        #[cfg(feature = "rerun")]
-        if let Some(r) = &rerun {
-            pipeline.add_sink(Box::new(SharedRerun(r.clone())));
-        }
-        #[cfg(not(feature = "rerun"))]
-        if !params.rerun.is_empty() {
-            bail!("rerun: this densepcr was built without the `rerun` feature");
-        }
-        for s in extra_sinks {
-            pipeline.add_sink(s);
-        }
-        let mut stats = Stats::new(&model_name, &input_topic, &sizes);
+        let camera = (params.cloud_frame == CloudFrameMode::Camera)
+            .then(|| Arc::new(Mutex::new(CameraInputs::default())));
+        let mut stats = Stats::new(&model_name, &topics.input, &sizes);
         if detections_mode {
             stats.detections = Some(Default::default());
         }
+        if camera.is_some() {
+            stats.placement = Some(Default::default());
+        }
         let stats = Arc::new(Mutex::new(stats));
         pipeline.add_sink(Box::new(StatsSink(stats.clone())));
-
         let diagnostics: Publisher<DiagnosticArray> =
-            ctx.publisher(&diagnostics_topic, &crate::dds::cloud_qos(1))?;
-        let reliable = params.image_reliability == crate::params::ImageReliability::Reliable;
+            ctx.publisher(&topics.diagnostics, &crate::dds::cloud_qos(1))?;
+
         let stop = Arc::new(AtomicBool::new(false));
         let mailbox = Arc::new(Mailbox::new());
         let wanted = Arc::new(AtomicBool::new(true));
-
-        let mut threads = Vec::new();
+        let reliable = params.image_reliability == crate::params::ImageReliability::Reliable;
         let input_qos = if reliable { Qos::reliable(5) } else { Qos::sensor_data() };
-        let pairing: Option<Pairing> = detections_mode.then(|| {
-            Arc::new(Mutex::new(Synchronizer::new(SyncOptions {
-                slop_ns: (params.sync_slop_secs * 1e9).round() as u64,
-                queue: params.sync_queue,
-            })))
-        });
-        let pair_sequence = Arc::new(std::sync::atomic::AtomicU64::new(0));
-        let receiver_env = || ReceiverEnv {
+        let env = ReceiverEnv {
             stop: stop.clone(),
             mailbox: mailbox.clone(),
             stats: stats.clone(),
             params: shared.clone(),
             wanted: wanted.clone(),
-            side: u32::try_from(ck.config.image_side).unwrap_or(u32::MAX),
-            record: recorder.clone().map(|r| (r, input_topic.clone(), input_qos)),
-            pairing: pairing.clone(),
-            pair_sequence: pair_sequence.clone(),
+            side,
+            record: recorder.clone().map(|r| (r, topics.input.clone(), input_qos)),
+            pairing: detections_mode.then(|| {
+                Arc::new(Mutex::new(Synchronizer::new(SyncOptions {
+                    slop_ns: (params.sync_slop_secs * 1e9).round() as u64,
+                    queue: params.sync_queue,
+                })))
+            }),
+            pair_sequence: Arc::new(std::sync::atomic::AtomicU64::new(0)),
         };
-        let receiver: Box<dyn FnOnce() + Send> = match params.image_transport {
-            Transport::Raw => {
-                let sub = InputSubscription::<Image>::new(&ctx, &input_topic, reliable)?;
-                let env = receiver_env();
-                Box::new(move || env.run(&sub, InputImage::Raw, "sensor_msgs/msg/Image"))
-            }
-            Transport::Compressed => {
-                let sub = InputSubscription::<CompressedImage>::new(&ctx, &input_topic, reliable)?;
-                let env = receiver_env();
-                Box::new(move || {
-                    env.run(&sub, InputImage::Compressed, "sensor_msgs/msg/CompressedImage")
-                })
-            }
+        let mut threads = spawn_inputs(&ctx, &params, &topics, &env, camera.as_ref())?;
+        let inference = Inference {
+            pipeline,
+            sizes,
+            stop: stop.clone(),
+            mailbox: mailbox.clone(),
+            stats: stats.clone(),
+            params: shared.clone(),
+            wanted,
+            rerun,
+            camera: camera.clone(),
         };
-        threads.push(
-            thread::Builder::new()
-                .name("receiver".into())
-                .spawn(receiver)
-                .context("spawning the receiver")?,
-        );
-        let detections_topic = fq("detections");
-        if detections_mode {
-            let sub =
-                InputSubscription::<Detection2DArray>::new(&ctx, &detections_topic, reliable)?;
-            let env = ReceiverEnv {
-                record: recorder.clone().map(|r| (r, detections_topic.clone(), input_qos)),
-                ..receiver_env()
-            };
-            threads.push(spawn_receiver("detections", move || env.run_detections(&sub))?);
-        }
-
-        // `cloud_frame:=camera`: the camera's calibration and, when published, aligned depth.
-        let (info_topic, depth_topic) = (fq("camera_info"), fq("depth"));
-        let camera = (params.cloud_frame == CloudFrameMode::Camera)
-            .then(|| Arc::new(Mutex::new(CameraInputs::default())));
-        if let Some(cam) = &camera {
-            lock(&stats).placement = Some(Default::default());
-            let sub = InputSubscription::<CameraInfo>::new(&ctx, &info_topic, reliable)?;
-            let env = ReceiverEnv {
-                record: recorder.clone().map(|r| (r, info_topic.clone(), input_qos)),
-                ..receiver_env()
-            };
-            let c = cam.clone();
-            threads.push(spawn_receiver("camera_info", move || env.run_camera_info(&sub, &c))?);
-            let sub = InputSubscription::<Image>::new(&ctx, &depth_topic, reliable)?;
-            let env = ReceiverEnv {
-                record: recorder.clone().map(|r| (r, depth_topic.clone(), input_qos)),
-                ..receiver_env()
-            };
-            let c = cam.clone();
-            threads.push(spawn_receiver("depth", move || env.run_depth(&sub, &c))?);
-        }
-
-        {
-            let (stop, mailbox, stats, shared, wanted) =
-                (stop.clone(), mailbox.clone(), stats.clone(), shared.clone(), wanted.clone());
-            let sizes = sizes.clone();
-            #[cfg(feature = "rerun")]
-            let rerun = rerun.clone();
-            #[cfg(not(feature = "rerun"))]
-            let rerun = None;
-            let inference = Inference {
-                pipeline,
-                sizes,
-                stop,
-                mailbox,
-                stats,
-                params: shared,
-                wanted,
-                rerun,
-                camera: camera.clone(),
-            };
-            threads.push(
-                thread::Builder::new()
-                    .name("inference".into())
-                    .spawn(move || inference.run())
-                    .context("spawning the inference thread")?,
-            );
-        }
+        threads.push(spawn_receiver("inference", move || inference.run())?);
         let reporter = Reporter {
             stop: stop.clone(),
             stats: stats.clone(),
             params: shared.clone(),
             mailbox: mailbox.clone(),
             ctx: ctx.clone(),
-            input: input_topic.clone(),
-            clouds: cloud_names.clone(),
+            input: topics.input.clone(),
+            clouds: topics.clouds.clone(),
             recording: recorder.clone().map(|r| (r, params.record.clone())),
             publisher: diagnostics,
         };
-        threads.push(
-            thread::Builder::new()
-                .name("diagnostics".into())
-                .spawn(move || reporter.run())
-                .context("spawning the diagnostics thread")?,
-        );
-        let mut inputs = if detections_mode {
-            format!("{input_topic} + {detections_topic}")
-        } else {
-            input_topic.clone()
-        };
-        if camera.is_some() {
-            inputs += &format!(" + {info_topic} (+ {depth_topic}), clouds in the camera frame");
-        }
-        let mut outputs: Vec<&str> = cloud_names.iter().map(|c| c.1.as_str()).collect();
-        if detections_mode {
-            outputs.push(&boxes_topic);
-        }
-        tracing::info!(
-            "densepcr node {} up: {inputs} → {} (model {model_name})",
-            ctx.private_namespace(),
-            outputs.join(", ")
-        );
+        threads.push(spawn_receiver("diagnostics", move || reporter.run())?);
+        log_up(&ctx, &params, &topics, &model_name);
         Ok(Self {
             stop,
             mailbox,
             threads,
             stats,
             params: shared,
-            input_topic,
-            cloud_topics: cloud_names.into_iter().map(|c| c.1).collect(),
+            input_topic: topics.input,
+            cloud_topics: topics.clouds.into_iter().map(|c| c.1).collect(),
             ctx: Some(ctx),
             recorder,
         })
@@ -440,6 +453,28 @@ impl RunningNode {
         }
         self.ctx = None;
     }
+}
+
+/// The line that says the node is up: what it reads, what it publishes, with which model.
+fn log_up(ctx: &DdsContext, params: &NodeParams, topics: &Topics, model_name: &str) {
+    let detections_mode = params.input == InputMode::Detections;
+    let mut inputs = topics.input.clone();
+    if detections_mode {
+        inputs += &format!(" + {}", topics.detections);
+    }
+    if params.cloud_frame == CloudFrameMode::Camera {
+        inputs +=
+            &format!(" + {} (+ {}), clouds in the camera frame", topics.camera_info, topics.depth);
+    }
+    let mut outputs: Vec<&str> = topics.clouds.iter().map(|c| c.1.as_str()).collect();
+    if detections_mode {
+        outputs.push(&topics.boxes);
+    }
+    tracing::info!(
+        "densepcr node {} up: {inputs} → {} (model {model_name})",
+        ctx.private_namespace(),
+        outputs.join(", ")
+    );
 }
 
 /// The node's DDS context, its parameters declared and `ros2 param set` wired to `shared`
@@ -569,6 +604,7 @@ impl Drop for RunningNode {
     }
 }
 
+#[derive(Clone)]
 struct ReceiverEnv {
     stop: Arc<AtomicBool>,
     mailbox: Arc<Mailbox<Prepared>>,
