@@ -133,11 +133,10 @@ pub fn run(args: &SceneBagArgs) -> Result<()> {
         let mut placed = Vec::with_capacity(objects.len());
         for ((m, out), &size) in objects.iter().zip(&sizes) {
             let yaw = rng.range(-45.0, 45.0).to_radians() as f32;
-            let (lo, hi) = out.mesh.bbox().context("an empty mesh")?;
+            let (lo, _) = out.mesh.bbox().context("an empty mesh")?;
             let z = rng.range(-0.3, 0.3) as f32;
             // Centre of the unit box over the floor; the object's bottom on it.
             let t = [x + size / 2.0, -size * lo[1], z];
-            let _ = hi;
             x += size + gap;
             let mut mesh = out.mesh.clone();
             for p in &mut mesh.positions {

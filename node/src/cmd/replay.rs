@@ -207,39 +207,7 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
         }
     }
     let launch = Launch::from_ros_args(args.ros_args.as_deref().unwrap_or_default())?;
-    // The image topic: --topic, else the node's input topic if the bag has it, else (when no
-    // remap names one) the bag's first image topic.
-    let node_input = launch.topic("image");
-    let node_compressed = launch.topic("image/compressed");
-    let remapped = node_input != format!("{}/image", launch.namespace.trim_end_matches('/'));
-    let wanted = args.topic.clone().or_else(|| {
-        [&node_input, &node_compressed]
-            .into_iter()
-            .find(|t| bag.topic(t).is_some())
-            .cloned()
-            .or_else(|| remapped.then(|| node_input.clone()))
-    });
-    let topic = match &wanted {
-        Some(t) => {
-            let i = bag
-                .topic(t)
-                .with_context(|| format!("no topic {t} in {}", args.input.display()))?;
-            if !bag.topics[i].kind.is_some_and(|k| k.is_image()) {
-                bail!(
-                    "topic {t} is {}, not sensor_msgs/msg/Image or CompressedImage",
-                    bag.topics[i].type_name
-                );
-            }
-            i
-        }
-        None => bag
-            .topics
-            .iter()
-            .position(|t| t.kind.is_some_and(|k| k.is_image()) && t.name != launch.topic("depth"))
-            .with_context(|| {
-                format!("no Image or CompressedImage topic in {}", args.input.display())
-            })?,
-    };
+    let topic = image_topic(&bag, args, &launch)?;
     let topic_name = bag.topics[topic].name.clone();
     let input_qos = bag.topics[topic].qos.clone().unwrap_or_default();
     let (mut pipeline, settings) = launch.pipeline(args.checkpoint.clone())?;
@@ -262,8 +230,6 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
         }
         None => None,
     };
-    let max_pixels = launch.params.max_pixels;
-    let mut report = ReplayReport::default();
     let detections = match launch.params.input {
         InputMode::Detections => {
             recorder.set_boxes_topic(&launch.private_topic("detections_3d"));
@@ -271,10 +237,6 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
         }
         InputMode::Centre | InputMode::Roi => None,
     };
-    let mut pairing = Synchronizer::<InputImage, Detection2DArray>::new(SyncOptions {
-        slop_ns: (launch.params.sync_slop_secs * 1e9).round() as u64,
-        queue: launch.params.sync_queue,
-    });
     let mut camera = (launch.params.cloud_frame == CloudFrameMode::Camera)
         .then(|| ReplayCamera::find(&bag, &launch, topic));
     if let Some(c) = &mut camera {
@@ -283,21 +245,32 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     let camera_topics = camera.iter().flat_map(|c| c.info.into_iter().chain(c.depth));
     let topics: Vec<usize> =
         std::iter::once(topic).chain(detections).chain(camera_topics).collect();
+    let mut r = Replayer {
+        pipeline,
+        settings,
+        launch: &launch,
+        report: ReplayReport::default(),
+        camera,
+        pairing: Synchronizer::new(SyncOptions {
+            slop_ns: (launch.params.sync_slop_secs * 1e9).round() as u64,
+            queue: launch.params.sync_queue,
+        }),
+    };
     for item in bag.payloads(Some(&topics)) {
         let (m, payload) = match item {
             Ok(x) => x,
             Err(e) => {
                 tracing::warn!("skipping a frame: {e}");
-                report.skipped += 1;
+                r.report.skipped += 1;
                 continue;
             }
         };
         recorder.set_log_time(Some(m.log_time));
-        if let Some(c) = &mut camera
+        let t = &bag.topics[m.topic];
+        let qos = t.qos.clone().unwrap_or_default();
+        if let Some(c) = &mut r.camera
             && (Some(m.topic) == c.info || Some(m.topic) == c.depth)
         {
-            let t = &bag.topics[m.topic];
-            let qos = t.qos.clone().unwrap_or_default();
             match payload {
                 Payload::CameraInfo(info) => {
                     recorder.record_input(&t.name, &info, &qos)?;
@@ -324,53 +297,21 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
                 InputImage::Compressed(img)
             }
             Payload::Detection2DArray(d) => {
-                let t = &bag.topics[m.topic];
-                recorder.record_input(&t.name, &d, &t.qos.clone().unwrap_or_default())?;
-                let pairs = pairing.push_b(d.header.stamp.as_nanos(), d);
-                process_pairs(
-                    pairs,
-                    &mut pipeline,
-                    &settings,
-                    &launch,
-                    &mut report,
-                    m.log_time,
-                    &mut camera,
-                )?;
+                recorder.record_input(&t.name, &d, &qos)?;
+                let pairs = r.pairing.push_b(d.header.stamp.as_nanos(), d);
+                r.pairs(pairs, m.log_time)?;
                 continue;
             }
             _ => continue,
         };
         if detections.is_some() {
-            let pairs = pairing.push_a(msg.header().stamp.as_nanos(), msg);
-            process_pairs(
-                pairs,
-                &mut pipeline,
-                &settings,
-                &launch,
-                &mut report,
-                m.log_time,
-                &mut camera,
-            )?;
-            continue;
+            let pairs = r.pairing.push_a(msg.header().stamp.as_nanos(), msg);
+            r.pairs(pairs, m.log_time)?;
+        } else {
+            r.single(&msg, m.log_time)?;
         }
-        let mut frame = match prepare(&msg, report.frames, &settings) {
-            Ok(p) => p.frame,
-            Err(e) => {
-                tracing::warn!("skipping frame at log time {} ({}): {e}", m.log_time, e.reason());
-                report.skipped += 1;
-                continue;
-            }
-        };
-        if let Some(c) = &mut camera {
-            c.place(&mut frame, &launch);
-        }
-        run_frame(
-            &mut pipeline,
-            &frame,
-            &mut report,
-            camera.as_ref().and_then(|c| c.overlay.as_ref()).map(|o| (o, &msg, max_pixels)),
-        )?;
     }
+    let Replayer { pipeline, mut report, camera, pairing, .. } = r;
     if let Some(c) = &camera {
         report.placement = Some(c.counts.clone());
     }
@@ -397,63 +338,107 @@ pub fn replay(args: &ReplayArgs) -> anyhow::Result<ReplayReport> {
     Ok(report)
 }
 
-fn run_frame(
-    pipeline: &mut Pipeline,
-    frame: &Frame,
-    report: &mut ReplayReport,
-    overlay: Option<(&Overlay, &InputImage, u64)>,
-) -> anyhow::Result<()> {
-    let t = Instant::now();
-    pipeline.process(frame)?;
-    report.model += t.elapsed();
-    if let (Some((o, image, max_pixels)), Some(fp)) = (overlay, &frame.placement) {
-        let mut rgb = image.decode(max_pixels)?;
-        let (points, ids) =
-            std::mem::take(&mut *o.points.lock().unwrap_or_else(|e| e.into_inner()));
-        let boxes: Vec<_> = frame.regions.iter().map(|r| r.0).collect();
-        densepcr_node::overlay::draw(&mut rgb, &fp.camera, &points, ids.as_deref(), &boxes);
-        let path = o.dir.join(format!("frame_{:06}.png", frame.sequence));
-        rgb.save(&path).with_context(|| format!("writing {}", path.display()))?;
+/// The bag topic of the images: `--topic`, else the node's input topic if the bag has it, else
+/// (when no remap names one) the bag's first image topic that is not the depth topic.
+fn image_topic(bag: &Bag, args: &ReplayArgs, launch: &Launch) -> anyhow::Result<usize> {
+    let node_input = launch.topic("image");
+    let node_compressed = launch.topic("image/compressed");
+    let remapped = node_input != format!("{}/image", launch.namespace.trim_end_matches('/'));
+    let wanted = args.topic.clone().or_else(|| {
+        [&node_input, &node_compressed]
+            .into_iter()
+            .find(|t| bag.topic(t).is_some())
+            .cloned()
+            .or_else(|| remapped.then(|| node_input.clone()))
+    });
+    match &wanted {
+        Some(t) => {
+            let i = bag
+                .topic(t)
+                .with_context(|| format!("no topic {t} in {}", args.input.display()))?;
+            if !bag.topics[i].kind.is_some_and(|k| k.is_image()) {
+                bail!(
+                    "topic {t} is {}, not sensor_msgs/msg/Image or CompressedImage",
+                    bag.topics[i].type_name
+                );
+            }
+            Ok(i)
+        }
+        None => bag
+            .topics
+            .iter()
+            .position(|t| t.kind.is_some_and(|k| k.is_image()) && t.name != launch.topic("depth"))
+            .with_context(|| {
+                format!("no Image or CompressedImage topic in {}", args.input.display())
+            }),
     }
-    report.frames += 1;
-    report.objects += frame.objects.as_ref().map_or(0, |o| o.ids.len() as u64);
-    Ok(())
 }
 
-/// Crops and reconstructs each image the pairing completed with its detections.
-fn process_pairs(
-    pairs: Vec<(InputImage, Detection2DArray)>,
-    pipeline: &mut Pipeline,
-    settings: &InputSettings,
-    launch: &Launch,
-    report: &mut ReplayReport,
-    log_time: u64,
-    camera: &mut Option<ReplayCamera>,
-) -> anyhow::Result<()> {
-    for (image, dets) in pairs {
-        match prepare_detections(&image, &dets, report.frames, settings, &launch.params.detections)
-        {
-            Ok(mut p) => {
-                if let Some(c) = camera {
-                    c.place(&mut p.frame, launch);
-                }
-                run_frame(
-                    pipeline,
-                    &p.frame,
-                    report,
-                    camera
-                        .as_ref()
-                        .and_then(|c| c.overlay.as_ref())
-                        .map(|o| (o, &image, launch.params.max_pixels)),
-                )?;
-            }
+/// The replay's state from frame to frame: the pipeline with its sinks, the input settings,
+/// the detections pairing and the camera inputs.
+struct Replayer<'a> {
+    pipeline: Pipeline,
+    settings: InputSettings,
+    launch: &'a Launch,
+    report: ReplayReport,
+    camera: Option<ReplayCamera>,
+    pairing: Synchronizer<InputImage, Detection2DArray>,
+}
+
+impl Replayer<'_> {
+    /// A single-object frame (`input:=centre` or `roi`).
+    fn single(&mut self, msg: &InputImage, log_time: u64) -> anyhow::Result<()> {
+        match prepare(msg, self.report.frames, &self.settings) {
+            Ok(p) => self.frame(p.frame, msg),
             Err(e) => {
                 tracing::warn!("skipping frame at log time {log_time} ({}): {e}", e.reason());
-                report.skipped += 1;
+                self.report.skipped += 1;
+                Ok(())
             }
         }
     }
-    Ok(())
+
+    /// Crops and reconstructs each image the pairing completed with its detections.
+    fn pairs(
+        &mut self,
+        pairs: Vec<(InputImage, Detection2DArray)>,
+        log_time: u64,
+    ) -> anyhow::Result<()> {
+        let choose = &self.launch.params.detections;
+        for (image, dets) in pairs {
+            match prepare_detections(&image, &dets, self.report.frames, &self.settings, choose) {
+                Ok(p) => self.frame(p.frame, &image)?,
+                Err(e) => {
+                    tracing::warn!("skipping frame at log time {log_time} ({}): {e}", e.reason());
+                    self.report.skipped += 1;
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Places (with `cloud_frame:=camera`) and reconstructs one frame, and draws its overlay.
+    fn frame(&mut self, mut frame: Frame, image: &InputImage) -> anyhow::Result<()> {
+        if let Some(c) = &mut self.camera {
+            c.place(&mut frame, self.launch);
+        }
+        let t = Instant::now();
+        self.pipeline.process(&frame)?;
+        self.report.model += t.elapsed();
+        let overlay = self.camera.as_ref().and_then(|c| c.overlay.as_ref());
+        if let (Some(o), Some(fp)) = (overlay, &frame.placement) {
+            let mut rgb = image.decode(self.launch.params.max_pixels)?;
+            let (points, ids) =
+                std::mem::take(&mut *o.points.lock().unwrap_or_else(|e| e.into_inner()));
+            let boxes: Vec<_> = frame.regions.iter().map(|r| r.0).collect();
+            densepcr_node::overlay::draw(&mut rgb, &fp.camera, &points, ids.as_deref(), &boxes);
+            let path = o.dir.join(format!("frame_{:06}.png", frame.sequence));
+            rgb.save(&path).with_context(|| format!("writing {}", path.display()))?;
+        }
+        self.report.frames += 1;
+        self.report.objects += frame.objects.as_ref().map_or(0, |o| o.ids.len() as u64);
+        Ok(())
+    }
 }
 
 /// The bag topic of the detections: `--detections-topic`, else the node's `detections` topic,
