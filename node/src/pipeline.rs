@@ -174,22 +174,30 @@ impl Pipeline {
         self.sinks.iter().any(|s| s.active())
     }
 
+    fn published(&self, index: usize) -> bool {
+        self.publish.get(index).copied().unwrap_or(false)
+    }
+
+    /// The points of a `[B, N, 3]` level, if level `index` is published (else none: not copied).
+    fn points_if_published(
+        &self,
+        index: usize,
+        pts: &Tensor,
+    ) -> Result<Vec<[f32; 3]>, PipelineError> {
+        if self.published(index) { points_of(pts) } else { Ok(Vec::new()) }
+    }
+
     fn emit(
         &mut self,
         index: usize,
-        pts: Option<&Tensor>,
+        mut points: Vec<[f32; 3]>,
         frame: &Frame,
         start: Instant,
         last: usize,
     ) -> Result<(), PipelineError> {
-        if !self.publish.get(index).copied().unwrap_or(false) {
+        if !self.published(index) {
             return Ok(());
         }
-        let flat: Vec<f32> = match pts {
-            Some(pts) => pts.flatten_all()?.to_vec1()?,
-            None => Vec::new(),
-        };
-        let mut points: Vec<[f32; 3]> = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
         let size = self.model.config().levels().get(index).copied().unwrap_or(points.len());
         if !self.placed.is_empty() && size > 0 {
             for (object, pl) in points.chunks_mut(size).zip(&self.placed) {
@@ -239,12 +247,10 @@ impl Pipeline {
 
     /// Finds each object's placement in the camera frame from its coarse cloud (`frame.placement`
     /// set), or clears the last frame's.
-    fn place(&mut self, frame: &Frame, coarse: &Tensor) -> Result<(), PipelineError> {
+    fn place(&mut self, frame: &Frame, points: &[[f32; 3]]) {
         self.placed.clear();
         self.placed_header = None;
-        let Some(fp) = &frame.placement else { return Ok(()) };
-        let flat: Vec<f32> = coarse.flatten_all()?.to_vec1()?;
-        let points: Vec<[f32; 3]> = flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect();
+        let Some(fp) = &frame.placement else { return };
         let n = self.model.config().coarse_points;
         for (k, (b, distance)) in fp.objects.iter().enumerate() {
             let cloud = points.get(k * n..(k + 1) * n).unwrap_or_default();
@@ -266,7 +272,6 @@ impl Pipeline {
             self.placed.push(pl);
         }
         self.placed_header = Some(Header { frame_id: fp.frame_id.clone(), ..frame.header.clone() });
-        Ok(())
     }
 
     /// Runs the pyramid on one frame, all its objects in one batch, handing each level to the
@@ -288,20 +293,32 @@ impl Pipeline {
                 .as_ref()
                 .map(|fp| Header { frame_id: fp.frame_id.clone(), ..frame.header.clone() });
             for index in 0..=last {
-                self.emit(index, None, frame, start, last)?;
+                self.emit(index, Vec::new(), frame, start, last)?;
             }
             return Ok(());
         }
         let img = Tensor::from_slice(&frame.input, (objects, side, side, 3), &Device::Cpu)?;
         let mut pts = self.model.coarse(&self.model.encode(&img)?)?;
-        self.place(frame, &pts)?;
-        self.emit(0, Some(&pts), frame, start, last)?;
+        // The coarse points are copied out once, for placement and for level 0.
+        let coarse = match frame.placement {
+            Some(_) => points_of(&pts)?,
+            None => self.points_if_published(0, &pts)?,
+        };
+        self.place(frame, &coarse);
+        self.emit(0, coarse, frame, start, last)?;
         for stage in 0..last {
             pts = self.model.densify(stage, &pts)?;
-            self.emit(stage + 1, Some(&pts), frame, start, last)?;
+            let points = self.points_if_published(stage + 1, &pts)?;
+            self.emit(stage + 1, points, frame, start, last)?;
         }
         Ok(())
     }
+}
+
+/// A `[B, N, 3]` tensor's points, object after object.
+fn points_of(pts: &Tensor) -> Result<Vec<[f32; 3]>, PipelineError> {
+    let flat: Vec<f32> = pts.flatten_all()?.to_vec1()?;
+    Ok(flat.chunks_exact(3).map(|p| [p[0], p[1], p[2]]).collect())
 }
 
 #[cfg(test)]
