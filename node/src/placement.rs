@@ -156,22 +156,30 @@ pub fn iou(a: [f64; 4], b: [f64; 4]) -> f64 {
 }
 
 /// How far the points' visible surface lies from their centre along z (metres; negative: in
-/// front), seen as the depth image is read: the median of a 24×24 z-buffer over the central
-/// half of their projected box, placed at scale `s` and centre `t`.
+/// front), seen as the depth image is read: the median of a z-buffer over the central half of
+/// their projected box, placed at scale `s` and centre `t`. The grid is as coarse as the cloud
+/// is sparse (about three points a cell): a cell that holds one point holds a back-surface
+/// point as often as a front one, and a fine grid over 1024 points would put the "surface"
+/// halfway into the object.
 fn visible_offset(cam: &Pinhole, pts: &[[f64; 3]], s: f64, t: [f64; 3]) -> Option<f64> {
-    const N: usize = 24;
     let b = projected_box(cam, pts, s, t)?;
     let (w, h) = (b[2] - b[0], b[3] - b[1]);
     let (u0, v0) = (b[0] + w / 4.0, b[1] + h / 4.0);
-    let mut zbuf = [f64::INFINITY; N * N];
-    for p in pts {
-        let q = [s * p[0] + t[0], s * p[1] + t[1], s * p[2] + t[2]];
-        let Some([u, v]) = cam.project(q) else { continue };
-        let (i, j) = ((u - u0) / (w / 2.0) * N as f64, (v - v0) / (h / 2.0) * N as f64);
-        if (0.0..N as f64).contains(&i) && (0.0..N as f64).contains(&j) {
-            let k = j as usize * N + i as usize;
-            zbuf[k] = zbuf[k].min(q[2]);
-        }
+    // (cell coordinates in 0..1 of the central half, z) of the points that project there.
+    let inside: Vec<(f64, f64, f64)> = pts
+        .iter()
+        .filter_map(|p| {
+            let q = [s * p[0] + t[0], s * p[1] + t[1], s * p[2] + t[2]];
+            let [u, v] = cam.project(q)?;
+            let (i, j) = ((u - u0) / (w / 2.0), (v - v0) / (h / 2.0));
+            ((0.0..1.0).contains(&i) && (0.0..1.0).contains(&j)).then_some((i, j, q[2]))
+        })
+        .collect();
+    let n = ((inside.len() as f64 / 3.0).sqrt().floor() as usize).clamp(1, 24);
+    let mut zbuf = vec![f64::INFINITY; n * n];
+    for (i, j, z) in inside {
+        let k = (j * n as f64) as usize * n + (i * n as f64) as usize;
+        zbuf[k] = zbuf[k].min(z);
     }
     let mut z: Vec<f64> = zbuf.into_iter().filter(|z| z.is_finite()).collect();
     if z.is_empty() {
@@ -187,10 +195,34 @@ fn mean_visible_offset(cam: &Pinhole, turned: &[Vec<[f64; 3]>], s: f64, t: [f64;
     if v.is_empty() { 0.0 } else { v.iter().sum::<f64>() / v.len() as f64 }
 }
 
-/// The similarity that puts `cloud` (in the network's frame, turned into the camera's axes by
-/// `rotation`) where its projection fits `bbox` (`[u0, v0, u1, v1]`, pixels of the image
-/// `cam` describes), at the distance `distance` gives. `None` for an empty or degenerate cloud
-/// or box.
+/// The axes of a camera looking straight at the centre of `bbox`, in `cam`'s optical axes (as
+/// the columns of the returned rotation): z along the ray through the box's centre, x level
+/// with the image rows. The network only ever saw objects in the middle of the view (training
+/// cameras look at the object's centre), and the square crop around a box is close to such a
+/// view, so the network's "camera axes" are these, not the optical axes: an object at the edge
+/// of a wide image is seen turned by the angle of its ray.
+pub fn towards_box(cam: &Pinhole, bbox: [f64; 4]) -> [[f64; 3]; 3] {
+    let (uc, vc) = ((bbox[0] + bbox[2]) / 2.0, (bbox[1] + bbox[3]) / 2.0);
+    let unit = |v: [f64; 3]| {
+        let n = (v[0] * v[0] + v[1] * v[1] + v[2] * v[2]).sqrt();
+        v.map(|x| x / n)
+    };
+    let z = unit([(uc - cam.cx) / cam.fx, (vc - cam.cy) / cam.fy, 1.0]);
+    // x = (optical y) × z, y = z × x: the optical axes themselves for a box at the centre.
+    let x = unit([z[2], 0.0, -z[0]]);
+    let y = [z[1] * x[2] - z[2] * x[1], z[2] * x[0] - z[0] * x[2], z[0] * x[1] - z[1] * x[0]];
+    [[x[0], y[0], z[0]], [x[1], y[1], z[1]], [x[2], y[2], z[2]]]
+}
+
+fn matmul(a: &[[f64; 3]; 3], b: &[[f64; 3]; 3]) -> [[f64; 3]; 3] {
+    [0, 1, 2].map(|i| [0, 1, 2].map(|j| (0..3).map(|k| a[i][k] * b[k][j]).sum()))
+}
+
+/// The similarity that puts `cloud` (in the network's frame, turned into the axes of a camera
+/// looking at the box by `rotation`, then, when `pose_known`, along the box's ray by
+/// [`towards_box`]) where its
+/// projection fits `bbox` (`[u0, v0, u1, v1]`, pixels of the image `cam` describes), at the
+/// distance `distance` gives. `None` for an empty or degenerate cloud or box.
 ///
 /// With depth, the centre lies behind the measured surface by the cloud's own visible offset
 /// when `pose_known` (a viewer-centred cloud, as the camera sees the object); an object-centred
@@ -209,6 +241,10 @@ pub fn place(
         return None;
     }
     // The cloud in the camera's axes, about its bounding box's centre.
+    // A viewer-centred cloud is in the axes of a camera looking at the box; an object-centred
+    // one's turn is unknown anyway, and its assumed upright pose is the camera's (a level
+    // camera sees objects upright wherever they are in the image), so it is not turned.
+    let rotation = &if pose_known { matmul(&towards_box(cam, bbox), rotation) } else { *rotation };
     let mut pts: Vec<[f64; 3]> = cloud.iter().map(|&p| rotate(rotation, p)).collect();
     let mut lo = [f64::INFINITY; 3];
     let mut hi = [f64::NEG_INFINITY; 3];
@@ -366,6 +402,103 @@ mod tests {
                 (pinhole(&cam), b, depth, truth, unit)
             })
             .collect()
+    }
+
+    /// As [`views`], each camera turned by `yaw` and `pitch` (degrees, about its own y and x
+    /// axes) on a wider image, so the object is off the optical axis: per view the turned
+    /// camera, the object's box and depth in its image, and the truth in its optical frame. The
+    /// unit cloud stays the one of the camera looking at the object, as the network sees a crop.
+    #[allow(clippy::type_complexity)]
+    fn off_axis_views(
+        size: f64,
+        yaw: f64,
+        pitch: f64,
+    ) -> Vec<(Pinhole, [f64; 4], Vec<f32>, Vec<[f64; 3]>, Vec<[f32; 3]>)> {
+        let mut m = box_mesh([0.0, 0.0, 0.0], [0.8, 0.1, 0.6], [0.7, 0.6, 0.4]);
+        m.append(&box_mesh([0.0, 0.45, -0.28], [0.8, 0.8, 0.05], [0.3, 0.7, 0.3]));
+        let params =
+            BuildParams { views: 3, points: 1024, surface_samples: 6000, ..BuildParams::default() };
+        let out = process_mesh("off-axis", m, &params).expect("process");
+        let light = Light { direction: [0.48, 0.8, 0.36], intensity: 0.7, ambient: 0.3 };
+        let (sy, cy) = yaw.to_radians().sin_cos();
+        let (sp, cp) = pitch.to_radians().sin_cos();
+        // Turning the camera by R turns what it sees by R⁻¹: x_turned = Rᵀ x.
+        let ry = [[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]];
+        let rx = [[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]];
+        let r = matmul(&ry, &rx);
+        out.records
+            .iter()
+            .map(|rec| {
+                let near = rec.camera.clone().expect("camera");
+                let mut cam = near.clone();
+                let side = 3 * near.width;
+                (cam.width, cam.height) = (side, side);
+                cam.intrinsics[0][2] = f64::from(side) / 2.0;
+                cam.intrinsics[1][2] = f64::from(side) / 2.0;
+                for j in 0..4 {
+                    for i in 0..3 {
+                        cam.world_to_camera[i][j] =
+                            (0..3).map(|k| r[k][i] * near.world_to_camera[k][j]).sum();
+                    }
+                }
+                let (_, depth) = render_mesh_with_depth(
+                    &out.mesh,
+                    &cam,
+                    &light,
+                    &Background::White,
+                    &RenderOptions { supersample: 1 },
+                );
+                let depth: Vec<f32> = depth.iter().map(|d| d * size as f32).collect();
+                let w = cam.width as usize;
+                let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+                for (i, d) in depth.iter().enumerate() {
+                    if *d > 0.0 {
+                        let (x, y) = ((i % w) as f64, (i / w) as f64);
+                        b = [b[0].min(x), b[1].min(y), b[2].max(x + 1.0), b[3].max(y + 1.0)];
+                    }
+                }
+                assert!(b[0] > 0.0 && b[1] > 0.0 && b[2] < side as f64 && b[3] < side as f64);
+                let truth: Vec<[f64; 3]> = out
+                    .points
+                    .iter()
+                    .map(|p| cam.to_camera(p.map(f64::from)).map(|x| x * size))
+                    .collect();
+                let mut unit = out.points.clone();
+                near.rotate_to_camera(&mut unit);
+                (pinhole(&cam), b, depth, truth, unit)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn an_object_off_the_optical_axis_is_placed_turned_by_its_ray() {
+        for (yaw, pitch) in [(18.0, 0.0), (-22.0, 10.0), (0.0, -16.0)] {
+            for (i, (cam, b, depth, truth, unit)) in
+                off_axis_views(1.5, yaw, pitch).into_iter().enumerate()
+            {
+                let want = centroid(truth.iter().copied());
+                let dist = (want[0].powi(2) + want[1].powi(2) + want[2].powi(2)).sqrt();
+                let d = median_depth(&depth, cam.width, cam.height, b).expect("depth in box");
+                let pl =
+                    place(&unit, &IDENTITY, true, b, &cam, Distance::Depth(d)).expect("placed");
+                let iou = iou(placed_box(&cam, &pl, &unit), b);
+                let got = centroid(unit.iter().map(|&p| pl.apply(p).map(f64::from)));
+                let err = (0..3).map(|k| (got[k] - want[k]).powi(2)).sum::<f64>().sqrt();
+                let what = format!("yaw {yaw} pitch {pitch} view {i}");
+                assert!(iou >= 0.7, "{what}: IoU {iou:.3}");
+                assert!(err <= 0.05 * dist, "{what}: centroid off by {err:.3} m at {dist:.2} m");
+                // The shape too: every placed point near the truth's (the same points, placed).
+                let worst = unit
+                    .iter()
+                    .zip(&truth)
+                    .map(|(&p, t)| {
+                        let q = pl.apply(p).map(f64::from);
+                        (0..3).map(|k| (q[k] - t[k]).powi(2)).sum::<f64>().sqrt()
+                    })
+                    .fold(0.0, f64::max);
+                assert!(worst <= 0.1 * dist, "{what}: a point off by {worst:.3} m at {dist:.2} m");
+            }
+        }
     }
 
     fn centroid(p: impl Iterator<Item = [f64; 3]>) -> [f64; 3] {

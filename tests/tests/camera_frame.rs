@@ -133,10 +133,9 @@ fn placed_clouds_fit_their_boxes_and_depth_puts_them_where_the_objects_are() {
         densepcr(&args)
     };
     // With the aligned depth: every projection fits its box. The centres: the median within
-    // 5 % of its distance and none beyond 20 %. With the shipped object-centred model the
-    // turn of each object is unknown; the largest objects (a bed, a football table, a fork
-    // lift) are 6–19 % off (docs/node.md); with the true shapes every one is within 5 %
-    // (`placement::tests`).
+    // 5 % of its distance and none beyond 15 %. With the shipped object-centred model the
+    // turn of each object is unknown, and the three largest objects are 7–11 % off
+    // (docs/node.md); with the true shapes every one is within 5 % (`placement::tests`).
     let with_depth = dir.join("depth.mcap");
     let log = replay(&with_depth, &["-r", "depth:=/camera/depth/image_raw"]);
     assert!(log.contains("objects placed by 12 depth"), "{log}");
@@ -146,11 +145,17 @@ fn placed_clouds_fit_their_boxes_and_depth_puts_them_where_the_objects_are() {
     errors.sort_by(f64::total_cmp);
     let pct: Vec<String> = errors.iter().map(|e| format!("{:.1}", e * 100.0)).collect();
     eprintln!("centroid errors, % of the distance: {}", pct.join(" "));
+    let mut ious: Vec<f64> = s.iter().map(|x| x.0).collect();
+    ious.sort_by(f64::total_cmp);
+    eprintln!(
+        "projection IoUs: {}",
+        ious.iter().map(|i| format!("{i:.2}")).collect::<Vec<_>>().join(" ")
+    );
     for (k, (iou, _)) in s.iter().enumerate() {
         assert!(*iou >= 0.7, "object {k}: IoU {iou:.3} ({s:?})");
     }
     assert!((errors[5] + errors[6]) / 2.0 <= 0.05, "median centroid error: {pct:?} %");
-    assert!(errors[11] <= 0.20, "largest centroid error: {pct:?} %");
+    assert!(errors[11] <= 0.15, "largest centroid error: {pct:?} %");
     // The overlay pictures: one per frame, the input image with the points and boxes drawn on.
     let bag = Bag::open(&scene).expect("scene");
     let raw = bag.topic("/camera/image_raw").expect("image topic");
