@@ -435,10 +435,9 @@ mod tests {
                 (cam.width, cam.height) = (side, side);
                 cam.intrinsics[0][2] = f64::from(side) / 2.0;
                 cam.intrinsics[1][2] = f64::from(side) / 2.0;
-                for j in 0..4 {
-                    for i in 0..3 {
-                        cam.world_to_camera[i][j] =
-                            (0..3).map(|k| r[k][i] * near.world_to_camera[k][j]).sum();
+                for (i, row) in cam.world_to_camera.iter_mut().take(3).enumerate() {
+                    for (j, x) in row.iter_mut().enumerate() {
+                        *x = (0..3).map(|k| r[k][i] * near.world_to_camera[k][j]).sum();
                     }
                 }
                 let (_, depth) = render_mesh_with_depth(
