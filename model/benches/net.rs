@@ -1,7 +1,7 @@
 //! Network speed on the CPU, in the layout of `torch_ref/densepcr_ref.py --bench` and
 //! `train_step_bench.py`, so the two can be put side by side (BENCHMARKS.md).
 //!
-//! `cargo bench -p densepcr-model --bench net -- [encoder|pyramid|train|layers|backward|gemm|all] [--reps N] [--batch B]`
+//! `cargo bench -p densepcr-model --bench net -- [encoder|pyramid|batch|train|layers|backward|gemm|all] [--reps N] [--batch B]`
 //! Each figure is the median of N runs after 2 warm-ups; peak RSS is the process high-water
 //! mark over that part (reset through /proc/self/clear_refs).
 #![allow(clippy::expect_used, clippy::unwrap_used)] // benchmark and test code: a panic is a failed run
@@ -124,6 +124,31 @@ fn inference(reps: usize) {
     reset_peak();
     m.forward_levels(&img).expect("forward");
     println!("peak RSS over a batch-1 inference: {:.0} MiB", peak_mib());
+}
+
+/// The detections mode runs every object of a frame through the network in one batch: the
+/// whole pyramid (`residual`, f16-rounded weights, the inference paths), image to 16384 points,
+/// at B = 1, 2, 4, 8, per frame and per object against batch 1.
+fn batch(reps: usize) {
+    let m = inference_model(&Config::residual());
+    println!(
+        "threads: {}, `residual`, whole pyramid, median of {reps}",
+        candle_core::utils::get_num_threads()
+    );
+    println!("| objects in the batch | ms per frame | ms per object | per object ÷ batch 1 |");
+    println!("|---:|---:|---:|---:|");
+    let mut one = f64::NAN;
+    for b in [1usize, 2, 4, 8] {
+        let img = image(b);
+        let t = median_ms(reps, || {
+            std::hint::black_box(m.forward_levels(&img).expect("forward"));
+        });
+        let per = t / b as f64;
+        if b == 1 {
+            one = per;
+        }
+        println!("| {b} | {t:.1} | {per:.1} | {:.2} |", per / one);
+    }
 }
 
 /// Batch-1 latency of the pyramid's parts only: the quick partner of
@@ -534,12 +559,18 @@ fn main() {
     let what = args
         .iter()
         .find(|a| {
-            ["encoder", "pyramid", "latency", "ab", "train", "layers", "backward", "gemm", "all"]
-                .contains(&a.as_str())
+            [
+                "encoder", "pyramid", "batch", "latency", "ab", "train", "layers", "backward",
+                "gemm", "all",
+            ]
+            .contains(&a.as_str())
         })
         .map_or("all", String::as_str);
     if what == "latency" {
         latency(reps);
+    }
+    if matches!(what, "batch" | "all") {
+        batch(reps);
     }
     if what == "ab" {
         ab(reps);

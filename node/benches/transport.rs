@@ -31,7 +31,11 @@
 //! resized to that, e.g. 640x480), `--window S` (a table row per S seconds of sending: per-level
 //! p50/p99 and missing clouds, and the node's RSS when `--node-pid PID` is given), and `--bad`
 //! (a flood of inputs the node must reject, oversized and malformed in turn, with a valid frame
-//! every tenth so the node is seen to keep working).
+//! every tenth so the node is seen to keep working). With `--detections N` (for
+//! `scripts/bench-detections`, a node with `-p input:=detections`) each frame also goes out with
+//! a `Detection2DArray` of N boxes of the same stamp on `/detections`, published just before the
+//! image, tiling the image in a grid; a level's latency is then that of the cloud holding all N
+//! objects.
 #![allow(clippy::expect_used, clippy::unwrap_used)] // benchmark and test code: a panic is a failed run
 
 use std::time::{Duration, Instant};
@@ -41,6 +45,7 @@ use densepcr_msgs::builtin_interfaces::Time;
 use densepcr_msgs::sensor_msgs::PointCloud2;
 use densepcr_msgs::shm::CloudHeader;
 use densepcr_msgs::std_msgs::Header;
+use densepcr_msgs::vision_msgs::Detection2DArray;
 use densepcr_node::dds::{CloudPublishers, DdsContext, DdsOptions, cloud_qos};
 use densepcr_node::iox2::{Iox2Clouds, remove_stale_nodes, service_name};
 use densepcr_node::pipeline::{Level, Sink};
@@ -68,6 +73,7 @@ struct Opts {
     window: Option<f64>,
     node_pid: Option<u32>,
     bad: bool,
+    detections: usize,
 }
 
 fn parse_args() -> anyhow::Result<Opts> {
@@ -87,6 +93,7 @@ fn parse_args() -> anyhow::Result<Opts> {
         window: None,
         node_pid: None,
         bad: false,
+        detections: 0,
     };
     let mut args = std::env::args().skip(1);
     while let Some(a) = args.next() {
@@ -106,6 +113,7 @@ fn parse_args() -> anyhow::Result<Opts> {
             "--window" => o.window = Some(value("--window")?.parse()?),
             "--node-pid" => o.node_pid = Some(value("--node-pid")?.parse()?),
             "--bad" => o.bad = true,
+            "--detections" => o.detections = value("--detections")?.parse()?,
             "--size" => {
                 let v = value("--size")?;
                 let (w, h) = v.split_once('x').with_context(|| format!("--size {v}: want WxH"))?;
@@ -358,6 +366,31 @@ fn measure(
     Ok(case)
 }
 
+/// `n` boxes tiling `image` in a grid of about square cells, stamped like it, each with one
+/// class hypothesis, as a detector would publish them.
+fn grid_detections(image: &densepcr_msgs::sensor_msgs::Image, n: usize) -> Detection2DArray {
+    use densepcr_msgs::vision_msgs::{BoundingBox2D, Detection2D, ObjectHypothesisWithPose};
+    let cols = (n as f64).sqrt().ceil() as usize;
+    let rows = n.div_ceil(cols);
+    let (cw, ch) = (f64::from(image.width) / cols as f64, f64::from(image.height) / rows as f64);
+    let detections = (0..n)
+        .map(|k| {
+            let (c, r) = ((k % cols) as f64, (k / cols) as f64);
+            let mut d = Detection2D { header: image.header.clone(), ..Default::default() };
+            d.bbox = BoundingBox2D { size_x: 0.9 * cw, size_y: 0.9 * ch, ..Default::default() };
+            d.bbox.center.position.x = (c + 0.5) * cw;
+            d.bbox.center.position.y = (r + 0.5) * ch;
+            let mut h = ObjectHypothesisWithPose::default();
+            h.hypothesis.class_id = "object".into();
+            h.hypothesis.score = 0.9;
+            d.results = vec![h];
+            d.id = format!("{k}");
+            d
+        })
+        .collect();
+    Detection2DArray { header: image.header.clone(), detections }
+}
+
 // ---------------------------------------------------------------------------------------------
 // DDS
 
@@ -522,6 +555,9 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     let cam = dds_context(o.domain, "densepcr_bench_camera")?;
     let listener = dds_context(o.domain, "densepcr_bench_listener")?;
     let publisher = cam.publisher::<Image>("/image", &cloud_qos(5))?;
+    let detector = (o.detections > 0)
+        .then(|| cam.publisher::<Detection2DArray>("/detections", &cloud_qos(5)))
+        .transpose()?;
     let subs: Vec<(usize, Subscription<PointCloud2>)> = SIZES
         .iter()
         .map(|&n| {
@@ -536,7 +572,8 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
         .collect::<anyhow::Result<_>>()?;
     let start = Instant::now();
     loop {
-        let cam_ok = publisher.get_subscription_count(&cam.node()) > 0;
+        let cam_ok = publisher.get_subscription_count(&cam.node()) > 0
+            && detector.as_ref().is_none_or(|d| d.get_subscription_count(&cam.node()) > 0);
         let listen_ok = subs.iter().all(|(_, s)| s.get_publisher_count(&listener.node()) > 0);
         if cam_ok && listen_ok {
             break;
@@ -560,6 +597,7 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
     // (level points, stamp ns, arrival)
     let arrivals: Arc<Mutex<Vec<(usize, i64, Instant)>>> = Arc::default();
     let stop = Arc::new(AtomicBool::new(false));
+    let objects = o.detections.max(1);
     let collector = {
         let (arrivals, stop) = (arrivals.clone(), stop.clone());
         std::thread::Builder::new().name("listener".into()).spawn(
@@ -573,7 +611,7 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
                             let ns = i64::from(c.header.stamp.sec) * 1_000_000_000
                                 + i64::from(c.header.stamp.nanosec);
                             arrivals.lock().map_err(|_| anyhow!("poisoned"))?.push((
-                                (c.width * c.height) as usize,
+                                (c.width * c.height) as usize / objects,
                                 ns,
                                 at,
                             ));
@@ -626,6 +664,9 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
         // now − stamp, and each frame's stamp is unique at any rate.
         m.header.stamp = Time::now();
         let ns = i64::from(m.header.stamp.sec) * 1_000_000_000 + i64::from(m.header.stamp.nanosec);
+        if let Some(d) = &detector {
+            d.publish(grid_detections(&m, o.detections)).context("publishing detections")?;
+        }
         let at = Instant::now();
         match publisher.publish(m) {
             Ok(()) => {}
@@ -673,8 +714,13 @@ fn camera(o: &Opts) -> anyhow::Result<()> {
         print_windows(w, t0, &sent, &arrivals, &rss);
     }
 
+    let with = if o.detections > 0 {
+        format!(", {} detections a frame (every level holds all of them)", o.detections)
+    } else {
+        String::new()
+    };
     println!(
-        "Node image → level latency, {}, camera at {:.1} Hz ({} frames after {} warm-up, played in {:.1} s), \
+        "Node image → level latency{with}, {}, camera at {:.1} Hz ({} frames after {} warm-up, played in {:.1} s), \
          load average {}; latency = arrival at the listener − publish by the camera, DDS on loopback.",
         now_utc(),
         o.rate,
