@@ -356,80 +356,79 @@ mod tests {
         }
     }
 
-    /// Rendered views of a chair-like object with known cameras, scaled to `size` metres: per
-    /// view the camera, the object's box from the render, the depth image (metres), the true
-    /// cloud in the optical frame, and the viewer-centred unit cloud a perfect network gives.
-    #[allow(clippy::type_complexity)]
-    fn views(size: f64) -> Vec<(Pinhole, [f64; 4], Vec<f32>, Vec<[f64; 3]>, Vec<[f32; 3]>)> {
+    /// Per view: the camera, the object's box from the render, the depth image (metres), the
+    /// true cloud in the optical frame, and the viewer-centred unit cloud a perfect network gives.
+    type View = (Pinhole, [f64; 4], Vec<f32>, Vec<[f64; 3]>, Vec<[f32; 3]>);
+
+    /// A chair-like object (seat, back, four legs) through the data pipeline, `views` cameras.
+    fn chair(views: usize) -> densepcr_model::data::cache::ModelOutput {
         let mut m = box_mesh([0.0, 0.0, 0.0], [0.8, 0.1, 0.6], [0.7, 0.6, 0.4]);
         m.append(&box_mesh([0.0, 0.45, -0.28], [0.8, 0.8, 0.05], [0.3, 0.7, 0.3]));
         for (x, z) in [(-0.35, -0.25), (0.35, -0.25), (-0.35, 0.25), (0.35, 0.25)] {
             m.append(&box_mesh([x, -0.4, z], [0.06, 0.7, 0.06], [0.5, 0.3, 0.2]));
         }
         let params =
-            BuildParams { views: 6, points: 1024, surface_samples: 6000, ..BuildParams::default() };
-        let out = process_mesh("placement", m, &params).expect("process");
+            BuildParams { views, points: 1024, surface_samples: 6000, ..BuildParams::default() };
+        process_mesh("placement", m, &params).expect("process")
+    }
+
+    /// `out`'s object scaled to `size` metres and rendered by `cam`, its unit cloud as the
+    /// network sees it through `near`, a camera looking at the object.
+    fn view(
+        out: &densepcr_model::data::cache::ModelOutput,
+        cam: &Camera,
+        near: &Camera,
+        size: f64,
+    ) -> View {
         let light = Light { direction: [0.48, 0.8, 0.36], intensity: 0.7, ambient: 0.3 };
-        out.records
-            .iter()
-            .map(|rec| {
-                let cam = rec.camera.clone().expect("camera");
-                let (_, depth) = render_mesh_with_depth(
-                    &out.mesh,
-                    &cam,
-                    &light,
-                    &Background::White,
-                    &RenderOptions { supersample: 2 },
-                );
-                // Everything scaled by `size`: the same image, depths and positions × size.
-                let depth: Vec<f32> = depth.iter().map(|d| d * size as f32).collect();
-                let (w, h) = (cam.width as usize, cam.height as usize);
-                let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
-                for (i, d) in depth.iter().enumerate() {
-                    if *d > 0.0 {
-                        let (x, y) = ((i % w) as f64, (i / w) as f64);
-                        b = [b[0].min(x), b[1].min(y), b[2].max(x + 1.0), b[3].max(y + 1.0)];
-                    }
-                }
-                assert!(b[2] <= w as f64 && b[3] <= h as f64);
-                let truth: Vec<[f64; 3]> = out
-                    .points
-                    .iter()
-                    .map(|p| cam.to_camera(p.map(f64::from)).map(|x| x * size))
-                    .collect();
-                let mut unit = out.points.clone();
-                cam.rotate_to_camera(&mut unit);
-                (pinhole(&cam), b, depth, truth, unit)
-            })
-            .collect()
+        let (_, depth) = render_mesh_with_depth(
+            &out.mesh,
+            cam,
+            &light,
+            &Background::White,
+            &RenderOptions { supersample: 2 },
+        );
+        // Everything scaled by `size`: the same image, depths and positions × size.
+        let depth: Vec<f32> = depth.iter().map(|d| d * size as f32).collect();
+        let (w, h) = (cam.width as usize, cam.height as usize);
+        let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
+        for (i, d) in depth.iter().enumerate() {
+            if *d > 0.0 {
+                let (x, y) = ((i % w) as f64, (i / w) as f64);
+                b = [b[0].min(x), b[1].min(y), b[2].max(x + 1.0), b[3].max(y + 1.0)];
+            }
+        }
+        assert!(b[2] <= w as f64 && b[3] <= h as f64);
+        let truth: Vec<[f64; 3]> =
+            out.points.iter().map(|p| cam.to_camera(p.map(f64::from)).map(|x| x * size)).collect();
+        let mut unit = out.points.clone();
+        near.rotate_to_camera(&mut unit);
+        (pinhole(cam), b, depth, truth, unit)
+    }
+
+    /// The chair's rendered views with their own cameras, scaled to `size` metres.
+    fn views(size: f64) -> Vec<View> {
+        let out = chair(6);
+        let cams: Vec<Camera> =
+            out.records.iter().map(|r| r.camera.clone().expect("camera")).collect();
+        cams.iter().map(|c| view(&out, c, c, size)).collect()
     }
 
     /// As [`views`], each camera turned by `yaw` and `pitch` (degrees, about its own y and x
-    /// axes) on a wider image, so the object is off the optical axis: per view the turned
-    /// camera, the object's box and depth in its image, and the truth in its optical frame. The
-    /// unit cloud stays the one of the camera looking at the object, as the network sees a crop.
-    #[allow(clippy::type_complexity)]
-    fn off_axis_views(
-        size: f64,
-        yaw: f64,
-        pitch: f64,
-    ) -> Vec<(Pinhole, [f64; 4], Vec<f32>, Vec<[f64; 3]>, Vec<[f32; 3]>)> {
-        let mut m = box_mesh([0.0, 0.0, 0.0], [0.8, 0.1, 0.6], [0.7, 0.6, 0.4]);
-        m.append(&box_mesh([0.0, 0.45, -0.28], [0.8, 0.8, 0.05], [0.3, 0.7, 0.3]));
-        let params =
-            BuildParams { views: 3, points: 1024, surface_samples: 6000, ..BuildParams::default() };
-        let out = process_mesh("off-axis", m, &params).expect("process");
-        let light = Light { direction: [0.48, 0.8, 0.36], intensity: 0.7, ambient: 0.3 };
+    /// axes) on a wider image, so the object is off the optical axis. The unit cloud stays the
+    /// one of the camera looking at the object, as the network sees a crop.
+    fn off_axis_views(size: f64, yaw: f64, pitch: f64) -> Vec<View> {
+        let out = chair(3);
         let (sy, cy) = yaw.to_radians().sin_cos();
         let (sp, cp) = pitch.to_radians().sin_cos();
         // Turning the camera by R turns what it sees by R⁻¹: x_turned = Rᵀ x.
         let ry = [[cy, 0.0, sy], [0.0, 1.0, 0.0], [-sy, 0.0, cy]];
         let rx = [[1.0, 0.0, 0.0], [0.0, cp, -sp], [0.0, sp, cp]];
         let r = matmul(&ry, &rx);
-        out.records
-            .iter()
-            .map(|rec| {
-                let near = rec.camera.clone().expect("camera");
+        let cams: Vec<Camera> =
+            out.records.iter().map(|r| r.camera.clone().expect("camera")).collect();
+        cams.iter()
+            .map(|near| {
                 let mut cam = near.clone();
                 let side = 3 * near.width;
                 (cam.width, cam.height) = (side, side);
@@ -440,31 +439,10 @@ mod tests {
                         *x = (0..3).map(|k| r[k][i] * near.world_to_camera[k][j]).sum();
                     }
                 }
-                let (_, depth) = render_mesh_with_depth(
-                    &out.mesh,
-                    &cam,
-                    &light,
-                    &Background::White,
-                    &RenderOptions { supersample: 1 },
-                );
-                let depth: Vec<f32> = depth.iter().map(|d| d * size as f32).collect();
-                let w = cam.width as usize;
-                let mut b = [f64::INFINITY, f64::INFINITY, f64::NEG_INFINITY, f64::NEG_INFINITY];
-                for (i, d) in depth.iter().enumerate() {
-                    if *d > 0.0 {
-                        let (x, y) = ((i % w) as f64, (i / w) as f64);
-                        b = [b[0].min(x), b[1].min(y), b[2].max(x + 1.0), b[3].max(y + 1.0)];
-                    }
-                }
-                assert!(b[0] > 0.0 && b[1] > 0.0 && b[2] < side as f64 && b[3] < side as f64);
-                let truth: Vec<[f64; 3]> = out
-                    .points
-                    .iter()
-                    .map(|p| cam.to_camera(p.map(f64::from)).map(|x| x * size))
-                    .collect();
-                let mut unit = out.points.clone();
-                near.rotate_to_camera(&mut unit);
-                (pinhole(&cam), b, depth, truth, unit)
+                let v = view(&out, &cam, near, size);
+                let b = v.1;
+                assert!(b[0] > 0.0 && b[1] > 0.0, "the object leaves the image: {b:?}");
+                v
             })
             .collect()
     }

@@ -595,18 +595,9 @@ fn a_full_disk_stops_recording_and_nothing_else() {
 }
 
 fn camera_info(w: u32, h: u32, f: f64) -> densepcr_msgs::sensor_msgs::CameraInfo {
+    let header = Header { stamp: Time { sec: 0, nanosec: 0 }, frame_id: "camera_optical".into() };
     let (cx, cy) = (f64::from(w) / 2.0, f64::from(h) / 2.0);
-    densepcr_msgs::sensor_msgs::CameraInfo {
-        header: Header { stamp: Time { sec: 0, nanosec: 0 }, frame_id: "camera_optical".into() },
-        height: h,
-        width: w,
-        distortion_model: "plumb_bob".into(),
-        d: vec![0.0; 5],
-        k: [f, 0.0, cx, 0.0, f, cy, 0.0, 0.0, 1.0],
-        r: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
-        p: [f, 0.0, cx, 0.0, 0.0, f, cy, 0.0, 0.0, 0.0, 1.0, 0.0],
-        ..Default::default()
-    }
+    densepcr_ml::sample_bag::pinhole_info(&header, w, h, [f, f, cx, cy])
 }
 
 /// A 32FC1 depth image of `metres` everywhere, stamped like the colour image `sec`.

@@ -151,7 +151,7 @@ pub(crate) fn open_source(
 }
 
 /// A distortion-free pinhole `CameraInfo` (plumb_bob, zero D, identity R, P = [K | 0]).
-pub(crate) fn pinhole_info(
+pub fn pinhole_info(
     header: &Header,
     width: u32,
     height: u32,
