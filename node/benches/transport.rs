@@ -366,26 +366,17 @@ fn measure(
     Ok(case)
 }
 
-/// `n` boxes tiling `image` in a grid of about square cells, stamped like it, each with one
-/// class hypothesis, as a detector would publish them.
+/// `n` boxes tiling `image` in a grid of about square cells (90 % of a cell each), stamped like
+/// it, each with one class hypothesis, as a detector would publish them.
 fn grid_detections(image: &densepcr_msgs::sensor_msgs::Image, n: usize) -> Detection2DArray {
-    use densepcr_msgs::vision_msgs::{BoundingBox2D, Detection2D, ObjectHypothesisWithPose};
     let cols = (n as f64).sqrt().ceil() as usize;
     let rows = n.div_ceil(cols);
     let (cw, ch) = (f64::from(image.width) / cols as f64, f64::from(image.height) / rows as f64);
     let detections = (0..n)
         .map(|k| {
             let (c, r) = ((k % cols) as f64, (k / cols) as f64);
-            let mut d = Detection2D { header: image.header.clone(), ..Default::default() };
-            d.bbox = BoundingBox2D { size_x: 0.9 * cw, size_y: 0.9 * ch, ..Default::default() };
-            d.bbox.center.position.x = (c + 0.5) * cw;
-            d.bbox.center.position.y = (r + 0.5) * ch;
-            let mut h = ObjectHypothesisWithPose::default();
-            h.hypothesis.class_id = "object".into();
-            h.hypothesis.score = 0.9;
-            d.results = vec![h];
-            d.id = format!("{k}");
-            d
+            let b = [(c + 0.05) * cw, (r + 0.05) * ch, 0.9 * cw, 0.9 * ch];
+            densepcr_ml::sample_bag::detection(&image.header, k.to_string(), "object", b)
         })
         .collect();
     Detection2DArray { header: image.header.clone(), detections }

@@ -184,7 +184,7 @@ pub(crate) fn rgb8(header: &Header, img: &image::RgbImage) -> Image {
 }
 
 /// A detection of `class` (score 1) with the box of top-left `(x0, y0)` and size `w × h`.
-pub(crate) fn detection(
+pub fn detection(
     header: &Header,
     id: String,
     class: &str,
